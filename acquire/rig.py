@@ -1,0 +1,69 @@
+"""The rig abstraction: small device protocols that the simulated and the real rig both satisfy.
+
+A rig is a camera, optionally a turntable and a light controller, and an operator for the steps no
+device can do (placing a sphere, turning the polarizer, moving a turntable by hand when none is
+attached). Devices know nothing of sessions; the capture engine (``acquire.engine``) drives them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """Takes one RAW exposure and writes it, whole, to ``dest`` (temporary name, then rename)."""
+    name: str
+
+    def capture(self, dest: Path, *, exposure_s: float) -> Path: ...
+
+
+@runtime_checkable
+class Turntable(Protocol):
+    """A rotation stage. Angles in degrees on the wire and here (it is the device's unit)."""
+    name: str
+
+    def home(self) -> None: ...
+
+    def move_to(self, angle_deg: float) -> float:
+        """Move, wait until done, verify and return the position reached (degrees)."""
+        ...
+
+    def position(self) -> float: ...
+
+
+@runtime_checkable
+class LightController(Protocol):
+    """On/off and intensity (0..1) of the collimated light, with read-back."""
+    name: str
+
+    def set_output(self, *, on: bool, intensity: float = 1.0) -> tuple[bool, float]:
+        """Set the light and return the (on, intensity) the device reports back."""
+        ...
+
+
+@runtime_checkable
+class Operator(Protocol):
+    """The person at the rig (or, in the simulator, a stand-in that updates the scene).
+
+    ``request`` asks for a manual action and returns when it is done (e.g. the technician pressed
+    Enter). ``action`` is a machine-readable tag (``place_sphere``, ``set_polarization``,
+    ``turn_table``, ``move_light``, ``light``) and ``params`` its arguments.
+    """
+
+    def request(self, action: str, text: str, **params) -> None: ...
+
+
+@dataclass
+class Rig:
+    camera: Camera
+    operator: Operator
+    turntable: Turntable | None = None
+    light: LightController | None = None
+
+    def close(self) -> None:
+        for dev in (self.turntable, self.light, self.camera):
+            close = getattr(dev, "close", None)
+            if close:
+                close()

@@ -1,0 +1,60 @@
+"""Write a Bayer mosaic as a minimal, valid DNG that LibRaw (rawpy) reads back exactly.
+
+Tags from the DNG 1.4 specification: a single full-resolution CFA IFD (PhotometricInterpretation
+32803), CFARepeatPatternDim / CFAPattern (RGGB), BlackLevel, WhiteLevel, ColorMatrix1 with
+CalibrationIlluminant1 = D65, AsShotNeutral, and the EXIF exposure time.
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from acquire.fileio import atomic_path
+
+# XYZ (D65) -> camera RGB, a plausible matrix of a typical APS-C sensor (rows R, G, B).
+DEFAULT_COLOR_MATRIX = ((0.6722, -0.0635, -0.0963), (-0.4287, 1.2460, 0.2028), (-0.0908, 0.2162, 0.5668))
+
+
+def _rationals(values, *, signed: bool, denominator: int = 10000) -> list[int]:
+    out = []
+    for v in values:
+        f = Fraction(float(v)).limit_denominator(denominator)
+        if not signed and f < 0:
+            raise ValueError("negative value in an unsigned rational tag")
+        out += [f.numerator, f.denominator]
+    return out
+
+
+def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_level: int,
+              as_shot_neutral=(1.0, 1.0, 1.0), color_matrix=DEFAULT_COLOR_MATRIX, exposure_s: float | None = None,
+              camera_model: str = "cdrf-lab simulated camera") -> Path:
+    """Write ``mosaic`` (rows, cols) uint16, RGGB, as an uncompressed DNG, whole or not at all."""
+    import tifffile
+
+    mosaic = np.ascontiguousarray(mosaic, dtype=np.uint16)
+    if mosaic.ndim != 2 or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
+        raise ValueError(f"mosaic: expected an even-sized 2-D array, got shape {mosaic.shape}")
+    cm = [v for row in color_matrix for v in row]
+    tags = [
+        (254, 4, 1, 0, True),                                   # NewSubfileType: main image
+        (33421, 3, 2, (2, 2), True),                            # CFARepeatPatternDim
+        (33422, 1, 4, (0, 1, 1, 2), True),                      # CFAPattern: R G / G B
+        (50706, 1, 4, (1, 4, 0, 0), True),                      # DNGVersion
+        (50707, 1, 4, (1, 1, 0, 0), True),                      # DNGBackwardVersion
+        (50708, 2, 0, camera_model, True),                      # UniqueCameraModel
+        (50714, 4, 1, int(black_level), True),                  # BlackLevel
+        (50717, 4, 1, int(white_level), True),                  # WhiteLevel
+        (50721, 10, 9, tuple(_rationals(cm, signed=True)), True),  # ColorMatrix1
+        (50728, 5, 3, tuple(_rationals(as_shot_neutral, signed=False)), True),  # AsShotNeutral
+        (50778, 3, 1, 21, True),                                # CalibrationIlluminant1: D65
+        (271, 2, 0, "cdrf-lab", True),                          # Make
+        (272, 2, 0, "simulated", True),                         # Model
+    ]
+    if exposure_s is not None:
+        tags.append((33434, 5, 1, tuple(_rationals([exposure_s], signed=False, denominator=1000000)), True))
+    with atomic_path(path) as tmp:
+        tifffile.imwrite(tmp, mosaic, photometric=32803, planarconfig=1, compression=None,
+                         extratags=tags, software="cdrf-lab", metadata=None)
+    return Path(path)

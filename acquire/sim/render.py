@@ -1,0 +1,136 @@
+"""Render the simulated rig: radiance images of a lit sphere, then a noisy Bayer exposure (core).
+
+Radiance is evaluated at pixel centres; pixels the silhouette crosses are supersampled (an n x n
+grid of sub-pixel rays, box filter) so the edge carries the true partial-area value.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from acquire.optics import PinholeCamera, angle_between, intersect_sphere
+from acquire.sim.scatter import SphereRadiance, fresnel_reflectance
+
+
+@dataclass(frozen=True)
+class Specular:
+    """A glossy surface reflection: k * F(eta, cos i) * exp(-(angle(n, h) / width)^2).
+
+    ``leak`` is the fraction that passes a cross-polarized setup (0: perfect crossing).
+    """
+    strength: float = 0.0
+    width_deg: float = 6.0
+    leak: float = 0.0
+
+
+def _shade(rays, centre_mm, radius_mm, light_dir, model: SphereRadiance, spec: Specular, polarization: str):
+    t, n = intersect_sphere(rays, centre_mm, radius_mm)
+    hit = np.isfinite(t)
+    v = -rays
+    theta = angle_between(n, light_dir)
+    phi = angle_between(n, v)
+    rad = model.radiance(np.where(hit, theta, 0.0), np.where(hit, phi, 0.0))
+    if spec.strength > 0:
+        h = v + light_dir
+        h = h / np.linalg.norm(h, axis=-1, keepdims=True)
+        ang = angle_between(n, h)
+        cos_i = np.clip(np.sum(n * light_dir, axis=-1), 0.0, 1.0)
+        lobe = spec.strength * fresnel_reflectance(cos_i, model.eta) * np.exp(-(np.degrees(ang) / spec.width_deg) ** 2)
+        lobe = np.where(cos_i > 0, lobe, 0.0)
+        factor = 1.0 if polarization == "parallel" else spec.leak
+        rad = rad + (factor * lobe)[..., None]
+    return np.where(hit[..., None], rad, 0.0), hit
+
+
+def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir, model: SphereRadiance,
+                  specular: Specular = Specular(), polarization: str = "cross", ambient: float = 0.0,
+                  supersample: int = 8) -> np.ndarray:
+    """Radiance image (rows, cols, 3) float64 of one sphere on a black background.
+
+    ``ambient`` is a uniform radiance added everywhere (stray light in the box).
+    """
+    light_dir = np.asarray(light_dir, dtype=np.float64)
+    light_dir = light_dir / np.linalg.norm(light_dir)
+    c = np.asarray(centre_mm, dtype=np.float64)
+    h, w = camera.height_px, camera.width_px
+    img = np.zeros((h, w, 3))
+    # bounding box of the silhouette, from the projected sphere (padded)
+    d = np.linalg.norm(c)
+    beta = np.arcsin(radius_mm / d)
+    pc = camera.project(c)
+    r_px = camera.focal_px * np.tan(beta) * (1.0 + abs(c[0]) / c[2] + abs(c[1]) / c[2]) + 3
+    x0, x1 = int(max(np.floor(pc[0] - r_px), 0)), int(min(np.ceil(pc[0] + r_px), w - 1))
+    y0, y1 = int(max(np.floor(pc[1] - r_px), 0)), int(min(np.ceil(pc[1] + r_px), h - 1))
+    if x1 < x0 or y1 < y0:
+        return img + ambient
+    ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    rays = camera.rays(xs, ys)
+    rad, hit = _shade(rays, c, radius_mm, light_dir, model, specular, polarization)
+    # pixels near the silhouette: the angular distance to the cone edge is within ~1 pixel
+    axis = c / d
+    ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
+    edge = np.abs(ang - beta) < 1.5 / camera.focal_px
+    if supersample > 1 and np.any(edge):
+        ey, ex = np.nonzero(edge)
+        offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+        oy, ox = np.meshgrid(offs, offs, indexing="ij")
+        sx = xs[ey, ex][:, None] + ox.ravel()[None, :]
+        sy = ys[ey, ex][:, None] + oy.ravel()[None, :]
+        srad, _ = _shade(camera.rays(sx, sy), c, radius_mm, light_dir, model, specular, polarization)
+        rad[ey, ex] = srad.mean(axis=1)
+    img[y0:y1 + 1, x0:x1 + 1] = rad
+    return img + ambient
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A 14-bit RGGB Bayer sensor.
+
+    Attributes
+    ----------
+    black_level_dn, white_level_dn : int
+    gain_e_per_dn : float
+        Electrons per digital number (shot noise: Poisson in electrons).
+    read_noise_dn : float
+    sensitivity_rgb : tuple of 3 floats
+        Relative channel response; the DNG's AsShotNeutral is this vector over its green value.
+    dn_per_radiance_s : float
+        Digital numbers per unit relative radiance per second of exposure (green channel).
+    """
+    black_level_dn: int = 512
+    white_level_dn: int = 16383
+    gain_e_per_dn: float = 1.5
+    read_noise_dn: float = 2.0
+    sensitivity_rgb: tuple[float, float, float] = (0.55, 1.0, 0.75)
+    dn_per_radiance_s: float = 240000.0
+
+    @property
+    def as_shot_neutral(self) -> tuple[float, float, float]:
+        g = self.sensitivity_rgb[1]
+        return tuple(s / g for s in self.sensitivity_rgb)
+
+
+def bayer_channel_index(rows: int, cols: int) -> np.ndarray:
+    """Channel (0 R, 1 G, 2 B) of each photosite of an RGGB mosaic, shape (rows, cols)."""
+    idx = np.ones((rows, cols), dtype=np.int8)
+    idx[0::2, 0::2] = 0
+    idx[1::2, 1::2] = 2
+    return idx
+
+
+def expose(radiance: np.ndarray, *, exposure_s: float, sensor: Sensor, rng: np.random.Generator,
+           dark_current_dn_per_s: float = 0.0) -> np.ndarray:
+    """A raw RGGB mosaic (rows, cols) uint16 from a radiance image (rows, cols, 3): noise, black level, clipping."""
+    rows, cols = radiance.shape[:2]
+    if rows % 2 or cols % 2:
+        raise ValueError(f"radiance: expected even image dimensions, got {rows}x{cols}")
+    ch = bayer_channel_index(rows, cols)
+    sens = np.asarray(sensor.sensitivity_rgb)[ch]
+    signal_dn = np.take_along_axis(radiance, ch[..., None].astype(np.intp), axis=2)[..., 0]
+    signal_dn = np.maximum(signal_dn, 0.0) * sens * exposure_s * sensor.dn_per_radiance_s
+    signal_dn = signal_dn + dark_current_dn_per_s * exposure_s
+    electrons = rng.poisson(signal_dn * sensor.gain_e_per_dn)
+    dn = electrons / sensor.gain_e_per_dn + rng.normal(0.0, sensor.read_noise_dn, size=signal_dn.shape)
+    dn = np.rint(dn + sensor.black_level_dn)
+    return np.clip(dn, 0, sensor.white_level_dn).astype(np.uint16)

@@ -1,0 +1,204 @@
+"""The simulated rig: a camera that renders the current scene, and an operator that sets it up.
+
+The simulation's settings live in ``SESSION/simulation.json`` (kept beside the session so a resumed
+run continues the same world); the truth a test recovers goes to ``SESSION/truth.json``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from acquire.errors import UserError
+from acquire.fileio import write_json_atomic
+from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_half_angle_rad
+from acquire.rig import Rig
+from acquire.session import Session
+from acquire.sim.dng import write_dng
+from acquire.sim.render import Sensor, Specular, expose, render_sphere
+from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
+
+SIM_FILE = "simulation.json"
+TRUTH_FILE = "truth.json"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulated world needs beyond the session file (JSON-serialisable)."""
+    width_px: int = 640
+    seed: int = 1
+    transport_mfp_mm: float = 2.0
+    diffusion_length_mm: tuple[float, float, float] = (12.0, 9.0, 7.0)
+    eta: float = 1.44
+    view_model: str = "fresnel"
+    view_c_deg: float = 93.32
+    distance_mm: float = 320.0
+    placement_error_mm: float = 3.0
+    off_axis_mm: float = 20.0
+    sensor: dict = field(default_factory=lambda: asdict(Sensor()))
+    specular: dict = field(default_factory=lambda: asdict(Specular(strength=0.6)))
+    ambient: float = 0.0
+    dark_current_dn_per_s: float = 4.0
+    centres_mm: dict = field(default_factory=dict)   # filled on first use, per sphere id
+
+    @classmethod
+    def from_json(cls, data: dict) -> "SimConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        kw = {k: v for k, v in data.items() if k in known}
+        if "diffusion_length_mm" in kw:
+            kw["diffusion_length_mm"] = tuple(kw["diffusion_length_mm"])
+        return cls(**kw)
+
+    def medium(self) -> Medium:
+        return Medium.from_lengths(transport_mfp_mm=self.transport_mfp_mm,
+                                   diffusion_length_mm=self.diffusion_length_mm, eta=self.eta)
+
+
+def image_size(session: Session, width_px: int) -> tuple[int, int]:
+    """(width, height) with the sensor's aspect ratio, both even (whole Bayer quads)."""
+    w = int(width_px) // 2 * 2
+    h = int(round(w * session.camera.sensor_height_mm / session.camera.sensor_width_mm / 2)) * 2
+    return w, h
+
+
+def sim_camera_model(session: Session, config: SimConfig) -> PinholeCamera:
+    w, h = image_size(session, config.width_px)
+    return PinholeCamera.from_sensor(width_px=w, height_px=h, sensor_width_mm=session.camera.sensor_width_mm,
+                                     focal_length_mm=session.camera.focal_length_mm,
+                                     principal_point_px=session.camera.principal_point_px)
+
+
+def place_spheres(session: Session, config: SimConfig) -> SimConfig:
+    """Draw each sphere's true centre (placement error and an off-axis offset), unless already placed."""
+    rng = np.random.default_rng([config.seed, 7])
+    cam = sim_camera_model(session, config)
+    centres = dict(config.centres_mm)
+    for s in session.spheres:
+        if s.id in centres:
+            continue
+        base = s.nominal_distance_mm if config.distance_mm is None else config.distance_mm
+        for _ in range(100):
+            z = base + rng.uniform(-1, 1) * config.placement_error_mm
+            xy = rng.uniform(-1, 1, size=2) * config.off_axis_mm
+            c = np.array([xy[0], xy[1] * 0.6, z])
+            (cx, cy), (a, _), _ = conic_to_ellipse(sphere_conic(cam, c, s.radius_mm))
+            if a + 4 < cx < cam.width_px - a - 4 and a + 4 < cy < cam.height_px - a - 4:
+                break
+        else:
+            raise UserError(f"sphere {s.id}", f"a {s.radius_mm:g} mm sphere does not fit in the simulated frame",
+                            hint="increase distance_mm or reduce off_axis_mm")
+        centres[s.id] = [float(v) for v in c]
+    return replace(config, centres_mm=centres)
+
+
+class SimWorld:
+    """The simulated scene: which sphere is on the turntable, polarizer, light; renders shots."""
+
+    def __init__(self, session: Session, config: SimConfig):
+        self.session = session
+        self.config = place_spheres(session, config)
+        self.camera_model = sim_camera_model(session, self.config)
+        self.medium = self.config.medium()
+        self.sensor = Sensor(**self.config.sensor)
+        self.specular = Specular(**self.config.specular)
+        self.state = {"sphere": None, "polarization": "cross", "angle_deg": 0.0, "on": True}
+        self._models: dict[str, SphereRadiance] = {}
+
+    def model(self, sphere_id: str) -> SphereRadiance:
+        if sphere_id not in self._models:
+            r = self.session.sphere(sphere_id).radius_mm
+            theta, m = exitance_profile(r, self.medium)
+            self._models[sphere_id] = SphereRadiance(theta, m, self.medium.eta, self.config.view_model,
+                                                     self.config.view_c_deg)
+        return self._models[sphere_id]
+
+    def radiance_image(self, light_direction=None) -> np.ndarray:
+        cam = self.camera_model
+        sid = self.state["sphere"]
+        if not self.state["on"] or sid is None:
+            return np.full((cam.height_px, cam.width_px, 3), self.config.ambient if self.state["on"] else 0.0)
+        ld = light_direction if light_direction is not None else self.session.light.direction
+        return render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
+                             light_dir=ld, model=self.model(sid), specular=self.specular,
+                             polarization=self.state["polarization"], ambient=self.config.ambient)
+
+    def shot_rng(self, dest: Path) -> np.random.Generator:
+        """A generator seeded by the session seed and the file name: a retake after a crash is identical."""
+        digest = hashlib.sha256(dest.name.encode()).digest()
+        return np.random.default_rng([self.config.seed, int.from_bytes(digest[:8], "little")])
+
+    def truth(self) -> dict:
+        cam = self.camera_model
+        theta_deg = np.linspace(0.0, 180.0, 361)
+        spheres = []
+        for s in self.session.spheres:
+            c = np.array(self.config.centres_mm[s.id])
+            (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(cam, c, s.radius_mm))
+            prof = self.model(s.id).profile_phi0(np.radians(theta_deg)) * self.sensor.dn_per_radiance_s
+            spheres.append({
+                "id": s.id, "radius_mm": s.radius_mm, "centre_mm": c.tolist(),
+                "distance_mm": float(np.linalg.norm(c)),
+                "beta_deg": float(np.degrees(sphere_half_angle_rad(s.radius_mm, float(np.linalg.norm(c))))),
+                "ellipse": {"centre_px": [ex, ey], "axes_px": list(axes), "angle_deg": ang},
+                "profile_phi0": {"R": prof[:, 0].tolist(), "G": prof[:, 1].tolist(), "B": prof[:, 2].tolist(),
+                                 "gray": prof.mean(axis=1).tolist()},
+            })
+        return {"format": "cdrf-sim-truth/1", "theta_deg": theta_deg.tolist(),
+                "units": "white-balanced DN per second of exposure (green-channel scale) at phi = 0",
+                "image_size_px": [cam.width_px, cam.height_px], "focal_px": cam.focal_px,
+                "principal_point_px": [cam.cx, cam.cy], "light_direction": list(self.session.light.direction),
+                "view_model": self.config.view_model, "view_c_deg": self.config.view_c_deg,
+                "eta": self.config.eta, "spheres": spheres}
+
+
+class SimCamera:
+    name = "simulated camera"
+
+    def __init__(self, world: SimWorld, shot_lookup: dict[str, object]):
+        self.world = world
+        self._shots = shot_lookup
+
+    def capture(self, dest: Path, *, exposure_s: float) -> Path:
+        shot = self._shots.get(Path(dest).resolve())
+        ld = getattr(shot, "light_direction", None)
+        rad = self.world.radiance_image(ld)
+        mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
+                        dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
+        return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
+                         white_level=self.world.sensor.white_level_dn,
+                         as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s)
+
+
+class SimOperator:
+    """Carries out manual steps instantly by changing the simulated scene."""
+
+    def __init__(self, world: SimWorld):
+        self.world = world
+
+    def request(self, action: str, text: str, **params) -> None:
+        self.world.state.update(params)
+
+
+def load_sim_config(folder: Path, **overrides) -> SimConfig:
+    path = Path(folder) / SIM_FILE
+    if path.exists():
+        try:
+            cfg = SimConfig.from_json(json.loads(path.read_text(encoding="utf-8")))
+        except (ValueError, TypeError) as exc:
+            raise UserError(str(path), f"not a simulation settings file ({exc})") from None
+        if overrides:
+            cfg = replace(cfg, **overrides)
+        return cfg
+    return SimConfig(**overrides)
+
+
+def make_sim_rig(session: Session, config: SimConfig) -> Rig:
+    """A rig whose camera renders ``session``'s spheres; writes simulation.json and truth.json."""
+    world = SimWorld(session, config)
+    write_json_atomic(session.folder / SIM_FILE, asdict(world.config))
+    write_json_atomic(session.folder / TRUTH_FILE, world.truth())
+    shots = {session.shot_path(s): s for s in session.shots}
+    return Rig(camera=SimCamera(world, shots), operator=SimOperator(world))

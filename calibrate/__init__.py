@@ -1,0 +1,1 @@
+"""Calibration: RAW photos of spheres to profiles, beta limits and the LUT."""

@@ -1,0 +1,106 @@
+"""``calibrate SESSION``: from RAW photos of spheres to profiles, beta limits and the LUT."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from acquire.errors import UserError, run_cli
+
+EPILOG = """\
+what it does:
+  reads SESSION/session.toml and every RAW shot it names (never modifying them), fits each
+  sphere's silhouette and 3D position, measures brightness against theta and phi on every
+  valid pixel, removes the view falloff, fills the angles the camera cannot see, and
+  interpolates across curvature into the LUT. Writes SESSION/calib/: summary.json,
+  profiles.csv, lut.exr + lut.json (the LUT for engines), lut_sigma.exr, lut_mask.png.
+
+example:
+  calibrate fixtures/sample_session
+  calibrate my_session --channels rgb --out /tmp/calib
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="calibrate", description=__doc__, epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("session", type=Path, help="session folder (holds session.toml)")
+    p.add_argument("--out", type=Path, help="output folder (default SESSION/calib)")
+    p.add_argument("--channels", choices=("gray", "rgb"), default="gray",
+                   help="gray: mean of R, G, B as the paper (default); rgb: one LUT per channel")
+    p.add_argument("--view-model", choices=("auto", "gaussian", "fresnel"), default="auto",
+                   help="view falloff model: the paper's Gaussian, the dielectric Fresnel law, or auto "
+                        "(the better fit; both are reported)")
+    p.add_argument("--interpolation", choices=("knot-aware", "uniform", "centripetal", "pchip"),
+                   default="knot-aware", help="spline across curvature (default knot-aware Catmull-Rom)")
+    p.add_argument("--lut-size", default="181x64", metavar="WxH", help="LUT columns (theta) x rows (kappa)")
+    p.add_argument("--kappa-max", type=float, default=0.07, metavar="PER_MM", help="LUT kappa range top (1/mm)")
+    p.add_argument("--phi-max", type=float, default=80.0, metavar="DEG",
+                   help="ignore pixels seen more obliquely than this (default 80)")
+    p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
+    p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w < 2 or h < 1:
+            raise ValueError
+        return w, h
+    except ValueError:
+        raise UserError("--lut-size", f"expected WIDTHxHEIGHT like 181x64, got {text!r}") from None
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_cli(lambda: _run(args))
+
+
+def _run(args) -> int:
+    from calibrate.pipeline import CalibrationOptions, calibrate_session
+    from lut.products import build_products, write_products   # the CLI composes calibrate -> lut
+
+    width, height = _size(args.lut_size)
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        if not args.quiet:
+            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max)
+    result = calibrate_session(args.session, opts, progress=progress)
+    products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
+                              method=args.interpolation)
+    if args.strict and result.warnings:
+        raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: {result.warnings[0]}")
+    out = args.out or Path(args.session) / "calib"
+    files = write_products(result, products, out, half=args.half_float)
+    print(format_summary(result, products, files))
+    return 0
+
+
+def format_summary(result, products, files) -> str:
+    import math
+    lines = [f"{'sphere':<8}{'r mm':>6}{'pixels':>9}{'beta deg':>10}{'theta measured':>17}  warnings"]
+    for s in result.spheres:
+        lo, hi = s.theta_measured_deg
+        lines.append(f"{s.spec.id:<8}{s.spec.radius_mm:>6g}{s.pixels_used:>9d}{math.degrees(s.fit.beta_rad):>10.3f}"
+                     f"{lo:>8.1f}-{hi:<7.1f}  {len(s.warnings) or '-'}")
+    vf = result.falloff.params
+    desc = ", ".join(f"{k}={v:.4g}" for k, v in vf.items() if k != "model")
+    lines.append(f"view falloff: {vf['model']} ({desc}), log rms {result.falloff.rms_log:.4f}")
+    rep = products.built.report
+    lines.append(f"LUT: {products.built.lut.width}x{products.built.lut.height}, {rep['method']} across kappa, "
+                 f"{rep['clamped_negative_cells']} cells clamped at 0, {rep['extrapolated_rows']} rows extrapolated")
+    for w in result.warnings:
+        lines.append(f"warning: {w}")
+    lines.append("written:")
+    lines += [f"  {f}" for f in files]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

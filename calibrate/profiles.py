@@ -1,0 +1,299 @@
+"""From per-pixel samples to theta profiles: binning, the view-falloff fit, correction to phi = 0,
+and the Catmull-Rom fill of the unmeasured ends (core: pure numbers).
+
+Paper sections 3.2-3.4 (METHOD.md). Angles are radians in and out; bins are in degrees because the
+files people read are.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibrate.splines import interpolate, interpolation_weights
+
+
+@dataclass(frozen=True)
+class BinnedSamples:
+    """Samples of one sphere binned by (theta, phi).
+
+    Attributes
+    ----------
+    theta_edges_deg, phi_edges_deg : ndarray
+    mean : ndarray (n_theta, n_phi, C)
+        Robust (4-sigma clipped) mean per bin; NaN where empty.
+    stderr : ndarray (n_theta, n_phi, C)
+    count : ndarray (n_theta, n_phi) int
+    phi_mean_rad : ndarray (n_theta, n_phi)
+        Mean phi of the samples in each bin (the correction uses it, not the bin centre).
+    """
+    theta_edges_deg: np.ndarray
+    phi_edges_deg: np.ndarray
+    mean: np.ndarray
+    stderr: np.ndarray
+    count: np.ndarray
+    phi_mean_rad: np.ndarray
+
+    @property
+    def theta_centres_deg(self) -> np.ndarray:
+        return 0.5 * (self.theta_edges_deg[1:] + self.theta_edges_deg[:-1])
+
+
+def bin_samples(theta_rad, phi_rad, values, *, theta_bin_deg: float = 1.0, phi_bin_deg: float = 2.0,
+                clip_sigma: float = 4.0) -> BinnedSamples:
+    """Bin samples (N,) angles and (N, C) values by theta and phi with a sigma-clipped mean per bin."""
+    theta = np.degrees(np.asarray(theta_rad, dtype=np.float64))
+    phi_r = np.asarray(phi_rad, dtype=np.float64)
+    phi = np.degrees(phi_r)
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim == 1:
+        v = v[:, None]
+    ok = np.isfinite(theta) & np.isfinite(phi) & np.all(np.isfinite(v), axis=1)
+    theta, phi, phi_r, v = theta[ok], phi[ok], phi_r[ok], v[ok]
+    te = np.arange(0.0, 180.0 + theta_bin_deg / 2, theta_bin_deg)
+    pe = np.arange(0.0, 90.0 + phi_bin_deg / 2, phi_bin_deg)
+    nt, npf = te.size - 1, pe.size - 1
+    it = np.clip((theta / theta_bin_deg).astype(np.int64), 0, nt - 1)
+    ip = np.clip((phi / phi_bin_deg).astype(np.int64), 0, npf - 1)
+    flat = it * npf + ip
+    nb = nt * npf
+    c = v.shape[1]
+
+    def moments(weights):
+        n = np.bincount(flat, weights=weights, minlength=nb)
+        s = np.stack([np.bincount(flat, weights=weights * v[:, k], minlength=nb) for k in range(c)], axis=1)
+        s2 = np.stack([np.bincount(flat, weights=weights * v[:, k] ** 2, minlength=nb) for k in range(c)], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = s / n[:, None]
+            var = np.maximum(s2 / n[:, None] - mean ** 2, 0.0) * (n / np.maximum(n - 1, 1))[:, None]
+        return n, mean, var
+
+    w = np.ones(theta.size)
+    n, mean, var = moments(w)
+    if clip_sigma and theta.size:
+        dev = np.abs(v - mean[flat]) > clip_sigma * np.sqrt(var[flat]) + 1e-12
+        w = (~np.any(dev, axis=1)).astype(np.float64)
+        n, mean, var = moments(w)
+    phim = np.bincount(flat, weights=w * phi_r, minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        phim = phim / n
+        stderr = np.sqrt(var / n[:, None])
+    empty = n == 0
+    mean[empty] = np.nan
+    stderr[empty] = np.nan
+    phim[empty] = np.nan
+    return BinnedSamples(te, pe, mean.reshape(nt, npf, c), stderr.reshape(nt, npf, c),
+                         n.astype(np.int64).reshape(nt, npf), phim.reshape(nt, npf))
+
+
+# --------------------------------------------------------------------------- view falloff
+VIEW_MODELS = ("gaussian", "fresnel")
+
+
+def gaussian_falloff(phi_rad, *, c_deg: float, a: float = 0.0) -> np.ndarray:
+    """The paper's view falloff y = a + exp(-phi^2 / c^2), phi in degrees (section 3.3)."""
+    phi_deg = np.degrees(np.asarray(phi_rad, dtype=np.float64))
+    return a + np.exp(-(phi_deg / c_deg) ** 2)
+
+
+def fresnel_falloff(phi_rad, *, eta: float) -> np.ndarray:
+    """Exit Fresnel transmittance of a dielectric of index eta, T(phi) / T(0) (unpolarised)."""
+    from acquire.sim.scatter import fresnel_transmittance
+    return fresnel_transmittance(np.cos(np.asarray(phi_rad, dtype=np.float64)), eta) / fresnel_transmittance(1.0, eta)
+
+
+def view_falloff(phi_rad, params: dict) -> np.ndarray:
+    """V(phi) for a fitted model dict ({"model": "gaussian", "c_deg", "a"} or {"model": "fresnel", "eta"})."""
+    m = params.get("model")
+    if m == "gaussian":
+        return gaussian_falloff(phi_rad, c_deg=params["c_deg"], a=params.get("a", 0.0))
+    if m == "fresnel":
+        return fresnel_falloff(phi_rad, eta=params["eta"])
+    if m == "none":
+        return np.ones_like(np.asarray(phi_rad, dtype=np.float64))
+    raise ValueError(f"params['model']: expected gaussian, fresnel or none, got {m!r}")
+
+
+@dataclass(frozen=True)
+class FalloffFit:
+    """A view-falloff model fitted to every (sphere, theta) row at which phi varies.
+
+    ``params`` is the model dict; ``stderr`` the standard errors of its parameters;
+    ``residual_by_phi`` the weighted RMS of log(data / model) per phi bin (separability check);
+    ``rms_log`` the overall weighted RMS; ``n_rows`` and ``n_bins`` what the fit used.
+    """
+    params: dict
+    stderr: dict
+    rms_log: float
+    residual_by_phi: list = field(default_factory=list)
+    n_rows: int = 0
+    n_bins: int = 0
+    warnings: tuple[str, ...] = ()
+
+
+def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", phi_max_deg: float = 80.0,
+                     min_count: int = 5, min_phi_span_deg: float = 10.0, fit_a: bool = True,
+                     noise_floor: float = 0.0) -> FalloffFit:
+    """Fit V(phi) shared by all spheres, with a free amplitude per (sphere, theta) row.
+
+    In the log domain, log y_ij = log P_i + log V(phi_ij); each row's log P_i is profiled out
+    (its weighted mean), so the non-linear fit has only the model's one or two parameters.
+    Weights are the bin counts (relative errors dominate: model error, not photon noise).
+    Channels are averaged first (the falloff is a geometric effect).
+    """
+    from scipy.optimize import least_squares
+
+    rows = []
+    for b in binned:
+        y = np.nanmean(b.mean, axis=2) if b.mean.shape[2] > 1 else b.mean[..., 0]
+        for i in range(y.shape[0]):
+            ok = (b.count[i] >= min_count) & np.isfinite(y[i]) & (y[i] > max(noise_floor, 0.0))
+            ok &= b.phi_mean_rad[i] <= np.radians(phi_max_deg)
+            if ok.sum() < 3:
+                continue
+            ph = b.phi_mean_rad[i][ok]
+            if np.degrees(ph.max() - ph.min()) < min_phi_span_deg:
+                continue
+            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64)))
+    if not rows:
+        raise ValueError("no (sphere, theta) row has phi varying over enough bins to fit the view falloff")
+    ly = np.concatenate([r[0] for r in rows])
+    ph = np.concatenate([r[1] for r in rows])
+    w = np.concatenate([r[2] for r in rows])
+    rid = np.concatenate([np.full(r[0].size, k) for k, r in enumerate(rows)])
+    sw = np.sqrt(w)
+    wsum = np.bincount(rid, weights=w)
+
+    def logv(p):
+        if model == "gaussian":
+            c = p[0]
+            a = p[1] if fit_a else 0.0
+            v = a + np.exp(-(np.degrees(ph) / c) ** 2)
+        else:
+            v = fresnel_falloff(ph, eta=p[0])
+        return np.log(np.maximum(v, 1e-12))
+
+    def resid(p):
+        r = ly - logv(p)
+        lp = np.bincount(rid, weights=w * r) / wsum
+        return sw * (r - lp[rid])
+
+    if model == "gaussian":
+        p0, lo, hi = ([90.0, 0.0], [5.0, -0.5], [1e4, 0.99]) if fit_a else ([90.0], [5.0], [1e4])
+        names = ["c_deg", "a"] if fit_a else ["c_deg"]
+    elif model == "fresnel":
+        p0, lo, hi, names = [1.45], [1.01], [3.0], ["eta"]
+    else:
+        raise ValueError(f"model: expected one of {', '.join(VIEW_MODELS)}, got {model!r}")
+    sol = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac")
+    r = sol.fun
+    dof = max(r.size - len(rows) - len(p0), 1)
+    s2 = float(r @ r) / dof
+    warnings = []
+    try:
+        jtj = sol.jac.T @ sol.jac
+        cond = np.linalg.cond(jtj)
+        cov = np.linalg.inv(jtj) * s2
+        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        if not np.isfinite(cond) or cond > 1e12:
+            warnings.append(f"view-falloff fit is ill-conditioned (condition number {cond:.2g}): phi covers too little")
+    except np.linalg.LinAlgError:
+        se = np.full(len(p0), np.inf)
+        warnings.append("view-falloff fit is singular: phi covers too little")
+    params = {"model": model, **{n: float(v) for n, v in zip(names, sol.x)}}
+    if model == "gaussian" and not fit_a:
+        params["a"] = 0.0
+    stderr = {f"{n}_stderr": float(v) for n, v in zip(names, se)}
+    # residual by phi bin (2 deg): how well the separable model explains the data
+    res_unw = r / sw
+    edges = np.arange(0.0, phi_max_deg + 2.0, 2.0)
+    k = np.clip(np.digitize(np.degrees(ph), edges) - 1, 0, edges.size - 2)
+    by_phi = []
+    for j in range(edges.size - 1):
+        m = k == j
+        if m.sum() >= 3:
+            by_phi.append({"phi_deg": float(edges[j] + 1.0), "rms_log": float(np.sqrt(np.average(res_unw[m] ** 2, weights=w[m]))),
+                           "mean_log": float(np.average(res_unw[m], weights=w[m])), "bins": int(m.sum())})
+    return FalloffFit(params=params, stderr=stderr, rms_log=float(np.sqrt(np.average(res_unw ** 2, weights=w))),
+                      residual_by_phi=by_phi, n_rows=len(rows), n_bins=int(r.size), warnings=tuple(warnings))
+
+
+# --------------------------------------------------------------------------- profile along theta
+@dataclass(frozen=True)
+class ThetaProfile:
+    """A sphere's phi = 0 profile on a regular theta grid.
+
+    Attributes
+    ----------
+    theta_deg : ndarray (T,)
+        Bin centres, 0.5 .. 179.5 for 1-degree bins.
+    raw : ndarray (T, C)
+        Count-weighted mean over phi of the uncorrected bins (what the paper's Fig. 6 plots).
+    corrected : ndarray (T, C)
+        Corrected to phi = 0 and filled where unmeasured.
+    stderr : ndarray (T, C)
+    count : ndarray (T,)
+    measured : ndarray (T,) bool
+        False where the value is filled (Catmull-Rom along theta with mirrored ghost knots).
+    """
+    theta_deg: np.ndarray
+    raw: np.ndarray
+    corrected: np.ndarray
+    stderr: np.ndarray
+    count: np.ndarray
+    measured: np.ndarray
+
+
+def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.0, min_count: int = 5,
+                    min_snr: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Divide each bin by V(phi) and combine the phi bins of each theta with weights n V^2.
+
+    Returns (raw, corrected, stderr, count) per theta bin; NaN where no bin qualifies.
+    """
+    v = view_falloff(np.nan_to_num(b.phi_mean_rad, nan=0.0), falloff)
+    ok = (b.count >= min_count) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
+    ok &= np.all(np.isfinite(b.mean), axis=2)
+    w = np.where(ok, b.count * v ** 2, 0.0)
+    wsum = w.sum(axis=1)
+    mean0 = np.where(ok[..., None], b.mean, 0.0)
+    se0 = np.where(ok[..., None], b.stderr, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = (w[..., None] * mean0 / np.maximum(v, 1e-12)[..., None]).sum(axis=1) / wsum[:, None]
+        se = np.sqrt((w[..., None] ** 2 * (se0 / np.maximum(v, 1e-12)[..., None]) ** 2).sum(axis=1)) / wsum[:, None]
+        n = np.where(ok, b.count, 0)
+        raw = (n[..., None] * mean0).sum(axis=1) / n.sum(axis=1)[:, None]
+    count = np.where(ok, b.count, 0).sum(axis=1)
+    bad = wsum <= 0
+    corr[bad] = np.nan
+    se[bad] = np.nan
+    raw[count == 0] = np.nan
+    return raw, corr, se, count
+
+
+def fill_theta(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, measured: np.ndarray, *,
+               method: str = "knot-aware") -> tuple[np.ndarray, np.ndarray]:
+    """Fill unmeasured theta bins by a spline through the measured ones with mirrored ghost knots.
+
+    The profile is even about theta = 0 and theta = 180 deg (METHOD.md), so the knots are
+    reflected to -theta and 360 - theta; the spline then has zero slope at both ends. Values are
+    clamped at zero (radiance is never negative). Returns (filled values, filled stderr).
+    """
+    x = theta_deg[measured]
+    if x.size < 2:
+        raise ValueError("measured: expected at least two measured theta bins")
+    y = values[measured]
+    s = stderr[measured]
+    xk = np.concatenate([-x[::-1], x, 360.0 - x[::-1]])
+    yk = np.concatenate([y[::-1], y, y[::-1]])
+    sk = np.concatenate([s[::-1], s, s[::-1]])
+    # drop a ghost that coincides with a real knot (theta exactly 0 or 180)
+    keep = np.concatenate([[True], np.diff(xk) > 1e-9])
+    xk, yk, sk = xk[keep], yk[keep], sk[keep]
+    out = values.copy()
+    err = stderr.copy()
+    gap = ~measured
+    if np.any(gap):
+        out[gap] = interpolate(xk, yk, theta_deg[gap], method=method)
+        wts = interpolation_weights(xk, theta_deg[gap], method=method)
+        err[gap] = np.sqrt((wts ** 2) @ (sk ** 2))
+    return np.maximum(out, 0.0), err

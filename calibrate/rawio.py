@@ -1,0 +1,148 @@
+"""RAW decoding to linear values (IO): black subtraction, saturation mask, white balance.
+
+Works on LibRaw's visible mosaic directly (``raw_image_visible``), so nothing non-linear (gamma,
+auto-brightness, colour conversion) can creep in: value = raw - black(channel), in DN.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from acquire.errors import UserError
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """One decoded RAW exposure.
+
+    Attributes
+    ----------
+    signal_dn : ndarray (rows, cols) float32
+        Raw value minus the black level of each photosite's channel (may be slightly negative: noise).
+    channel : ndarray (rows, cols) int8
+        Colour of each photosite: 0 R, 1 G, 2 B.
+    saturated : ndarray (rows, cols) bool
+        Photosites at or above the white level.
+    wb : ndarray (3,)
+        White-balance multipliers (R, G, B), G = 1, from the camera's as-shot neutral.
+    pattern : ndarray (2, 2) int8
+        Channel of the 2x2 CFA tile at the top-left.
+    white_dn : float
+        White level minus black (the largest meaningful signal).
+    color_matrix : ndarray (3, 3)
+        XYZ -> camera matrix where the file has one (else identity).
+    path : Path
+    """
+    signal_dn: np.ndarray
+    channel: np.ndarray
+    saturated: np.ndarray
+    wb: np.ndarray
+    pattern: np.ndarray
+    white_dn: float
+    color_matrix: np.ndarray
+    path: Path
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.signal_dn.shape
+
+
+def load_raw(path: str | Path) -> RawFrame:
+    """Decode a camera RAW file (anything LibRaw reads) without modifying it.
+
+    Raises
+    ------
+    UserError
+        Missing file, not a RAW file, truncated or corrupt data, or a non-Bayer sensor.
+    """
+    import rawpy
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(str(path), "shot file is missing", hint="check the 'file' of this shot in session.toml")
+    try:
+        with rawpy.imread(str(path)) as raw:
+            mosaic = np.array(raw.raw_image_visible, dtype=np.float32)
+            colors = np.array(raw.raw_colors_visible, dtype=np.int8)
+            black = np.array(raw.black_level_per_channel, dtype=np.float32)
+            white = float(raw.white_level)
+            desc = raw.color_desc.decode("ascii", "replace")
+            wb = np.array(raw.camera_whitebalance, dtype=np.float64)
+            cm = np.array(raw.rgb_xyz_matrix, dtype=np.float64)[:3, :3]
+            if not np.any(cm):
+                cm = np.zeros((3, 3))
+            n_colors = raw.num_colors
+    except rawpy.LibRawFileUnsupportedError:
+        raise UserError(str(path), "not a RAW file LibRaw can read",
+                        hint="shots must be camera RAW (DNG, CR2, NEF, ARW, ...)") from None
+    except (rawpy.LibRawIOError, rawpy.LibRawDataError) as exc:
+        raise UserError(str(path), f"truncated or corrupt RAW file ({exc})",
+                        hint="copy the file again from the camera card") from None
+    except rawpy.LibRawError as exc:
+        raise UserError(str(path), f"cannot decode RAW file ({type(exc).__name__}: {exc})") from None
+    if mosaic.ndim != 2 or n_colors != 3 or mosaic.shape[0] < 4 or mosaic.shape[1] < 4:
+        raise UserError(str(path), f"not a 3-colour Bayer RAW (colors {desc!r}, shape {mosaic.shape})")
+    # LibRaw's colour indices point into color_desc (e.g. 'RGBG'); map them to R, G, B.
+    lut = np.array(["RGB".index(ch) if ch in "RGB" else 1 for ch in desc[:4].ljust(4, "G")], dtype=np.int8)
+    channel = lut[colors]
+    saturated = mosaic >= white
+    signal = mosaic - black[colors]
+    wb3 = np.array([wb[0], wb[1], wb[2]]) if wb[:3].min() > 0 else np.ones(3)
+    wb3 = wb3 / wb3[1]
+    return RawFrame(signal_dn=signal, channel=channel, saturated=saturated, wb=wb3,
+                    pattern=channel[:2, :2].copy(), white_dn=float(white - black.max()),
+                    color_matrix=cm if np.any(cm) else np.eye(3), path=path)
+
+
+def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Half-size linear RGB from 2x2 CFA quads (no interpolation), white balanced.
+
+    Returns
+    -------
+    rgb : ndarray (rows // 2, cols // 2, 3) float32
+        R, mean of the greens, B of each quad, times the white-balance multipliers. NaN where any
+        photosite of the quad is saturated.
+    saturated : ndarray (rows // 2, cols // 2) bool
+    """
+    h, w = (frame.shape[0] // 2) * 2, (frame.shape[1] // 2) * 2
+    s = frame.signal_dn[:h, :w]
+    out = np.zeros((h // 2, w // 2, 3), dtype=np.float32)
+    count = np.zeros(3)
+    for dy in range(2):
+        for dx in range(2):
+            c = int(frame.pattern[dy, dx])
+            out[..., c] += s[dy::2, dx::2]
+            count[c] += 1
+    if np.any(count == 0):
+        raise UserError(str(frame.path), f"the CFA pattern {frame.pattern.tolist()} lacks a colour")
+    out /= count.astype(np.float32)
+    out *= frame.wb.astype(np.float32)
+    sat = frame.saturated[:h, :w]
+    sat_q = sat[0::2, 0::2] | sat[0::2, 1::2] | sat[1::2, 0::2] | sat[1::2, 1::2]
+    out[sat_q] = np.nan
+    return out, sat_q
+
+
+def full_gray(frame: RawFrame) -> np.ndarray:
+    """Full-resolution gray = mean of bilinearly demosaiced, white-balanced R, G, B (rows, cols) float32.
+
+    Bilinear demosaicing as normalised convolution of each colour's photosites with the
+    [1 2 1; 2 4 2; 1 2 1] kernel, valid for any 2x2 CFA. Used for the silhouette, where full
+    resolution matters; saturated photosites are NaN.
+    """
+    import cv2
+
+    k = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], dtype=np.float32)
+    acc = np.zeros(frame.shape, dtype=np.float32)
+    for c in range(3):
+        m = (frame.channel == c).astype(np.float32)
+        num = cv2.filter2D(frame.signal_dn * m, -1, k, borderType=cv2.BORDER_REFLECT)
+        den = cv2.filter2D(m, -1, k, borderType=cv2.BORDER_REFLECT)
+        acc += num / den * np.float32(frame.wb[c])
+    gray = acc / 3.0
+    if frame.saturated.any():
+        sat = cv2.dilate(frame.saturated.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        gray[sat] = np.nan
+    return gray

@@ -1,0 +1,266 @@
+"""Sub-pixel silhouette of a sphere and its 3D centre from the known radius (core: pure numbers).
+
+1. Background level and noise from the image border (median, MAD).
+2. A rough mask (signal above the noise), its largest connected component, and a RANSAC circle on
+   the mask's outline: the silhouette is the longest circular arc; the dim cut-off inside the
+   unlit side is not circular about the same centre and has no step.
+3. Radial profiles from the rough centre, sampled at 0.05 px (bilinear). On each, the edge is the
+   first moment of the radial derivative within +-1.5 px of its steepest point. For an
+   area-sampled step this moment is the edge exactly; the limb's Fresnel ramp inside it moves it
+   by a small fraction of a pixel. Profiles whose step is below ``min_step_sigma`` noise sigmas
+   (the sphere's unlit back) are dropped: the fit uses the visible arc.
+4. The silhouette cone: unit rays u_i through the edge points satisfy u_i . c = cos(beta) for the
+   sphere's direction c; w = c / cos(beta) is the linear least-squares solution of u_i . w = 1,
+   refined by robust non-linear least squares on the angular residuals. Then d = r / sin(beta).
+   The image ellipse is also fitted (OpenCV) and reported with its residual.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic
+
+
+class SilhouetteError(ValueError):
+    """The sphere could not be found, or it touches the frame edge. ``reason`` is a short tag."""
+
+    def __init__(self, reason: str, message: str):
+        self.reason = reason
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class SphereFit:
+    """A fitted sphere in one image.
+
+    Attributes
+    ----------
+    centre_mm : ndarray (3,)
+        Sphere centre, camera frame.
+    distance_mm : float
+    beta_rad : float
+        Half-angle the sphere subtends at the camera.
+    ellipse_centre_px, ellipse_axes_px, ellipse_angle_deg
+        The silhouette ellipse implied by the fitted cone (on the fitting plane), semi-axes.
+    rms_px : float
+        RMS distance of the edge points from that ellipse.
+    edge_points_px : ndarray (N, 2)
+        The sub-pixel edge points used (x, y).
+    arc_fraction : float
+        Fraction of the silhouette's angle covered by usable edge points.
+    background : float
+        Background level; ``noise`` its robust standard deviation.
+    """
+    centre_mm: np.ndarray
+    distance_mm: float
+    beta_rad: float
+    ellipse_centre_px: tuple[float, float]
+    ellipse_axes_px: tuple[float, float]
+    ellipse_angle_deg: float
+    rms_px: float
+    edge_points_px: np.ndarray
+    arc_fraction: float
+    background: float
+    noise: float
+
+
+def _border_stats(img: np.ndarray) -> tuple[float, float]:
+    h, w = img.shape
+    b = max(2, min(h, w) // 20)
+    border = np.concatenate([img[:b].ravel(), img[-b:].ravel(), img[:, :b].ravel(), img[:, -b:].ravel()])
+    border = border[np.isfinite(border)]
+    med = float(np.median(border))
+    mad = float(np.median(np.abs(border - med))) * 1.4826
+    return med, max(mad, 1e-6 * max(abs(med), 1.0), 1e-12)
+
+
+def _kasa_circle(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    a = np.column_stack([2 * pts[:, 0], 2 * pts[:, 1], np.ones(len(pts))])
+    b = (pts ** 2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(a, b, rcond=None)
+    c = sol[:2]
+    r2 = sol[2] + c @ c
+    return c, float(np.sqrt(max(r2, 0.0)))
+
+
+def _ransac_circle(pts: np.ndarray, rng: np.random.Generator, *, tol_px: float = 1.0, iters: int = 300):
+    best, best_n = None, -1
+    n = len(pts)
+    for _ in range(iters):
+        idx = rng.choice(n, 3, replace=False)
+        p = pts[idx]
+        d = 2 * (p[0, 0] * (p[1, 1] - p[2, 1]) + p[1, 0] * (p[2, 1] - p[0, 1]) + p[2, 0] * (p[0, 1] - p[1, 1]))
+        if abs(d) < 1e-9:
+            continue
+        s = (p ** 2).sum(axis=1)
+        ux = (s[0] * (p[1, 1] - p[2, 1]) + s[1] * (p[2, 1] - p[0, 1]) + s[2] * (p[0, 1] - p[1, 1])) / d
+        uy = (s[0] * (p[2, 0] - p[1, 0]) + s[1] * (p[0, 0] - p[2, 0]) + s[2] * (p[1, 0] - p[0, 0])) / d
+        c = np.array([ux, uy])
+        r = np.linalg.norm(p[0] - c)
+        inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < tol_px
+        k = int(inl.sum())
+        if k > best_n:
+            best, best_n = inl, k
+    if best is None:
+        raise SilhouetteError("not-found", "no circular outline found")
+    return _kasa_circle(pts[best])
+
+
+def _rough_circle(img, bg, noise, rng):
+    import cv2
+
+    finite = np.where(np.isfinite(img), img, bg)
+    peak = float(np.percentile(finite, 99.9))
+    thr = bg + max(8.0 * noise, 0.02 * (peak - bg))
+    mask = (finite > thr).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        raise SilhouetteError("not-found", "no sphere found: nothing in the image rises above the background")
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if stats[k, cv2.CC_STAT_AREA] < 30:
+        raise SilhouetteError("not-found", f"no sphere found: the brightest blob has only {stats[k, cv2.CC_STAT_AREA]} px")
+    comp = (labels == k).astype(np.uint8)
+    contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    pts = max(contours, key=len)[:, 0, :].astype(np.float64)
+    c, r = _ransac_circle(pts, rng)
+    return c, r
+
+
+def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=None, half_window=6.0, step=0.05):
+    from scipy.ndimage import map_coordinates
+
+    n_angles = n_angles or int(max(180, min(2000, 2 * np.pi * radius)))
+    psi = np.arange(n_angles) * (2 * np.pi / n_angles)
+    rho = np.arange(radius - half_window, radius + half_window + step / 2, step)
+    xs = centre[0] + np.cos(psi)[:, None] * rho[None, :]
+    ys = centre[1] + np.sin(psi)[:, None] * rho[None, :]
+    top = np.nanmax(img) if np.isfinite(img).any() else bg
+    safe = np.where(np.isfinite(img), img, top)        # NaN marks clipped (bright) pixels
+    prof = map_coordinates(safe, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
+    grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
+    k = np.argmax(grad, axis=1)
+    win = int(round(1.5 / step))
+    idx = np.arange(rho.size)[None, :]
+    sel = np.abs(idx - k[:, None]) <= win
+    g = np.where(sel, np.maximum(grad, 0.0), 0.0)
+    wsum = g.sum(axis=1)
+    edge_rho = (g * rho[None, :]).sum(axis=1) / np.maximum(wsum, 1e-300)
+    inside = np.array([np.interp(e - 2.0, rho, p) for e, p in zip(edge_rho, prof)])
+    outside = np.array([np.interp(e + 2.5, rho, p) for e, p in zip(edge_rho, prof)])
+    height = inside - outside
+    ok = (height > min_step_sigma * noise) & (np.abs(outside - bg) < 0.2 * np.maximum(height, 1e-300) + 6 * noise)
+    ok &= (k > win) & (k < rho.size - 1 - win)
+    pts = np.column_stack([centre[0] + np.cos(psi) * edge_rho, centre[1] + np.sin(psi) * edge_rho])
+    return pts[ok], float(ok.mean())
+
+
+def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    from scipy.optimize import least_squares
+
+    u = camera.rays(pts[:, 0], pts[:, 1])
+    w, *_ = np.linalg.lstsq(u, np.ones(len(u)), rcond=None)
+    c0 = w / np.linalg.norm(w)
+    b0 = float(np.arccos(np.clip(1.0 / np.linalg.norm(w), -1.0, 1.0)))
+
+    def unpack(p):
+        c = np.array([p[0], p[1], 1.0])
+        return c / np.linalg.norm(c), p[2]
+
+    def resid(p):
+        c, beta = unpack(p)
+        return (np.arctan2(np.linalg.norm(np.cross(u, c), axis=1), u @ c) - beta) * camera.focal_px
+
+    p0 = np.array([c0[0] / c0[2], c0[1] / c0[2], b0])
+    sol = least_squares(resid, p0, loss="soft_l1", f_scale=0.3, x_scale=[1e-3, 1e-3, 1e-3])
+    c, beta = unpack(sol.x)
+    return c, float(beta), resid(sol.x)
+
+
+def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, min_step_sigma: float):
+    """The edge estimator's own bias on a noiseless model of this sphere's limb.
+
+    A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
+    so the steepest-step moment sits a fraction of a pixel inside the true outline. Rendering the
+    fitted sphere with that limb law (uniform brightness otherwise, area-sampled edge) and running
+    the same estimator on it measures the shift, which is then removed (a forward-model correction).
+    Returns (delta_direction (3,), delta_beta_rad).
+    """
+    from acquire.sim.render import render_sphere
+    from acquire.sim.scatter import SphereRadiance
+
+    model = SphereRadiance(np.array([0.0, np.pi]), np.ones((2, 3)), eta, "fresnel")
+    light = -centre_mm / np.linalg.norm(centre_mm)        # along the view axis: uniform P(theta) near the limb
+    img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light, model=model)[..., 1]
+    bg, noise = 0.0, 1e-4
+    c_px = camera.project(centre_mm)
+    beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
+    r_px = camera.focal_px * np.tan(beta)
+    pts, _ = _radial_edges(img, c_px, r_px, bg, noise, min_step_sigma=min_step_sigma)
+    c_dir, b_fit, _ = _fit_cone(camera, pts)
+    return c_dir - centre_mm / np.linalg.norm(centre_mm), b_fit - beta
+
+
+def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: float, *,
+                          min_step_sigma: float = 12.0, edge_margin_px: float = 2.0,
+                          limb_eta: float | None = 1.44,
+                          rng: np.random.Generator | None = None) -> SphereFit:
+    """Fit a sphere of known radius to its silhouette in ``image``.
+
+    Parameters
+    ----------
+    image : ndarray (rows, cols)
+        Linear brightness (black subtracted); NaN marks unusable pixels.
+    camera : PinholeCamera
+        Intrinsics of this image plane.
+    radius_mm : float
+    min_step_sigma : float
+        Smallest edge step, in background noise sigmas, for an edge point to count.
+    limb_eta : float or None
+        Refractive index of the limb model used to remove the edge estimator's bias (see
+        ``_limb_bias``); None fits the raw edge points.
+    edge_margin_px : float
+        A silhouette closer than this to the frame edge is rejected.
+
+    Raises
+    ------
+    SilhouetteError
+        ``not-found`` when no sphere outline is found, ``frame-edge`` when it touches the frame,
+        ``too-few-edges`` when the visible arc is too short to fit.
+    """
+    if image.ndim != 2:
+        raise ValueError(f"image: expected (rows, cols), got shape {image.shape}")
+    if not radius_mm > 0:
+        raise ValueError(f"radius_mm: expected > 0, got {radius_mm}")
+    rng = rng or np.random.default_rng(0)
+    img = np.asarray(image, dtype=np.float64)
+    bg, noise = _border_stats(img)
+    centre, radius = _rough_circle(img, bg, noise, rng)
+    h, w = img.shape
+    for _ in range(2):
+        pts, frac = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma)
+        if len(pts) < 12 or frac < 0.15:
+            raise SilhouetteError("too-few-edges", f"only {len(pts)} usable edge points "
+                                  f"({100 * frac:.0f}% of the outline); the sphere is too dark or too small")
+        centre, radius = _kasa_circle(pts)
+    c_dir, beta, res = _fit_cone(camera, pts)
+    keep = np.abs(res) < max(4.0 * 1.4826 * np.median(np.abs(res)), 0.05)
+    pts = pts[keep]
+    c_dir, beta, res = _fit_cone(camera, pts)
+    if limb_eta is not None:
+        d_dir, d_beta = _limb_bias(camera, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta, min_step_sigma)
+        c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
+        beta = beta - d_beta
+    distance = radius_mm / np.sin(beta)
+    centre_mm = c_dir * distance
+    (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(camera, centre_mm, radius_mm))
+    a = axes[0]
+    if ex - a < edge_margin_px or ey - a < edge_margin_px or ex + a > w - 1 - edge_margin_px \
+            or ey + a > h - 1 - edge_margin_px:
+        raise SilhouetteError("frame-edge", f"the silhouette (centre {ex:.1f}, {ey:.1f} px, radius {a:.1f} px) "
+                              f"touches the frame edge")
+    return SphereFit(centre_mm=centre_mm, distance_mm=float(distance), beta_rad=beta,
+                     ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
+                     rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=pts,
+                     arc_fraction=float(frac), background=bg, noise=noise)

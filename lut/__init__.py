@@ -1,0 +1,1 @@
+"""Curvature x angle LUTs: building from profiles, baselines, files for engines, mesh curvature."""
