@@ -17,7 +17,7 @@ from acquire.optics import PinholeCamera, angle_between, intersect_sphere
 from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate.profiles import (BinnedSamples, FalloffFit, ThetaProfile, bin_samples, correct_profile,
                                 fill_theta, fit_view_falloff)
-from calibrate.rawio import RawFrame, full_gray, load_raw, superpixels
+from calibrate.rawio import RawFrame, full_green, load_raw, superpixels
 from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette
 
 CHANNELS = ("gray", "rgb")
@@ -44,6 +44,7 @@ class CalibrationOptions:
     phi_max_deg: float = 80.0
     edge_margin_px: float = 2.5
     min_count: int = 5
+    min_count_fit: int = 3
     limb_eta: float | None = 1.44
     clip_limit: float = 0.005
 
@@ -156,7 +157,9 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], darks
                 pick = f
         where = str(pick[2].path)
         try:
-            fit = fit_sphere_silhouette(full_gray(pick[2]), cam, spec.radius_mm, limb_eta=opts.limb_eta)
+            ld = pick[0].light_direction or session.light.direction
+            fit = fit_sphere_silhouette(full_green(pick[2]), cam, spec.radius_mm, limb_eta=opts.limb_eta,
+                                        light_direction=ld)
         except SilhouetteError as exc:
             raise UserError(where, f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
@@ -261,7 +264,7 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     for m in models:
         try:
             fits[m] = fit_view_falloff([s.binned for s in spheres], model=m, phi_max_deg=options.phi_max_deg,
-                                       min_count=options.min_count)
+                                       min_count=options.min_count_fit)
         except ValueError as exc:
             raise UserError(str(session.path), f"cannot fit the view falloff: {exc}",
                             hint="the spheres must show a range of view angles (phi)") from None

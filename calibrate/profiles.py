@@ -133,21 +133,24 @@ class FalloffFit:
 
 def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", phi_max_deg: float = 80.0,
                      min_count: int = 5, min_phi_span_deg: float = 10.0, fit_a: bool = True,
-                     noise_floor: float = 0.0) -> FalloffFit:
+                     noise_floor: float = 0.0, min_snr: float = 10.0) -> FalloffFit:
     """Fit V(phi) shared by all spheres, with a free amplitude per (sphere, theta) row.
 
     In the log domain, log y_ij = log P_i + log V(phi_ij); each row's log P_i is profiled out
     (its weighted mean), so the non-linear fit has only the model's one or two parameters.
     Weights are the bin counts (relative errors dominate: model error, not photon noise).
-    Channels are averaged first (the falloff is a geometric effect).
+    Channels are averaged first (the falloff is a geometric effect). Bins whose mean is below
+    ``min_snr`` standard errors are left out: in the log domain their noise would swamp the shape.
     """
     from scipy.optimize import least_squares
 
     rows = []
     for b in binned:
-        y = np.nanmean(b.mean, axis=2) if b.mean.shape[2] > 1 else b.mean[..., 0]
+        y = b.mean.mean(axis=2)
+        se = np.sqrt((b.stderr ** 2).mean(axis=2) / b.mean.shape[2])
         for i in range(y.shape[0]):
             ok = (b.count[i] >= min_count) & np.isfinite(y[i]) & (y[i] > max(noise_floor, 0.0))
+            ok &= np.nan_to_num(y[i]) > min_snr * np.nan_to_num(se[i], nan=np.inf)
             ok &= b.phi_mean_rad[i] <= np.radians(phi_max_deg)
             if ok.sum() < 3:
                 continue
@@ -244,28 +247,40 @@ class ThetaProfile:
     measured: np.ndarray
 
 
-def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.0, min_count: int = 5,
-                    min_snr: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Divide each bin by V(phi) and combine the phi bins of each theta with weights n V^2.
+def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.0, min_count: int = 5
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Divide each (theta, phi) bin by V(phi) and combine the phi bins of each theta with weights n V^2.
 
-    Returns (raw, corrected, stderr, count) per theta bin; NaN where no bin qualifies.
+    Every non-empty bin takes part (a small sphere has a few pixels per bin); ``min_count`` applies
+    to the theta row's total. The standard error uses the row's pooled per-pixel scatter, so bins
+    holding a single pixel carry their share of it.
+
+    Returns (raw, corrected, stderr, count) per theta bin; NaN where the row has fewer than
+    ``min_count`` pixels.
     """
     v = view_falloff(np.nan_to_num(b.phi_mean_rad, nan=0.0), falloff)
-    ok = (b.count >= min_count) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
+    ok = (b.count >= 1) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
     ok &= np.all(np.isfinite(b.mean), axis=2)
-    w = np.where(ok, b.count * v ** 2, 0.0)
+    n = np.where(ok, b.count, 0).astype(np.float64)
+    vs = np.maximum(v, 1e-12)
+    w = n * v ** 2
     wsum = w.sum(axis=1)
     mean0 = np.where(ok[..., None], b.mean, 0.0)
-    se0 = np.where(ok[..., None], b.stderr, 0.0)
+    # pooled per-pixel variance of the corrected values, per theta row and channel
+    se0 = np.where((ok & (b.count >= 2))[..., None], b.stderr, 0.0)
+    var_px = (se0 / vs[..., None]) ** 2 * n[..., None]                  # stderr^2 * n = per-pixel variance
+    m2 = (ok & (b.count >= 2))
+    n2 = np.where(m2, n - 1, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = (w[..., None] * mean0 / np.maximum(v, 1e-12)[..., None]).sum(axis=1) / wsum[:, None]
-        se = np.sqrt((w[..., None] ** 2 * (se0 / np.maximum(v, 1e-12)[..., None]) ** 2).sum(axis=1)) / wsum[:, None]
-        n = np.where(ok, b.count, 0)
+        pooled = (var_px * n2[..., None]).sum(axis=1) / n2.sum(axis=1)[:, None]
+        corr = (w[..., None] * mean0 / vs[..., None]).sum(axis=1) / wsum[:, None]
+        se = np.sqrt((w ** 2 / np.maximum(n, 1))[..., None].sum(axis=1) * pooled) / wsum[:, None]
         raw = (n[..., None] * mean0).sum(axis=1) / n.sum(axis=1)[:, None]
-    count = np.where(ok, b.count, 0).sum(axis=1)
-    bad = wsum <= 0
+    count = n.sum(axis=1).astype(np.int64)
+    bad = (wsum <= 0) | (count < min_count)
     corr[bad] = np.nan
     se[bad] = np.nan
+    se[~bad] = np.where(np.isfinite(se[~bad]), se[~bad], np.abs(corr[~bad]))   # no scatter known: 100 %
     raw[count == 0] = np.nan
     return raw, corr, se, count
 

@@ -62,6 +62,8 @@ def load_raw(path: str | Path) -> RawFrame:
     path = Path(path)
     if not path.is_file():
         raise UserError(str(path), "shot file is missing", hint="check the 'file' of this shot in session.toml")
+    if path.stat().st_size == 0:
+        raise UserError(str(path), "empty file, expected a camera RAW", hint="copy the file again from the camera card")
     try:
         with rawpy.imread(str(path)) as raw:
             mosaic = np.array(raw.raw_image_visible, dtype=np.float32)
@@ -125,24 +127,23 @@ def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:
     return out, sat_q
 
 
-def full_gray(frame: RawFrame) -> np.ndarray:
-    """Full-resolution gray = mean of bilinearly demosaiced, white-balanced R, G, B (rows, cols) float32.
+def full_green(frame: RawFrame) -> np.ndarray:
+    """Full-resolution green (rows, cols) float32: the green photosites, interpolated at R and B sites.
 
-    Bilinear demosaicing as normalised convolution of each colour's photosites with the
-    [1 2 1; 2 4 2; 1 2 1] kernel, valid for any 2x2 CFA. Used for the silhouette, where full
-    resolution matters; saturated photosites are NaN.
+    Normalised convolution with the [0 1 0; 1 4 1; 0 1 0] kernel (bilinear on the green quincunx),
+    valid for any 2x2 CFA with two greens. Used for the silhouette: the green plane is the densest
+    and the least noisy, and it keeps the edge free of the colour fringes that mixing bilinearly
+    demosaiced R and B would add (measured on the sample session: centre bias 0.10 px with a
+    demosaiced gray, 0.05 px with green). Saturated photosites and their neighbours are NaN.
     """
     import cv2
 
-    k = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], dtype=np.float32)
-    acc = np.zeros(frame.shape, dtype=np.float32)
-    for c in range(3):
-        m = (frame.channel == c).astype(np.float32)
-        num = cv2.filter2D(frame.signal_dn * m, -1, k, borderType=cv2.BORDER_REFLECT)
-        den = cv2.filter2D(m, -1, k, borderType=cv2.BORDER_REFLECT)
-        acc += num / den * np.float32(frame.wb[c])
-    gray = acc / 3.0
+    k = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], dtype=np.float32)
+    m = (frame.channel == 1).astype(np.float32)
+    num = cv2.filter2D(frame.signal_dn * m, -1, k, borderType=cv2.BORDER_REFLECT)
+    den = cv2.filter2D(m, -1, k, borderType=cv2.BORDER_REFLECT)
+    green = num / np.maximum(den, np.float32(1e-6))
     if frame.saturated.any():
         sat = cv2.dilate(frame.saturated.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        gray[sat] = np.nan
-    return gray
+        green[sat] = np.nan
+    return green

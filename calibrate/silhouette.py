@@ -128,7 +128,12 @@ def _rough_circle(img, bg, noise, rng):
     return c, r
 
 
-def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=None, half_window=6.0, step=0.05):
+def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=None, half_window=6.0, step=0.05,
+                  keep=None):
+    """Edge points along radial profiles; ``keep`` (per angle, bool) forces which angles are used.
+
+    Returns (points (N, 2), fraction of angles used, the per-angle mask).
+    """
     from scipy.ndimage import map_coordinates
 
     n_angles = n_angles or int(max(180, min(2000, 2 * np.pi * radius)))
@@ -152,8 +157,10 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=No
     height = inside - outside
     ok = (height > min_step_sigma * noise) & (np.abs(outside - bg) < 0.2 * np.maximum(height, 1e-300) + 6 * noise)
     ok &= (k > win) & (k < rho.size - 1 - win)
+    if keep is not None:
+        ok = keep & (k > win) & (k < rho.size - 1 - win)
     pts = np.column_stack([centre[0] + np.cos(psi) * edge_rho, centre[1] + np.sin(psi) * edge_rho])
-    return pts[ok], float(ok.mean())
+    return pts[ok], float(ok.mean()), ok
 
 
 def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
@@ -178,33 +185,34 @@ def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float
     return c, float(beta), resid(sol.x)
 
 
-def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, min_step_sigma: float):
+def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
+               centre_px, radius_px, keep):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
-    so the steepest-step moment sits a fraction of a pixel inside the true outline. Rendering the
-    fitted sphere with that limb law (uniform brightness otherwise, area-sampled edge) and running
-    the same estimator on it measures the shift, which is then removed (a forward-model correction).
+    and its brightness varies across the edge with theta, so the steepest-step moment sits a
+    fraction of a pixel off the true outline. Rendering the fitted sphere with that limb law, a
+    smooth lit profile (max(cos theta, 0) + 0.03: lit side and glow), the session's light and an
+    area-sampled edge, and running the same estimator on it at the same angles, measures the
+    shift, which is then removed (a forward-model correction).
     Returns (delta_direction (3,), delta_beta_rad).
     """
     from acquire.sim.render import render_sphere
     from acquire.sim.scatter import SphereRadiance
 
-    model = SphereRadiance(np.array([0.0, np.pi]), np.ones((2, 3)), eta, "fresnel")
-    light = -centre_mm / np.linalg.norm(centre_mm)        # along the view axis: uniform P(theta) near the limb
-    img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light, model=model)[..., 1]
-    bg, noise = 0.0, 1e-4
-    c_px = camera.project(centre_mm)
+    t = np.linspace(0.0, np.pi, 181)
+    shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
+    model = SphereRadiance(t, shape, eta, "fresnel")
+    img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model)[..., 1]
+    pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
-    r_px = camera.focal_px * np.tan(beta)
-    pts, _ = _radial_edges(img, c_px, r_px, bg, noise, min_step_sigma=min_step_sigma)
     c_dir, b_fit, _ = _fit_cone(camera, pts)
     return c_dir - centre_mm / np.linalg.norm(centre_mm), b_fit - beta
 
 
 def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: float, *,
                           min_step_sigma: float = 12.0, edge_margin_px: float = 2.0,
-                          limb_eta: float | None = 1.44,
+                          limb_eta: float | None = 1.44, light_direction=(-1.0, 0.0, 0.0),
                           rng: np.random.Generator | None = None) -> SphereFit:
     """Fit a sphere of known radius to its silhouette in ``image``.
 
@@ -239,17 +247,21 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     centre, radius = _rough_circle(img, bg, noise, rng)
     h, w = img.shape
     for _ in range(2):
-        pts, frac = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma)
+        prev_centre, prev_radius = centre, radius
+        pts, frac, keep = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma)
         if len(pts) < 12 or frac < 0.15:
             raise SilhouetteError("too-few-edges", f"only {len(pts)} usable edge points "
                                   f"({100 * frac:.0f}% of the outline); the sphere is too dark or too small")
         centre, radius = _kasa_circle(pts)
     c_dir, beta, res = _fit_cone(camera, pts)
-    keep = np.abs(res) < max(4.0 * 1.4826 * np.median(np.abs(res)), 0.05)
-    pts = pts[keep]
+    inl = np.abs(res) < max(4.0 * 1.4826 * np.median(np.abs(res)), 0.05)
+    pts = pts[inl]
+    keep = keep.copy()
+    keep[np.nonzero(keep)[0][~inl]] = False
     c_dir, beta, res = _fit_cone(camera, pts)
     if limb_eta is not None:
-        d_dir, d_beta = _limb_bias(camera, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta, min_step_sigma)
+        d_dir, d_beta = _limb_bias(camera, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
+                                   np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep)
         c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
         beta = beta - d_beta
     distance = radius_mm / np.sin(beta)

@@ -64,6 +64,8 @@ class Lut:
             raise ValueError("values: NaN or Inf in a LUT")
         if self.u_axis not in ("theta", "ndotl"):
             raise ValueError(f"u_axis: expected 'theta' or 'ndotl', got {self.u_axis!r}")
+        if not 0.0 <= self.theta_min_deg < self.theta_max_deg <= 180.0:
+            raise ValueError("theta range: expected 0 <= theta_min_deg < theta_max_deg <= 180")
         if not self.kappa_max_per_mm > self.kappa_min_per_mm >= 0:
             raise ValueError("kappa range: expected 0 <= kappa_min < kappa_max")
         object.__setattr__(self, "values", v.astype(np.float32, copy=False))
@@ -174,10 +176,9 @@ def write_lut(lut: Lut, exr_path: str | Path, *, half: bool = False, json_path: 
     json_path = Path(json_path) if json_path else exr_path.with_suffix(".json")
     meta = lut.metadata()
     meta["pixel_type"] = "half" if half else "float"
-    dtype = np.float16 if half else np.float32
-    vals = lut.values.astype(dtype)
-    if half and not np.all(np.isfinite(vals)):
+    if half and float(np.abs(lut.values).max()) > 65504.0:
         raise ValueError("values exceed the half-float range (65504)")
+    vals = lut.values.astype(np.float16 if half else np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "cdrf.json": json.dumps(meta, sort_keys=True)}
     for key in ("format", "u_axis", "v_axis", "sampling", "row0"):
@@ -213,6 +214,26 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
         for key in ("theta_min_deg", "theta_max_deg"):
             if key not in meta:
                 raise _meta_error(where, key, "missing (required when u_axis is 'theta')")
+    def number(key):
+        v = meta[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise _meta_error(where, key, f"expected a finite number, got {v!r}")
+        return float(v)
+
+    if meta["u_axis"] == "theta":
+        lo, hi = number("theta_min_deg"), number("theta_max_deg")
+        if not 0.0 <= lo < hi <= 180.0:
+            raise _meta_error(where, "theta_max_deg", f"expected 0 <= theta_min_deg < theta_max_deg <= 180, "
+                              f"got {lo} and {hi}")
+    if not isinstance(meta["view_falloff"], dict) or "model" not in meta["view_falloff"]:
+        raise _meta_error(where, "view_falloff", f"expected an object with a 'model', got {meta['view_falloff']!r}")
+    mk = meta.get("measured_kappa_per_mm", [])
+    if not isinstance(mk, list) or not all(isinstance(k, (int, float)) and not isinstance(k, bool) for k in mk):
+        raise _meta_error(where, "measured_kappa_per_mm", f"expected a list of numbers, got {mk!r}")
+    if not isinstance(meta.get("source", {}), dict):
+        raise _meta_error(where, "source", f"expected an object, got {meta['source']!r}")
+    if "scene_scale_mm_per_unit" in meta and not number("scene_scale_mm_per_unit") > 0:
+        raise _meta_error(where, "scene_scale_mm_per_unit", "expected a positive number")
     if meta["v_axis"] != "kappa":
         raise _meta_error(where, "v_axis", f"expected 'kappa', got {meta['v_axis']!r}")
     if meta["sampling"] != "texel-centres" or meta["row0"] != "kappa_min":
@@ -255,13 +276,17 @@ def read_lut(exr_path: str | Path) -> Lut:
             raise UserError(str(json_path), f"malformed JSON ({exc})") from None
     elif "cdrf.json" in header:
         where = exr_path
-        meta = json.loads(header["cdrf.json"])
+        try:
+            meta = json.loads(header["cdrf.json"])
+        except (json.JSONDecodeError, TypeError) as exc:
+            raise UserError(str(exr_path), f"header 'cdrf.json': malformed JSON ({exc})") from None
     else:
         raise UserError(str(exr_path), "no cdrf metadata: neither lut.json beside it nor a 'cdrf.json' header",
                         hint="write the LUT with 'lut export'")
     validate_lut_metadata(meta, where)
-    if "RGB" in chans:  # some writers interleave
-        rgb = chans["RGB"]
+    grouped = next((chans[k] for k in ("RGB", "RGBA") if k in chans), None)   # the bindings group these
+    if grouped is not None:
+        rgb = grouped[..., :3]
     else:
         missing = [c for c in "RGB" if c not in chans]
         if missing:

@@ -1,0 +1,73 @@
+"""RAW decoding on real camera files and on simulated ones (values, levels, white balance)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acquire.errors import UserError
+from acquire.sim.dng import write_dng
+from calibrate.rawio import full_green, load_raw, superpixels
+from tests.conftest import REALDATA
+
+CANON = REALDATA / "canon_eos60d_mlvapp_img.dng"
+BMD = REALDATA / "blackmagic_pocket4k_12bit.dng"
+
+
+@pytest.mark.skipif(not CANON.exists(), reason="shared/realdata not present")
+def test_real_canon_dng_matches_published_values():
+    f = load_raw(CANON)
+    assert f.shape == (540, 960)
+    # google/sandboxed-api's LibRaw test: first values after black subtraction (black 2048)
+    assert f.signal_dn[:2, :4].tolist() == [[548, 1285, 554, 1253], [1290, 789, 1279, 788]]
+    assert f.pattern.tolist() == [[0, 1], [1, 2]]
+    assert f.white_dn == 15000 - 2048
+    rgb, sat = superpixels(f)
+    assert rgb.shape == (270, 480, 3) and np.isfinite(rgb[~sat]).all()
+
+
+@pytest.mark.skipif(not BMD.exists(), reason="shared/realdata not present")
+def test_real_blackmagic_dng_without_rgb_xyz_matrix():
+    f = load_raw(BMD)
+    assert f.shape[0] > 2000 and f.pattern.tolist() == [[0, 1], [1, 2]]
+    assert np.all(f.wb > 0) and f.wb[1] == 1.0
+
+
+def test_simulated_values_and_clipping(tmp_path):
+    m = np.full((32, 32), 1000, np.uint16)
+    m[0, 0] = 16383                                      # a clipped red photosite
+    write_dng(tmp_path / "a.dng", m, black_level=512, white_level=16383, as_shot_neutral=(0.5, 1.0, 0.8))
+    f = load_raw(tmp_path / "a.dng")
+    assert np.all(f.signal_dn[1:, 1:] == 488)
+    assert f.saturated[0, 0] and f.saturated.sum() == 1
+    rgb, sat = superpixels(f)
+    assert np.isnan(rgb[0, 0]).all() and sat.sum() == 1
+    assert rgb[1, 1] == pytest.approx([488 * 2.0, 488.0, 488 * 1.25], rel=1e-4)
+    g = full_green(f)
+    assert np.isnan(g[0, 0]) and np.isnan(g[1, 1])            # the clipped photosite and its neighbours
+    assert g[4, 4] == pytest.approx(488.0) and g[5, 4] == pytest.approx(488.0)
+
+
+@pytest.mark.parametrize("content, expected", [
+    (b"", "empty file"),
+    (b"hello, I am a text file" * 100, "not a RAW file"),
+])
+def test_not_raw(tmp_path, content, expected):
+    p = tmp_path / "x.dng"
+    p.write_bytes(content)
+    with pytest.raises(UserError, match=expected):
+        load_raw(p)
+
+
+def test_truncated_raw(tmp_path):
+    m = np.full((64, 64), 1000, np.uint16)
+    write_dng(tmp_path / "a.dng", m, black_level=512, white_level=16383)
+    data = (tmp_path / "a.dng").read_bytes()
+    (tmp_path / "b.dng").write_bytes(data[: len(data) // 2])
+    with pytest.raises(UserError) as e:
+        load_raw(tmp_path / "b.dng")
+    assert "b.dng" in str(e.value) and ("corrupt" in str(e.value) or "not a RAW" in str(e.value))
+
+
+def test_missing(tmp_path):
+    with pytest.raises(UserError, match="missing"):
+        load_raw(tmp_path / "nope.dng")

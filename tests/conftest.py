@@ -1,0 +1,57 @@
+"""Shared fixtures: the bundled sample session, and simulated sessions made from known truth."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "fixtures" / "sample_session"
+REALDATA = ROOT.parent / "shared" / "realdata"
+
+
+def make_sim_session(folder: Path, *, radii=(50, 30, 15), width_px=640, seed=5, darks=1, exposures=(0.25,),
+                     polarizations=("cross",), turntable=(None,), **sim) -> Path:
+    """Plan and capture a simulated session into ``folder``; returns the folder."""
+    from acquire.engine import run_capture
+    from acquire.plan import plan_session
+    from acquire.session import read_session, write_session
+    from acquire.sim.rig import SimConfig, make_sim_rig
+
+    s = plan_session(folder, radii_mm=radii, darks=darks, exposures_s=exposures, polarizations=polarizations,
+                     turntable_deg=turntable)
+    write_session(s)
+    s = read_session(folder)
+    rig = make_sim_rig(s, SimConfig(width_px=width_px, seed=seed, **sim))
+    res = run_capture(rig, s)
+    assert res.status == "complete"
+    return folder
+
+
+def load_truth(folder: Path) -> dict:
+    return json.loads((Path(folder) / "truth.json").read_text())
+
+
+@pytest.fixture
+def sample_session(tmp_path) -> Path:
+    """A private copy of the bundled sample session (tests may write calib/ into it)."""
+    dst = tmp_path / "sample_session"
+    shutil.copytree(SAMPLE, dst)
+    return dst
+
+
+@pytest.fixture(scope="session")
+def hires_session(tmp_path_factory) -> Path:
+    """Three spheres at 1280 px: the geometry tests' session (made once per test run)."""
+    return make_sim_session(tmp_path_factory.mktemp("hires") / "s", radii=(50, 30, 15), width_px=1280, seed=11)
+
+
+@pytest.fixture(scope="session")
+def sample_calibration(tmp_path_factory):
+    """The sample session calibrated once with default options (read-only for tests)."""
+    from calibrate.pipeline import calibrate_session
+    dst = tmp_path_factory.mktemp("samplecal") / "sample_session"
+    shutil.copytree(SAMPLE, dst)
+    return dst, calibrate_session(dst)
