@@ -1,0 +1,367 @@
+"""Shader snippets that sample a ``cdrf-lut/1`` texture exactly as FORMATS.md section 3 says.
+
+One GLSL source (:func:`glsl_snippet`) serves both the exported ``lut_sampler.glsl`` and the
+preview viewer; :func:`hlsl_snippet` is its line-by-line HLSL mirror, built from the same
+constants (:func:`shader_constants`). :func:`shade_reference` is the same formula in numpy, the
+reference the GPU is tested against.
+
+The lookup (FORMATS.md section 3, METHOD.md "Filling and the LUT"):
+
+- ``kappa_per_mm = |kappa_per_unit| / scene_scale_mm_per_unit``, ``v = (kappa_per_mm - kappa_min)
+  / (kappa_max - kappa_min)``;
+- ``u = (theta - theta_min) / (theta_max - theta_min)`` with ``theta = acos(N.L)``, or
+  ``u = 0.5 * N.L + 0.5`` for an ``ndotl`` axis;
+- clamp to edge: u and v are clamped to the first and last texel centres, ``[0.5/W, 1 - 0.5/W]``,
+  which with bilinear filtering is exactly GL_CLAMP_TO_EDGE whatever the sampler's wrap mode;
+- times the view falloff ``V(phi) = exp(-phi^2 / c^2) + a`` (paper section 3.3, ``phi = acos(N.V)``
+  clamped to 0..90 deg, the visible side it was fitted on), ``V = T(cos phi) / T(1)`` for
+  ``{"model": "fresnel", "eta": ...}`` (T the unpolarised Fresnel transmittance of a dielectric of
+  index eta: the exit law of a smooth translucent surface), or 1 for ``{"model": "none"}``.
+
+Angles: ``acos(x)`` is computed as ``atan(sqrt((1 - x)(1 + x)), x)``, exact to float32 (Mesa's ``acos``
+is off by up to 1.6e-4 rad).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+FALLOFF_MODELS = ("gaussian", "fresnel", "none")
+
+
+def _fresnel_t(cos_i, eta: float):
+    """1 - unpolarised Fresnel reflectance, air to a medium of index ``eta`` (numpy mirror of cdrf_fresnel_t)."""
+    c = np.clip(np.asarray(cos_i, dtype=np.float64), 0.0, 1.0)
+    ct = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
+    rs = (c - eta * ct) / np.maximum(c + eta * ct, 1e-30)
+    rp = (eta * c - ct) / np.maximum(eta * c + ct, 1e-30)
+    return 1.0 - 0.5 * (rs * rs + rp * rp)
+
+
+def _meta_dict(lut_meta) -> dict:
+    """``lut.json`` content from a dict or a :class:`lut.io.Lut`."""
+    if hasattr(lut_meta, "metadata"):
+        return lut_meta.metadata()
+    if not isinstance(lut_meta, dict):
+        raise ValueError(f"lut_meta: expected a lut.json dict or a Lut, got {type(lut_meta).__name__}")
+    return lut_meta
+
+
+def _float_literal(x: float) -> str:
+    """A float literal both GLSL and HLSL read as the same float32 (9 significant digits)."""
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite shader constant {x!r}")
+    text = format(float(x), ".9g")
+    if "e" not in text and "." not in text:
+        text += ".0"
+    return text
+
+
+def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
+    """The constants a snippet bakes in, as ``(name, literal, comment)``, in a fixed order.
+
+    Parameters
+    ----------
+    lut_meta : dict or Lut
+        ``lut.json`` content (FORMATS.md section 3): ``width``, ``height``, ``u_axis``,
+        ``theta_min_deg``/``theta_max_deg`` (theta axis), ``kappa_min_per_mm``, ``kappa_max_per_mm``,
+        ``view_falloff``, ``scene_scale_mm_per_unit`` (default 1).
+
+    Raises
+    ------
+    ValueError
+        A key is missing or out of range, or the falloff model is unknown.
+
+    Examples
+    --------
+    >>> meta = {"width": 181, "height": 64, "u_axis": "ndotl", "kappa_min_per_mm": 0.0,
+    ...         "kappa_max_per_mm": 0.07, "view_falloff": {"model": "none"}}
+    >>> dict((n, v) for n, v, _ in shader_constants(meta))["CDRF_KAPPA_MAX_PER_MM"]
+    '0.07'
+    """
+    meta = _meta_dict(lut_meta)
+    try:
+        width, height = int(meta["width"]), int(meta["height"])
+        u_axis = meta["u_axis"]
+        kmin, kmax = float(meta["kappa_min_per_mm"]), float(meta["kappa_max_per_mm"])
+        falloff = dict(meta["view_falloff"])
+    except KeyError as exc:
+        raise ValueError(f"lut_meta: missing key {exc.args[0]!r}") from None
+    scale = float(meta.get("scene_scale_mm_per_unit", 1.0))
+    if width < 1 or height < 1:
+        raise ValueError(f"lut_meta: width and height must be >= 1, got {width}x{height}")
+    if not kmax > kmin:
+        raise ValueError("lut_meta: expected kappa_min_per_mm < kappa_max_per_mm")
+    if not scale > 0:
+        raise ValueError(f"lut_meta: scene_scale_mm_per_unit must be > 0, got {scale}")
+    if u_axis not in ("theta", "ndotl"):
+        raise ValueError(f"lut_meta: u_axis must be 'theta' or 'ndotl', got {u_axis!r}")
+    model = falloff.get("model")
+    if model not in FALLOFF_MODELS:
+        raise ValueError(f"lut_meta: view_falloff.model must be one of {FALLOFF_MODELS}, got {model!r}")
+    out = [
+        ("CDRF_LUT_WIDTH", _float_literal(width), "texels along u"),
+        ("CDRF_LUT_HEIGHT", _float_literal(height), "texels along v"),
+        ("CDRF_KAPPA_MIN_PER_MM", _float_literal(kmin), "v = 0 (row 0, top of the EXR)"),
+        ("CDRF_KAPPA_MAX_PER_MM", _float_literal(kmax), "v = 1"),
+        ("CDRF_SCALE_MM_PER_UNIT", _float_literal(scale), "millimetres per scene unit"),
+    ]
+    if u_axis == "theta":
+        tmin, tmax = math.radians(float(meta["theta_min_deg"])), math.radians(float(meta["theta_max_deg"]))
+        if not tmax > tmin:
+            raise ValueError("lut_meta: expected theta_min_deg < theta_max_deg")
+        out += [("CDRF_THETA_MIN_RAD", _float_literal(tmin), f"u = 0 ({float(meta['theta_min_deg']):g} deg)"),
+                ("CDRF_THETA_MAX_RAD", _float_literal(tmax), f"u = 1 ({float(meta['theta_max_deg']):g} deg)")]
+    if model == "gaussian":
+        c_deg, a = float(falloff["c_deg"]), float(falloff.get("a", 0.0))
+        if not c_deg > 0:
+            raise ValueError(f"lut_meta: view_falloff.c_deg must be > 0, got {c_deg}")
+        out += [("CDRF_FALLOFF_C_RAD", _float_literal(math.radians(c_deg)), f"c = {c_deg:g} deg"),
+                ("CDRF_FALLOFF_A", _float_literal(a), "offset a")]
+    if model == "fresnel":
+        eta = float(falloff["eta"])
+        if not 1.0 < eta < 4.0:
+            raise ValueError(f"lut_meta: view_falloff.eta must be in (1, 4), got {eta}")
+        out += [("CDRF_FRESNEL_ETA", _float_literal(eta), "refractive index of the exit Fresnel law"),
+                ("CDRF_FRESNEL_T_NORMAL", _float_literal(float(_fresnel_t(1.0, eta))), "T(phi = 0), normalises V to 1")]
+    return out
+
+
+def _fresnel_lines(vec: str) -> list[str]:
+    """The exit Fresnel transmittance in GLSL or HLSL (the same text in both)."""
+    return [
+        "// 1 - unpolarised Fresnel reflectance at exit cosine c (reciprocal: the same law as entry from air)",
+        "float cdrf_fresnel_t(float c) {",
+        "    c = clamp(c, 0.0, 1.0);",
+        "    float ct = sqrt(max(1.0 - (1.0 - c * c) / (CDRF_FRESNEL_ETA * CDRF_FRESNEL_ETA), 0.0));",
+        "    float rs = (c - CDRF_FRESNEL_ETA * ct) / max(c + CDRF_FRESNEL_ETA * ct, 1e-30);",
+        "    float rp = (CDRF_FRESNEL_ETA * c - ct) / max(CDRF_FRESNEL_ETA * c + ct, 1e-30);",
+        "    return 1.0 - 0.5 * (rs * rs + rp * rp);",
+        "}",
+        "",
+    ]
+
+
+def _header(meta: dict, lang: str) -> str:
+    fall = meta["view_falloff"]
+    if fall.get("model") == "none":
+        fall_text = "none (V = 1)"
+    elif fall.get("model") == "fresnel":
+        fall_text = f"fresnel, eta = {float(fall['eta']):g}"
+    else:
+        fall_text = f"gaussian, c = {float(fall['c_deg']):g} deg, a = {float(fall.get('a', 0.0)):g}"
+    u_text = ("theta = acos(N.L), " f"{float(meta['theta_min_deg']):g}..{float(meta['theta_max_deg']):g} deg"
+              if meta["u_axis"] == "theta" else "N.L, u = 0.5 * N.L + 0.5")
+    source = meta.get("source", {}) or {}
+    tex = ("uniform sampler2D cdrf_lut;" if lang == "glsl"
+           else "Texture2D cdrf_lut; SamplerState cdrf_lut_sampler;")
+    call = ("vec3 radiance = albedo * light_rgb * cdrf_shade(cdrf_lut, N, L, V, kappa_per_unit);" if lang == "glsl"
+            else "float3 radiance = albedo * light_rgb * "
+                 "cdrf_shade(cdrf_lut, cdrf_lut_sampler, N, L, V, kappa_per_unit);")
+    return "\n".join([
+        f"// cdrf-lut/1 sampler ({lang.upper()}), generated from lut.json "
+        f"({source.get('software', 'cdrf-lab')}; session {source.get('session', '-')}).",
+        f"// LUT {int(meta['width'])}x{int(meta['height'])}, u: {u_text}; v: kappa "
+        f"{float(meta['kappa_min_per_mm']):g}..{float(meta['kappa_max_per_mm']):g} /mm; view falloff: {fall_text}.",
+        "// Usage:",
+        f"//   {tex}   // lut.exr: RGB float or half, linear filtering, no mipmaps,",
+        "//     // no sRGB decode, loaded without a vertical flip (EXR row 0 = kappa_min must be at v = 0).",
+        f"//   {call}",
+        "//   N, L, V: unit normal, unit vector to the light, unit vector to the camera (same space);",
+        "//   kappa_per_unit: per-vertex mean curvature in 1/scene unit, interpolated (its sign is ignored).",
+        "//   Shade in linear light; encode to sRGB once, at display.",
+    ])
+
+
+def glsl_snippet(lut_meta) -> str:
+    """GLSL (3.30 core / ES 3.00 and later) functions that shade with a ``cdrf-lut/1`` texture.
+
+    Defines ``cdrf_lut_uv``, ``cdrf_lut_value``, ``cdrf_view_falloff`` and
+    ``cdrf_shade(sampler2D lut, vec3 n, vec3 l, vec3 v, float kappa_per_unit) -> vec3``
+    (LUT(kappa, theta) * V(phi)); no ``#version`` line, so it can be pasted into a shader.
+    The viewer compiles exactly this text.
+
+    Parameters
+    ----------
+    lut_meta : dict or Lut
+        ``lut.json`` content; see :func:`shader_constants`.
+
+    Examples
+    --------
+    >>> meta = {"width": 181, "height": 64, "u_axis": "theta", "theta_min_deg": 0.0,
+    ...         "theta_max_deg": 180.0, "kappa_min_per_mm": 0.0, "kappa_max_per_mm": 0.07,
+    ...         "view_falloff": {"model": "gaussian", "c_deg": 93.32, "a": 0.0}}
+    >>> "vec3 cdrf_shade(sampler2D lut" in glsl_snippet(meta)
+    True
+    """
+    meta = _meta_dict(lut_meta)
+    consts = shader_constants(meta)
+    names = {n for n, _, _ in consts}
+    lines = [_header(meta, "glsl"), ""]
+    lines += [f"const float {n} = {v};  // {c}" for n, v, c in consts]
+    lines.append("")
+    lines += [
+        "// the angle of a cosine, 0..pi: acos via atan, accurate to float32 (Mesa's acos is off by 1.6e-4 rad)",
+        "float cdrf_angle(float c) {",
+        "    return atan(sqrt(max((1.0 - c) * (1.0 + c), 0.0)), c);",
+        "}",
+        "",
+    ]
+    lines.append("vec2 cdrf_lut_uv(float kappa_per_mm, float cos_theta) {")
+    lines.append("    cos_theta = clamp(cos_theta, -1.0, 1.0);")
+    if "CDRF_THETA_MIN_RAD" in names:
+        lines.append("    float u = (cdrf_angle(cos_theta) - CDRF_THETA_MIN_RAD)"
+                     " / (CDRF_THETA_MAX_RAD - CDRF_THETA_MIN_RAD);")
+    else:
+        lines.append("    float u = 0.5 * cos_theta + 0.5;")
+    lines += [
+        "    float v = (kappa_per_mm - CDRF_KAPPA_MIN_PER_MM) / (CDRF_KAPPA_MAX_PER_MM - CDRF_KAPPA_MIN_PER_MM);",
+        "    // clamp to the edge texel centres: GL_CLAMP_TO_EDGE whatever the sampler says",
+        "    u = clamp(u, 0.5 / CDRF_LUT_WIDTH, 1.0 - 0.5 / CDRF_LUT_WIDTH);",
+        "    v = clamp(v, 0.5 / CDRF_LUT_HEIGHT, 1.0 - 0.5 / CDRF_LUT_HEIGHT);",
+        "    return vec2(u, v);",
+        "}",
+        "",
+        "vec3 cdrf_lut_value(sampler2D lut, float kappa_per_mm, float cos_theta) {",
+        "    return textureLod(lut, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
+        "}",
+        "",
+    ]
+    if "CDRF_FRESNEL_ETA" in names:
+        lines += _fresnel_lines("vec3")
+    lines.append("float cdrf_view_falloff(float cos_phi) {")
+    if "CDRF_FALLOFF_C_RAD" in names:
+        lines += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
+                  "    return exp(-(phi * phi) / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
+    elif "CDRF_FRESNEL_ETA" in names:
+        lines.append("    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL;")
+    else:
+        lines.append("    return 1.0;")
+    lines += [
+        "}",
+        "",
+        "vec3 cdrf_shade(sampler2D lut, vec3 n, vec3 l, vec3 v, float kappa_per_unit) {",
+        "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
+        "    return cdrf_lut_value(lut, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(dot(n, v));",
+        "}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def hlsl_snippet(lut_meta) -> str:
+    """HLSL (Shader Model 4+) mirror of :func:`glsl_snippet`: same constants, same functions.
+
+    ``cdrf_shade(Texture2D lut, SamplerState s, float3 n, float3 l, float3 v, float kappa_per_unit)``.
+    The sampler should be linear and clamp; the snippet clamps to the edge texel centres itself.
+
+    Examples
+    --------
+    >>> meta = {"width": 181, "height": 64, "u_axis": "ndotl", "kappa_min_per_mm": 0.0,
+    ...         "kappa_max_per_mm": 0.07, "view_falloff": {"model": "none"}}
+    >>> "static const float CDRF_LUT_WIDTH = 181.0;" in hlsl_snippet(meta)
+    True
+    """
+    meta = _meta_dict(lut_meta)
+    consts = shader_constants(meta)
+    names = {n for n, _, _ in consts}
+    lines = [_header(meta, "hlsl"), ""]
+    lines += [f"static const float {n} = {v};  // {c}" for n, v, c in consts]
+    lines.append("")
+    lines += [
+        "// the angle of a cosine, 0..pi: acos via atan2, accurate to float32",
+        "float cdrf_angle(float c) {",
+        "    return atan2(sqrt(max((1.0 - c) * (1.0 + c), 0.0)), c);",
+        "}",
+        "",
+    ]
+    lines.append("float2 cdrf_lut_uv(float kappa_per_mm, float cos_theta) {")
+    lines.append("    cos_theta = clamp(cos_theta, -1.0, 1.0);")
+    if "CDRF_THETA_MIN_RAD" in names:
+        lines.append("    float u = (cdrf_angle(cos_theta) - CDRF_THETA_MIN_RAD)"
+                     " / (CDRF_THETA_MAX_RAD - CDRF_THETA_MIN_RAD);")
+    else:
+        lines.append("    float u = 0.5 * cos_theta + 0.5;")
+    lines += [
+        "    float v = (kappa_per_mm - CDRF_KAPPA_MIN_PER_MM) / (CDRF_KAPPA_MAX_PER_MM - CDRF_KAPPA_MIN_PER_MM);",
+        "    // clamp to the edge texel centres: CLAMP addressing whatever the sampler says",
+        "    u = clamp(u, 0.5 / CDRF_LUT_WIDTH, 1.0 - 0.5 / CDRF_LUT_WIDTH);",
+        "    v = clamp(v, 0.5 / CDRF_LUT_HEIGHT, 1.0 - 0.5 / CDRF_LUT_HEIGHT);",
+        "    return float2(u, v);",
+        "}",
+        "",
+        "float3 cdrf_lut_value(Texture2D lut, SamplerState lut_sampler, float kappa_per_mm, float cos_theta) {",
+        "    return lut.SampleLevel(lut_sampler, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
+        "}",
+        "",
+    ]
+    if "CDRF_FRESNEL_ETA" in names:
+        lines += _fresnel_lines("vec3")
+    lines.append("float cdrf_view_falloff(float cos_phi) {")
+    if "CDRF_FALLOFF_C_RAD" in names:
+        lines += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
+                  "    return exp(-(phi * phi) / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
+    elif "CDRF_FRESNEL_ETA" in names:
+        lines.append("    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL;")
+    else:
+        lines.append("    return 1.0;")
+    lines += [
+        "}",
+        "",
+        "float3 cdrf_shade(Texture2D lut, SamplerState lut_sampler, float3 n, float3 l, float3 v, "
+        "float kappa_per_unit) {",
+        "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
+        "    return cdrf_lut_value(lut, lut_sampler, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(dot(n, v));",
+        "}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- numpy mirror
+def view_falloff_reference(view_falloff: dict, cos_phi) -> np.ndarray:
+    """The view falloff V(phi) of ``cdrf_view_falloff``, in numpy (float64).
+
+    ``exp(-phi^2 / c^2) + a`` with ``phi = arccos(clip(cos_phi, 0, 1))`` (paper section 3.3), or 1.
+
+    Examples
+    --------
+    >>> float(view_falloff_reference({"model": "gaussian", "c_deg": 90.0, "a": 0.0}, 0.0))
+    0.36787944117144233
+    """
+    cos_phi = np.asarray(cos_phi, dtype=np.float64)
+    model = view_falloff.get("model")
+    if model == "none":
+        return np.ones_like(cos_phi)
+    if model == "fresnel":
+        eta = float(view_falloff["eta"])
+        return _fresnel_t(cos_phi, eta) / _fresnel_t(1.0, eta)
+    if model != "gaussian":
+        raise ValueError(f"view_falloff: model must be one of {FALLOFF_MODELS}, got {model!r}")
+    phi = np.arccos(np.clip(cos_phi, 0.0, 1.0))
+    c = math.radians(float(view_falloff["c_deg"]))
+    return np.exp(-(phi * phi) / (c * c)) + float(view_falloff.get("a", 0.0))
+
+
+def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: float | None = None) -> np.ndarray:
+    """``cdrf_shade`` in numpy: LUT(|kappa| / scale, acos(N.L)) * V(acos(N.V)), shape S + (3,).
+
+    Parameters
+    ----------
+    lut : Lut
+    n, l, v : array_like (..., 3)
+        Unit normal, unit vector to the light, unit vector to the camera.
+    kappa_per_unit : array_like (...)
+        Mean curvature in 1/scene unit (sign ignored).
+    scene_scale_mm_per_unit : float, optional
+        Defaults to ``lut.scene_scale_mm_per_unit``.
+    """
+    from lut.io import sample_lut
+
+    scale = lut.scene_scale_mm_per_unit if scene_scale_mm_per_unit is None else scene_scale_mm_per_unit
+    n, l, v = (np.asarray(a, dtype=np.float64) for a in (n, l, v))
+    cos_theta = np.clip(np.sum(n * l, axis=-1), -1.0, 1.0)
+    kappa_per_mm = np.abs(np.asarray(kappa_per_unit, dtype=np.float64)) / scale
+    value = sample_lut(lut, kappa_per_mm, np.arccos(cos_theta))
+    return value * view_falloff_reference(lut.view_falloff, np.sum(n * v, axis=-1))[..., None]

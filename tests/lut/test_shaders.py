@@ -1,0 +1,213 @@
+"""The GLSL snippet, compiled by Mesa (EGL, llvmpipe), against the Python sampler ``sample_lut``.
+
+Each sample point is one GL_POINT on its own pixel of a float32 framebuffer; its fragment calls
+``cdrf_shade`` with a normal, light and view vector built from (theta, phi) and a curvature in scene
+units. Tolerance: |GPU - CPU| <= 1e-5 |value| + 1e-4 * (largest step between the 4 blended texels,
+times the falloff) + 1e-6, i.e. float32 angles (about 3e-6 rad) and filter weights; on llvmpipe the
+worst case is about 2e-5 absolute on a random [0, 1) LUT (``pytest -s`` prints it).
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from lut.io import Lut, sample_lut
+from lut.shaders import glsl_snippet, hlsl_snippet, shade_reference, shader_constants, view_falloff_reference
+
+SIDE = 48  # framebuffer side: SIDE * SIDE sample points
+
+VERTEX = """
+#version 330
+in vec2 in_pixel;
+in vec3 in_n;
+in vec3 in_l;
+in vec3 in_v;
+in float in_kappa;
+uniform vec2 size;
+flat out vec3 n;
+flat out vec3 l;
+flat out vec3 v;
+flat out float kappa;
+void main() {
+    n = in_n; l = in_l; v = in_v; kappa = in_kappa;
+    gl_Position = vec4((in_pixel + 0.5) / size * 2.0 - 1.0, 0.0, 1.0);
+    gl_PointSize = 1.0;
+}
+"""
+
+FRAGMENT_MAIN = """
+uniform sampler2D lut;
+flat in vec3 n;
+flat in vec3 l;
+flat in vec3 v;
+flat in float kappa;
+out vec4 colour;
+void main() {
+    colour = vec4(cdrf_shade(lut, n, l, v, kappa), 1.0);
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    import moderngl
+
+    context = moderngl.create_standalone_context(backend="egl")
+    yield context
+    context.release()
+
+
+def random_lut(rng, *, u_axis, falloff, width=37, height=11, scale=2.5):
+    values = rng.uniform(0.0, 1.0, size=(height, width, 3)).astype(np.float32)
+    return Lut(values=values, u_axis=u_axis, theta_min_deg=5.0, theta_max_deg=172.0,
+               kappa_min_per_mm=0.004, kappa_max_per_mm=0.07, view_falloff=falloff,
+               scene_scale_mm_per_unit=scale)
+
+
+def random_points(rng, count, lut):
+    """Unit n, l, v and kappa_per_unit; kappa and angles run a little past the LUT's ends."""
+    theta = rng.uniform(0.0, math.pi, count)
+    phi = rng.uniform(0.0, math.radians(100.0), count)
+    kappa_per_mm = rng.uniform(-0.01, 0.08, count)  # negative: the sign is ignored; past both ends: clamped
+    n = np.tile([0.0, 0.0, 1.0], (count, 1))
+    l = np.stack([np.sin(theta), np.zeros(count), np.cos(theta)], axis=-1)
+    v = np.stack([np.zeros(count), np.sin(phi), np.cos(phi)], axis=-1)
+    return n, l, v, kappa_per_mm * lut.scene_scale_mm_per_unit
+
+
+def gpu_shade(ctx, lut, n, l, v, kappa_per_unit, *, repeat=False):
+    count = len(kappa_per_unit)
+    assert count <= SIDE * SIDE
+    prog = ctx.program(vertex_shader=VERTEX,
+                       fragment_shader="#version 330\n" + glsl_snippet(lut.metadata()) + FRAGMENT_MAIN)
+    tex = ctx.texture((lut.width, lut.height), 3, np.ascontiguousarray(lut.values).tobytes(), dtype="f4")
+    tex.filter = (ctx.LINEAR, ctx.LINEAR)
+    tex.repeat_x = tex.repeat_y = repeat
+    idx = np.arange(count)
+    pixel = np.stack([idx % SIDE, idx // SIDE], axis=-1).astype(np.float32)
+    data = np.concatenate([pixel, n, l, v, kappa_per_unit[:, None]], axis=1).astype(np.float32)
+    vbo = ctx.buffer(data.tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "2f 3f 3f 3f 1f", "in_pixel", "in_n", "in_l", "in_v", "in_kappa")],
+                          skip_errors=True)  # unused inputs (v without a falloff) are optimised out
+    fbo = ctx.framebuffer(color_attachments=[ctx.texture((SIDE, SIDE), 4, dtype="f4")])
+    try:
+        fbo.use()
+        fbo.clear(-1.0, -1.0, -1.0, -1.0)
+        tex.use(0)
+        prog["lut"].value = 0
+        prog["size"].value = (SIDE, SIDE)
+        vao.render(mode=ctx.POINTS, vertices=count)
+        out = np.frombuffer(fbo.read(components=4, dtype="f4"), dtype=np.float32).reshape(SIDE, SIDE, 4)
+    finally:
+        for obj in (vao, vbo, fbo, tex, prog):
+            obj.release()
+    return out.reshape(-1, 4)[:count, :3].astype(np.float64)
+
+
+def local_step(lut, kappa_per_mm, theta_rad):
+    """Largest difference between the 4 texels a bilinear lookup blends (the weight-precision scale)."""
+    from lut.io import u_from_theta, v_from_kappa
+
+    w, h = lut.width, lut.height
+    x = np.clip(u_from_theta(lut, theta_rad) * w - 0.5, 0, w - 1)
+    y = np.clip(v_from_kappa(lut, kappa_per_mm) * h - 0.5, 0, h - 1)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    quad = np.stack([lut.values[y0, x0], lut.values[y0, x1], lut.values[y1, x0], lut.values[y1, x1]])
+    return quad.max(axis=0) - quad.min(axis=0)
+
+
+CASES = [("theta", {"model": "gaussian", "c_deg": 93.32, "a": 0.0}),
+         ("theta", {"model": "none"}),
+         ("ndotl", {"model": "gaussian", "c_deg": 60.0, "a": 0.05}),
+         ("theta", {"model": "fresnel", "eta": 1.44})]
+
+
+@pytest.mark.parametrize("u_axis,falloff", CASES)
+def test_glsl_matches_sample_lut(ctx, u_axis, falloff):
+    rng = np.random.default_rng(7)
+    lut = random_lut(rng, u_axis=u_axis, falloff=falloff)
+    n, l, v, kappa_per_unit = random_points(rng, 2000, lut)
+    gpu = gpu_shade(ctx, lut, n, l, v, kappa_per_unit)
+
+    kappa_per_mm = np.abs(kappa_per_unit) / lut.scene_scale_mm_per_unit
+    theta = np.arccos(np.clip(np.sum(n * l, axis=-1), -1, 1))
+    falloff_cpu = view_falloff_reference(falloff, np.sum(n * v, axis=-1))[:, None]
+    cpu = sample_lut(lut, kappa_per_mm, theta) * falloff_cpu
+    np.testing.assert_allclose(shade_reference(lut, n, l, v, kappa_per_unit), cpu, rtol=0, atol=1e-12)
+
+    err = np.abs(gpu - cpu)
+    limit = 1e-5 * np.abs(cpu) + 1e-4 * local_step(lut, kappa_per_mm, theta) * falloff_cpu + 1e-6
+    worst = float((err / limit).max())
+    print(f"{u_axis}/{falloff['model']}: max |GPU - CPU| = {err.max():.2e}, worst err/limit = {worst:.2f}")
+    assert np.all(err <= limit), f"max error {err.max():.3e}, worst err/limit {worst:.2f}"
+
+
+def test_edges_clamp_even_with_a_repeating_sampler(ctx):
+    """The snippet clamps u, v itself: a sampler left at GL_REPEAT must not bleed the far edge in."""
+    lut = Lut(values=np.zeros((4, 8, 3), np.float32) + np.arange(8, dtype=np.float32)[None, :, None],
+              view_falloff={"model": "none"})
+    theta = np.array([0.0, math.pi, 0.0, math.pi])
+    kappa = np.array([0.0, 0.0, 1.0, 1.0])  # far past kappa_max
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    l = np.stack([np.sin(theta), 0 * theta, np.cos(theta)], -1)
+    gpu = gpu_shade(ctx, lut, n, l, n, kappa, repeat=True)
+    np.testing.assert_allclose(gpu[:, 0], [0, 7, 0, 7], atol=1e-5)
+
+
+CONST = re.compile(r"const float (CDRF_[A-Z_]+) = ([-+0-9.e]+);")
+
+
+@pytest.mark.parametrize("u_axis,falloff", CASES)
+def test_hlsl_mirrors_glsl(u_axis, falloff):
+    lut = random_lut(np.random.default_rng(1), u_axis=u_axis, falloff=falloff)
+    glsl, hlsl = glsl_snippet(lut), hlsl_snippet(lut)
+    g = dict(CONST.findall(glsl))
+    h = dict(CONST.findall(hlsl))
+    assert g == h == {n: v for n, v, _ in shader_constants(lut)}
+    assert all(f"static const float {n} = {v};" in hlsl for n, v in g.items())
+    assert float(g["CDRF_KAPPA_MAX_PER_MM"]) == pytest.approx(0.07)
+    assert float(g["CDRF_SCALE_MM_PER_UNIT"]) == pytest.approx(2.5)
+    if u_axis == "theta":
+        assert float(g["CDRF_THETA_MIN_RAD"]) == pytest.approx(math.radians(5.0))
+        assert "cdrf_angle(cos_theta)" in glsl and "cdrf_angle(cos_theta)" in hlsl
+    else:
+        assert "CDRF_THETA_MIN_RAD" not in g and "0.5 * cos_theta + 0.5" in hlsl
+    if falloff["model"] == "gaussian":
+        assert float(g["CDRF_FALLOFF_C_RAD"]) == pytest.approx(math.radians(falloff["c_deg"]))
+    elif falloff["model"] == "fresnel":
+        assert float(g["CDRF_FRESNEL_ETA"]) == pytest.approx(falloff["eta"])
+        assert "cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL" in hlsl
+    else:
+        assert "CDRF_FALLOFF_C_RAD" not in g and "return 1.0;" in hlsl
+    # the same function bodies, token for token, once the language's type names are mapped
+    to_glsl = hlsl.replace("atan2(", "atan(").replace("float2", "vec2").replace("float3", "vec3")
+    to_glsl = to_glsl.replace("static const", "const")
+    to_glsl = to_glsl.replace("Texture2D lut, SamplerState lut_sampler", "sampler2D lut")
+    to_glsl = to_glsl.replace("lut.SampleLevel(lut_sampler, ", "textureLod(lut, ").replace("lut, lut_sampler,", "lut,")
+    body = lambda s: [ln.split("//")[0].strip() for ln in s.splitlines() if not ln.startswith("//")]  # noqa: E731
+    assert body(to_glsl) == body(glsl)
+    for name in ("cdrf_lut_uv", "cdrf_lut_value", "cdrf_view_falloff", "cdrf_shade"):
+        assert name + "(" in hlsl
+    assert "Usage" in glsl and "Usage" in hlsl
+
+
+def test_bad_metadata_is_a_value_error():
+    meta = Lut(values=np.ones((2, 2, 3), np.float32)).metadata()
+    meta["view_falloff"] = {"model": "lorentz"}
+    with pytest.raises(ValueError, match="view_falloff.model"):
+        glsl_snippet(meta)
+    del meta["width"]
+    with pytest.raises(ValueError, match="width"):
+        hlsl_snippet(meta)
+
+
+def test_fresnel_falloff_is_the_calibration_law():
+    """The shader's exit law is the one calibrate fitted (one formula, two places)."""
+    from calibrate.profiles import fresnel_falloff
+    phi = np.linspace(0.0, math.pi / 2, 91)
+    np.testing.assert_allclose(view_falloff_reference({"model": "fresnel", "eta": 1.44}, np.cos(phi)),
+                               fresnel_falloff(phi, eta=1.44), rtol=1e-12, atol=1e-12)

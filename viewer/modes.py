@@ -1,0 +1,26 @@
+"""The viewer's shading modes (names only; no heavy imports, so ``viewer --help`` stays instant)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Mode:
+    """A shading mode: its CLI name, the caption in a grid, and what it needs."""
+    name: str
+    label: str
+    uses_lut: bool          # samples a LUT texture through cdrf_shade (lut.shaders.glsl_snippet)
+    needs_measured: bool    # needs the --lut file
+
+
+MODES = {m.name: m for m in (
+    Mode("measured", "measured LUT", True, True),
+    Mode("measured-nofalloff", "measured, no view falloff", True, True),
+    Mode("lambert", "Lambert", False, False),
+    Mode("wrap", "wrap lighting", True, False),
+    Mode("cdrf", "Kubo CDRF", True, False),
+    Mode("preintegrated", "pre-integrated", True, False),
+    Mode("curvature", "curvature", False, False),
+)}
+#: The comparison figure: the paper's curvature map, Lambert, CDRF and measured, with the other baselines between.
+GRID_DEFAULT = ("curvature", "lambert", "wrap", "cdrf", "preintegrated", "measured-nofalloff", "measured")

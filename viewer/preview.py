@@ -1,0 +1,182 @@
+"""Headless previews: one mode, a grid of modes, or a turntable of either, written as sRGB PNGs.
+
+Orchestration: loads the scene and the LUT, makes an EGL context, renders linear images, encodes
+them once (``viewer.color.encode_srgb8``) and writes PNGs whole or not at all.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from acquire.errors import UserError
+
+
+@dataclass(frozen=True)
+class View:
+    """Image size, camera orbit, light and exposure; angles in radians.
+
+    ``light_*`` are in the view frame (azimuth 0: from the camera, pi/2: from the right),
+    ``orbit_*`` place the camera about the mesh (see ``viewer.camera``).
+    """
+    width: int = 512
+    height: int = 512
+    light_azimuth_rad: float = math.radians(75.0)
+    light_elevation_rad: float = math.radians(20.0)
+    orbit_azimuth_rad: float = 0.0
+    orbit_elevation_rad: float = math.radians(10.0)
+    zoom: float = 1.0
+    albedo: float = 0.8
+    exposure_ev: float = 0.0
+    ssaa: int = 2
+    background: tuple = (0.01, 0.01, 0.01)
+
+    @property
+    def gain(self) -> float:
+        return self.albedo * 2.0 ** self.exposure_ev
+
+
+def camera_and_light(scene, view: View, *, width: int | None = None, height: int | None = None,
+                     orbit_azimuth_rad: float | None = None):
+    """The camera of ``view`` (at ``width x height``, default the view's) and the light in world space."""
+    from viewer.camera import direction_from_angles, orbit_camera
+
+    cam = orbit_camera(scene.centre, scene.radius, width=width or view.width, height=height or view.height,
+                       azimuth_rad=view.orbit_azimuth_rad if orbit_azimuth_rad is None else orbit_azimuth_rad,
+                       elevation_rad=view.orbit_elevation_rad, zoom=view.zoom)
+    return cam, cam.light_to_world(direction_from_angles(view.light_azimuth_rad, view.light_elevation_rad))
+
+
+def render_mode(renderer, scene, mode: str, view: View, *, orbit_azimuth_rad: float | None = None) -> np.ndarray:
+    """Linear RGB ``(rows, cols, 3)`` of one mode, supersampled ``view.ssaa`` times per axis."""
+    from viewer.render import downsample
+
+    s = int(view.ssaa)
+    cam, light = camera_and_light(scene, view, width=view.width * s, height=view.height * s,
+                                  orbit_azimuth_rad=orbit_azimuth_rad)
+    rgba = renderer.render(mode, cam, light, gain=view.gain, background=view.background)
+    return downsample(rgba[..., :3], s)
+
+
+def compose_grid(tiles, *, cols: int | None = None, label_height: int = 22, background=(0, 0, 0)) -> np.ndarray:
+    """Tiles ``[(label, uint8 image (rows, cols, 3)), ...]`` side by side with a caption under each.
+
+    ``cols`` defaults to all in one row up to 4, else the fewest rows of at most 4; ``background`` is
+    the 8-bit colour around the tiles.
+    """
+    from PIL import Image, ImageDraw, ImageFont
+
+    n = len(tiles)
+    if n == 0:
+        raise ValueError("tiles: empty")
+    if cols is None:
+        rows_ = math.ceil(n / 4)
+        cols = math.ceil(n / rows_)
+    rows_ = math.ceil(n / cols)
+    h, w = tiles[0][1].shape[:2]
+    canvas = Image.new("RGB", (cols * w, rows_ * (h + label_height)), tuple(int(x) for x in background))
+    draw = ImageDraw.Draw(canvas)
+    try:
+        font = ImageFont.load_default(size=max(10, label_height - 8))
+    except TypeError:  # pragma: no cover - Pillow < 10.1
+        font = ImageFont.load_default()
+    for k, (label, img) in enumerate(tiles):
+        r, c = divmod(k, cols)
+        x, y = c * w, r * (h + label_height)
+        canvas.paste(Image.fromarray(img), (x, y))
+        tw = draw.textlength(label, font=font)
+        draw.text((x + (w - tw) / 2, y + h + 3), label, fill=(220, 220, 220), font=font)
+    return np.asarray(canvas)
+
+
+def write_png(path: Path, image: np.ndarray) -> Path:
+    """Write an 8-bit sRGB image (rows, cols, 3) as PNG with an sRGB chunk, whole or not at all."""
+    from PIL import Image
+    from PIL.PngImagePlugin import PngInfo
+
+    from acquire.fileio import atomic_path
+
+    path = Path(path)
+    info = PngInfo()
+    info.add(b"sRGB", b"\x00")  # rendering intent: perceptual; the pixels are sRGB-encoded
+    with atomic_path(path) as tmp:
+        Image.fromarray(image).save(tmp, format="PNG", pnginfo=info)
+    return path
+
+
+def frame_paths(out: Path, count: int) -> list[Path]:
+    """``out`` itself for one frame, else ``stem_000.png``, ``stem_001.png``... beside it."""
+    out = Path(out)
+    if count == 1:
+        return [out]
+    return [out.with_name(f"{out.stem}_{i:03d}{out.suffix or '.png'}") for i in range(count)]
+
+
+def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None = None, modes=("measured",),
+                   grid: bool = False, grid_cols: int | None = None, view: View = View(), turntable: int = 1,
+                   scene_scale_mm_per_unit: float | None = None, up: str | None = None,
+                   curvature_method: str = "rusinkiewicz", baseline_params=None, libegl: str | None = None,
+                   progress=None, warn=None) -> list[Path]:
+    """Render ``source`` offscreen and write PNG(s); returns the paths written.
+
+    Parameters
+    ----------
+    source : str
+        Mesh file or ``builtin:NAME``.
+    modes : sequence of str
+        One mode, or the tiles of a grid (``grid=True``).
+    turntable : int
+        Frames over a full turn of the camera about the up axis (1: a still).
+    scene_scale_mm_per_unit : float, optional
+        Default: the LUT's, else 1.
+    baseline_params : dict, optional
+        ``{"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, ...}`` (see ``viewer.scene.BASELINE_DEFAULTS``).
+    progress : callable(str), optional
+        Told about each file written.
+    warn : callable(str), optional
+        Told what the mesh clean-up changed (``Mesh.warnings``).
+    """
+    from lut.io import read_lut
+    from viewer.color import encode_srgb8
+    from viewer.render import Renderer, create_offscreen_context
+    from viewer.scene import check_view_falloff, load_scene, mode_luts
+    from viewer.shading import MODES
+
+    if turntable < 1:
+        raise UserError("--turntable", f"expected a frame count >= 1, got {turntable}")
+    measured = None
+    if lut_path is not None:
+        measured = read_lut(lut_path)
+        check_view_falloff(measured, str(lut_path))
+    scale = scene_scale_mm_per_unit if scene_scale_mm_per_unit is not None else (
+        measured.scene_scale_mm_per_unit if measured is not None else 1.0)
+    if not (math.isfinite(scale) and scale > 0):
+        raise UserError("--scale-mm-per-unit", f"expected a number > 0, got {scale}")
+    kappa_max = measured.kappa_max_per_mm if measured is not None else 0.07
+    luts = mode_luts(modes, measured=measured, scene_scale_mm_per_unit=scale, kappa_max_per_mm=kappa_max,
+                     baseline_params=baseline_params)
+    scene = load_scene(str(source), up=up, curvature_method=curvature_method)
+    for note in scene.warnings:
+        if warn:
+            warn(f"{scene.name}: {note}")
+    ctx = create_offscreen_context(libegl=libegl)
+    renderer = None
+    try:
+        renderer = Renderer(ctx, scene, luts, kappa_display_max_per_mm=kappa_max, scene_scale_mm_per_unit=scale)
+        written = []
+        for i, path in enumerate(frame_paths(Path(out), turntable)):
+            azimuth = view.orbit_azimuth_rad + 2.0 * math.pi * i / turntable
+            images = [(MODES[m].label, encode_srgb8(render_mode(renderer, scene, m, view, orbit_azimuth_rad=azimuth)))
+                      for m in modes]
+            bg8 = encode_srgb8(np.array([[view.background]], dtype=np.float64))[0, 0]
+            image = compose_grid(images, cols=grid_cols, background=bg8) if grid else images[0][1]
+            written.append(write_png(path, image))
+            if progress:
+                progress(f"wrote {path}")
+        return written
+    finally:
+        if renderer is not None:
+            renderer.release()
+        ctx.release()
