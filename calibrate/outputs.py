@@ -48,6 +48,7 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
                            "angle_deg": _r(fit.ellipse_angle_deg, 2), "rms_px": _r(fit.rms_px, 4),
                            "edge_points": int(len(fit.edge_points_px)), "arc_fraction": _r(fit.arc_fraction, 3)},
             "pixels_used": s.pixels_used, "shots": s.shots, "warnings": s.warnings,
+            "turntable_spread_rel": None if s.spread_rel is None else _r(s.spread_rel, 5),
         })
     out = {
         "format": CALIB_FORMAT,

@@ -15,7 +15,9 @@ import numpy as np
 from acquire.errors import UserError
 from acquire.optics import PinholeCamera, angle_between, intersect_sphere
 from acquire.session import Session, Shot, SphereSpec, read_session
-from calibrate.profiles import (BinnedSamples, FalloffFit, ThetaProfile, bin_samples, correct_profile,
+from calibrate import qa
+from calibrate.hdr import Exposure, merge_exposures
+from calibrate.profiles import (BinnedSamples, coarsen, FalloffFit, ThetaProfile, bin_samples, correct_profile,
                                 fill_theta, fit_view_falloff)
 from calibrate.rawio import RawFrame, full_green, load_raw, superpixels
 from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette
@@ -67,6 +69,9 @@ class SphereResult:
     warnings: list[str] = field(default_factory=list)
     theta_measured_deg: tuple[float, float] = (math.nan, math.nan)
     image_preview: np.ndarray | None = None     # half-size gray of the silhouette shot, for the report
+    group_binned: list = field(default_factory=list)   # per (turntable angle, light) group, when several
+    fits: list = field(default_factory=list)           # the silhouette fit of each group
+    spread_rel: float | None = None                    # RMS relative spread between the groups' profiles
 
 
 @dataclass
@@ -91,33 +96,69 @@ def _camera_for(session: Session, frame: RawFrame) -> PinholeCamera:
                                      principal_point_px=session.camera.principal_point_px)
 
 
-def _darks(session: Session) -> dict[float, np.ndarray]:
-    """Mean dark signal per exposure time (DN), from the session's dark shots."""
+@dataclass(frozen=True)
+class Corrections:
+    """Dark frames (mean signal per exposure time, DN), a flat field (quad gain, median 1), read noise."""
+    darks: dict
+    flat: np.ndarray | None
+    read_noise_dn: float
+
+
+def _corrections(session: Session) -> Corrections:
     groups: dict[float, list[np.ndarray]] = {}
     shape = None
+    first = None
     for shot in session.shots:
         if shot.kind != "dark":
             continue
         frame = load_raw(session.shot_path(shot))
         if shape is not None and frame.shape != shape:
             raise UserError(str(frame.path), f"dark frame is {frame.shape[1]}x{frame.shape[0]} px, "
-                            f"the other darks are {shape[1]}x{shape[0]}")
-        shape = frame.shape
+                            f"{first} is {shape[1]}x{shape[0]} px", hint="take every dark with the same camera")
+        shape, first = frame.shape, frame.path.name
         groups.setdefault(shot.exposure_s or 0.0, []).append(frame.signal_dn)
-    return {t: np.mean(v, axis=0).astype(np.float32) for t, v in groups.items()}
+    darks = {t: np.mean(v, axis=0).astype(np.float32) for t, v in groups.items()}
+    read_noise = 2.0
+    if groups:
+        one = next(iter(groups.values()))[0]
+        med = float(np.median(one))
+        read_noise = max(float(np.median(np.abs(one - med))) * 1.4826, 0.5)
+    flats = [s for s in session.shots if s.kind == "flat"]
+    flat = None
+    if flats:
+        acc = None
+        for shot in flats:
+            rgb, sat = superpixels(load_raw(session.shot_path(shot)))
+            if sat.mean() > 0.01:
+                raise UserError(str(session.shot_path(shot)), f"flat field is {100 * sat.mean():.1f}% clipped "
+                                "(limit 1%)", hint="shorten the flat's exposure")
+            acc = rgb if acc is None else acc + rgb
+        g = np.nanmean(acc, axis=2)
+        flat = (g / np.nanmedian(g)).astype(np.float32)
+        if not np.all(np.isfinite(flat)) or flat.min() <= 0.05:
+            raise UserError(str(session.shot_path(flats[0])), "flat field has dark or invalid regions "
+                            f"(minimum gain {np.nanmin(flat):.3f}, limit 0.05)")
+    return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise)
 
 
-def _subtract_dark(frame: RawFrame, exposure_s: float, darks: dict[float, np.ndarray], where: str) -> RawFrame:
-    if not darks:
+def _subtract_dark(frame: RawFrame, exposure_s: float, corr: Corrections, where: str) -> RawFrame:
+    """Subtract the dark frame taken at this exposure time; for other times, the mean dark rate times t.
+
+    Scaling a per-pixel dark frame to another exposure would scale its read noise with it (20x
+    for a 1 s shot with 50 ms darks), so only the mean dark current is carried across exposure times.
+    """
+    if not corr.darks:
         return frame
-    t = min(darks, key=lambda k: abs(k - exposure_s))
-    d = darks[t]
+    from dataclasses import replace
+    t = min(corr.darks, key=lambda k: abs(k - exposure_s))
+    d = corr.darks[t]
     if d.shape != frame.shape:
         raise UserError(where, f"dark frame is {d.shape[1]}x{d.shape[0]} px but this shot is "
                         f"{frame.shape[1]}x{frame.shape[0]} px", hint="take darks with the same camera settings")
-    scale = exposure_s / t if t > 0 else 1.0
-    from dataclasses import replace
-    return replace(frame, signal_dn=frame.signal_dn - d * np.float32(scale))
+    if abs(t - exposure_s) <= 0.01 * exposure_s:
+        return replace(frame, signal_dn=frame.signal_dn - d)
+    rate = float(np.mean(d)) / t if t > 0 else 0.0
+    return replace(frame, signal_dn=frame.signal_dn - np.float32(rate * exposure_s))
 
 
 def _exposure(shot: Shot, where: str) -> float:
@@ -127,93 +168,132 @@ def _exposure(shot: Shot, where: str) -> float:
     return shot.exposure_s
 
 
-def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], darks, opts: CalibrationOptions,
-                    progress) -> SphereResult:
-    """Decode a sphere's shots (one turntable group at a time), fit it, and bin every valid pixel."""
-    groups: dict[float | None, list[Shot]] = {}
+def _pick_silhouette_frame(frames):
+    """The longest exposure that is not noticeably clipped (else the shortest): the best edge contrast."""
+    frames = sorted(frames, key=lambda f: f[1])
+    pick = frames[0]
+    for f in frames:
+        if f[2].saturated.mean() < 0.02:
+            pick = f
+    return pick
+
+
+def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_dir, margin_rad: float):
+    """Quads inside the sphere (minus an edge margin) with their theta and phi (radians).
+
+    Returns (y0, y1, x0, x1) of the bounding box on the half-resolution plane, the inside mask
+    of that box, and theta, phi of the inside quads.
+    """
+    ex, ey = fit.ellipse_centre_px
+    a = fit.ellipse_axes_px[0]
+    hx, hy, ha = (ex - 0.5) / 2, (ey - 0.5) / 2, a / 2 + 2
+    x0, x1 = int(max(hx - ha, 0)), int(min(hx + ha, half.width_px - 1))
+    y0, y1 = int(max(hy - ha, 0)), int(min(hy + ha, half.height_px - 1))
+    ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    rays = half.rays(xs.astype(np.float64), ys.astype(np.float64))
+    t, n = intersect_sphere(rays, fit.centre_mm, radius_mm)
+    axis = fit.centre_mm / np.linalg.norm(fit.centre_mm)
+    ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
+    inside = np.isfinite(t) & (ang < fit.beta_rad - margin_rad)
+    ld = np.asarray(light_dir, dtype=np.float64)
+    ld = ld / np.linalg.norm(ld)
+    theta = angle_between(n[inside], np.broadcast_to(ld, n[inside].shape))
+    phi = angle_between(n[inside], -rays[inside])
+    return (y0, y1, x0, x1), inside, theta, phi
+
+
+def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr: Corrections,
+                    opts: CalibrationOptions, progress) -> SphereResult:
+    """Decode a sphere's shots, fit it and sample every valid pixel, one (turntable angle, light) group at a time.
+
+    Within a group the exposures are merged (``calibrate.hdr``); groups are fitted separately (the
+    sphere may move when turned) and their samples binned together.
+    """
+    groups: dict[tuple, list[Shot]] = {}
     for s in shots:
-        groups.setdefault(s.turntable_deg, []).append(s)
-    all_theta, all_phi, all_val = [], [], []
+        groups.setdefault((s.turntable_deg, s.light_direction), []).append(s)
+    thetas, phis, values, group_ids = [], [], [], []
     warnings: list[str] = []
-    fit0 = None
+    fits, used = [], []
     preview = None
     beta_app = 0.0
-    used = []
-    for angle, group in groups.items():
+    for gi, ((angle, light), group) in enumerate(groups.items()):
         frames = []
         for shot in group:
-            where = f"{session.shot_path(shot)}"
+            where = str(session.shot_path(shot))
             t = _exposure(shot, where)
-            frame = _subtract_dark(load_raw(session.shot_path(shot)), t, darks, where)
-            frames.append((shot, t, frame))
+            frames.append((shot, t, _subtract_dark(load_raw(session.shot_path(shot)), t, corr, where)))
             used.append(shot.file)
             progress(f"decoded {shot.file}")
         cam = _camera_for(session, frames[0][2])
-        # silhouette from the longest exposure that is not noticeably clipped, else the shortest
-        frames.sort(key=lambda f: f[1])
-        pick = frames[0]
-        for f in frames:
-            if f[2].saturated.mean() < 0.02:
-                pick = f
-        where = str(pick[2].path)
+        if any(f[2].shape != frames[0][2].shape for f in frames):
+            raise UserError(str(frames[0][2].path), "the shots of one sphere differ in size")
+        pick = _pick_silhouette_frame(frames)
+        ld = np.asarray(light or session.light.direction, dtype=np.float64)
         try:
-            ld = pick[0].light_direction or session.light.direction
             fit = fit_sphere_silhouette(full_green(pick[2]), cam, spec.radius_mm, limb_eta=opts.limb_eta,
                                         light_direction=ld)
         except SilhouetteError as exc:
-            raise UserError(where, f"sphere {spec.id}: {exc}",
+            raise UserError(str(pick[2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
-        fit0 = fit0 or fit
-        # HDR merge of the group on 2x2 quads: exposure-weighted mean of signal / exposure, clipped quads out
-        num = None
+        fits.append(fit)
+        green = full_green(pick[2])
+        sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
+        peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
+        where = str(pick[2].path)
+        warnings += qa.check_exposure(peak, pick[2].white_dn, where=where)
+        warnings += qa.check_ambient(fit.background, peak, where=where)
+        off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
+        warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where)
+        exps = []
         for shot, t, frame in frames:
             rgb, sat = superpixels(frame)
-            wgt = np.where(sat, 0.0, t).astype(np.float32)
-            val = np.nan_to_num(rgb / np.float32(t), nan=0.0)
-            num = val * wgt[..., None] if num is None else num + val * wgt[..., None]
-            den = wgt if num is None or 'den' not in locals() else den + wgt
-        with np.errstate(invalid="ignore", divide="ignore"):
-            merged = num / den[..., None]
-        merged[den == 0] = np.nan
-        half = cam.scaled(0.5)
+            exps.append(Exposure(np.nan_to_num(rgb, nan=0.0), sat, t))
+        merged = merge_exposures(exps, white_dn=frames[0][2].white_dn * frames[0][2].wb,
+                                 read_noise_dn=corr.read_noise_dn)
+        rad = merged.radiance
+        if corr.flat is not None:
+            if corr.flat.shape != rad.shape[:2]:
+                raise UserError(str(pick[2].path), "flat field and shot differ in size")
+            rad = rad / corr.flat[..., None]
         if preview is None:
-            preview = np.nanmean(merged, axis=2)
-        sat_frac = float(np.mean(den == 0))
-        # per-pixel geometry on the quad centres inside the sphere's bounding box
-        (ex, ey), (a, _), _ = (np.array(fit.ellipse_centre_px), fit.ellipse_axes_px, fit.ellipse_angle_deg)
-        hx, hy = (ex - 0.5) / 2, (ey - 0.5) / 2
-        ha = a / 2 + 2
-        x0, x1 = int(max(hx - ha, 0)), int(min(hx + ha, half.width_px - 1))
-        y0, y1 = int(max(hy - ha, 0)), int(min(hy + ha, half.height_px - 1))
-        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-        rays = half.rays(xs.astype(np.float64), ys.astype(np.float64))
-        tt, n = intersect_sphere(rays, fit.centre_mm, spec.radius_mm)
-        axis = fit.centre_mm / np.linalg.norm(fit.centre_mm)
-        ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
-        inside = np.isfinite(tt) & (ang < fit.beta_rad - opts.edge_margin_px / cam.focal_px)
-        ld = np.asarray(group[0].light_direction or session.light.direction, dtype=np.float64)
-        theta = angle_between(n[inside], np.broadcast_to(ld, n[inside].shape))
-        phi = angle_between(n[inside], -rays[inside])
-        vals = merged[y0:y1 + 1, x0:x1 + 1][inside]
-        clipped = ~np.all(np.isfinite(vals), axis=1)
+            preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
+        half = cam.scaled(0.5)
+        (y0, y1, x0, x1), inside, theta, phi = _pixel_angles(half, fit, spec.radius_mm, ld,
+                                                             opts.edge_margin_px / cam.focal_px)
+        vals = rad[y0:y1 + 1, x0:x1 + 1][inside]
+        clipped = merged.all_clipped[y0:y1 + 1, x0:x1 + 1][inside]
         if clipped.mean() > opts.clip_limit:
-            warnings.append(f"{where}: {100 * clipped.mean():.1f}% of sphere pixels clipped in every exposure "
+            if clipped.mean() > 0.5:
+                raise UserError(str(pick[2].path), f"sphere {spec.id}: {100 * clipped.mean():.0f}% of the sphere is "
+                                "clipped in every exposure of the bracket", hint="add a shorter exposure")
+            warnings.append(f"{pick[2].path}: {100 * clipped.mean():.1f}% of sphere pixels clipped in every exposure "
                             f"(limit {100 * opts.clip_limit:.1f}%); they are left out")
-        if opts.channels == "gray":
-            vals = vals.mean(axis=1, keepdims=True)
-        all_theta.append(theta)
-        all_phi.append(phi)
-        all_val.append(vals)
+        vals = _channel_values(vals, opts.channels, pick[2])
+        thetas.append(theta)
+        phis.append(phi)
+        values.append(vals)
+        group_ids.append(np.full(theta.size, gi))
         beta_app = float(np.arctan(fit.ellipse_axes_px[0] / cam.focal_px))
-        del den
-    theta = np.concatenate(all_theta)
-    phi = np.concatenate(all_phi)
-    vals = np.concatenate(all_val)
+    theta = np.concatenate(thetas)
+    phi = np.concatenate(phis)
+    vals = np.concatenate(values)
+    gid = np.concatenate(group_ids)
     binned = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg)
-    res = SphereResult(spec=spec, fit=fit0, binned=binned, beta_apparent_rad=beta_app,
-                       pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
-                       image_preview=preview)
-    return res
+    per_group = [bin_samples(theta[gid == g], phi[gid == g], vals[gid == g], theta_bin_deg=opts.theta_bin_deg,
+                             phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] if len(groups) > 1 else []
+    return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
+                        pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
+                        image_preview=preview, group_binned=per_group, fits=fits)
+
+
+def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndarray:
+    """Per-pixel values (N, 3) white-balanced camera RGB -> the requested channels (N, C)."""
+    if channels == "gray":
+        return vals.mean(axis=1, keepdims=True)
+    if channels == "rgb":
+        return vals
+    raise ValueError(f"channels: expected one of {', '.join(CHANNELS)}, got {channels!r}")
 
 
 def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None:
@@ -230,6 +310,20 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
     filled, err = fill_theta(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
     res.profile = ThetaProfile(theta_deg=theta, raw=raw, corrected=filled, stderr=err, count=count, measured=measured)
     res.theta_measured_deg = (float(b.theta_edges_deg[lo]), float(b.theta_edges_deg[hi + 1]))
+    where = f"sphere {res.spec.id}"
+    res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where)
+    for c in range(filled.shape[1]):
+        res.warnings += qa.check_profile_plausible(theta, filled[:, c], err[:, c], measured, where=where)
+    if res.group_binned:
+        profs = []
+        for gb in res.group_binned:
+            _, gc, _, gn = correct_profile(gb, falloff, phi_max_deg=opts.phi_max_deg, min_count=opts.min_count)
+            profs.append(gc[:, 0])
+        profs = np.array(profs)
+        both = np.all(np.isfinite(profs), axis=0) & measured
+        if both.any():
+            mean = profs[:, both].mean(axis=0)
+            res.spread_rel = float(np.sqrt(np.mean(profs[:, both].std(axis=0) ** 2)) / np.sqrt(np.mean(mean ** 2)))
 
 
 def calibrate_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions(), *,
@@ -243,7 +337,7 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         if not p.is_file():
             raise UserError(str(p), f"shot file is missing (session.toml shot '{shot.file}')",
                             hint="check the path, or run 'acquire status' to see what was captured")
-    darks = _darks(session)
+    corr = _corrections(session)
     spheres = []
     cam = None
     for spec in session.spheres:
@@ -251,7 +345,7 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         if not shots:
             warnings.append(f"sphere {spec.id}: no cross-polarized light shot; left out")
             continue
-        res = _sphere_samples(session, spec, shots, darks, options, progress)
+        res = _sphere_samples(session, spec, shots, corr, options, progress)
         spheres.append(res)
         progress(f"sphere {spec.id}: fitted, {res.pixels_used} pixels")
         if cam is None:
@@ -263,14 +357,16 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     fits = {}
     for m in models:
         try:
-            fits[m] = fit_view_falloff([s.binned for s in spheres], model=m, phi_max_deg=options.phi_max_deg,
-                                       min_count=options.min_count_fit)
+            # the falloff is smooth: fit it on 2 x 2 blocks of bins, so small spheres contribute rows too
+            fits[m] = fit_view_falloff([coarsen(s.binned, 2, 2) for s in spheres], model=m,
+                                       phi_max_deg=options.phi_max_deg, min_count=options.min_count_fit)
         except ValueError as exc:
             raise UserError(str(session.path), f"cannot fit the view falloff: {exc}",
                             hint="the spheres must show a range of view angles (phi)") from None
     chosen = min(fits, key=lambda m: fits[m].rms_log)
     falloff = fits[chosen]
     warnings += list(falloff.warnings)
+    warnings += qa.check_separability(falloff.residual_by_phi)
     for s in spheres:
         _profile(s, falloff.params, options)
         warnings += s.warnings

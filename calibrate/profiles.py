@@ -26,6 +26,9 @@ class BinnedSamples:
     count : ndarray (n_theta, n_phi) int
     phi_mean_rad : ndarray (n_theta, n_phi)
         Mean phi of the samples in each bin (the correction uses it, not the bin centre).
+    theta_mean_rad : ndarray (n_theta, n_phi)
+        Mean theta of the samples in each bin: within one theta row it differs with phi, which
+        the falloff fit must not mistake for view dependence.
     """
     theta_edges_deg: np.ndarray
     phi_edges_deg: np.ndarray
@@ -33,6 +36,7 @@ class BinnedSamples:
     stderr: np.ndarray
     count: np.ndarray
     phi_mean_rad: np.ndarray
+    theta_mean_rad: np.ndarray
 
     @property
     def theta_centres_deg(self) -> np.ndarray:
@@ -75,15 +79,54 @@ def bin_samples(theta_rad, phi_rad, values, *, theta_bin_deg: float = 1.0, phi_b
         w = (~np.any(dev, axis=1)).astype(np.float64)
         n, mean, var = moments(w)
     phim = np.bincount(flat, weights=w * phi_r, minlength=nb)
+    thm = np.bincount(flat, weights=w * np.radians(theta), minlength=nb)
     with np.errstate(invalid="ignore", divide="ignore"):
         phim = phim / n
+        thm = thm / n
         stderr = np.sqrt(var / n[:, None])
     empty = n == 0
     mean[empty] = np.nan
     stderr[empty] = np.nan
     phim[empty] = np.nan
+    thm[empty] = np.nan
     return BinnedSamples(te, pe, mean.reshape(nt, npf, c), stderr.reshape(nt, npf, c),
-                         n.astype(np.int64).reshape(nt, npf), phim.reshape(nt, npf))
+                         n.astype(np.int64).reshape(nt, npf), phim.reshape(nt, npf), thm.reshape(nt, npf))
+
+
+def coarsen(b: BinnedSamples, theta_factor: int, phi_factor: int) -> BinnedSamples:
+    """Merge blocks of ``theta_factor`` x ``phi_factor`` bins (count-weighted means, pooled errors).
+
+    The last block along an axis may be partial (the grid is padded with empty bins).
+    """
+    ft, fp = int(theta_factor), int(phi_factor)
+    if ft < 1 or fp < 1:
+        raise ValueError(f"theta_factor, phi_factor: expected positive integers, got {ft}, {fp}")
+    nt0, np0, c = b.mean.shape
+    nt, npf = -(-nt0 // ft) * ft, -(-np0 // fp) * fp
+    pad = ((0, nt - nt0), (0, npf - np0))
+    n = np.pad(b.count.astype(np.float64), pad)
+    mean0 = np.pad(np.where(b.count[..., None] > 0, b.mean, 0.0), pad + ((0, 0),))
+    var0 = np.pad(np.where(b.count[..., None] > 0, np.nan_to_num(b.stderr) ** 2 * b.count[..., None] ** 2, 0.0),
+                  pad + ((0, 0),))
+    phi0 = np.pad(np.where(b.count > 0, b.phi_mean_rad, 0.0), pad)
+    th0 = np.pad(np.where(b.count > 0, b.theta_mean_rad, 0.0), pad)
+
+    def block(a):
+        return a.reshape(nt // ft, ft, npf // fp, fp, *a.shape[2:]).sum(axis=(1, 3))
+    nn = block(n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = block(mean0 * n[..., None]) / nn[..., None]
+        stderr = np.sqrt(block(var0)) / nn[..., None]
+        phim = block(phi0 * n) / nn
+        thm = block(th0 * n) / nn
+    empty = nn == 0
+    mean[empty] = np.nan
+    stderr[empty] = np.nan
+    phim[empty] = np.nan
+    thm[empty] = np.nan
+    te = np.append(b.theta_edges_deg[::ft][: nt // ft], b.theta_edges_deg[-1])
+    pe = np.append(b.phi_edges_deg[::fp][: npf // fp], b.phi_edges_deg[-1])
+    return BinnedSamples(te, pe, mean, stderr, nn.astype(np.int64), phim, thm)
 
 
 # --------------------------------------------------------------------------- view falloff
@@ -136,8 +179,10 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
                      noise_floor: float = 0.0, min_snr: float = 10.0) -> FalloffFit:
     """Fit V(phi) shared by all spheres, with a free amplitude per (sphere, theta) row.
 
-    In the log domain, log y_ij = log P_i + log V(phi_ij); each row's log P_i is profiled out
-    (its weighted mean), so the non-linear fit has only the model's one or two parameters.
+    In the log domain, log y_ij = log P_i(theta_ij) + log V(phi_ij); each row's log P_i is
+    profiled out as a straight line in the bins' mean theta (a row's bins do not all sit at the
+    same theta, and P changes by percents per degree where it is steep), so the non-linear fit has
+    only the model's one or two parameters.
     Weights are the bin counts (relative errors dominate: model error, not photon noise).
     Channels are averaged first (the falloff is a geometric effect). Bins whose mean is below
     ``min_snr`` standard errors are left out: in the log domain their noise would swamp the shape.
@@ -157,7 +202,7 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
             ph = b.phi_mean_rad[i][ok]
             if np.degrees(ph.max() - ph.min()) < min_phi_span_deg:
                 continue
-            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64)))
+            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64), b.theta_mean_rad[i][ok]))
     if not rows:
         raise ValueError("no (sphere, theta) row has phi varying over enough bins to fit the view falloff")
     ly = np.concatenate([r[0] for r in rows])
@@ -166,6 +211,9 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
     rid = np.concatenate([np.full(r[0].size, k) for k, r in enumerate(rows)])
     sw = np.sqrt(w)
     wsum = np.bincount(rid, weights=w)
+    th = np.concatenate([r[3] for r in rows])
+    dth = th - (np.bincount(rid, weights=w * th) / wsum)[rid]
+    sxx = np.bincount(rid, weights=w * dth * dth)
 
     def logv(p):
         if model == "gaussian":
@@ -177,9 +225,11 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
         return np.log(np.maximum(v, 1e-12))
 
     def resid(p):
+        # each row's log P is profiled out as a line in theta (its bins' mean theta differ with phi)
         r = ly - logv(p)
-        lp = np.bincount(rid, weights=w * r) / wsum
-        return sw * (r - lp[rid])
+        r = r - (np.bincount(rid, weights=w * r) / wsum)[rid]
+        slope = np.bincount(rid, weights=w * r * dth) / np.maximum(sxx, 1e-300)
+        return sw * (r - slope[rid] * dth)
 
     if model == "gaussian":
         p0, lo, hi = ([90.0, 0.0], [5.0, -0.5], [1e4, 0.99]) if fit_a else ([90.0], [5.0], [1e4])
@@ -190,7 +240,7 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
         raise ValueError(f"model: expected one of {', '.join(VIEW_MODELS)}, got {model!r}")
     sol = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac")
     r = sol.fun
-    dof = max(r.size - len(rows) - len(p0), 1)
+    dof = max(r.size - 2 * len(rows) - len(p0), 1)
     s2 = float(r @ r) / dof
     warnings = []
     try:

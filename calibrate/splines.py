@@ -56,37 +56,48 @@ def knot_aware_tangents(x, y):
 
 
 def _centripetal(x, y, xe):
-    """Centripetal Catmull-Rom through (x_k, y_k) per column of y, evaluated where the curve's x = xe."""
+    """Centripetal Catmull-Rom through (x_k, y_k) per column of y, evaluated where the curve's x = xe.
+
+    The points are first made dimensionless, x by the knot span and each column's y by its range,
+    so that the curve (and the result) does not depend on the units of x or y: the centripetal
+    parameter ``|P_{k+1} - P_k|^0.5`` mixes both coordinates. Every column is solved at once.
+    """
     ycols = y.reshape(x.size, -1)
+    span = x[-1] - x[0]
+    lo_y = ycols.min(axis=0)
+    rng = ycols.max(axis=0) - lo_y
+    rng = np.where(rng > 0, rng, 1.0)
+    xn = (x - x[0]) / span
+    yn = (ycols - lo_y) / rng                                        # (K, M)
+    xen = (xe - x[0]) / span
+    # ghost end points by reflection so every segment has four control points
+    px = np.concatenate([[2 * xn[0] - xn[1]], xn, [2 * xn[-1] - xn[-2]]])
+    py = np.concatenate([2 * yn[:1] - yn[1:2], yn, 2 * yn[-1:] - yn[-2:-1]])
     out = np.empty((xe.size, ycols.shape[1]))
-    for c in range(ycols.shape[1]):
-        yy = ycols[:, c]
-        # ghost end points by reflection so every segment has four control points
-        px = np.concatenate([[2 * x[0] - x[1]], x, [2 * x[-1] - x[-2]]])
-        py = np.concatenate([[2 * yy[0] - yy[1]], yy, [2 * yy[-1] - yy[-2]]])
-        seg = np.clip(np.searchsorted(x, xe, side="right") - 1, 0, x.size - 2)
-        for s in np.unique(seg):
-            idx = np.nonzero(seg == s)[0]
-            p = np.stack([px[s:s + 4], py[s:s + 4]], axis=1)
-            d = np.linalg.norm(np.diff(p, axis=0), axis=1)
-            d = np.maximum(d, 1e-12) ** 0.5
-            t = np.concatenate([[0.0], np.cumsum(d)])
-            # solve x(tt) = xe on [t1, t2] by bisection (x(t) is monotone there for increasing knots)
-            lo = np.full(idx.size, t[1])
-            hi = np.full(idx.size, t[2])
-            for _ in range(50):
-                mid = 0.5 * (lo + hi)
-                xm = _barry_goldman(p, t, mid)[:, 0]
-                right = xm < xe[idx]
-                lo = np.where(right, mid, lo)
-                hi = np.where(right, hi, mid)
-            out[idx, c] = _barry_goldman(p, t, 0.5 * (lo + hi))[:, 1]
+    seg = np.clip(np.searchsorted(x, xe, side="right") - 1, 0, x.size - 2)
+    for s in np.unique(seg):
+        idx = np.nonzero(seg == s)[0]
+        qx = np.broadcast_to(px[s:s + 4, None], (4, ycols.shape[1]))   # (4, M)
+        qy = py[s:s + 4]                                               # (4, M)
+        d = np.hypot(np.diff(qx, axis=0), np.diff(qy, axis=0))
+        d = np.maximum(d, 1e-12) ** 0.5
+        t = np.concatenate([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])   # (4, M)
+        # solve x(tt) = xe on [t1, t2] by bisection, all columns at once (x(t) is monotone
+        # there for increasing knots: the centripetal curve has no cusp or loop in a segment)
+        target = xen[idx][:, None]                                     # (N, 1)
+        lo = np.broadcast_to(t[1], (idx.size, t.shape[1])).copy()
+        hi = np.broadcast_to(t[2], (idx.size, t.shape[1])).copy()
+        for _ in range(48):
+            mid = 0.5 * (lo + hi)
+            right = _barry_goldman(qx, t, mid) < target
+            lo = np.where(right, mid, lo)
+            hi = np.where(right, hi, mid)
+        out[idx] = _barry_goldman(qy, t, 0.5 * (lo + hi)) * rng + lo_y
     return out.reshape((xe.size,) + y.shape[1:])
 
 
 def _barry_goldman(p, t, tt):
-    tt = tt[:, None]
-
+    """The Barry-Goldman pyramid for one coordinate: p (4, M) control values, t (4, M) knots, tt (N, M)."""
     def lerp(a, b, ta, tb):
         return ((tb - tt) * a + (tt - ta) * b) / (tb - ta)
     a1 = lerp(p[0], p[1], t[0], t[1])

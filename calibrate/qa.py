@@ -1,0 +1,91 @@
+"""Quality checks a technician relies on: each returns warnings with the number behind them (core).
+
+Limits are keyword arguments with the defaults used by ``calibrate``; every message names the
+measured value against its limit, so a warning can be acted on without reading code.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def check_exposure(peak_dn: float, white_dn: float, *, where: str, min_fraction: float = 0.1) -> list[str]:
+    """Under-exposure: the sphere's brightest signal, as a fraction of the white level."""
+    frac = peak_dn / white_dn if white_dn > 0 else 0.0
+    if frac < min_fraction:
+        return [f"{where}: under-exposed, brightest sphere pixel at {100 * frac:.1f}% of the white level "
+                f"(limit {100 * min_fraction:.0f}%); the back of the sphere will be noise"]
+    return []
+
+
+def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tuple[float, float], *, where: str,
+                         sector_deg: float = 10.0, min_pixels: int = 30) -> list[str]:
+    """Too few pixels in a theta sector (whole sectors inside the measured range)."""
+    lo, hi = measured
+    thin = []
+    for a in np.arange(math.ceil(lo / sector_deg) * sector_deg, hi - sector_deg + 1e-9, sector_deg):
+        m = (theta_deg >= a) & (theta_deg < a + sector_deg)
+        if m.any() and count[m].sum() < min_pixels:
+            thin.append((a, int(count[m].sum())))
+    if thin:
+        worst = min(thin, key=lambda x: x[1])
+        return [f"{where}: too few pixels in {len(thin)} theta sector(s) of {sector_deg:g} deg, fewest "
+                f"{worst[1]} px at {worst[0]:g}-{worst[0] + sector_deg:g} deg (limit {min_pixels})"]
+    return []
+
+
+def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: float, *, where: str,
+                   max_distance_error: float = 0.15, max_off_axis_deg: float = 15.0) -> list[str]:
+    """A sphere far from where the session says it should be, or far off the optical axis."""
+    out = []
+    if nominal_mm:
+        err = distance_mm / nominal_mm - 1.0
+        if abs(err) > max_distance_error:
+            out.append(f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
+                       f"{nominal_mm:g} mm (limit {100 * max_distance_error:.0f}%): wrong radius in session.toml "
+                       "or the sphere moved?")
+    if off_axis_deg > max_off_axis_deg:
+        out.append(f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)")
+    return out
+
+
+def check_ambient(background: float, peak: float, *, where: str, max_fraction: float = 0.005) -> list[str]:
+    """Signal where neither direct nor scattered light can reach (the background around the sphere)."""
+    frac = background / peak if peak > 0 else 0.0
+    if frac > max_fraction:
+        return [f"{where}: ambient light, background at {100 * frac:.2f}% of the sphere's peak "
+                f"(limit {100 * max_fraction:.1f}%): close the box or take dark frames"]
+    return []
+
+
+def check_profile_plausible(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, measured: np.ndarray,
+                            *, where: str, min_rise_sigma: float = 4.0, min_rise_rel: float = 0.02) -> list[str]:
+    """A profile that rises with theta past 90 deg (no light reaches there directly: it must fall)."""
+    m = measured & (theta_deg > 95) & (theta_deg < 175)
+    if m.sum() < 10:
+        return []
+    t, v, s = theta_deg[m], values[m], stderr[m]
+    # smooth over 10 deg, then compare each point with the running minimum before it
+    k = max(int(round(10 / max(np.median(np.diff(t)), 1e-9))), 1)
+    sm = np.convolve(v, np.ones(k) / k, mode="valid")
+    ss = np.sqrt(np.convolve(s ** 2, np.ones(k) / k ** 2, mode="valid"))
+    rise = sm - np.minimum.accumulate(sm)
+    peak = max(float(np.max(values[measured])), 1e-300)
+    bad = (rise > min_rise_sigma * ss * np.sqrt(2)) & (rise > min_rise_rel * peak)
+    if bad.any():
+        i = int(np.argmax(np.where(bad, rise, -np.inf)))
+        return [f"{where}: profile rises by {100 * rise[i] / peak:.1f}% of its peak past theta 90 deg "
+                f"(near {t[i + k // 2]:.0f} deg, {rise[i] / max(ss[i], 1e-300):.0f} sigma): stray light, a "
+                "reflection, or the wrong light direction?"]
+    return []
+
+
+def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05) -> list[str]:
+    """Where the separable model P(theta) V(phi) misses the data by more than a few percent, per phi bin."""
+    bad = [r for r in residual_by_phi if abs(r["mean_log"]) > max_mean_log and r["bins"] >= 10]
+    if bad:
+        worst = max(bad, key=lambda r: abs(r["mean_log"]))
+        return [f"view falloff: the separable model misses the data by {100 * (math.exp(worst['mean_log']) - 1):+.0f}% "
+                f"at phi {worst['phi_deg']:g} deg ({len(bad)} phi bins over {100 * max_mean_log:.0f}%)"]
+    return []

@@ -1,0 +1,824 @@
+"""``calib/report.html``: the calibration as a person checks it (IO: figures and one HTML file).
+
+One self-contained page that opens from disk: every figure is a PNG embedded as a base64
+``data:`` URI, the style sheet is inline, there are no scripts and no external files. Sections:
+
+1. the spheres: each shot with the fitted silhouette and the theta / phi iso-lines over it;
+2. theta profiles, raw and corrected to phi = 0, with error bands (paper Figs. 6, 9, 10, 12);
+3. the view falloff with the fitted models and the separability residual (paper Figs. 7, 8);
+4. the LUT as an image with its measured / filled / extrapolated mask (paper Fig. 13);
+5. beta per sphere from the fitted distance and from the apparent size, beside the paper's Table 1;
+6. the QA flags (warnings) with the numbers behind them;
+7. the settings: options, the view model chosen and both fits' residuals, the LUT build.
+
+The figures are drawn with matplotlib's object API on the Agg canvas (``matplotlib.figure.Figure``,
+no pyplot, no global backend state), imported lazily. Coordinates on the sphere images are
+full-resolution image pixels ``(x, y)``, x right, y down (``acquire.optics``); the half-resolution
+preview's pixel ``j`` covers full-resolution pixels ``2j, 2j + 1`` (x_full = 2 x_half + 0.5).
+
+``calibrate`` never imports ``lut``: ``built`` is used through the fields of ``lut.build.BuiltLut``
+(``lut.values``, ``lut.kappa_centres_per_mm()``, ``lut.theta_centres_rad()``,
+``lut.measured_kappa_per_mm``, ``sigma``, ``mask``, ``anchor_amplitude``, ``report``).
+"""
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from acquire.fileio import write_text_atomic
+from acquire.optics import angle_between, intersect_sphere
+from calibrate.profiles import view_falloff
+
+# Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
+PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0: (9.53, 6.32),
+                30.0: (8.15, 5.41), 25.0: (6.62, 4.40), 20.0: (5.45, 3.63), 15.0: (3.92, 2.61)}
+PAPER_C_DEG = 93.32                      # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
+MASK_NAMES = ("measured", "filled", "extrapolated")   # lut.build: MASK_MEASURED, _FILLED, _EXTRAPOLATED
+MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d")
+CHANNEL_COLOURS = {"gray": "#222222", "R": "#d62728", "G": "#2ca02c", "B": "#1f77b4"}
+DPI = 90
+
+
+# --------------------------------------------------------------------------- entry points
+def write_report(result, built, path) -> Path:
+    """Write the calibration report as one self-contained HTML file, whole or not at all.
+
+    Parameters
+    ----------
+    result : calibrate.pipeline.CalibrationResult
+    built : lut.build.BuiltLut
+        The LUT built from ``result`` (``lut.products.build_products(result).built``).
+    path : str or PathLike
+        Usually ``SESSION/calib/report.html``; its folder is created if missing.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    text = render_report(result, built)
+    write_text_atomic(path, text)
+    return Path(path)
+
+
+def render_report(result, built, *, dpi: int = DPI) -> str:
+    """The report's HTML text (see the module docstring for its sections)."""
+    figs = render_figures(result, built, dpi=dpi)
+    return _html_page(result, built, figs)
+
+
+def render_figures(result, built, *, dpi: int = DPI) -> dict[str, bytes]:
+    """Every figure of the report as PNG bytes, keyed ``sphere_<id>``, ``profiles_overview``,
+    ``profiles_spheres``, ``falloff``, ``lut``, ``beta``."""
+    out = {}
+    for s in result.spheres:
+        out[f"sphere_{s.spec.id}"] = _png(_sphere_figure(result, s), dpi)
+    out["profiles_overview"] = _png(_profiles_overview_figure(result, built), dpi)
+    out["profiles_spheres"] = _png(_profiles_grid_figure(result, built), dpi)
+    out["falloff"] = _png(_falloff_figure(result), dpi)
+    out["lut"] = _png(_lut_figure(result, built), dpi)
+    out["beta"] = _png(_beta_figure(result), dpi)
+    return out
+
+
+# --------------------------------------------------------------------------- helpers
+def _figure(w_in: float, h_in: float):
+    from matplotlib.figure import Figure
+    return Figure(figsize=(w_in, h_in), layout="constrained")
+
+
+def _png(fig, dpi: int) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def _deg(x) -> float:
+    return math.degrees(float(x))
+
+
+def _radius_colours(result) -> dict[str, tuple]:
+    """One viridis colour per sphere, by radius (small = dark purple, large = yellow-green)."""
+    from matplotlib import colormaps
+    cmap = colormaps["viridis"]
+    radii = [s.spec.radius_mm for s in result.spheres]
+    lo, hi = min(radii), max(radii)
+    return {s.spec.id: cmap(0.1 + 0.75 * ((s.spec.radius_mm - lo) / (hi - lo) if hi > lo else 0.5))
+            for s in result.spheres}
+
+
+def _lut_scale(built, n_channels: int) -> np.ndarray:
+    """Per-channel factor from calibration units (DN/s) to LUT units (flat Lambertian at theta = 0 is 1)."""
+    amp = np.atleast_1d(np.asarray(getattr(built, "anchor_amplitude", [1.0]), dtype=np.float64))
+    if amp.size not in (1, n_channels) or not np.all(np.isfinite(amp)) or np.any(amp <= 0):
+        return np.ones(n_channels)
+    return np.broadcast_to(1.0 / amp, (n_channels,)).copy()
+
+
+def _block_mean(img: np.ndarray, k: int) -> np.ndarray:
+    """Mean over k x k blocks, ignoring NaN (NaN where a block is all NaN); trailing rows/cols dropped."""
+    if k <= 1:
+        return img
+    h, w = (img.shape[0] // k) * k, (img.shape[1] // k) * k
+    a = img[:h, :w].reshape(h // k, k, w // k, k)
+    ok = np.isfinite(a)
+    n = ok.sum(axis=(1, 3))
+    s = np.where(ok, a, 0.0).sum(axis=(1, 3))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, s / np.maximum(n, 1), np.nan)
+
+
+def _levels_in(values: np.ndarray, levels) -> list[float]:
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return []
+    lo, hi = float(v.min()), float(v.max())
+    return [float(x) for x in levels if lo < x < hi]
+
+
+def _ring_sample_angles(result, s, x_full: np.ndarray, y_full: np.ndarray):
+    """theta and phi (degrees) of the fitted sphere at full-resolution image points; NaN off the sphere."""
+    rays = result.camera.rays(x_full, y_full)
+    _, n = intersect_sphere(rays, s.fit.centre_mm, s.spec.radius_mm)
+    ld = np.asarray(result.session.light.direction, dtype=np.float64)
+    ld = ld / np.linalg.norm(ld)
+    theta = np.degrees(angle_between(n, np.broadcast_to(ld, n.shape)))
+    phi = np.degrees(angle_between(n, -rays))
+    return theta, phi
+
+
+# --------------------------------------------------------------------------- 1. sphere images
+def _sphere_figure(result, s):
+    """The sphere's shot (log radiance) with the fitted silhouette, its edge points, and theta / phi iso-lines."""
+    from matplotlib.colors import LogNorm
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Ellipse
+
+    cam = result.camera
+    fit = s.fit
+    (ex, ey), (ea, eb), eang = fit.ellipse_centre_px, fit.ellipse_axes_px, fit.ellipse_angle_deg
+    fig = _figure(3.6, 3.55)
+    ax = fig.add_subplot()
+    img = s.image_preview
+    half = 1.22 * max(ea, eb) + 8.0                         # crop half-size, full-res px
+    if img is not None and img.ndim >= 2 and img.size:
+        img = np.asarray(img, dtype=np.float64)
+        if img.ndim == 3:
+            img = img.mean(axis=2)
+        scale = cam.width_px / img.shape[1]                 # full-res px per preview px
+        def to_prev(v):
+            return (v + 0.5) / scale - 0.5
+        j0 = max(int(math.floor(to_prev(ex - half))), 0)
+        j1 = min(int(math.ceil(to_prev(ex + half))) + 1, img.shape[1])
+        i0 = max(int(math.floor(to_prev(ey - half))), 0)
+        i1 = min(int(math.ceil(to_prev(ey + half))) + 1, img.shape[0])
+        crop = img[i0:i1, j0:j1]
+        k = max(1, math.ceil(max(crop.shape) / 320))       # keep what is drawn under ~320 px
+        crop = _block_mean(crop, k)
+        extent = (j0 * scale - 0.5, (j0 + crop.shape[1] * k) * scale - 0.5,
+                  (i0 + crop.shape[0] * k) * scale - 0.5, i0 * scale - 0.5)
+        # display: log radiance between the background noise and the lit side's 99.5th percentile
+        yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
+        xf = (j0 + (xx + 0.5) * k) * scale - 0.5
+        yf = (i0 + (yy + 0.5) * k) * scale - 0.5
+        rr = np.hypot(xf - ex, yf - ey)
+        fin = np.isfinite(crop)
+        inside = fin & (rr < 0.95 * eb)
+        bg = crop[fin & (rr > 1.08 * ea)]
+        vmax = float(np.percentile(crop[inside], 99.5)) if inside.any() else float(np.nanmax(crop, initial=1.0))
+        vmax = vmax if vmax > 0 else 1.0
+        noise = float(1.4826 * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
+        vmin = max(2.0 * noise, vmax * 1e-4)
+        show = np.clip(np.where(fin, crop, vmin), vmin, vmax)
+        im = ax.imshow(show, extent=extent, origin="upper", cmap="gray", norm=LogNorm(vmin=vmin, vmax=vmax),
+                       interpolation="nearest")
+        cb = fig.colorbar(im, ax=ax, shrink=0.72, pad=0.01, aspect=25)
+        cb.set_label("radiance, DN/s (log)", fontsize=7)
+        cb.ax.tick_params(labelsize=6)
+    else:
+        extent = (ex - half, ex + half, ey + half, ey - half)
+        ax.set_facecolor("black")
+        ax.text(0.5, 0.04, "no preview image", color="w", ha="center", transform=ax.transAxes, fontsize=7)
+    # iso-lines on a fine grid over the crop (geometry of the fitted sphere, full-res camera)
+    g = 200
+    xs = np.linspace(extent[0], extent[1], g)
+    ys = np.linspace(extent[3], extent[2], g)
+    X, Y = np.meshgrid(xs, ys)
+    theta, phi = _ring_sample_angles(result, s, X, Y)
+    phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
+    tl = _levels_in(theta, range(30, 180, 30))
+    if tl:
+        cs = ax.contour(X, Y, np.ma.masked_invalid(theta), levels=tl, colors="#ff9f1c",
+                        linewidths=[1.6 if abs(v - 90) < 1e-9 else 0.8 for v in tl])
+        ax.clabel(cs, fmt=lambda v: f"θ{v:.0f}°", fontsize=6, inline=True, inline_spacing=2)
+    pl = _levels_in(phi, [20.0, 40.0, 60.0, phi_max])
+    if pl:
+        cs = ax.contour(X, Y, np.ma.masked_invalid(phi), levels=pl, colors="#4cc9f0",
+                        linewidths=0.8, linestyles=["--" if abs(v - phi_max) < 1e-9 else "-" for v in pl])
+        ax.clabel(cs, fmt=lambda v: f"φ{v:.0f}°", fontsize=6, inline=True, inline_spacing=2)
+    ax.add_patch(Ellipse((ex, ey), 2 * ea, 2 * eb, angle=eang, fill=False, ec="#ff2a2a", lw=1.1))
+    pts = np.asarray(fit.edge_points_px, dtype=np.float64).reshape(-1, 2)
+    if pts.size:
+        step = max(1, len(pts) // 120)
+        ax.plot(pts[::step, 0], pts[::step, 1], ".", ms=1.6, color="#ffe600")
+    # where the light comes from (its direction projected on the image; y down)
+    ld = np.asarray(result.session.light.direction, dtype=np.float64)
+    u = np.array([ld[0], -ld[1]])
+    if np.linalg.norm(u) > 0.2:
+        u = u / np.linalg.norm(u)
+        tip = np.array([0.5, 0.5]) + 0.36 * u
+        tail = tip + 0.13 * u
+        ax.annotate("light", xy=tip, xytext=tail, xycoords="axes fraction", textcoords="axes fraction",
+                    color="#ff9f1c", fontsize=7, ha="center", va="center",
+                    arrowprops={"arrowstyle": "->", "color": "#ff9f1c", "lw": 1.2})
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_xlabel("x (px, full resolution)", fontsize=7)
+    ax.set_ylabel("y (px)", fontsize=7)
+    ax.tick_params(labelsize=6)
+    ax.set_title(f"{s.spec.id}: r = {s.spec.radius_mm:g} mm, d = {fit.distance_mm:.1f} mm, "
+                 f"β = {_deg(fit.beta_rad):.2f}°\nsilhouette rms {fit.rms_px:.2f} px, "
+                 f"{s.pixels_used} quads used", fontsize=7.5)
+    handles = [Line2D([], [], color="#ff2a2a", lw=1.1, label="fitted silhouette"),
+               Line2D([], [], color="#ffe600", ls="", marker=".", ms=4, label="edge points"),
+               Line2D([], [], color="#ff9f1c", lw=0.9, label="θ (to light), 30° steps"),
+               Line2D([], [], color="#4cc9f0", lw=0.9, label=f"φ (to camera); dashed: φ max {phi_max:g}°")]
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=6, frameon=False)
+    return fig
+
+
+# --------------------------------------------------------------------------- 2. theta profiles
+def _profile_arrays(result, built, s):
+    p = s.profile
+    c = p.corrected.shape[1]
+    k = _lut_scale(built, c)
+    return (np.asarray(p.theta_deg, dtype=np.float64), np.asarray(p.raw, dtype=np.float64) * k,
+            np.asarray(p.corrected, dtype=np.float64) * k, np.asarray(p.stderr, dtype=np.float64) * k,
+            np.asarray(p.measured, dtype=bool))
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index runs where ``mask`` is True."""
+    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    d = np.diff(m)
+    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
+
+
+def _profiles_overview_figure(result, built):
+    """All spheres together: raw (Fig. 6), corrected and filled (Figs. 10, 12), and the same on a log axis."""
+    from matplotlib.lines import Line2D
+    colours = _radius_colours(result)
+    fig = _figure(12.0, 3.6)
+    axs = fig.subplots(1, 3)
+    chan = "" if result.options.channels == "gray" else " (mean of R, G, B)"
+    for s in sorted(result.spheres, key=lambda s: -s.spec.radius_mm):
+        if s.profile is None:
+            continue
+        th, raw, corr, _, meas = _profile_arrays(result, built, s)
+        raw, corr = raw.mean(axis=1), corr.mean(axis=1)
+        col = colours[s.spec.id]
+        lab = f"r = {s.spec.radius_mm:g} mm"
+        axs[0].plot(th, raw, color=col, lw=1.2, label=lab)
+        for ax in axs[1:]:
+            ax.plot(th, np.where(meas, corr, np.nan), color=col, lw=1.2, label=lab)
+            ax.plot(th, np.where(meas, np.nan, corr), color=col, lw=1.0, ls=(0, (2, 1.5)))
+    axs[0].set_title("raw: mean over φ, as photographed (Fig. 6)", fontsize=9)
+    axs[1].set_title("corrected to φ = 0 and filled (Figs. 10, 12)", fontsize=9)
+    axs[2].set_title("the same, log scale: the dark side", fontsize=9)
+    axs[2].set_yscale("log")
+    top = max([np.nanmax(a.get_lines()[0].get_ydata()) for a in axs[1:2] if a.get_lines()] + [1.0])
+    axs[2].set_ylim(top * 3e-4, top * 1.5)
+    for ax in axs:
+        ax.set_xlim(0, 180)
+        ax.set_xticks(range(0, 181, 30))
+        ax.axvline(90, color="0.6", lw=0.6, ls=":")
+        ax.set_xlabel("θ, normal to light (°)")
+        ax.grid(alpha=0.25, lw=0.5)
+    axs[0].set_ylabel("relative radiance" + chan + "\n(flat Lambertian at θ = 0 is 1)")
+    h, lab = axs[1].get_legend_handles_labels()
+    h.append(Line2D([], [], color="0.3", ls=(0, (2, 1.5)), lw=1.0))
+    lab.append("filled (not measured)")
+    axs[1].legend(h, lab, fontsize=7, ncols=1, loc="upper right", framealpha=0.8)
+    return fig
+
+
+def _profiles_grid_figure(result, built):
+    """One panel per sphere: raw, corrected (measured, with a +-1 standard-error band) and filled."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    spheres = [s for s in result.spheres if s.profile is not None]
+    n = max(len(spheres), 1)
+    ncols = min(4, n)
+    nrows = math.ceil(n / ncols)
+    fig = _figure(3.05 * ncols + 0.4, 2.35 * nrows + 0.55)
+    axs = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)).ravel()
+    names = result.channel_names
+    ymax = 0.0
+    for ax, s in zip(axs, spheres):
+        th, raw, corr, se, meas = _profile_arrays(result, built, s)
+        lo, hi = s.theta_measured_deg
+        beta = _deg(s.fit.beta_rad)
+        ax.axvspan(0, lo, color="0.88", lw=0)
+        ax.axvspan(hi, 180, color="0.88", lw=0)
+        ax.axvline(beta, color="0.45", lw=0.7, ls=":")
+        ax.axvline(180 - beta, color="0.45", lw=0.7, ls=":")
+        for c, name in enumerate(names):
+            col = CHANNEL_COLOURS.get(name, "k")
+            ax.plot(th, raw[:, c], color=col, lw=0.9, alpha=0.45)
+            band_lo, band_hi = corr[:, c] - se[:, c], corr[:, c] + se[:, c]
+            ax.fill_between(th, band_lo, band_hi, color=col, alpha=0.28, lw=0)
+            for a, b in _runs(meas):
+                ax.plot(th[a:b], corr[a:b, c], color=col, lw=1.3)
+            for a, b in _runs(~meas):
+                a0, b0 = max(a - 1, 0), min(b + 1, th.size)
+                ax.plot(th[a0:b0], corr[a0:b0, c], color=col, lw=1.1, ls=(0, (2, 1.5)))
+            ymax = max(ymax, float(np.nanmax(np.concatenate([corr[:, c], raw[:, c]]), initial=0.0)))
+        rel = se[meas] / np.maximum(np.abs(corr[meas]), 1e-30)
+        lit = meas & (th <= 90)
+        rel_lit = float(np.nanmedian(rel[lit[meas]])) if lit.any() else math.nan
+        ax.set_title(f"{s.spec.id}  (r = {s.spec.radius_mm:g} mm)", fontsize=8.5)
+        ax.text(0.98, 0.97, f"measured {lo:.0f}–{hi:.0f}°\nβ = {beta:.2f}°\nσ/value (θ≤90°) {100 * rel_lit:.2g} %",
+                transform=ax.transAxes, ha="right", va="top", fontsize=6.5)
+        ax.grid(alpha=0.25, lw=0.5)
+    for ax in axs[len(spheres):]:
+        ax.set_visible(False)
+    for ax in axs:
+        ax.set_xlim(0, 180)
+        ax.set_xticks(range(0, 181, 45))
+        ax.tick_params(labelsize=7)
+    axs[0].set_ylim(-0.02 * max(ymax, 1e-12), 1.12 * max(ymax, 1e-12))
+    for r in range(nrows):
+        axs[r * ncols].set_ylabel("relative radiance", fontsize=8)
+    for ax in axs[(nrows - 1) * ncols:]:
+        ax.set_xlabel("θ (°)", fontsize=8)
+    col = CHANNEL_COLOURS["gray"] if len(names) == 1 else "0.25"
+    handles = [Line2D([], [], color=col, lw=0.9, alpha=0.45, label="raw (mean over φ)"),
+               Line2D([], [], color=col, lw=1.3, label="corrected to φ = 0"),
+               Patch(color=col, alpha=0.28, label="± 1 standard error"),
+               Line2D([], [], color=col, lw=1.1, ls=(0, (2, 1.5)), label="filled (Catmull-Rom)"),
+               Patch(color="0.88", label="not measured"),
+               Line2D([], [], color="0.45", lw=0.7, ls=":", label="β and 180° − β")]
+    if len(names) > 1:
+        handles += [Line2D([], [], color=CHANNEL_COLOURS[nm], lw=1.3, label=nm) for nm in names]
+    fig.legend(handles=handles, loc="outside upper center", ncols=min(len(handles), 5 if ncols > 2 else 3),
+               fontsize=7, frameon=False)
+    return fig
+
+
+# --------------------------------------------------------------------------- 3. view falloff
+def _normalised_rows(result, params: dict, *, theta_window_deg: tuple[float, float] | None = None):
+    """Per (sphere, theta row): y / A with A the row's count-weighted geometric mean of y / V(phi).
+
+    Returns a list of (sphere, phi_deg (n,), y_norm (n,), count (n,)) for each row, channels
+    averaged (the falloff is geometric). With ``theta_window_deg`` the rows inside it are pooled
+    per phi bin first (the paper's ring at theta = 90 deg).
+    """
+    phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
+    min_count = int(getattr(result.options, "min_count_fit", 3))
+    out = []
+    for s in result.spheres:
+        b = s.binned
+        y = np.asarray(b.mean, dtype=np.float64).mean(axis=2)
+        cnt = np.asarray(b.count, dtype=np.float64)
+        ph = np.asarray(b.phi_mean_rad, dtype=np.float64)
+        if theta_window_deg is not None:
+            tc = b.theta_centres_deg
+            rows = (tc >= theta_window_deg[0]) & (tc <= theta_window_deg[1])
+            if not rows.any():
+                continue
+            w = np.where(np.isfinite(y[rows]) & np.isfinite(ph[rows]), cnt[rows], 0.0)
+            n = w.sum(axis=0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                y = (np.nan_to_num(y[rows]) * w).sum(axis=0, keepdims=True) / n
+                ph = (np.nan_to_num(ph[rows]) * w).sum(axis=0, keepdims=True) / n
+            cnt = n[None, :]
+        for i in range(y.shape[0]):
+            ok = (cnt[i] >= min_count) & np.isfinite(y[i]) & (np.nan_to_num(y[i]) > 0) & np.isfinite(ph[i])
+            fit_ok = ok & (ph[i] <= np.radians(phi_max))
+            if fit_ok.sum() < 3:
+                continue
+            v = np.maximum(view_falloff(ph[i][fit_ok], params), 1e-12)
+            log_a = np.average(np.log(y[i][fit_ok]) - np.log(v), weights=cnt[i][fit_ok])
+            out.append((s, np.degrees(ph[i][ok]), y[i][ok] / math.exp(log_a), cnt[i][ok]))
+    return out
+
+
+def _model_label(name: str, fit) -> str:
+    p, e = fit.params, fit.stderr
+    if name == "gaussian":
+        s = (f"Gaussian c = {p.get('c_deg', math.nan):.1f} ± {e.get('c_deg_stderr', math.nan):.1f}°, "
+             f"a = {p.get('a', 0.0):.3f}")
+    elif name == "fresnel":
+        s = f"Fresnel η = {p.get('eta', math.nan):.3f} ± {e.get('eta_stderr', math.nan):.3f}"
+    else:
+        s = name
+    return s + f" (rms log {fit.rms_log:.3f})"
+
+
+def _falloff_figure(result):
+    """(a) the ring at theta = 90 deg per sphere and all rows pooled, against the fits (Figs. 7, 8);
+    (b) the residual of the separable model by phi, for each model fitted."""
+    colours = _radius_colours(result)
+    chosen = result.falloff
+    phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
+    fig = _figure(11.0, 3.9)
+    ax, axr = fig.subplots(1, 2, width_ratios=[1.35, 1])
+    # all (sphere, theta) rows, normalised, as a 16-84 % band per 2-degree phi bin
+    rows = _normalised_rows(result, chosen.params)
+    if rows:
+        ph = np.concatenate([r[1] for r in rows])
+        yn = np.concatenate([r[2] for r in rows])
+        w = np.concatenate([r[3] for r in rows])
+        edges = np.arange(0.0, 92.0, 2.0)
+        idx = np.digitize(ph, edges) - 1
+        cen, q16, q50, q84 = [], [], [], []
+        for j in range(edges.size - 1):
+            m = idx == j
+            if w[m].sum() < 20:
+                continue
+            order = np.argsort(yn[m])
+            cw = np.cumsum(w[m][order]) / w[m].sum()
+            qs = [yn[m][order][min(np.searchsorted(cw, q), m.sum() - 1)] for q in (0.16, 0.5, 0.84)]
+            cen.append(edges[j] + 1.0)
+            q16.append(qs[0]); q50.append(qs[1]); q84.append(qs[2])
+        if cen:
+            ax.fill_between(cen, q16, q84, color="0.75", alpha=0.6, lw=0, label="all θ rows: 16–84 %")
+            ax.plot(cen, q50, color="0.45", lw=1.0, label="all θ rows: median")
+    ring = _normalised_rows(result, chosen.params, theta_window_deg=(88.0, 92.0))
+    for s, ph, yn, _ in sorted(ring, key=lambda r: -r[0].spec.radius_mm):
+        ax.plot(ph, yn, "o", ms=2.4, color=colours[s.spec.id], alpha=0.9, label=f"θ ≈ 90°, r = {s.spec.radius_mm:g} mm")
+    x = np.linspace(0.0, 90.0, 181)
+    styles = {"gaussian": ("#d62728", "-"), "fresnel": ("#1f77b4", "-")}
+    for name, fit in result.falloff_alternatives.items():
+        col, _ = styles.get(name, ("k", "-"))
+        is_chosen = fit is chosen or fit.params == chosen.params
+        ax.plot(x, view_falloff(np.radians(x), fit.params), color=col, lw=2.0 if is_chosen else 1.2,
+                ls="-" if is_chosen else "--", label=("chosen: " if is_chosen else "") + _model_label(name, fit))
+    ax.plot(x, view_falloff(np.radians(x), {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0}), color="0.2",
+            lw=1.0, ls=":", label=f"paper: Gaussian c = {PAPER_C_DEG}°, a = 0")
+    ax.axvspan(phi_max, 90, color="0.92", lw=0)
+    ax.text(phi_max + 0.8, 0.03, "not used", fontsize=6.5, color="0.4", rotation=90, va="bottom")
+    ax.set_xlim(0, 90)
+    ax.set_xticks(range(0, 91, 15))
+    ax.set_ylim(0, 1.3)
+    ax.set_xlabel("φ, normal to camera (°)")
+    ax.set_ylabel("V(φ): radiance / row amplitude")
+    ax.set_title("view falloff: data normalised by each row's fitted amplitude", fontsize=9)
+    ax.grid(alpha=0.25, lw=0.5)
+    ax.legend(fontsize=6.3, loc="lower left", ncols=2, framealpha=0.85)
+    # separability: residual by phi for each model
+    for name, fit in result.falloff_alternatives.items():
+        col, _ = styles.get(name, ("k", "-"))
+        rb = fit.residual_by_phi or []
+        if not rb:
+            continue
+        pp = [r["phi_deg"] for r in rb]
+        is_chosen = fit is chosen or fit.params == chosen.params
+        axr.plot(pp, [r["rms_log"] for r in rb], color=col, lw=2.0 if is_chosen else 1.2, label=f"{name}: rms")
+        axr.plot(pp, [r["mean_log"] for r in rb], color=col, lw=1.0, ls="--", label=f"{name}: mean")
+    axr.axhline(0, color="0.5", lw=0.6)
+    axr.set_xlim(0, 90)
+    axr.set_xticks(range(0, 91, 15))
+    axr.set_xlabel("φ (°)")
+    axr.set_ylabel("log(data / model), per 2° bin")
+    axr.set_title("separable model P(θ)·V(φ): residual by φ", fontsize=9)
+    axr.grid(alpha=0.25, lw=0.5)
+    if axr.get_lines():
+        axr.legend(fontsize=7, ncols=2)
+    return fig
+
+
+# --------------------------------------------------------------------------- 4. the LUT
+def _lut_figure(result, built):
+    """The LUT (linear, as the texture; log, for the dark side) and its measured / filled / extrapolated mask."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
+    from matplotlib.patches import Patch
+    lut = built.lut
+    v = np.asarray(lut.values, dtype=np.float64)
+    kap = np.asarray(lut.kappa_centres_per_mm(), dtype=np.float64)
+    th = np.degrees(np.asarray(lut.theta_centres_rad(), dtype=np.float64))
+    dk = (kap[1] - kap[0]) if kap.size > 1 else (lut.kappa_max_per_mm - lut.kappa_min_per_mm)
+    dt = (th[1] - th[0]) if th.size > 1 else 180.0
+    extent = (th[0] - dt / 2, th[-1] + dt / 2, kap[0] - dk / 2, kap[-1] + dk / 2)
+    rgb = result.options.channels != "gray"
+    fig = _figure(12.5, 3.7)
+    axs = fig.subplots(1, 3)
+    kw = {"extent": extent, "origin": "lower", "aspect": "auto", "interpolation": "nearest"}
+    if rgb:
+        peak = max(float(v.max()), 1e-12)
+        lin = np.clip(v / peak, 0.0, 1.0)
+        srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(lin, 1 / 2.4) - 0.055)
+        axs[0].imshow(srgb, **kw)
+        axs[0].set_title(f"LUT, R G B (shown sRGB-encoded, / {peak:.3g})", fontsize=9)
+        gray = v.mean(axis=2)
+    else:
+        gray = v[..., 0]
+        im = axs[0].imshow(gray, cmap="gray", vmin=0.0, **kw)
+        cb = fig.colorbar(im, ax=axs[0], pad=0.01)
+        cb.set_label("relative radiance", fontsize=8)
+        axs[0].set_title("LUT(κ, θ), linear: the texture (Fig. 13)", fontsize=9)
+    top = max(float(np.nanmax(gray)), 1e-12)
+    im = axs[1].imshow(np.clip(gray, top * 1e-4, None), cmap="viridis", norm=LogNorm(vmin=top * 1e-4, vmax=top), **kw)
+    cb = fig.colorbar(im, ax=axs[1], pad=0.01)
+    cb.set_label("relative radiance (log)" + (", mean of R G B" if rgb else ""), fontsize=8)
+    axs[1].set_title("LUT, log scale", fontsize=9)
+    mask = np.asarray(built.mask, dtype=np.int64)
+    axs[2].imshow(mask, cmap=ListedColormap(MASK_COLOURS), norm=BoundaryNorm([-0.5, 0.5, 1.5, 2.5], 3), **kw)
+    total = max(mask.size, 1)
+    axs[2].legend(handles=[Patch(color=c, label=f"{nm}: {100 * np.mean(mask == i):.0f} % of cells")
+                           for i, (nm, c) in enumerate(zip(MASK_NAMES, MASK_COLOURS))],
+                  fontsize=7, loc="upper right", framealpha=0.9)
+    axs[2].set_title(f"mask ({total} cells)", fontsize=9)
+    by_k = {round(1.0 / s.spec.radius_mm, 9): s.spec.id for s in result.spheres}
+    for ax in axs:
+        for k in lut.measured_kappa_per_mm:
+            ax.axhline(k, color="w" if ax is not axs[2] else "k", lw=0.5, ls=":", alpha=0.7)
+        ax.set_xlim(extent[0], extent[1])
+        ax.set_ylim(extent[2], extent[3])
+        ax.set_xticks(range(0, 181, 30))
+        ax.set_xlabel("θ (°)")
+        ax.tick_params(labelsize=7)
+    axs[0].set_ylabel("κ = 1/r (1/mm)")
+    for k in lut.measured_kappa_per_mm:
+        name = by_k.get(round(float(k), 9), f"{1 / k:.0f} mm" if k > 0 else "")
+        axs[2].text(extent[1] + 1.5, k, name, fontsize=6, va="center", ha="left", clip_on=False)
+    return fig
+
+
+# --------------------------------------------------------------------------- 5. beta
+def _beta_rows(result):
+    rows = []
+    for s in sorted(result.spheres, key=lambda s: -s.spec.radius_mm):
+        paper = PAPER_TABLE1.get(float(s.spec.radius_mm))
+        rows.append({"id": s.spec.id, "radius_mm": s.spec.radius_mm, "distance_mm": s.fit.distance_mm,
+                     "nominal_mm": getattr(s.spec, "nominal_distance_mm", None),
+                     "beta_fit_deg": _deg(s.fit.beta_rad), "beta_app_deg": _deg(s.beta_apparent_rad),
+                     "paper_alpha_cm": paper[0] if paper else None, "paper_beta_deg": paper[1] if paper else None,
+                     "theta_measured_deg": s.theta_measured_deg})
+    return rows
+
+
+def _beta_figure(result):
+    rows = _beta_rows(result)
+    fig = _figure(4.4, 3.1)
+    ax = fig.add_subplot()
+    r = np.linspace(10, 55, 50)
+    ax.plot([p for p in PAPER_TABLE1], [b for _, b in PAPER_TABLE1.values()], "s", mfc="none", color="0.3",
+            ms=6, label="paper, Table 1")
+    ax.plot(r, np.degrees(np.arcsin(r / 300.0)), color="0.6", lw=0.8, ls=":", label="asin(r / 300 mm), nominal")
+    ax.plot([x["radius_mm"] for x in rows], [x["beta_fit_deg"] for x in rows], "o", color="#1f77b4", ms=4,
+            label="asin(r / d), fitted d")
+    ax.plot([x["radius_mm"] for x in rows], [x["beta_app_deg"] for x in rows], "x", color="#d62728", ms=5,
+            label="apparent size, atan(a / f)")
+    ax.set_xlabel("sphere radius r (mm)")
+    ax.set_ylabel("β (°)")
+    ax.set_title("β: the sphere's half-angle at the camera", fontsize=9)
+    ax.grid(alpha=0.25, lw=0.5)
+    ax.legend(fontsize=7)
+    return fig
+
+
+# --------------------------------------------------------------------------- HTML
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0 auto;max-width:1280px;padding:0 18px 40px;color:#222;background:#fff}
+h1{font-size:1.5em;margin:18px 0 4px} h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:3px;margin-top:30px}
+p.note{color:#555;font-size:.9em;max-width:960px;margin:4px 0 10px}
+nav a{margin-right:14px} .strip{display:flex;gap:12px;flex-wrap:wrap;margin:10px 0}
+.badge{padding:6px 10px;border-radius:6px;background:#f2f2f2;font-size:.92em}
+.badge.warn{background:#fde2c8;color:#7a3600} .badge.ok{background:#d9f2dc;color:#1b5e20}
+.cards{display:flex;flex-wrap:wrap;gap:10px} .card{border:1px solid #ddd;border-radius:6px;padding:6px;width:330px}
+.card img{width:100%} .card .w{font-size:.8em;margin:4px 2px} .ok{color:#1b7837} .bad{color:#b35806}
+img.fig{max-width:100%;display:block;margin:6px 0}
+table{border-collapse:collapse;font-size:.88em;margin:6px 0 12px} th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
+th{background:#f5f5f5} td.l,th.l{text-align:left} tr.chosen td{background:#eef6ff;font-weight:600}
+ul.warn li{margin:3px 0;color:#7a3600} code{font-size:.92em}
+.flex{display:flex;gap:18px;flex-wrap:wrap;align-items:flex-start}
+"""
+
+
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _img(png: bytes, alt: str, cls: str = "fig") -> str:
+    return (f'<img class="{cls}" alt="{_e(alt)}" '
+            f'src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">')
+
+
+def _num(x, fmt: str = ".2f", none: str = "—") -> str:
+    if x is None:
+        return none
+    try:
+        xf = float(x)
+    except (TypeError, ValueError):
+        return _e(x)
+    return format(xf, fmt) if math.isfinite(xf) else none
+
+
+def _table(header: list[str], rows: list[list[str]], *, left: int = 1, row_class=None) -> str:
+    th = "".join(f'<th class="l">{h}</th>' if i < left else f"<th>{h}</th>" for i, h in enumerate(header))
+    body = []
+    for k, r in enumerate(rows):
+        cls = f' class="{row_class[k]}"' if row_class and row_class[k] else ""
+        body.append(f"<tr{cls}>" + "".join(f'<td class="l">{c}</td>' if i < left else f"<td>{c}</td>"
+                                            for i, c in enumerate(r)) + "</tr>")
+    return f"<table><tr>{th}</tr>{''.join(body)}</table>"
+
+
+def _all_warnings(result) -> tuple[list[str], dict[str, list[str]]]:
+    """(warnings not attributed to a sphere, {sphere id: its warnings}); duplicates removed, order kept."""
+    per = {s.spec.id: list(dict.fromkeys(s.warnings)) for s in result.spheres}
+    attributed = {w for ws in per.values() for w in ws}
+    session = [w for w in dict.fromkeys(result.warnings) if w not in attributed]
+    return session, per
+
+
+def _param_text(fit) -> str:
+    parts = []
+    for k, v in fit.params.items():
+        if k == "model":
+            continue
+        se = fit.stderr.get(f"{k}_stderr")
+        parts.append(f"{_e(k)} = {_num(v, '.4g')}" + (f" ± {_num(se, '.2g')}" if se is not None else ""))
+    return ", ".join(parts) or "—"
+
+
+def _html_page(result, built, figs: dict[str, bytes]) -> str:
+    from acquire import SOFTWARE
+    session_w, per = _all_warnings(result)
+    n_warn = len(session_w) + sum(len(v) for v in per.values())
+    opts = result.options
+    chosen = result.falloff
+    chosen_name = chosen.params.get("model", "?")
+    sess = result.session
+    out = [f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
+           f"<title>Calibration report: {_e(sess.name)}</title><style>{CSS}</style></head><body>"]
+    out.append(f"<h1>Calibration report: {_e(sess.name)}</h1>"
+               f"<p class=\"note\">{_e(sess.material)} · {len(result.spheres)} spheres · channels "
+               f"<b>{_e(opts.channels)}</b> · {_e(SOFTWARE)}</p>")
+    out.append('<div class="strip">'
+               + (f'<span class="badge warn">⚠ {n_warn} warning{"s" if n_warn != 1 else ""}</span>' if n_warn
+                  else '<span class="badge ok">✓ no warnings</span>')
+               + f'<span class="badge">view model: <b>{_e(chosen_name)}</b> ({_param_text(chosen)}), '
+                 f'rms log {_num(chosen.rms_log, ".4f")}</span>'
+               + f'<span class="badge">LUT {built.lut.width}×{built.lut.height}, '
+                 f'κ {_num(built.lut.kappa_min_per_mm, "g")}–{_num(built.lut.kappa_max_per_mm, "g")} /mm, '
+                 f'{_e(built.report.get("method", "?"))}</span></div>')
+    out.append('<nav><a href="#spheres">Spheres</a><a href="#profiles">θ profiles</a><a href="#falloff">View falloff</a>'
+               '<a href="#lut">LUT</a><a href="#beta">β (Table 1)</a><a href="#qa">QA flags</a>'
+               '<a href="#settings">Settings</a></nav>')
+
+    # 1. spheres
+    out.append('<h2 id="spheres">Spheres: silhouette fit and angles</h2><p class="note">Each sphere\'s shot '
+               '(log scale) with the fitted silhouette (red) through the detected edge points (yellow). '
+               'Orange: θ, the angle between the surface normal and the light (the thick line is the terminator, '
+               'θ = 90°). Blue: φ, the angle between the normal and the view ray; pixels beyond the dashed φ max '
+               'are not used. The lines are computed from the fitted 3D sphere, so where they sit on the picture '
+               'is the geometry check.</p><div class="cards">')
+    for s in result.spheres:
+        ws = per[s.spec.id]
+        wtxt = ("".join(f'<div class="w bad">⚠ {_e(w)}</div>' for w in ws) if ws
+                else '<div class="w ok">✓ no warnings</div>')
+        out.append(f'<div class="card" id="sphere-{_e(s.spec.id)}">'
+                   + _img(figs[f"sphere_{s.spec.id}"], f"sphere {s.spec.id}", cls="sphere") + wtxt + "</div>")
+    out.append("</div>")
+
+    # 2. profiles
+    out.append('<h2 id="profiles">θ profiles</h2><p class="note">Brightness against θ. <b>Raw</b> is the mean over '
+               'all view angles, as photographed: it peaks near θ = 30° because the lit side is seen at grazing '
+               'angles (paper Fig. 6). <b>Corrected</b> divides every (θ, φ) bin by the fitted view falloff '
+               'V(φ), as if seen along the normal (Figs. 9, 10); the unmeasured ends are filled by a Catmull-Rom '
+               'spline with mirrored end knots (Fig. 12). Units: the LUT\'s, where a flat Lambertian surface of '
+               'the same albedo at θ = 0 is 1; all spheres share one scale.</p>')
+    out.append(_img(figs["profiles_overview"], "theta profiles, all spheres"))
+    out.append('<p class="note">Per sphere; the band is ± 1 standard error (pixel statistics propagated through '
+               'the correction and the fill). Grey: θ outside the measured range; dotted: the geometric limits '
+               'β and 180° − β (paper eq. 2).</p>')
+    out.append(_img(figs["profiles_spheres"], "theta profiles per sphere"))
+
+    # 3. falloff
+    alts = result.falloff_alternatives
+    out.append('<h2 id="falloff">View falloff V(φ)</h2><p class="note">Left: brightness against φ, each (sphere, θ) '
+               'row divided by its own fitted amplitude; dots are the paper\'s ring at θ = 90° (Fig. 7), the '
+               'grey band all rows the fit used; lines are the fitted models and the paper\'s Gaussian (Fig. 8). '
+               'Right: how far the separable model P(θ)·V(φ) misses, by φ (rms and mean of log(data / model)); '
+               'a mean drifting from 0 means the falloff is not a function of φ alone.</p>')
+    out.append(_img(figs["falloff"], "view falloff"))
+    out.append(_view_model_table(result))
+
+    # 4. LUT
+    rep = built.report
+    out.append('<h2 id="lut">The LUT</h2><p class="note">Rows κ = 1/r from 0 (flat, the max(cos θ, 0) anchor) to '
+               f'{_num(built.lut.kappa_max_per_mm, "g")} /mm, columns θ 0–180°. Dotted: the measured spheres\' '
+               'curvatures. <b>Measured</b>: between two measured rows, inside both measured θ ranges; '
+               '<b>filled</b>: resting on a θ fill or on the flat anchor; <b>extrapolated</b>: above the most '
+               'curved sphere (that sphere\'s row held).</p>')
+    out.append(_img(figs["lut"], "LUT image and mask"))
+    sig = np.asarray(built.sigma, dtype=np.float64)
+    vals = np.asarray(built.lut.values, dtype=np.float64)
+    mask = np.asarray(built.mask)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = sig / np.maximum(vals, 1e-12)
+    meas_rel = rel[(mask == 0)[..., None].repeat(rel.shape[2], axis=2) & (vals > 0.05)]
+    out.append(_table(["LUT build", "value"], [
+        ["interpolation across κ", _e(rep.get("method", "?"))],
+        ["size (θ columns × κ rows)", f"{built.lut.width} × {built.lut.height}"],
+        ["measured κ (1/mm)", ", ".join(_num(k, ".4f") for k in built.lut.measured_kappa_per_mm)],
+        ["flat-anchor amplitude (DN/s)", ", ".join(_num(a, ".5g") for a in np.atleast_1d(built.anchor_amplitude))],
+        ["cells clamped from negative", _e(rep.get("clamped_negative_cells", "—"))
+         + f" (largest {_num(rep.get('max_negative_clamped'), '.2g')})"],
+        ["extrapolated rows", _e(rep.get("extrapolated_rows", "—"))],
+        ["median σ / value, measured cells with value > 0.05",
+         f"{_num(100 * np.median(meas_rel), '.2g')} %" if meas_rel.size else "—"],
+        ["notes", _e("; ".join(rep.get("notes", [])) or "—")],
+    ], left=1))
+
+    # 5. beta
+    out.append('<h2 id="beta">β per sphere (Table 1)</h2><p class="note">β is the half-angle the sphere subtends '
+               'at the camera; only β ≤ θ ≤ 180° − β is measurable (paper eq. 2). <b>From the fitted distance</b>: '
+               'β = asin(r / d), d from the camera\'s centre of projection to the fitted sphere centre. <b>From '
+               'the apparent size</b>: β = atan(a / f), a the silhouette\'s semi-major axis and f the focal length '
+               'in pixels (the image-plane version of the paper\'s graph-paper reading). The paper\'s Table 1 '
+               'values stand beside the spheres of its radii.</p><div class="flex">')
+    rows = []
+    for x in _beta_rows(result):
+        pb = x["paper_beta_deg"]
+        lo, hi = x["theta_measured_deg"]
+        rows.append([_e(x["id"]), _num(x["radius_mm"], "g"), _num(x["nominal_mm"], "g"), _num(x["distance_mm"], ".1f"),
+                     _num(x["beta_fit_deg"], ".2f"), _num(x["beta_app_deg"], ".2f"),
+                     _num(x["paper_alpha_cm"], "g"), _num(pb, ".2f"),
+                     _num(None if pb is None else x["beta_fit_deg"] - pb, "+.2f"),
+                     f"{_num(x['beta_fit_deg'], '.1f')}–{_num(180 - x['beta_fit_deg'], '.1f')}",
+                     f"{_num(lo, '.0f')}–{_num(hi, '.0f')}"])
+    out.append(_table(["sphere", "r (mm)", "d nominal (mm)", "d fitted (mm)", "β fitted d (°)", "β apparent (°)",
+                       "paper α (cm)", "paper β (°)", "β fitted − paper (°)", "measurable θ (°)",
+                       "measured θ (°)"], rows))
+    out.append(_img(figs["beta"], "beta against radius") + "</div>")
+
+    # 6. QA
+    out.append('<h2 id="qa">QA flags</h2>')
+    if n_warn == 0:
+        out.append('<p class="ok">✓ No warnings: every check passed.</p>')
+    if session_w:
+        out.append("<p>Session and fits:</p><ul class=\"warn\">" + "".join(f"<li>{_e(w)}</li>" for w in session_w)
+                   + "</ul>")
+    if any(per.values()):
+        out.append("<p>Per sphere:</p><ul class=\"warn\">"
+                   + "".join(f"<li><b>{_e(sid)}</b>: {_e(w)}</li>" for sid, ws in per.items() for w in ws) + "</ul>")
+    out.append('<p class="note">The numbers the checks look at, per sphere:</p>')
+    qa = []
+    for s in result.spheres:
+        f = s.fit
+        nb = getattr(s.profile, "count", None)
+        meas = getattr(s.profile, "measured", None)
+        min_n = int(np.min(nb[meas])) if nb is not None and meas is not None and np.any(meas) else None
+        ws = per[s.spec.id]
+        qa.append([_e(s.spec.id), _num(f.rms_px, ".3f"), _num(getattr(f, "arc_fraction", None), ".2f"),
+                   _e(len(np.asarray(f.edge_points_px).reshape(-1, 2))), _e(s.pixels_used),
+                   _num(min_n, ".0f"), _e(len(s.shots)),
+                   f'<span class="bad">{len(ws)}</span>' if ws else '<span class="ok">0</span>'])
+    out.append(_table(["sphere", "silhouette rms (px)", "arc fraction", "edge points", "quads used",
+                       "fewest pixels in a measured θ bin", "shots", "warnings"], qa))
+
+    # 7. settings
+    out.append('<h2 id="settings">Settings</h2><div class="flex">')
+    orows = [[_e(k), _e(v)] for k, v in vars(opts).items()]
+    out.append(_table(["option", "value"], orows, left=2))
+    cam = result.camera
+    ld = result.session.light.direction
+    out.append(_table(["session", "value"], [
+        ["name", _e(sess.name)], ["material", _e(sess.material)],
+        ["light direction (camera frame, towards the light)", _e(", ".join(f"{v:.4g}" for v in ld))],
+        ["camera image (px)", f"{cam.width_px} × {cam.height_px}"],
+        ["focal length (px)", _num(cam.focal_px, ".2f")],
+        ["principal point (px)", f"{cam.cx:.2f}, {cam.cy:.2f}"],
+        ["view model chosen", f"{_e(chosen_name)}"
+         + (" (auto: smaller residual)" if getattr(opts, "view_model", "") == "auto" else " (as asked)")],
+        ["warnings", _e(n_warn)],
+    ], left=2))
+    out.append("</div>")
+    out.append(_view_model_table(result, title=False))
+    out.append("</body></html>\n")
+    return "\n".join(out)
+
+
+def _view_model_table(result, *, title: bool = True) -> str:
+    chosen = result.falloff
+    rows, cls = [], []
+    for name, fit in result.falloff_alternatives.items():
+        is_chosen = fit is chosen or fit.params == chosen.params
+        rows.append([_e(name) + (" ✓ chosen" if is_chosen else ""), _param_text(fit), _num(fit.rms_log, ".4f"),
+                     _num(max((r["rms_log"] for r in fit.residual_by_phi), default=None), ".4f"),
+                     _num(max((abs(r["mean_log"]) for r in fit.residual_by_phi), default=None), ".4f"),
+                     _e(fit.n_rows), _e(fit.n_bins)])
+        cls.append("chosen" if is_chosen else "")
+    rows.append(["paper (section 3.3)", f"c_deg = {PAPER_C_DEG}, a = 0", "—", "—", "—", "—", "—"])
+    cls.append("")
+    t = _table(["view model", "parameters ± standard error", "rms log residual", "worst rms by φ",
+                "worst |mean| by φ", "rows", "bins"], rows, row_class=cls)
+    return t if title else "<p class=\"note\">View-model fits:</p>" + t
