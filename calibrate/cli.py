@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--phi-max", type=float, default=80.0, metavar="DEG",
                    help="ignore pixels seen more obliquely than this (default 80)")
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
+    p.add_argument("--check-polarization", action="store_true",
+                   help="require the cross-polarization check (a parallel shot beside a cross one for some sphere)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     return p
@@ -70,7 +72,8 @@ def _run(args) -> int:
         if not args.quiet:
             print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max)
+    opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
+                              check_polarization=args.check_polarization)
     result = calibrate_session(args.session, opts, progress=progress)
     products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
                               method=args.interpolation)

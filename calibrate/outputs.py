@@ -49,6 +49,15 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
                            "edge_points": int(len(fit.edge_points_px)), "arc_fraction": _r(fit.arc_fraction, 3)},
             "pixels_used": s.pixels_used, "shots": s.shots, "warnings": s.warnings,
             "turntable_spread_rel": None if s.spread_rel is None else _r(s.spread_rel, 5),
+            "polarization_check": None if s.polarization is None else {
+                "leak": _r(s.polarization.leak, 5), "leak_stderr": _r(s.polarization.leak_stderr, 5),
+                "highlight_pixels": s.polarization.highlight_pixels,
+                "light_direction_from_highlight": [_r(v, 6) for v in s.polarization.light_direction],
+                "light_disagreement_deg": _r(s.polarization.light_disagreement_deg, 4),
+                "specular_xy": [_r(v, 5) for v in s.polarization.specular_xy],
+                "subsurface_xy": [_r(v, 5) for v in s.polarization.subsurface_xy],
+                "specular_to_illuminant_xy": _r(s.polarization.specular_to_illuminant_xy, 5),
+                "expected_leak_lens_only": _r(s.polarization.expected_leak_lens_only, 4)},
         })
     out = {
         "format": CALIB_FORMAT,

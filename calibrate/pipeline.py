@@ -49,6 +49,9 @@ class CalibrationOptions:
     min_count_fit: int = 3
     limb_eta: float | None = 1.44
     clip_limit: float = 0.005
+    leak_limit: float = 0.01
+    light_disagreement_limit_deg: float = 1.0
+    check_polarization: bool = False
 
     def __post_init__(self):
         if self.channels not in CHANNELS:
@@ -72,6 +75,7 @@ class SphereResult:
     group_binned: list = field(default_factory=list)   # per (turntable angle, light) group, when several
     fits: list = field(default_factory=list)           # the silhouette fit of each group
     spread_rel: float | None = None                    # RMS relative spread between the groups' profiles
+    polarization: object | None = None                 # calibrate.polarization.PolarizationCheck
 
 
 @dataclass
@@ -199,11 +203,43 @@ def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_d
     ld = ld / np.linalg.norm(ld)
     theta = angle_between(n[inside], np.broadcast_to(ld, n[inside].shape))
     phi = angle_between(n[inside], -rays[inside])
-    return (y0, y1, x0, x1), inside, theta, phi
+    geo = {"normals": n[inside], "views": -rays[inside], "xy": np.column_stack([xs[inside], ys[inside]])}
+    return (y0, y1, x0, x1), inside, theta, phi, geo
+
+
+def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts):
+    """Decode and merge the parallel shots of one group and compare them with the cross ones."""
+    from calibrate.color import camera_to_xyz_matrix, d65_xy
+    from calibrate.polarization import check_polarization
+
+    exps = []
+    for shot in par_shots:
+        where = str(session.shot_path(shot))
+        t = _exposure(shot, where)
+        frame = _subtract_dark(load_raw(session.shot_path(shot)), t, corr, where)
+        if frame.shape != frame0.shape:
+            raise UserError(where, "parallel shot differs in size from the cross shots of its sphere")
+        rgb, sat = superpixels(frame)
+        exps.append(Exposure(np.nan_to_num(rgb, nan=0.0), sat, t))
+    merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
+    y0, y1, x0, x1 = box
+    par_vals = merged.radiance[y0:y1 + 1, x0:x1 + 1][inside]
+    if corr.flat is not None:
+        par_vals = par_vals / corr.flat[y0:y1 + 1, x0:x1 + 1][inside][:, None]
+    try:
+        chk = check_polarization(cross_vals, par_vals, geo["xy"], geo["normals"], geo["views"], ld,
+                                 to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy())
+    except ValueError as exc:
+        warnings.append(f"sphere {spec.id}: cross-polarization check not possible: {exc}")
+        return None
+    if chk.light_disagreement_deg > opts.light_disagreement_limit_deg:
+        warnings.append(f"sphere {spec.id}: the highlight puts the light {chk.light_disagreement_deg:.2f} deg from "
+                        f"the session's direction (limit {opts.light_disagreement_limit_deg:g} deg)")
+    return chk
 
 
 def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr: Corrections,
-                    opts: CalibrationOptions, progress) -> SphereResult:
+                    opts: CalibrationOptions, progress, parallel: list[Shot] = ()) -> SphereResult:
     """Decode a sphere's shots, fit it and sample every valid pixel, one (turntable angle, light) group at a time.
 
     Within a group the exposures are merged (``calibrate.hdr``); groups are fitted separately (the
@@ -217,6 +253,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     fits, used = [], []
     preview = None
     beta_app = 0.0
+    pol_check = None
     for gi, ((angle, light), group) in enumerate(groups.items()):
         frames = []
         for shot in group:
@@ -259,9 +296,13 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         if preview is None:
             preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
         half = cam.scaled(0.5)
-        (y0, y1, x0, x1), inside, theta, phi = _pixel_angles(half, fit, spec.radius_mm, ld,
-                                                             opts.edge_margin_px / cam.focal_px)
+        (y0, y1, x0, x1), inside, theta, phi, geo = _pixel_angles(half, fit, spec.radius_mm, ld,
+                                                                  opts.edge_margin_px / cam.focal_px)
         vals = rad[y0:y1 + 1, x0:x1 + 1][inside]
+        par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
+        if par and pol_check is None:
+            pol_check = _polarization(session, spec, par, corr, (y0, y1, x0, x1), inside, vals, geo, ld,
+                                      frames[0][2], warnings, opts)
         clipped = merged.all_clipped[y0:y1 + 1, x0:x1 + 1][inside]
         if clipped.mean() > opts.clip_limit:
             if clipped.mean() > 0.5:
@@ -284,7 +325,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                              phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] if len(groups) > 1 else []
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
-                        image_preview=preview, group_binned=per_group, fits=fits)
+                        image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check)
 
 
 def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndarray:
@@ -342,14 +383,18 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     cam = None
     for spec in session.spheres:
         shots = [s for s in session.shots_of(spec.id) if s.polarization == "cross"]
+        parallel = [s for s in session.shots_of(spec.id) if s.polarization == "parallel"]
         if not shots:
             warnings.append(f"sphere {spec.id}: no cross-polarized light shot; left out")
             continue
-        res = _sphere_samples(session, spec, shots, corr, options, progress)
+        res = _sphere_samples(session, spec, shots, corr, options, progress, parallel)
         spheres.append(res)
         progress(f"sphere {spec.id}: fitted, {res.pixels_used} pixels")
         if cam is None:
             cam = _camera_for(session, load_raw(session.shot_path(shots[0])))
+    if options.check_polarization and not any(s.polarization for s in spheres):
+        raise UserError(str(session.path), "--check-polarization: no sphere has both a cross and a parallel shot "
+                        "at the same turntable angle", hint="add a shot with polarization = \"parallel\"")
     if not spheres:
         raise UserError(str(session.path), "no sphere has a cross-polarized light shot",
                         hint="add [[shots]] with polarization = \"cross\"")
@@ -363,6 +408,19 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         except ValueError as exc:
             raise UserError(str(session.path), f"cannot fit the view falloff: {exc}",
                             hint="the spheres must show a range of view angles (phi)") from None
+    checks = [s.polarization for s in spheres if s.polarization is not None]
+    if checks:
+        w = np.array([1.0 / max(c.leak_stderr, 1e-6) ** 2 for c in checks])
+        leak = float(np.sum(w * [c.leak for c in checks]) / w.sum())
+        leak_se = float(1.0 / np.sqrt(w.sum()))
+        lens_only = session.light_polarizer == "none"
+        if leak > options.leak_limit:
+            warnings.append(f"{session.path}: cross-polarization leak {100 * leak:.2f}% +- {100 * leak_se:.2f}% of the "
+                            f"specular reflection at the mirror direction, {len(checks)} sphere(s) (limit "
+                            f"{100 * options.leak_limit:.1f}%): "
+                            + ("the session has a polarizer on the lens only, which removes the reflection only near "
+                               "Brewster's angle; put a linear polarizer on the light, crossed with the lens'"
+                               if lens_only else "check that the light's polarizer is crossed with the lens'"))
     chosen = min(fits, key=lambda m: fits[m].rms_log)
     falloff = fits[chosen]
     warnings += list(falloff.warnings)

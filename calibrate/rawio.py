@@ -32,7 +32,7 @@ class RawFrame:
     white_dn : float
         White level minus black (the largest meaningful signal).
     color_matrix : ndarray (3, 3)
-        XYZ -> camera matrix where the file has one (else identity).
+        XYZ -> camera matrix (LibRaw's rgb_xyz_matrix) where LibRaw knows the camera, else zeros.
     path : Path
     """
     signal_dn: np.ndarray
@@ -95,7 +95,7 @@ def load_raw(path: str | Path) -> RawFrame:
     wb3 = wb3 / wb3[1]
     return RawFrame(signal_dn=signal, channel=channel, saturated=saturated, wb=wb3,
                     pattern=channel[:2, :2].copy(), white_dn=float(white - black.max()),
-                    color_matrix=cm if np.any(cm) else np.eye(3), path=path)
+                    color_matrix=cm, path=path)
 
 
 def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:

@@ -40,6 +40,7 @@ PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0
 PAPER_C_DEG = 93.32                      # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
 MASK_NAMES = ("measured", "filled", "extrapolated")   # lut.build: MASK_MEASURED, _FILLED, _EXTRAPOLATED
 MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d")
+ISO_THETA, ISO_PHI, SILHOUETTE_COLOUR, EDGE_COLOUR = "#ff9f1c", "#4cc9f0", "#ff2a2a", "#ffe600"
 CHANNEL_COLOURS = {"gray": "#222222", "R": "#d62728", "G": "#2ca02c", "B": "#1f77b4"}
 DPI = 90
 
@@ -88,8 +89,10 @@ def render_figures(result, built, *, dpi: int = DPI) -> dict[str, bytes]:
 
 # --------------------------------------------------------------------------- helpers
 def _figure(w_in: float, h_in: float):
+    """A figure on the Agg canvas with no layout engine (constrained layout would cost ~0.5 s a figure;
+    margins are set by hand)."""
     from matplotlib.figure import Figure
-    return Figure(figsize=(w_in, h_in), layout="constrained")
+    return Figure(figsize=(w_in, h_in))
 
 
 def _png(fig, dpi: int) -> bytes:
@@ -141,7 +144,7 @@ def _levels_in(values: np.ndarray, levels) -> list[float]:
     return [float(x) for x in levels if lo < x < hi]
 
 
-def _ring_sample_angles(result, s, x_full: np.ndarray, y_full: np.ndarray):
+def _sphere_angles(result, s, x_full: np.ndarray, y_full: np.ndarray):
     """theta and phi (degrees) of the fitted sphere at full-resolution image points; NaN off the sphere."""
     rays = result.camera.rays(x_full, y_full)
     _, n = intersect_sphere(rays, s.fit.centre_mm, s.spec.radius_mm)
@@ -154,23 +157,29 @@ def _ring_sample_angles(result, s, x_full: np.ndarray, y_full: np.ndarray):
 
 # --------------------------------------------------------------------------- 1. sphere images
 def _sphere_figure(result, s):
-    """The sphere's shot (log radiance) with the fitted silhouette, its edge points, and theta / phi iso-lines."""
+    """The sphere's shot (log scale) with the fitted silhouette, its edge points, and theta / phi iso-lines.
+
+    Axes are off and there is no legend or colour bar: the colour key is the report's caption (one
+    for all spheres), which keeps each image to a tenth of a second.
+    """
     from matplotlib.colors import LogNorm
-    from matplotlib.lines import Line2D
     from matplotlib.patches import Ellipse
 
     cam = result.camera
     fit = s.fit
     (ex, ey), (ea, eb), eang = fit.ellipse_centre_px, fit.ellipse_axes_px, fit.ellipse_angle_deg
-    fig = _figure(3.6, 3.55)
-    ax = fig.add_subplot()
+    fig = _figure(3.3, 3.62)
+    ax = fig.add_axes((0.01, 0.01, 0.98, 0.98 * 3.3 / 3.62))
+    ax.set_axis_off()
     img = s.image_preview
-    half = 1.22 * max(ea, eb) + 8.0                         # crop half-size, full-res px
-    if img is not None and img.ndim >= 2 and img.size:
+    half = 1.2 * max(ea, eb) + 8.0                          # crop half-size, full-res px
+    extent = (ex - half, ex + half, ey + half, ey - half)
+    if img is not None and np.ndim(img) >= 2 and np.size(img):
         img = np.asarray(img, dtype=np.float64)
         if img.ndim == 3:
             img = img.mean(axis=2)
         scale = cam.width_px / img.shape[1]                 # full-res px per preview px
+
         def to_prev(v):
             return (v + 0.5) / scale - 0.5
         j0 = max(int(math.floor(to_prev(ex - half))), 0)
@@ -180,75 +189,58 @@ def _sphere_figure(result, s):
         crop = img[i0:i1, j0:j1]
         k = max(1, math.ceil(max(crop.shape) / 320))       # keep what is drawn under ~320 px
         crop = _block_mean(crop, k)
-        extent = (j0 * scale - 0.5, (j0 + crop.shape[1] * k) * scale - 0.5,
-                  (i0 + crop.shape[0] * k) * scale - 0.5, i0 * scale - 0.5)
-        # display: log radiance between the background noise and the lit side's 99.5th percentile
-        yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
-        xf = (j0 + (xx + 0.5) * k) * scale - 0.5
-        yf = (i0 + (yy + 0.5) * k) * scale - 0.5
-        rr = np.hypot(xf - ex, yf - ey)
-        fin = np.isfinite(crop)
-        inside = fin & (rr < 0.95 * eb)
-        bg = crop[fin & (rr > 1.08 * ea)]
-        vmax = float(np.percentile(crop[inside], 99.5)) if inside.any() else float(np.nanmax(crop, initial=1.0))
-        vmax = vmax if vmax > 0 else 1.0
-        noise = float(1.4826 * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
-        vmin = max(2.0 * noise, vmax * 1e-4)
-        show = np.clip(np.where(fin, crop, vmin), vmin, vmax)
-        im = ax.imshow(show, extent=extent, origin="upper", cmap="gray", norm=LogNorm(vmin=vmin, vmax=vmax),
-                       interpolation="nearest")
-        cb = fig.colorbar(im, ax=ax, shrink=0.72, pad=0.01, aspect=25)
-        cb.set_label("radiance, DN/s (log)", fontsize=7)
-        cb.ax.tick_params(labelsize=6)
-    else:
-        extent = (ex - half, ex + half, ey + half, ey - half)
-        ax.set_facecolor("black")
-        ax.text(0.5, 0.04, "no preview image", color="w", ha="center", transform=ax.transAxes, fontsize=7)
+        if crop.size:
+            ext = (j0 * scale - 0.5, (j0 + crop.shape[1] * k) * scale - 0.5,
+                   (i0 + crop.shape[0] * k) * scale - 0.5, i0 * scale - 0.5)
+            # log display between the background noise and the lit side's 99.5th percentile
+            yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
+            rr = np.hypot((j0 + (xx + 0.5) * k) * scale - 0.5 - ex, (i0 + (yy + 0.5) * k) * scale - 0.5 - ey)
+            fin = np.isfinite(crop)
+            inside = fin & (rr < 0.95 * min(ea, eb))
+            bg = crop[fin & (rr > 1.08 * max(ea, eb))]
+            vmax = float(np.percentile(crop[inside], 99.5)) if inside.any() else 1.0
+            vmax = vmax if vmax > 0 else 1.0
+            noise = float(1.4826 * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
+            vmin = min(max(2.0 * noise, vmax * 1e-4), vmax * 0.5)
+            show = np.clip(np.where(fin, crop, vmin), vmin, vmax)
+            ax.imshow(show, extent=ext, origin="upper", cmap="gray", norm=LogNorm(vmin=vmin, vmax=vmax),
+                      interpolation="nearest")
+    ax.set_facecolor("black")
     # iso-lines on a fine grid over the crop (geometry of the fitted sphere, full-res camera)
-    g = 200
-    xs = np.linspace(extent[0], extent[1], g)
-    ys = np.linspace(extent[3], extent[2], g)
-    X, Y = np.meshgrid(xs, ys)
-    theta, phi = _ring_sample_angles(result, s, X, Y)
+    g = 160
+    X, Y = np.meshgrid(np.linspace(extent[0], extent[1], g), np.linspace(extent[3], extent[2], g))
+    theta, phi = _sphere_angles(result, s, X, Y)
     phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
     tl = _levels_in(theta, range(30, 180, 30))
     if tl:
-        cs = ax.contour(X, Y, np.ma.masked_invalid(theta), levels=tl, colors="#ff9f1c",
-                        linewidths=[1.6 if abs(v - 90) < 1e-9 else 0.8 for v in tl])
-        ax.clabel(cs, fmt=lambda v: f"θ{v:.0f}°", fontsize=6, inline=True, inline_spacing=2)
+        cs = ax.contour(X, Y, np.ma.masked_invalid(theta), levels=tl, colors=ISO_THETA,
+                        linewidths=[1.7 if abs(v - 90) < 1e-9 else 0.8 for v in tl])
+        ax.clabel(cs, fmt=lambda v: f"θ{v:.0f}°", fontsize=6, inline=True, inline_spacing=1)
     pl = _levels_in(phi, [20.0, 40.0, 60.0, phi_max])
     if pl:
-        cs = ax.contour(X, Y, np.ma.masked_invalid(phi), levels=pl, colors="#4cc9f0",
+        cs = ax.contour(X, Y, np.ma.masked_invalid(phi), levels=pl, colors=ISO_PHI,
                         linewidths=0.8, linestyles=["--" if abs(v - phi_max) < 1e-9 else "-" for v in pl])
-        ax.clabel(cs, fmt=lambda v: f"φ{v:.0f}°", fontsize=6, inline=True, inline_spacing=2)
-    ax.add_patch(Ellipse((ex, ey), 2 * ea, 2 * eb, angle=eang, fill=False, ec="#ff2a2a", lw=1.1))
+        ax.clabel(cs, fmt=lambda v: f"φ{v:.0f}°", fontsize=6, inline=True, inline_spacing=1)
     pts = np.asarray(fit.edge_points_px, dtype=np.float64).reshape(-1, 2)
     if pts.size:
-        step = max(1, len(pts) // 120)
-        ax.plot(pts[::step, 0], pts[::step, 1], ".", ms=1.6, color="#ffe600")
-    # where the light comes from (its direction projected on the image; y down)
+        step = max(1, len(pts) // 90)
+        ax.plot(pts[::step, 0], pts[::step, 1], "o", ms=1.3, color=EDGE_COLOUR, mew=0)
+    ax.add_patch(Ellipse((ex, ey), 2 * ea, 2 * eb, angle=eang, fill=False, ec=SILHOUETTE_COLOUR, lw=1.0))
+    # where the light comes from: its direction projected on the image (y down), in the top-left corner
     ld = np.asarray(result.session.light.direction, dtype=np.float64)
     u = np.array([ld[0], -ld[1]])
     if np.linalg.norm(u) > 0.2:
         u = u / np.linalg.norm(u)
-        tip = np.array([0.5, 0.5]) + 0.36 * u
-        tail = tip + 0.13 * u
-        ax.annotate("light", xy=tip, xytext=tail, xycoords="axes fraction", textcoords="axes fraction",
-                    color="#ff9f1c", fontsize=7, ha="center", va="center",
-                    arrowprops={"arrowstyle": "->", "color": "#ff9f1c", "lw": 1.2})
+        c0 = np.array([0.12, 0.9])
+        ax.annotate("", xy=c0 - 0.07 * u, xytext=c0 + 0.07 * u, xycoords="axes fraction",
+                    arrowprops={"arrowstyle": "->", "color": ISO_THETA, "lw": 1.4})
+        ax.text(c0[0], c0[1] - 0.07, "light", color=ISO_THETA, fontsize=6.5, ha="center", va="top",
+                transform=ax.transAxes)
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
-    ax.set_xlabel("x (px, full resolution)", fontsize=7)
-    ax.set_ylabel("y (px)", fontsize=7)
-    ax.tick_params(labelsize=6)
-    ax.set_title(f"{s.spec.id}: r = {s.spec.radius_mm:g} mm, d = {fit.distance_mm:.1f} mm, "
-                 f"β = {_deg(fit.beta_rad):.2f}°\nsilhouette rms {fit.rms_px:.2f} px, "
-                 f"{s.pixels_used} quads used", fontsize=7.5)
-    handles = [Line2D([], [], color="#ff2a2a", lw=1.1, label="fitted silhouette"),
-               Line2D([], [], color="#ffe600", ls="", marker=".", ms=4, label="edge points"),
-               Line2D([], [], color="#ff9f1c", lw=0.9, label="θ (to light), 30° steps"),
-               Line2D([], [], color="#4cc9f0", lw=0.9, label=f"φ (to camera); dashed: φ max {phi_max:g}°")]
-    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize=6, frameon=False)
+    fig.text(0.5, 0.995, f"{s.spec.id}: r = {s.spec.radius_mm:g} mm, d = {fit.distance_mm:.1f} mm, "
+             f"β = {_deg(fit.beta_rad):.2f}°\nsilhouette rms {fit.rms_px:.2f} px · centre ({ex:.1f}, {ey:.1f}) px",
+             ha="center", va="top", fontsize=7.5)
     return fig
 
 
@@ -272,25 +264,32 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def _profiles_overview_figure(result, built):
     """All spheres together: raw (Fig. 6), corrected and filled (Figs. 10, 12), and the same on a log axis."""
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import NullLocator
     colours = _radius_colours(result)
     fig = _figure(12.0, 3.6)
     axs = fig.subplots(1, 3)
+    fig.subplots_adjust(left=0.065, right=0.99, bottom=0.14, top=0.91, wspace=0.2)
     chan = "" if result.options.channels == "gray" else " (mean of R, G, B)"
+    min_count = int(getattr(result.options, "min_count", 5))
     for s in sorted(result.spheres, key=lambda s: -s.spec.radius_mm):
         if s.profile is None:
             continue
-        th, raw, corr, _, meas = _profile_arrays(result, built, s)
+        th, raw, corr, _, _ = _profile_arrays(result, built, s)
         raw, corr = raw.mean(axis=1), corr.mean(axis=1)
+        lo, hi = s.theta_measured_deg
+        span = (th >= lo) & (th <= hi)
+        ends = ~span | np.convolve(~span, [1, 1, 1], mode="same").astype(bool)
         col = colours[s.spec.id]
         lab = f"r = {s.spec.radius_mm:g} mm"
-        axs[0].plot(th, raw, color=col, lw=1.2, label=lab)
+        axs[0].plot(th, np.where(np.asarray(s.profile.count) >= min_count, raw, np.nan), color=col, lw=1.1, label=lab)
         for ax in axs[1:]:
-            ax.plot(th, np.where(meas, corr, np.nan), color=col, lw=1.2, label=lab)
-            ax.plot(th, np.where(meas, np.nan, corr), color=col, lw=1.0, ls=(0, (2, 1.5)))
-    axs[0].set_title("raw: mean over φ, as photographed (Fig. 6)", fontsize=9)
-    axs[1].set_title("corrected to φ = 0 and filled (Figs. 10, 12)", fontsize=9)
-    axs[2].set_title("the same, log scale: the dark side", fontsize=9)
+            ax.plot(th, np.where(span, corr, np.nan), color=col, lw=1.2, label=lab)
+            ax.plot(th, np.where(ends, corr, np.nan), color=col, lw=1.0, ls=(0, (2, 1.5)))
+    axs[0].set_title(f"raw: mean over φ, as photographed (Fig. 6); bins ≥ {min_count} px", fontsize=9, y=1.0)
+    axs[1].set_title("corrected to φ = 0 and filled (Figs. 10, 12)", fontsize=9, y=1.0)
+    axs[2].set_title("the same, log scale: the dark side", fontsize=9, y=1.0)
     axs[2].set_yscale("log")
+    axs[2].yaxis.set_minor_locator(NullLocator())
     top = max([np.nanmax(a.get_lines()[0].get_ydata()) for a in axs[1:2] if a.get_lines()] + [1.0])
     axs[2].set_ylim(top * 3e-4, top * 1.5)
     for ax in axs:
@@ -302,71 +301,90 @@ def _profiles_overview_figure(result, built):
     axs[0].set_ylabel("relative radiance" + chan + "\n(flat Lambertian at θ = 0 is 1)")
     h, lab = axs[1].get_legend_handles_labels()
     h.append(Line2D([], [], color="0.3", ls=(0, (2, 1.5)), lw=1.0))
-    lab.append("filled (not measured)")
+    lab.append("filled ends (not measured)")
     axs[1].legend(h, lab, fontsize=7, ncols=1, loc="upper right", framealpha=0.8)
     return fig
 
 
 def _profiles_grid_figure(result, built):
-    """One panel per sphere: raw, corrected (measured, with a +-1 standard-error band) and filled."""
+    """One panel per sphere, log scale: raw, corrected (with a +-1 standard-error band) and filled.
+
+    The corrected line is solid over the measured span and dashed where the ends are filled; bins
+    inside the span that had too few pixels (filled by the same spline) are ticked along the bottom.
+    """
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
     spheres = [s for s in result.spheres if s.profile is not None]
     n = max(len(spheres), 1)
     ncols = min(4, n)
     nrows = math.ceil(n / ncols)
-    fig = _figure(3.05 * ncols + 0.4, 2.35 * nrows + 0.55)
+    w_in, h_in = 2.9 * ncols + 0.6, 2.2 * nrows + 0.95
+    fig = _figure(w_in, h_in)
     axs = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)).ravel()
+    fig.subplots_adjust(left=0.6 / w_in, right=1 - 0.1 / w_in, bottom=0.45 / h_in, top=1 - 0.75 / h_in,
+                        wspace=0.08, hspace=0.24)
     names = result.channel_names
-    ymax = 0.0
+    min_count = int(getattr(result.options, "min_count", 5))
+    ymax = 1e-12
     for ax, s in zip(axs, spheres):
         th, raw, corr, se, meas = _profile_arrays(result, built, s)
+        cnt = np.asarray(s.profile.count)
         lo, hi = s.theta_measured_deg
+        span = (th >= lo) & (th <= hi)
         beta = _deg(s.fit.beta_rad)
-        ax.axvspan(0, lo, color="0.88", lw=0)
-        ax.axvspan(hi, 180, color="0.88", lw=0)
+        ax.axvspan(0, lo, color="0.9", lw=0)
+        ax.axvspan(hi, 180, color="0.9", lw=0)
         ax.axvline(beta, color="0.45", lw=0.7, ls=":")
         ax.axvline(180 - beta, color="0.45", lw=0.7, ls=":")
         for c, name in enumerate(names):
             col = CHANNEL_COLOURS.get(name, "k")
-            ax.plot(th, raw[:, c], color=col, lw=0.9, alpha=0.45)
-            band_lo, band_hi = corr[:, c] - se[:, c], corr[:, c] + se[:, c]
-            ax.fill_between(th, band_lo, band_hi, color=col, alpha=0.28, lw=0)
-            for a, b in _runs(meas):
-                ax.plot(th[a:b], corr[a:b, c], color=col, lw=1.3)
-            for a, b in _runs(~meas):
-                a0, b0 = max(a - 1, 0), min(b + 1, th.size)
-                ax.plot(th[a0:b0], corr[a0:b0, c], color=col, lw=1.1, ls=(0, (2, 1.5)))
-            ymax = max(ymax, float(np.nanmax(np.concatenate([corr[:, c], raw[:, c]]), initial=0.0)))
-        rel = se[meas] / np.maximum(np.abs(corr[meas]), 1e-30)
-        lit = meas & (th <= 90)
-        rel_lit = float(np.nanmedian(rel[lit[meas]])) if lit.any() else math.nan
-        ax.set_title(f"{s.spec.id}  (r = {s.spec.radius_mm:g} mm)", fontsize=8.5)
-        ax.text(0.98, 0.97, f"measured {lo:.0f}–{hi:.0f}°\nβ = {beta:.2f}°\nσ/value (θ≤90°) {100 * rel_lit:.2g} %",
-                transform=ax.transAxes, ha="right", va="top", fontsize=6.5)
-        ax.grid(alpha=0.25, lw=0.5)
+            ax.plot(th, np.where(cnt >= min_count, raw[:, c], np.nan), color=col, lw=0.8, alpha=0.45)
+            ax.fill_between(th, np.maximum(corr[:, c] - se[:, c], 1e-9), corr[:, c] + se[:, c], color=col,
+                            alpha=0.3, lw=0)
+            ax.plot(th, np.where(span, corr[:, c], np.nan), color=col, lw=1.2)
+            ends = ~span | np.convolve(~span, [1, 1, 1], mode="same").astype(bool)
+            ax.plot(th, np.where(ends, corr[:, c], np.nan), color=col, lw=1.0, ls=(0, (2, 1.5)))
+            ymax = max(ymax, float(np.nanmax(corr[:, c], initial=0.0)))
+        holes = span & ~meas
+        if holes.any():
+            ax.plot(th[holes], np.full(holes.sum(), 0.03), "|", ms=4, color="#b35806", mew=0.8,
+                    transform=ax.get_xaxis_transform())
+        rel = se[meas & (th <= 90)] / np.maximum(np.abs(corr[meas & (th <= 90)]), 1e-30)
+        rel_lit = float(np.median(rel)) if rel.size else math.nan
+        ax.set_title(f"{s.spec.id}  (r = {s.spec.radius_mm:g} mm)", fontsize=8.5, pad=3, y=1.0)
+        ax.text(0.97, 0.96, f"measured {lo:.0f}–{hi:.0f}°, β = {beta:.2f}°\n"
+                f"σ/value at θ ≤ 90°: {100 * rel_lit:.2g} %\n"
+                f"bins filled inside: {int(holes.sum())}/{int(span.sum())}",
+                transform=ax.transAxes, ha="right", va="top", fontsize=6.3, linespacing=1.25)
     for ax in axs[len(spheres):]:
         ax.set_visible(False)
+    axs[0].set_yscale("log")
+    axs[0].set_ylim(ymax * 2e-4, ymax * 8.0)
     for ax in axs:
         ax.set_xlim(0, 180)
-        ax.set_xticks(range(0, 181, 45))
+        ax.xaxis.set_major_locator(FixedLocator(range(0, 181, 45)))
+        ax.yaxis.set_minor_locator(NullLocator())
+        ax.yaxis.set_minor_formatter(NullFormatter())
         ax.tick_params(labelsize=7)
-    axs[0].set_ylim(-0.02 * max(ymax, 1e-12), 1.12 * max(ymax, 1e-12))
+        ax.grid(alpha=0.25, lw=0.5)
     for r in range(nrows):
-        axs[r * ncols].set_ylabel("relative radiance", fontsize=8)
+        axs[r * ncols].set_ylabel("relative radiance (log)", fontsize=7.5)
     for ax in axs[(nrows - 1) * ncols:]:
         ax.set_xlabel("θ (°)", fontsize=8)
     col = CHANNEL_COLOURS["gray"] if len(names) == 1 else "0.25"
-    handles = [Line2D([], [], color=col, lw=0.9, alpha=0.45, label="raw (mean over φ)"),
-               Line2D([], [], color=col, lw=1.3, label="corrected to φ = 0"),
-               Patch(color=col, alpha=0.28, label="± 1 standard error"),
-               Line2D([], [], color=col, lw=1.1, ls=(0, (2, 1.5)), label="filled (Catmull-Rom)"),
-               Patch(color="0.88", label="not measured"),
+    handles = [Line2D([], [], color=col, lw=0.8, alpha=0.45, label=f"raw (mean over φ; bins ≥ {min_count} px)"),
+               Line2D([], [], color=col, lw=1.2, label="corrected to φ = 0"),
+               Patch(color=col, alpha=0.3, label="± 1 standard error"),
+               Line2D([], [], color=col, lw=1.0, ls=(0, (2, 1.5)), label="filled ends (spline)"),
+               Line2D([], [], color="#b35806", ls="", marker="|", ms=5, label="bin filled inside the span"),
+               Patch(color="0.9", label="not measured"),
                Line2D([], [], color="0.45", lw=0.7, ls=":", label="β and 180° − β")]
     if len(names) > 1:
         handles += [Line2D([], [], color=CHANNEL_COLOURS[nm], lw=1.3, label=nm) for nm in names]
-    fig.legend(handles=handles, loc="outside upper center", ncols=min(len(handles), 5 if ncols > 2 else 3),
-               fontsize=7, frameon=False)
+    per_row = min(len(handles), 4 if ncols > 2 else 2) if ncols < 4 else math.ceil(len(handles) / 2)
+    fig.legend(handles=handles, loc="upper center", ncols=per_row, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.5, 1.0))
     return fig
 
 
@@ -402,10 +420,16 @@ def _normalised_rows(result, params: dict, *, theta_window_deg: tuple[float, flo
             fit_ok = ok & (ph[i] <= np.radians(phi_max))
             if fit_ok.sum() < 3:
                 continue
-            v = np.maximum(view_falloff(ph[i][fit_ok], params), 1e-12)
+            v = np.maximum(_shape(ph[i][fit_ok], params), 1e-12)
             log_a = np.average(np.log(y[i][fit_ok]) - np.log(v), weights=cnt[i][fit_ok])
             out.append((s, np.degrees(ph[i][ok]), y[i][ok] / math.exp(log_a), cnt[i][ok]))
     return out
+
+
+def _shape(phi_rad, params: dict) -> np.ndarray:
+    """V(phi) / V(0): the fit profiles each row's amplitude out, so only the shape is determined."""
+    v0 = float(np.asarray(view_falloff(np.zeros(1), params))[0])
+    return np.asarray(view_falloff(phi_rad, params)) / (v0 if v0 > 0 else 1.0)
 
 
 def _model_label(name: str, fit) -> str:
@@ -428,6 +452,7 @@ def _falloff_figure(result):
     phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
     fig = _figure(11.0, 3.9)
     ax, axr = fig.subplots(1, 2, width_ratios=[1.35, 1])
+    fig.subplots_adjust(left=0.06, right=0.99, bottom=0.13, top=0.92, wspace=0.18)
     # all (sphere, theta) rows, normalised, as a 16-84 % band per 2-degree phi bin
     rows = _normalised_rows(result, chosen.params)
     if rows:
@@ -451,13 +476,15 @@ def _falloff_figure(result):
             ax.plot(cen, q50, color="0.45", lw=1.0, label="all θ rows: median")
     ring = _normalised_rows(result, chosen.params, theta_window_deg=(88.0, 92.0))
     for s, ph, yn, _ in sorted(ring, key=lambda r: -r[0].spec.radius_mm):
-        ax.plot(ph, yn, "o", ms=2.4, color=colours[s.spec.id], alpha=0.9, label=f"θ ≈ 90°, r = {s.spec.radius_mm:g} mm")
+        ax.plot(ph, yn, "o", ms=3.0, color=colours[s.spec.id], alpha=0.85, mew=0)
+    if ring:
+        ax.plot([], [], "o", ms=3, color=colours[ring[0][0].spec.id], label="ring θ = 88–92°, per sphere\n(colour by radius, as in the θ profiles)")
     x = np.linspace(0.0, 90.0, 181)
     styles = {"gaussian": ("#d62728", "-"), "fresnel": ("#1f77b4", "-")}
     for name, fit in result.falloff_alternatives.items():
         col, _ = styles.get(name, ("k", "-"))
         is_chosen = fit is chosen or fit.params == chosen.params
-        ax.plot(x, view_falloff(np.radians(x), fit.params), color=col, lw=2.0 if is_chosen else 1.2,
+        ax.plot(x, _shape(np.radians(x), fit.params), color=col, lw=2.0 if is_chosen else 1.2,
                 ls="-" if is_chosen else "--", label=("chosen: " if is_chosen else "") + _model_label(name, fit))
     ax.plot(x, view_falloff(np.radians(x), {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0}), color="0.2",
             lw=1.0, ls=":", label=f"paper: Gaussian c = {PAPER_C_DEG}°, a = 0")
@@ -467,10 +494,10 @@ def _falloff_figure(result):
     ax.set_xticks(range(0, 91, 15))
     ax.set_ylim(0, 1.3)
     ax.set_xlabel("φ, normal to camera (°)")
-    ax.set_ylabel("V(φ): radiance / row amplitude")
-    ax.set_title("view falloff: data normalised by each row's fitted amplitude", fontsize=9)
+    ax.set_ylabel("V(φ) / V(0): radiance / row amplitude")
+    ax.set_title("view falloff: data normalised by each row's fitted amplitude", fontsize=9, y=1.0)
     ax.grid(alpha=0.25, lw=0.5)
-    ax.legend(fontsize=6.3, loc="lower left", ncols=2, framealpha=0.85)
+    ax.legend(fontsize=6.5, loc="lower left", framealpha=0.85)
     # separability: residual by phi for each model
     for name, fit in result.falloff_alternatives.items():
         col, _ = styles.get(name, ("k", "-"))
@@ -486,7 +513,7 @@ def _falloff_figure(result):
     axr.set_xticks(range(0, 91, 15))
     axr.set_xlabel("φ (°)")
     axr.set_ylabel("log(data / model), per 2° bin")
-    axr.set_title("separable model P(θ)·V(φ): residual by φ", fontsize=9)
+    axr.set_title("separable model P(θ)·V(φ): residual by φ", fontsize=9, y=1.0)
     axr.grid(alpha=0.25, lw=0.5)
     if axr.get_lines():
         axr.legend(fontsize=7, ncols=2)
@@ -498,6 +525,7 @@ def _lut_figure(result, built):
     """The LUT (linear, as the texture; log, for the dark side) and its measured / filled / extrapolated mask."""
     from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
     from matplotlib.patches import Patch
+    from matplotlib.ticker import NullLocator
     lut = built.lut
     v = np.asarray(lut.values, dtype=np.float64)
     kap = np.asarray(lut.kappa_centres_per_mm(), dtype=np.float64)
@@ -508,32 +536,37 @@ def _lut_figure(result, built):
     rgb = result.options.channels != "gray"
     fig = _figure(12.5, 3.7)
     axs = fig.subplots(1, 3)
+    fig.subplots_adjust(left=0.055, right=0.965, bottom=0.13, top=0.92, wspace=0.3)
     kw = {"extent": extent, "origin": "lower", "aspect": "auto", "interpolation": "nearest"}
     if rgb:
         peak = max(float(v.max()), 1e-12)
         lin = np.clip(v / peak, 0.0, 1.0)
         srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(lin, 1 / 2.4) - 0.055)
-        axs[0].imshow(srgb, **kw)
-        axs[0].set_title(f"LUT, R G B (shown sRGB-encoded, / {peak:.3g})", fontsize=9)
+        im = axs[0].imshow(srgb, **kw)
+        fig.colorbar(im, ax=axs[0], pad=0.01).ax.set_visible(False)      # same panel widths as gray
+        axs[0].set_title(f"LUT, R G B (shown sRGB-encoded, / {peak:.3g})", fontsize=9, y=1.0)
         gray = v.mean(axis=2)
     else:
         gray = v[..., 0]
         im = axs[0].imshow(gray, cmap="gray", vmin=0.0, **kw)
         cb = fig.colorbar(im, ax=axs[0], pad=0.01)
         cb.set_label("relative radiance", fontsize=8)
-        axs[0].set_title("LUT(κ, θ), linear: the texture (Fig. 13)", fontsize=9)
+        cb.ax.tick_params(labelsize=7)
+        axs[0].set_title("LUT(κ, θ), linear: the texture (Fig. 13)", fontsize=9, y=1.0)
     top = max(float(np.nanmax(gray)), 1e-12)
     im = axs[1].imshow(np.clip(gray, top * 1e-4, None), cmap="viridis", norm=LogNorm(vmin=top * 1e-4, vmax=top), **kw)
     cb = fig.colorbar(im, ax=axs[1], pad=0.01)
+    cb.ax.yaxis.set_minor_locator(NullLocator())
     cb.set_label("relative radiance (log)" + (", mean of R G B" if rgb else ""), fontsize=8)
-    axs[1].set_title("LUT, log scale", fontsize=9)
+    cb.ax.tick_params(labelsize=7)
+    axs[1].set_title("LUT, log scale", fontsize=9, y=1.0)
     mask = np.asarray(built.mask, dtype=np.int64)
     axs[2].imshow(mask, cmap=ListedColormap(MASK_COLOURS), norm=BoundaryNorm([-0.5, 0.5, 1.5, 2.5], 3), **kw)
     total = max(mask.size, 1)
     axs[2].legend(handles=[Patch(color=c, label=f"{nm}: {100 * np.mean(mask == i):.0f} % of cells")
                            for i, (nm, c) in enumerate(zip(MASK_NAMES, MASK_COLOURS))],
-                  fontsize=7, loc="upper right", framealpha=0.9)
-    axs[2].set_title(f"mask ({total} cells)", fontsize=9)
+                  fontsize=7, loc="lower center", framealpha=0.9)
+    axs[2].set_title(f"mask ({total} cells)", fontsize=9, y=1.0)
     by_k = {round(1.0 / s.spec.radius_mm, 9): s.spec.id for s in result.spheres}
     for ax in axs:
         for k in lut.measured_kappa_per_mm:
@@ -567,6 +600,7 @@ def _beta_figure(result):
     rows = _beta_rows(result)
     fig = _figure(4.4, 3.1)
     ax = fig.add_subplot()
+    fig.subplots_adjust(left=0.14, right=0.98, bottom=0.15, top=0.91)
     r = np.linspace(10, 55, 50)
     ax.plot([p for p in PAPER_TABLE1], [b for _, b in PAPER_TABLE1.values()], "s", mfc="none", color="0.3",
             ms=6, label="paper, Table 1")
@@ -577,7 +611,7 @@ def _beta_figure(result):
             label="apparent size, atan(a / f)")
     ax.set_xlabel("sphere radius r (mm)")
     ax.set_ylabel("β (°)")
-    ax.set_title("β: the sphere's half-angle at the camera", fontsize=9)
+    ax.set_title("β: the sphere's half-angle at the camera", fontsize=9, y=1.0)
     ax.grid(alpha=0.25, lw=0.5)
     ax.legend(fontsize=7)
     return fig
@@ -591,8 +625,9 @@ p.note{color:#555;font-size:.9em;max-width:960px;margin:4px 0 10px}
 nav a{margin-right:14px} .strip{display:flex;gap:12px;flex-wrap:wrap;margin:10px 0}
 .badge{padding:6px 10px;border-radius:6px;background:#f2f2f2;font-size:.92em}
 .badge.warn{background:#fde2c8;color:#7a3600} .badge.ok{background:#d9f2dc;color:#1b5e20}
-.cards{display:flex;flex-wrap:wrap;gap:10px} .card{border:1px solid #ddd;border-radius:6px;padding:6px;width:330px}
-.card img{width:100%} .card .w{font-size:.8em;margin:4px 2px} .ok{color:#1b7837} .bad{color:#b35806}
+.cards{display:flex;flex-wrap:wrap;gap:10px} .card{border:1px solid #ddd;border-radius:6px;padding:6px;max-width:300px}
+.card img{max-width:100%;display:block} .card .w{font-size:.8em;margin:4px 2px;overflow-wrap:anywhere}
+.key span{font-weight:600} .ok{color:#1b7837} .bad{color:#b35806}
 img.fig{max-width:100%;display:block;margin:6px 0}
 table{border-collapse:collapse;font-size:.88em;margin:6px 0 12px} th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
 th{background:#f5f5f5} td.l,th.l{text-align:left} tr.chosen td{background:#eef6ff;font-weight:600}
@@ -638,13 +673,18 @@ def _all_warnings(result) -> tuple[list[str], dict[str, list[str]]]:
     return session, per
 
 
+def _pm(value, stderr) -> str:
+    """``value ± stderr`` with the value rounded to the error's second significant digit."""
+    v = float(value)
+    if stderr is None or not math.isfinite(float(stderr)) or float(stderr) <= 0 or not math.isfinite(v):
+        return _num(v, ".4g") + ("" if stderr is None else f" ± {_num(stderr, '.2g')}")
+    se = float(stderr)
+    dec = max(0, 1 - math.floor(math.log10(se)))
+    return f"{v:.{dec}f} ± {se:.{dec}f}"
+
+
 def _param_text(fit) -> str:
-    parts = []
-    for k, v in fit.params.items():
-        if k == "model":
-            continue
-        se = fit.stderr.get(f"{k}_stderr")
-        parts.append(f"{_e(k)} = {_num(v, '.4g')}" + (f" ± {_num(se, '.2g')}" if se is not None else ""))
+    parts = [f"{_e(k)} = {_pm(v, fit.stderr.get(f'{k}_stderr'))}" for k, v in fit.params.items() if k != "model"]
     return ", ".join(parts) or "—"
 
 
@@ -674,12 +714,16 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
                '<a href="#settings">Settings</a></nav>')
 
     # 1. spheres
-    out.append('<h2 id="spheres">Spheres: silhouette fit and angles</h2><p class="note">Each sphere\'s shot '
-               '(log scale) with the fitted silhouette (red) through the detected edge points (yellow). '
-               'Orange: θ, the angle between the surface normal and the light (the thick line is the terminator, '
-               'θ = 90°). Blue: φ, the angle between the normal and the view ray; pixels beyond the dashed φ max '
-               'are not used. The lines are computed from the fitted 3D sphere, so where they sit on the picture '
-               'is the geometry check.</p><div class="cards">')
+    phi_max = float(getattr(opts, "phi_max_deg", 80.0))
+    out.append('<h2 id="spheres">Spheres: silhouette fit and angles</h2><p class="note key">Each sphere\'s shot '
+               '(half resolution; log scale from twice the background noise to the brightest pixel) with the '
+               f'<span style="color:{SILHOUETTE_COLOUR}">fitted silhouette</span> through the detected '
+               f'<span style="color:#b8a600">edge points</span>. <span style="color:{ISO_THETA}">θ</span>: the '
+               'angle between the surface normal and the direction to the light, every 30° (thick: the '
+               f'terminator, θ = 90°). <span style="color:#1a9ac0">φ</span>: the angle between the normal and '
+               f'the view ray, at 20°, 40°, 60° and, dashed, φ max = {phi_max:g}° (pixels beyond it are not '
+               'used). The lines come from the fitted 3D sphere and the camera model: where they sit on the '
+               'picture is the geometry check.</p><div class="cards">')
     for s in result.spheres:
         ws = per[s.spec.id]
         wtxt = ("".join(f'<div class="w bad">⚠ {_e(w)}</div>' for w in ws) if ws

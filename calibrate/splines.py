@@ -1,25 +1,55 @@
 """Catmull-Rom splines on irregular knots, with the variants the method needs (core: pure numbers).
 
-All variants are cubic Hermite segments between consecutive knots; they differ in the tangents:
+Catmull-Rom splines are the Barry-Goldman pyramid (Barry & Goldman 1988) over a knot parameter
+t; the variants differ in t, and all but ``pchip`` are cubic Hermite segments between
+consecutive knots:
 
-- ``"knot-aware"``: m_k = (y_{k+1} - y_{k-1}) / (x_{k+1} - x_{k-1}), the Catmull-Rom (cardinal,
-  tension 0) tangent on the real knot spacing. Equals the paper's spline where knots are even.
-- ``"uniform"`` (``paper-literal``): the textbook Catmull-Rom that treats the knots as evenly
-  spaced by index, m_k = (y_{k+1} - y_{k-1}) / 2 per index step, evaluated in the index
-  parameter. Kept only to show the error it makes on uneven knots.
-- ``"centripetal"``: the Barry-Goldman pyramid with knot parameter t_{k+1} = t_k + |P_{k+1} - P_k|^0.5
-  over the points P = (x, y) (Yuksel et al. 2011), evaluated at the given x by solving x(t) = x.
-  It does not overshoot where the knots are uneven.
-- ``"pchip"``: monotone piecewise cubic (Fritsch-Carlson, scipy's PchipInterpolator): no new extrema.
+- ``"knot-aware"``: t = x, the real knot positions. The tangent at an interior knot is the
+  derivative of the parabola through it and its two neighbours,
+  m_k = (h_k d_{k-1} + h_{k-1} d_k) / (h_{k-1} + h_k) with h the knot gaps and d the secant
+  slopes, exact for quadratics on any spacing; on even knots it is the paper's
+  (y_{k+1} - y_{k-1}) / (2 h). This is the paper's Catmull-Rom done on the real kappa spacing.
+- ``"uniform"`` (alias ``"paper-literal"``): t = index, the textbook Catmull-Rom that treats the
+  knots as evenly spaced, m_k = (y_{k+1} - y_{k-1}) / 2 per index step, evaluated at the
+  fractional index of x. Kept only to show the error it makes on uneven knots.
+- ``"centripetal"``: t_{k+1} = t_k + |P_{k+1} - P_k|^0.5 over the points P = (x, y) made
+  dimensionless (x by the knot span, y by its range) (Yuksel, Schaefer & Keyser 2011), evaluated
+  at the given x by solving x(t) = x. No cusps or loops; it overshoots less than ``knot-aware``
+  next to a steep step, but it does overshoot.
+- ``"pchip"``: monotone piecewise cubic (Fritsch & Carlson 1980, scipy's PchipInterpolator):
+  between two knots the curve stays within their values (no new extrema, no ringing).
 
-End tangents: one-sided differences unless the caller adds ghost knots (e.g. mirrored about an
-axis of symmetry, which gives zero slope there).
+End tangents: one-sided differences (secant slope of the end gap) unless the caller adds ghost
+knots (e.g. mirrored about an axis of symmetry, which gives zero slope there).
 """
 from __future__ import annotations
 
 import numpy as np
 
 METHODS = ("knot-aware", "uniform", "centripetal", "pchip")
+#: Other names accepted for a method.
+ALIASES = {"paper-literal": "uniform"}
+#: The methods that are linear in y (interpolate(x, a y1 + b y2) = a f(y1) + b f(y2)).
+LINEAR_METHODS = ("knot-aware", "uniform")
+
+
+def canonical_method(method: str) -> str:
+    """The name in :data:`METHODS` for ``method`` or one of its :data:`ALIASES`.
+
+    Raises
+    ------
+    ValueError
+        Unknown name; the message lists the choices.
+
+    Examples
+    --------
+    >>> canonical_method("paper-literal")
+    'uniform'
+    """
+    name = ALIASES.get(method, method)
+    if name not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS + tuple(ALIASES))}, got {method!r}")
+    return name
 
 
 def _check(x, y):
@@ -48,10 +78,17 @@ def _hermite(x, y, m, xe):
 
 
 def knot_aware_tangents(x, y):
+    """Barry-Goldman (t = x) tangents: the slope of the parabola through each knot and its neighbours.
+
+    x (K,) increasing, y (K, ...); returns (K, ...). Ends: the secant slope of the end gap.
+    """
+    shape = (-1,) + (1,) * (y.ndim - 1)
+    h = np.diff(x).reshape(shape)
+    d = np.diff(y, axis=0) / h
     m = np.empty_like(y)
-    m[1:-1] = (y[2:] - y[:-2]) / (x[2:] - x[:-2]).reshape((-1,) + (1,) * (y.ndim - 1))
-    m[0] = (y[1] - y[0]) / (x[1] - x[0])
-    m[-1] = (y[-1] - y[-2]) / (x[-1] - x[-2])
+    m[1:-1] = (h[1:] * d[:-1] + h[:-1] * d[1:]) / (h[:-1] + h[1:])
+    m[0] = d[0]
+    m[-1] = d[-1]
     return m
 
 
@@ -82,8 +119,8 @@ def _centripetal(x, y, xe):
         d = np.hypot(np.diff(qx, axis=0), np.diff(qy, axis=0))
         d = np.maximum(d, 1e-12) ** 0.5
         t = np.concatenate([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])   # (4, M)
-        # solve x(tt) = xe on [t1, t2] by bisection, all columns at once (x(t) is monotone
-        # there for increasing knots: the centripetal curve has no cusp or loop in a segment)
+        # solve x(tt) = xe on [t1, t2] by bisection, all columns at once: x(t1) = x_s and
+        # x(t2) = x_{s+1} bracket the target (a centripetal segment has no cusp or loop)
         target = xen[idx][:, None]                                     # (N, 1)
         lo = np.broadcast_to(t[1], (idx.size, t.shape[1])).copy()
         hi = np.broadcast_to(t[2], (idx.size, t.shape[1])).copy()
@@ -119,8 +156,11 @@ def interpolate(x_knots, y_knots, x_eval, *, method: str = "knot-aware") -> np.n
     >>> float(interpolate([0.0, 1.0, 3.0], [0.0, 1.0, 3.0], [2.0])[0])
     2.0
     """
+    method = canonical_method(method)
     x, y = _check(x_knots, y_knots)
     xe = np.asarray(x_eval, dtype=np.float64).ravel()
+    if not np.all(np.isfinite(xe)):
+        raise ValueError("x_eval: NaN or Inf")
     if method == "knot-aware":
         return _hermite(x, y, knot_aware_tangents(x, y), xe)
     if method == "uniform":
@@ -134,7 +174,7 @@ def interpolate(x_knots, y_knots, x_eval, *, method: str = "knot-aware") -> np.n
     if method == "pchip":
         from scipy.interpolate import PchipInterpolator
         return PchipInterpolator(x, y, axis=0, extrapolate=True)(xe)
-    raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    raise AssertionError(method)  # pragma: no cover - canonical_method has checked it
 
 
 def interpolation_weights(x_knots, x_eval, *, method: str = "knot-aware") -> np.ndarray:
@@ -145,5 +185,6 @@ def interpolation_weights(x_knots, x_eval, *, method: str = "knot-aware") -> np.
     (a first-order propagation).
     """
     x = np.asarray(x_knots, dtype=np.float64)
-    lin = method if method in ("knot-aware", "uniform") else "knot-aware"
+    method = canonical_method(method)
+    lin = method if method in LINEAR_METHODS else "knot-aware"
     return interpolate(x, np.eye(x.size), x_eval, method=lin)

@@ -13,7 +13,7 @@ REALDATA = ROOT.parent / "shared" / "realdata"
 
 
 def make_sim_session(folder: Path, *, radii=(50, 30, 15), width_px=640, seed=5, darks=1, exposures=(0.25,),
-                     polarizations=("cross",), turntable=(None,), **sim) -> Path:
+                     polarizations=("cross",), turntable=(None,), light_direction=(-1.0, 0.0, 0.0), **sim) -> Path:
     """Plan and capture a simulated session into ``folder``; returns the folder."""
     from acquire.engine import run_capture
     from acquire.plan import plan_session
@@ -21,7 +21,7 @@ def make_sim_session(folder: Path, *, radii=(50, 30, 15), width_px=640, seed=5, 
     from acquire.sim.rig import SimConfig, make_sim_rig
 
     s = plan_session(folder, radii_mm=radii, darks=darks, exposures_s=exposures, polarizations=polarizations,
-                     turntable_deg=turntable)
+                     turntable_deg=turntable, light_direction=light_direction)
     write_session(s)
     s = read_session(folder)
     rig = make_sim_rig(s, SimConfig(width_px=width_px, seed=seed, **sim))

@@ -15,7 +15,10 @@ from acquire.sim.scatter import SphereRadiance, fresnel_reflectance
 
 @dataclass(frozen=True)
 class Specular:
-    """A glossy surface reflection: k * F(eta, cos i) * exp(-(angle(n, h) / width)^2).
+    """A glossy surface reflection: k * F(eta, v . h) * exp(-(angle(n, h) / width)^2), h = (l + v) / |l + v|.
+
+    The Fresnel factor is taken at the microfacet angle (v . h), as in microfacet models, so it is
+    constant across the highlight of a collimated light.
 
     ``leak`` is the fraction that passes a cross-polarized setup (0: perfect crossing).
     """
@@ -36,7 +39,8 @@ def _shade(rays, centre_mm, radius_mm, light_dir, model: SphereRadiance, spec: S
         h = h / np.linalg.norm(h, axis=-1, keepdims=True)
         ang = angle_between(n, h)
         cos_i = np.clip(np.sum(n * light_dir, axis=-1), 0.0, 1.0)
-        lobe = spec.strength * fresnel_reflectance(cos_i, model.eta) * np.exp(-(np.degrees(ang) / spec.width_deg) ** 2)
+        cos_h = np.clip(np.sum(v * h, axis=-1), 0.0, 1.0)
+        lobe = spec.strength * fresnel_reflectance(cos_h, model.eta) * np.exp(-(np.degrees(ang) / spec.width_deg) ** 2)
         lobe = np.where(cos_i > 0, lobe, 0.0)
         factor = 1.0 if polarization == "parallel" else spec.leak
         rad = rad + (factor * lobe)[..., None]

@@ -39,7 +39,7 @@ class SimConfig:
     placement_error_mm: float = 3.0
     off_axis_mm: float = 20.0
     sensor: dict = field(default_factory=lambda: asdict(Sensor()))
-    specular: dict = field(default_factory=lambda: asdict(Specular(strength=0.6)))
+    specular: dict = field(default_factory=lambda: asdict(Specular(strength=4.0, width_deg=4.0)))
     ambient: float = 0.0
     dark_current_dn_per_s: float = 4.0
     centres_mm: dict = field(default_factory=dict)   # filled on first use, per sphere id
