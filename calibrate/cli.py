@@ -27,8 +27,13 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("session", type=Path, help="session folder (holds session.toml)")
     p.add_argument("--out", type=Path, help="output folder (default SESSION/calib)")
-    p.add_argument("--channels", choices=("gray", "rgb"), default="gray",
-                   help="gray: mean of R, G, B as the paper (default); rgb: one LUT per channel")
+    p.add_argument("--channels", choices=("gray", "luminance", "rgb"), default="gray",
+                   help="gray: mean of R, G, B as the paper (default); luminance: CIE Y from the camera's "
+                        "colour matrix; rgb: one LUT per channel")
+    p.add_argument("--fast", action="store_true",
+                   help="fit silhouettes on the half-size green plane (faster; see README for the error)")
+    p.add_argument("--allow-srgb", action="store_true",
+                   help="accept 8-bit sRGB images (decoded with the sRGB curve; RAW is better)")
     p.add_argument("--view-model", choices=("auto", "gaussian", "fresnel"), default="auto",
                    help="view falloff model: the paper's Gaussian, the dielectric Fresnel law, or auto "
                         "(the better fit; both are reported)")
@@ -73,7 +78,8 @@ def _run(args) -> int:
             print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
 
     opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
-                              check_polarization=args.check_polarization)
+                              check_polarization=args.check_polarization, fast=args.fast,
+                              allow_srgb=args.allow_srgb)
     result = calibrate_session(args.session, opts, progress=progress)
     products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
                               method=args.interpolation)

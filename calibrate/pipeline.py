@@ -19,17 +19,20 @@ from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
 from calibrate.profiles import (BinnedSamples, coarsen, FalloffFit, ThetaProfile, bin_samples, correct_profile,
                                 fill_theta, fit_view_falloff)
-from calibrate.rawio import RawFrame, full_green, load_raw, superpixels
+from calibrate.rawio import RawFrame, full_green, load_frame, superpixels
 from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette
 
-CHANNELS = ("gray", "rgb")
+CHANNELS = ("gray", "luminance", "rgb")
 
 
 @dataclass(frozen=True)
 class CalibrationOptions:
     """Settings of a calibration run (the CLI's flags).
 
-    channels : "gray" (mean of R, G, B, as the paper) or "rgb" (one profile per channel).
+    channels : "gray" (mean of R, G, B, as the paper), "luminance" (CIE Y from the camera's colour
+        matrix, via colour-science) or "rgb" (one profile per channel).
+    allow_srgb : accept 8-bit sRGB images (decoded with the sRGB transfer function, with a warning).
+    fast : fit the silhouette on the half-size green plane instead of the full-resolution one.
     view_model : "gaussian" (paper), "fresnel" (dielectric exit transmittance) or "auto" (the one
         whose fit leaves the smaller residual; both are reported).
     theta_bin_deg, phi_bin_deg : bin widths.
@@ -52,6 +55,8 @@ class CalibrationOptions:
     leak_limit: float = 0.01
     light_disagreement_limit_deg: float = 1.0
     check_polarization: bool = False
+    allow_srgb: bool = False
+    fast: bool = False
 
     def __post_init__(self):
         if self.channels not in CHANNELS:
@@ -76,6 +81,7 @@ class SphereResult:
     fits: list = field(default_factory=list)           # the silhouette fit of each group
     spread_rel: float | None = None                    # RMS relative spread between the groups' profiles
     polarization: object | None = None                 # calibrate.polarization.PolarizationCheck
+    camera: PinholeCamera | None = None                # full-resolution intrinsics of the sphere's shots
 
 
 @dataclass
@@ -90,7 +96,7 @@ class CalibrationResult:
 
     @property
     def channel_names(self) -> tuple[str, ...]:
-        return ("gray",) if self.options.channels == "gray" else ("R", "G", "B")
+        return {"gray": ("gray",), "luminance": ("Y",)}.get(self.options.channels, ("R", "G", "B"))
 
 
 def _camera_for(session: Session, frame: RawFrame) -> PinholeCamera:
@@ -115,7 +121,7 @@ def _corrections(session: Session) -> Corrections:
     for shot in session.shots:
         if shot.kind != "dark":
             continue
-        frame = load_raw(session.shot_path(shot))
+        frame, _ = load_frame(session.shot_path(shot), allow_srgb=True)
         if shape is not None and frame.shape != shape:
             raise UserError(str(frame.path), f"dark frame is {frame.shape[1]}x{frame.shape[0]} px, "
                             f"{first} is {shape[1]}x{shape[0]} px", hint="take every dark with the same camera")
@@ -132,7 +138,7 @@ def _corrections(session: Session) -> Corrections:
     if flats:
         acc = None
         for shot in flats:
-            rgb, sat = superpixels(load_raw(session.shot_path(shot)))
+            rgb, sat = superpixels(load_frame(session.shot_path(shot), allow_srgb=True)[0])
             if sat.mean() > 0.01:
                 raise UserError(str(session.shot_path(shot)), f"flat field is {100 * sat.mean():.1f}% clipped "
                                 "(limit 1%)", hint="shorten the flat's exposure")
@@ -170,6 +176,15 @@ def _exposure(shot: Shot, where: str) -> float:
         raise UserError(where, "key 'exposure_s': missing, and this RAW file carries no exposure time we read",
                         hint="add exposure_s (seconds) to the shot in session.toml")
     return shot.exposure_s
+
+
+def _to_full_plane(fit: SphereFit, cam: PinholeCamera, radius_mm: float) -> SphereFit:
+    """A fit made on the half-size plane, its ellipse and edge points expressed on the full-resolution one."""
+    from dataclasses import replace
+    from acquire.optics import conic_to_ellipse, sphere_conic
+    (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(cam, fit.centre_mm, radius_mm))
+    return replace(fit, ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
+                   rms_px=2 * fit.rms_px, edge_points_px=2 * fit.edge_points_px + 0.5)
 
 
 def _pick_silhouette_frame(frames):
@@ -216,7 +231,9 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
     for shot in par_shots:
         where = str(session.shot_path(shot))
         t = _exposure(shot, where)
-        frame = _subtract_dark(load_raw(session.shot_path(shot)), t, corr, where)
+        frame, notes = load_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
+        warnings += notes
+        frame = _subtract_dark(frame, t, corr, where)
         if frame.shape != frame0.shape:
             raise UserError(where, "parallel shot differs in size from the cross shots of its sphere")
         rgb, sat = superpixels(frame)
@@ -259,7 +276,9 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         for shot in group:
             where = str(session.shot_path(shot))
             t = _exposure(shot, where)
-            frames.append((shot, t, _subtract_dark(load_raw(session.shot_path(shot)), t, corr, where)))
+            frame, notes = load_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
+            warnings += notes
+            frames.append((shot, t, _subtract_dark(frame, t, corr, where)))
             used.append(shot.file)
             progress(f"decoded {shot.file}")
         cam = _camera_for(session, frames[0][2])
@@ -268,13 +287,18 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         pick = _pick_silhouette_frame(frames)
         ld = np.asarray(light or session.light.direction, dtype=np.float64)
         try:
-            fit = fit_sphere_silhouette(full_green(pick[2]), cam, spec.radius_mm, limb_eta=opts.limb_eta,
-                                        light_direction=ld)
+            if opts.fast:       # the half-size green plane: 4x fewer pixels, no interpolation
+                fit = _to_full_plane(fit_sphere_silhouette(superpixels(pick[2])[0][..., 1], cam.scaled(0.5),
+                                                           spec.radius_mm, limb_eta=opts.limb_eta,
+                                                           light_direction=ld), cam, spec.radius_mm)
+            else:
+                fit = fit_sphere_silhouette(full_green(pick[2]), cam, spec.radius_mm, limb_eta=opts.limb_eta,
+                                            light_direction=ld)
         except SilhouetteError as exc:
             raise UserError(str(pick[2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
         fits.append(fit)
-        green = full_green(pick[2])
+        green = superpixels(pick[2])[0][..., 1]
         sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
         peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
         where = str(pick[2].path)
@@ -325,7 +349,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                              phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] if len(groups) > 1 else []
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
-                        image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check)
+                        image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
+                        camera=cam)
 
 
 def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndarray:
@@ -334,6 +359,9 @@ def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndar
         return vals.mean(axis=1, keepdims=True)
     if channels == "rgb":
         return vals
+    if channels == "luminance":
+        from calibrate.color import camera_to_xyz_matrix, luminance
+        return luminance(vals, camera_to_xyz_matrix(frame.color_matrix, frame.wb))
     raise ValueError(f"channels: expected one of {', '.join(CHANNELS)}, got {channels!r}")
 
 
@@ -391,7 +419,7 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         spheres.append(res)
         progress(f"sphere {spec.id}: fitted, {res.pixels_used} pixels")
         if cam is None:
-            cam = _camera_for(session, load_raw(session.shot_path(shots[0])))
+            cam = res.camera
     if options.check_polarization and not any(s.polarization for s in spheres):
         raise UserError(str(session.path), "--check-polarization: no sphere has both a cross and a parallel shot "
                         "at the same turntable angle", hint="add a shot with polarization = \"parallel\"")

@@ -147,3 +147,82 @@ def full_green(frame: RawFrame) -> np.ndarray:
         sat = cv2.dilate(frame.saturated.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         green[sat] = np.nan
     return green
+
+
+RGB_EXTENSIONS = {".tif", ".tiff", ".exr", ".png", ".jpg", ".jpeg"}
+
+
+def _remosaic(rgb: np.ndarray, *, white: float, path: Path, wb=(1.0, 1.0, 1.0)) -> RawFrame:
+    """A demosaiced RGB image laid out as an RGGB mosaic, so one pipeline serves RAW and RGB input.
+
+    Each photosite keeps its own channel's value (2/3 of the data is set aside; the pipeline
+    works on 2x2 quads and the green plane, which lose nothing here).
+    """
+    h, w = (rgb.shape[0] // 2) * 2, (rgb.shape[1] // 2) * 2
+    rgb = rgb[:h, :w]
+    channel = np.ones((h, w), np.int8)
+    channel[0::2, 0::2] = 0
+    channel[1::2, 1::2] = 2
+    signal = np.take_along_axis(rgb, channel[..., None].astype(np.intp), axis=2)[..., 0].astype(np.float32)
+    bad = ~np.isfinite(signal)
+    saturated = (signal >= white) | bad
+    signal = np.where(bad, np.float32(white), signal)
+    return RawFrame(signal_dn=signal, channel=channel, saturated=saturated, wb=np.asarray(wb, dtype=np.float64),
+                    pattern=channel[:2, :2].copy(), white_dn=float(white), color_matrix=np.zeros((3, 3)), path=path)
+
+
+def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame, list[str]]:
+    """Decode a shot: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB with ``allow_srgb``.
+
+    Returns the frame and warnings. Non-RAW input is taken as already white-balanced linear RGB.
+
+    Raises
+    ------
+    UserError
+        As :func:`load_raw`; for an 8-bit image without ``allow_srgb``; for an image that is not RGB.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in RGB_EXTENSIONS:
+        return load_raw(path), []
+    if not path.is_file():
+        raise UserError(str(path), "shot file is missing", hint="check the 'file' of this shot in session.toml")
+    try:
+        if ext == ".exr":
+            import OpenEXR
+            with OpenEXR.File(str(path)) as f:
+                ch = {k: np.array(v.pixels) for k, v in f.channels().items()}
+            grouped = next((ch[k] for k in ("RGB", "RGBA") if k in ch), None)
+            img = grouped[..., :3] if grouped is not None else np.stack([ch[c] for c in "RGB"], axis=-1)
+        elif ext in (".tif", ".tiff"):
+            import tifffile
+            img = tifffile.imread(str(path))
+        else:
+            import cv2
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise ValueError("unreadable image")
+            img = img[..., 2::-1] if img.ndim == 3 else img
+    except (KeyError, ValueError, OSError, RuntimeError) as exc:
+        raise UserError(str(path), f"not a readable RGB image ({exc})") from None
+    if img.ndim != 3 or img.shape[2] < 3:
+        raise UserError(str(path), f"expected an RGB image, got shape {img.shape}")
+    img = img[..., :3]
+    warnings = []
+    if img.dtype == np.uint8:
+        if not allow_srgb:
+            raise UserError(str(path), "8-bit image: its values are sRGB-encoded, not linear",
+                            hint="shoot RAW; or pass --allow-srgb to decode it (with less dynamic range)")
+        import colour
+        img = np.asarray(colour.cctf_decoding(img.astype(np.float64) / 255.0, function="sRGB")) * 65535.0
+        warnings.append(f"{path}: 8-bit sRGB input decoded with the sRGB transfer function: 8 bits leave "
+                        "little signal on the dark side; calibrate from RAW where you can")
+        white = 65535.0 * 0.999
+    elif img.dtype == np.uint16:
+        white = 65535.0
+    elif np.issubdtype(img.dtype, np.floating):
+        finite = img[np.isfinite(img)]
+        white = float(finite.max()) * 1.0001 + 1e-30 if finite.size else 1.0
+    else:
+        raise UserError(str(path), f"unsupported pixel type {img.dtype}, expected uint8, uint16 or float")
+    return _remosaic(img.astype(np.float32), white=white, path=path), warnings

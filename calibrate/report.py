@@ -254,13 +254,6 @@ def _profile_arrays(result, built, s):
             np.asarray(p.measured, dtype=bool))
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, stop) index runs where ``mask`` is True."""
-    m = np.concatenate([[False], mask, [False]]).astype(np.int8)
-    d = np.diff(m)
-    return list(zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]))
-
-
 def _profiles_overview_figure(result, built):
     """All spheres together: raw (Fig. 6), corrected and filled (Figs. 10, 12), and the same on a log axis."""
     from matplotlib.lines import Line2D
@@ -319,11 +312,12 @@ def _profiles_grid_figure(result, built):
     n = max(len(spheres), 1)
     ncols = min(4, n)
     nrows = math.ceil(n / ncols)
-    w_in, h_in = 2.9 * ncols + 0.6, 2.2 * nrows + 0.95
+    leg_rows = 2 if ncols >= 3 else 3                      # the legend above the panels
+    w_in, h_in = max(2.9 * ncols + 0.6, 6.4), 2.2 * nrows + 0.45 + 0.17 * leg_rows
     fig = _figure(w_in, h_in)
     axs = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)).ravel()
-    fig.subplots_adjust(left=0.6 / w_in, right=1 - 0.1 / w_in, bottom=0.45 / h_in, top=1 - 0.75 / h_in,
-                        wspace=0.08, hspace=0.24)
+    fig.subplots_adjust(left=0.6 / w_in, right=1 - 0.1 / w_in, bottom=0.45 / h_in,
+                        top=1 - (0.25 + 0.17 * leg_rows) / h_in, wspace=0.08, hspace=0.24)
     names = result.channel_names
     min_count = int(getattr(result.options, "min_count", 5))
     ymax = 1e-12
@@ -382,7 +376,7 @@ def _profiles_grid_figure(result, built):
                Line2D([], [], color="0.45", lw=0.7, ls=":", label="β and 180° − β")]
     if len(names) > 1:
         handles += [Line2D([], [], color=CHANNEL_COLOURS[nm], lw=1.3, label=nm) for nm in names]
-    per_row = min(len(handles), 4 if ncols > 2 else 2) if ncols < 4 else math.ceil(len(handles) / 2)
+    per_row = math.ceil(len(handles) / leg_rows)
     fig.legend(handles=handles, loc="upper center", ncols=per_row, fontsize=7, frameon=False,
                bbox_to_anchor=(0.5, 1.0))
     return fig
@@ -435,10 +429,10 @@ def _shape(phi_rad, params: dict) -> np.ndarray:
 def _model_label(name: str, fit) -> str:
     p, e = fit.params, fit.stderr
     if name == "gaussian":
-        s = (f"Gaussian c = {p.get('c_deg', math.nan):.1f} ± {e.get('c_deg_stderr', math.nan):.1f}°, "
-             f"a = {p.get('a', 0.0):.3f}")
+        a = _pm(p["a"], e.get("a_stderr")) if "a_stderr" in e else _num(p.get("a", 0.0), ".3g")
+        s = f"Gaussian c = {_pm(p.get('c_deg', math.nan), e.get('c_deg_stderr'))}°, a = {a}"
     elif name == "fresnel":
-        s = f"Fresnel η = {p.get('eta', math.nan):.3f} ± {e.get('eta_stderr', math.nan):.3f}"
+        s = f"Fresnel η = {_pm(p.get('eta', math.nan), e.get('eta_stderr'))}"
     else:
         s = name
     return s + f" (rms log {fit.rms_log:.3f})"
@@ -478,7 +472,8 @@ def _falloff_figure(result):
     for s, ph, yn, _ in sorted(ring, key=lambda r: -r[0].spec.radius_mm):
         ax.plot(ph, yn, "o", ms=3.0, color=colours[s.spec.id], alpha=0.85, mew=0)
     if ring:
-        ax.plot([], [], "o", ms=3, color=colours[ring[0][0].spec.id], label="ring θ = 88–92°, per sphere\n(colour by radius, as in the θ profiles)")
+        ax.plot([], [], "o", ms=3, color=colours[ring[0][0].spec.id],
+                label="ring θ = 88–92°, per sphere\n(colour by radius, as in the θ profiles)")
     x = np.linspace(0.0, 90.0, 181)
     styles = {"gaussian": ("#d62728", "-"), "fresnel": ("#1f77b4", "-")}
     for name, fit in result.falloff_alternatives.items():
@@ -619,8 +614,10 @@ def _beta_figure(result):
 
 # --------------------------------------------------------------------------- HTML
 CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0 auto;max-width:1280px;padding:0 18px 40px;color:#222;background:#fff}
-h1{font-size:1.5em;margin:18px 0 4px} h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:3px;margin-top:30px}
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0 auto;max-width:1280px;
+ padding:0 18px 40px;color:#222;background:#fff}
+h1{font-size:1.5em;margin:18px 0 4px}
+h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:3px;margin-top:30px}
 p.note{color:#555;font-size:.9em;max-width:960px;margin:4px 0 10px}
 nav a{margin-right:14px} .strip{display:flex;gap:12px;flex-wrap:wrap;margin:10px 0}
 .badge{padding:6px 10px;border-radius:6px;background:#f2f2f2;font-size:.92em}
@@ -629,7 +626,8 @@ nav a{margin-right:14px} .strip{display:flex;gap:12px;flex-wrap:wrap;margin:10px
 .card img{max-width:100%;display:block} .card .w{font-size:.8em;margin:4px 2px;overflow-wrap:anywhere}
 .key span{font-weight:600} .ok{color:#1b7837} .bad{color:#b35806}
 img.fig{max-width:100%;display:block;margin:6px 0}
-table{border-collapse:collapse;font-size:.88em;margin:6px 0 12px} th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
+table{border-collapse:collapse;font-size:.88em;margin:6px 0 12px}
+th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
 th{background:#f5f5f5} td.l,th.l{text-align:left} tr.chosen td{background:#eef6ff;font-weight:600}
 ul.warn li{margin:3px 0;color:#7a3600} code{font-size:.92em}
 .flex{display:flex;gap:18px;flex-wrap:wrap;align-items:flex-start}
@@ -709,9 +707,9 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
                + f'<span class="badge">LUT {built.lut.width}×{built.lut.height}, '
                  f'κ {_num(built.lut.kappa_min_per_mm, "g")}–{_num(built.lut.kappa_max_per_mm, "g")} /mm, '
                  f'{_e(built.report.get("method", "?"))}</span></div>')
-    out.append('<nav><a href="#spheres">Spheres</a><a href="#profiles">θ profiles</a><a href="#falloff">View falloff</a>'
-               '<a href="#lut">LUT</a><a href="#beta">β (Table 1)</a><a href="#qa">QA flags</a>'
-               '<a href="#settings">Settings</a></nav>')
+    out.append('<nav><a href="#spheres">Spheres</a><a href="#profiles">θ profiles</a>'
+               '<a href="#falloff">View falloff</a><a href="#lut">LUT</a><a href="#beta">β (Table 1)</a>'
+               '<a href="#qa">QA flags</a><a href="#settings">Settings</a></nav>')
 
     # 1. spheres
     phi_max = float(getattr(opts, "phi_max_deg", 80.0))
@@ -784,9 +782,9 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
 
     # 5. beta
     out.append('<h2 id="beta">β per sphere (Table 1)</h2><p class="note">β is the half-angle the sphere subtends '
-               'at the camera; only β ≤ θ ≤ 180° − β is measurable (paper eq. 2). <b>From the fitted distance</b>: '
-               'β = asin(r / d), d from the camera\'s centre of projection to the fitted sphere centre. <b>From '
-               'the apparent size</b>: β = atan(a / f), a the silhouette\'s semi-major axis and f the focal length '
+               'at the camera; only β ≤ θ ≤ 180° − β is measurable (paper eq. 2). '
+               '<b>From the fitted distance</b>: β = asin(r / d), d from the camera\'s centre of projection to '
+               'the fitted sphere centre. <b>From the apparent size</b>: β = atan(a / f), a the silhouette\'s semi-major axis and f the focal length '
                'in pixels (the image-plane version of the paper\'s graph-paper reading). The paper\'s Table 1 '
                'values stand beside the spheres of its radii.</p><div class="flex">')
     rows = []

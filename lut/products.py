@@ -37,7 +37,7 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
     rows = profile_rows(result)
     vf = {k: v for k, v in result.falloff.params.items()}
     built = build_lut(rows, width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, method=method,
-                      gray=result.options.channels == "gray", view_falloff=vf,
+                      gray=result.options.channels != "rgb", view_falloff=vf,
                       source={"session": result.session.name, "material": result.session.material})
     return Products(built=built, rows=rows)
 
@@ -53,18 +53,86 @@ def write_mask_png(mask: np.ndarray, path: Path) -> Path:
     return Path(path)
 
 
+def sigma_lut(built: BuiltLut) -> Lut:
+    """``lut_sigma.exr``'s table: the per-cell standard error in the layout of ``built.lut``."""
+    b = built.lut
+    return Lut(values=built.sigma, u_axis=b.u_axis, theta_min_deg=b.theta_min_deg, theta_max_deg=b.theta_max_deg,
+               kappa_min_per_mm=b.kappa_min_per_mm, kappa_max_per_mm=b.kappa_max_per_mm,
+               view_falloff=b.view_falloff, measured_kappa_per_mm=b.measured_kappa_per_mm,
+               scene_scale_mm_per_unit=b.scene_scale_mm_per_unit, source=b.source,
+               extra={"content": "standard error of lut.exr"})
+
+
+def write_lut_files(built: BuiltLut, out_dir: Path, *, half: bool = False) -> list[Path]:
+    """Write lut.exr + lut.json, lut_sigma.exr (+ its json) and lut_mask.png into ``out_dir``, each whole."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = [write_lut(built.lut, out_dir / "lut.exr", half=half), out_dir / "lut.json"]
+    files.append(write_lut(sigma_lut(built), out_dir / "lut_sigma.exr", half=half))
+    files.append(write_mask_png(built.mask, out_dir / "lut_mask.png"))
+    return files
+
+
 def write_products(result: CalibrationResult, products: Products, out_dir: Path, *, half: bool = False) -> list[Path]:
     """Write summary.json, profiles.csv, lut.exr + lut.json, lut_sigma.exr, lut_mask.png into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    b = products.built
-    files = write_summary(result, out_dir, lut_report=b.report)
-    files.append(write_lut(b.lut, out_dir / "lut.exr", half=half))
-    files.append(out_dir / "lut.json")
-    sigma = Lut(values=b.sigma, u_axis="theta", kappa_min_per_mm=b.lut.kappa_min_per_mm,
-                kappa_max_per_mm=b.lut.kappa_max_per_mm, view_falloff=b.lut.view_falloff,
-                measured_kappa_per_mm=b.lut.measured_kappa_per_mm, source=b.lut.source,
-                extra={"content": "standard error of lut.exr"})
-    files.append(write_lut(sigma, out_dir / "lut_sigma.exr", half=half))
-    files.append(write_mask_png(b.mask, out_dir / "lut_mask.png"))
+    files = write_summary(result, out_dir, lut_report=products.built.report)
+    files += write_lut_files(products.built, out_dir, half=half)
     return files
+
+
+# --------------------------------------------------------------------------- rebuild (lut build)
+@dataclass(frozen=True)
+class Rebuild:
+    """What :func:`rebuild_from_calibration` did: the LUT, how its size was chosen, the method comparison."""
+    built: BuiltLut
+    calibration: object
+    size_choice: object | None
+    comparison: dict
+    files: list
+
+
+def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None = None,
+                             max_error: float | None = None, method: str = "knot-aware",
+                             kappa_max_per_mm: float = 0.07, channels: str | None = None,
+                             half: bool = False) -> Rebuild:
+    """Rebuild the LUT from ``calib_dir``'s summary.json + profiles.csv and write it into ``out_dir``.
+
+    The size is ``size`` (width, height), or the smallest whose bilinear reconstruction stays within
+    ``max_error`` of the full-resolution table (:func:`lut.resolution.choose_size`), or 181 x 64.
+    Writes lut.exr + lut.json, lut_sigma.exr, lut_mask.png and build_report.json (the size search
+    and what every interpolation method changes against ``knot-aware``).
+    """
+    from acquire.errors import UserError
+    from acquire.fileio import write_json_atomic
+    from lut.build import compare_methods, lut_function
+    from lut.calibration import read_calibration
+    from lut.resolution import FULL_SIZE, choose_size
+
+    cal = read_calibration(calib_dir, channels=channels)
+    gray = cal.channels == "gray"
+    choice = None
+    if max_error is not None:
+        f = lut_function(cal.rows, method=method, gray=gray)
+        try:
+            choice = choose_size(lambda w, h: f.grid(w, h, kappa_max_per_mm=kappa_max_per_mm), max_error=max_error,
+                                 full_size=FULL_SIZE, quantize="float16" if half else None)
+        except ValueError as exc:
+            raise UserError("--max-error", str(exc).removeprefix("max_error: "),
+                            hint="ask for a larger error, or drop --half") from None
+        size = (choice.width, choice.height)
+    width, height = size or (181, 64)
+    kw = dict(width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, gray=gray)
+    built = build_lut(cal.rows, method=method, view_falloff=cal.view_falloff, source=cal.source, **kw)
+    comparison = compare_methods(cal.rows, **kw)
+    files = write_lut_files(built, out_dir, half=half)
+    report = {"format": "cdrf-lut-build/1", "calibration": str(calib_dir), "channels": cal.channels,
+              "size": [width, height], "report": built.report, "methods_vs_knot_aware": comparison}
+    if choice is not None:
+        report["size_search"] = {"max_error": choice.limit, "achieved": choice.max_error,
+                                 "full_size": [choice.full_width, choice.full_height],
+                                 "quantize": "float16" if half else None}
+    write_json_atomic(Path(out_dir) / "build_report.json", report)
+    files.append(Path(out_dir) / "build_report.json")
+    return Rebuild(built=built, calibration=cal, size_choice=choice, comparison=comparison, files=files)
