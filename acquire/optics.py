@@ -23,16 +23,20 @@ class PinholeCamera:
         Focal length in pixels (square pixels).
     cx, cy : float
         Principal point in pixels.
+    distortion : tuple of float or None
+        OpenCV distortion coefficients (k1, k2, p1, p2[, k3, ...]) in normalised coordinates;
+        ``rays`` undistorts and ``project`` distorts with them (cv2.undistortPoints / projectPoints).
     """
     width_px: int
     height_px: int
     focal_px: float
     cx: float
     cy: float
+    distortion: tuple | None = None
 
     @classmethod
     def from_sensor(cls, *, width_px: int, height_px: int, sensor_width_mm: float, focal_length_mm: float,
-                    principal_point_px=None) -> "PinholeCamera":
+                    principal_point_px=None, distortion=None) -> "PinholeCamera":
         """Intrinsics from the sensor width and focal length (pixel pitch = sensor width / columns)."""
         if width_px < 2 or height_px < 2:
             raise ValueError(f"width_px, height_px: expected at least 2, got {width_px}x{height_px}")
@@ -41,7 +45,8 @@ class PinholeCamera:
             cx, cy = (width_px - 1) / 2.0, (height_px - 1) / 2.0
         else:
             cx, cy = map(float, principal_point_px)
-        return cls(int(width_px), int(height_px), float(focal_px), float(cx), float(cy))
+        dist = tuple(float(d) for d in distortion) if distortion is not None and any(distortion) else None
+        return cls(int(width_px), int(height_px), float(focal_px), float(cx), float(cy), dist)
 
     def scaled(self, factor: float) -> "PinholeCamera":
         """The same camera on a plane resampled by ``factor`` (0.5 for 2x2 superpixels).
@@ -51,20 +56,35 @@ class PinholeCamera:
         """
         return PinholeCamera(int(round(self.width_px * factor)), int(round(self.height_px * factor)),
                              self.focal_px * factor, (self.cx + 0.5) * factor - 0.5,
-                             (self.cy + 0.5) * factor - 0.5)
+                             (self.cy + 0.5) * factor - 0.5, self.distortion)
+
+    def _k(self) -> np.ndarray:
+        return np.array([[self.focal_px, 0.0, self.cx], [0.0, self.focal_px, self.cy], [0.0, 0.0, 1.0]])
 
     def rays(self, x, y) -> np.ndarray:
         """Unit view rays (..., 3) through image points ``x``, ``y`` (pixels)."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
-        d = np.stack([(x - self.cx) / self.focal_px, (y - self.cy) / self.focal_px, np.ones_like(x)], axis=-1)
+        if self.distortion is None:
+            nx, ny = (x - self.cx) / self.focal_px, (y - self.cy) / self.focal_px
+        else:
+            import cv2
+            pts = np.stack([x.ravel(), y.ravel()], axis=-1).reshape(-1, 1, 2)
+            und = cv2.undistortPointsIter(pts, self._k(), np.array(self.distortion), None, None,
+                                          (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+            nx, ny = und[:, 0, 0].reshape(x.shape), und[:, 0, 1].reshape(x.shape)
+        d = np.stack([nx, ny, np.ones_like(nx)], axis=-1)
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
     def project(self, points_mm) -> np.ndarray:
         """Image coordinates (..., 2) of camera-frame points (..., 3), z > 0."""
         p = np.asarray(points_mm, dtype=np.float64)
-        return np.stack([self.cx + self.focal_px * p[..., 0] / p[..., 2],
-                         self.cy + self.focal_px * p[..., 1] / p[..., 2]], axis=-1)
+        if self.distortion is None:
+            return np.stack([self.cx + self.focal_px * p[..., 0] / p[..., 2],
+                             self.cy + self.focal_px * p[..., 1] / p[..., 2]], axis=-1)
+        import cv2
+        out, _ = cv2.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self._k(), np.array(self.distortion))
+        return out.reshape(p.shape[:-1] + (2,))
 
 
 def intersect_sphere(rays, centre_mm, radius_mm):
@@ -108,7 +128,11 @@ def sphere_half_angle_rad(radius_mm: float, distance_mm: float) -> float:
 
 
 def sphere_conic(camera: PinholeCamera, centre_mm, radius_mm) -> np.ndarray:
-    """The 3x3 symmetric conic matrix Q of a sphere's silhouette: q^T Q q = 0 for image points q = (x, y, 1)."""
+    """The 3x3 symmetric conic matrix Q of a sphere's silhouette: q^T Q q = 0 for image points q = (x, y, 1).
+
+    Exact for an undistorted camera; with lens distortion the outline is not a conic and this is
+    the outline the undistorted image would show (the fits use rays, which are undistorted).
+    """
     c = np.asarray(centre_mm, dtype=np.float64)
     m = np.outer(c, c) - (c @ c - radius_mm ** 2) * np.eye(3)
     a = np.array([[1.0, 0.0, -camera.cx], [0.0, 1.0, -camera.cy], [0.0, 0.0, camera.focal_px]])

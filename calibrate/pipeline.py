@@ -103,7 +103,8 @@ def _camera_for(session: Session, frame: RawFrame) -> PinholeCamera:
     rows, cols = frame.shape
     return PinholeCamera.from_sensor(width_px=cols, height_px=rows, sensor_width_mm=session.camera.sensor_width_mm,
                                      focal_length_mm=session.camera.focal_length_mm,
-                                     principal_point_px=session.camera.principal_point_px)
+                                     principal_point_px=session.camera.principal_point_px,
+                                     distortion=session.camera.distortion)
 
 
 @dataclass(frozen=True)
@@ -205,6 +206,9 @@ def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_d
     """
     ex, ey = fit.ellipse_centre_px
     a = fit.ellipse_axes_px[0]
+    if half.distortion is not None:                       # the outline is not the conic: widen the box
+        ex, ey = 2 * half.project(fit.centre_mm) + 0.5
+        a = 1.2 * a + 4
     hx, hy, ha = (ex - 0.5) / 2, (ey - 0.5) / 2, a / 2 + 2
     x0, x1 = int(max(hx - ha, 0)), int(min(hx + ha, half.width_px - 1))
     y0, y1 = int(max(hy - ha, 0)), int(min(hy + ha, half.height_px - 1))

@@ -784,8 +784,9 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     out.append('<h2 id="beta">β per sphere (Table 1)</h2><p class="note">β is the half-angle the sphere subtends '
                'at the camera; only β ≤ θ ≤ 180° − β is measurable (paper eq. 2). '
                '<b>From the fitted distance</b>: β = asin(r / d), d from the camera\'s centre of projection to '
-               'the fitted sphere centre. <b>From the apparent size</b>: β = atan(a / f), a the silhouette\'s semi-major axis and f the focal length '
-               'in pixels (the image-plane version of the paper\'s graph-paper reading). The paper\'s Table 1 '
+               'the fitted sphere centre. <b>From the apparent size</b>: β = atan(a / f), a the silhouette\'s '
+               'semi-major axis and f the focal length in pixels (the image-plane version of the paper\'s '
+               'graph-paper reading). The paper\'s Table 1 '
                'values stand beside the spheres of its radii.</p><div class="flex">')
     rows = []
     for x in _beta_rows(result):

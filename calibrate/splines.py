@@ -14,8 +14,9 @@ consecutive knots:
   fractional index of x. Kept only to show the error it makes on uneven knots.
 - ``"centripetal"``: t_{k+1} = t_k + |P_{k+1} - P_k|^0.5 over the points P = (x, y) made
   dimensionless (x by the knot span, y by its range) (Yuksel, Schaefer & Keyser 2011), evaluated
-  at the given x by solving x(t) = x. No cusps or loops; it overshoots less than ``knot-aware``
-  next to a steep step, but it does overshoot.
+  at the given x by solving x(t) = x (tangents shortened where x(t) would turn back, so it stays
+  a function of x). It overshoots far less than ``knot-aware`` next to a steep step, but it does
+  overshoot; it is not linear in y.
 - ``"pchip"``: monotone piecewise cubic (Fritsch & Carlson 1980, scipy's PchipInterpolator):
   between two knots the curve stays within their values (no new extrema, no ringing).
 
@@ -97,9 +98,15 @@ def _centripetal(x, y, xe):
 
     The points are first made dimensionless, x by the knot span and each column's y by its range,
     so that the curve (and the result) does not depend on the units of x or y: the centripetal
-    parameter ``|P_{k+1} - P_k|^0.5`` mixes both coordinates. Every column is solved at once.
+    parameter ``|P_{k+1} - P_k|^0.5`` mixes both coordinates. Each segment is the Barry-Goldman
+    curve in Hermite form (its end tangents); where a tangent is so steep that x(t) would turn
+    back (the curve would stop being a function of x), that tangent vector is shortened, keeping
+    its direction, to the Fritsch-Carlson bound (x-slope at most 3 times the segment's). Then
+    x(t) rises monotonically over each segment and x(t) = xe has one root, found by bisection.
+    Every column is solved at once.
     """
     ycols = y.reshape(x.size, -1)
+    m = ycols.shape[1]
     span = x[-1] - x[0]
     lo_y = ycols.min(axis=0)
     rng = ycols.max(axis=0) - lo_y
@@ -108,47 +115,51 @@ def _centripetal(x, y, xe):
     yn = (ycols - lo_y) / rng                                        # (K, M)
     xen = (xe - x[0]) / span
     # ghost end points by reflection so every segment has four control points
-    px = np.concatenate([[2 * xn[0] - xn[1]], xn, [2 * xn[-1] - xn[-2]]])
+    px = np.broadcast_to(np.concatenate([[2 * xn[0] - xn[1]], xn, [2 * xn[-1] - xn[-2]]])[:, None],
+                         (x.size + 2, m))
     py = np.concatenate([2 * yn[:1] - yn[1:2], yn, 2 * yn[-1:] - yn[-2:-1]])
-    out = np.empty((xe.size, ycols.shape[1]))
+    d = np.maximum(np.hypot(np.diff(px, axis=0), np.diff(py, axis=0)), 1e-12) ** 0.5     # (K+1, M)
+    out = np.empty((xe.size, m))
     seg = np.clip(np.searchsorted(x, xe, side="right") - 1, 0, x.size - 2)
     for s in np.unique(seg):
         idx = np.nonzero(seg == s)[0]
-        qx = np.broadcast_to(px[s:s + 4, None], (4, ycols.shape[1]))   # (4, M)
-        qy = py[s:s + 4]                                               # (4, M)
-        d = np.hypot(np.diff(qx, axis=0), np.diff(qy, axis=0))
-        d = np.maximum(d, 1e-12) ** 0.5
-        t = np.concatenate([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])   # (4, M)
-        # solve x(tt) = xe on [t1, t2] by bisection, all columns at once: x(t1) = x_s and
-        # x(t2) = x_{s+1} bracket the target (a centripetal segment has no cusp or loop)
-        target = xen[idx][:, None]                                     # (N, 1)
-        lo = np.broadcast_to(t[1], (idx.size, t.shape[1])).copy()
-        hi = np.broadcast_to(t[2], (idx.size, t.shape[1])).copy()
-        for _ in range(48):
+        (x0, x1, x2, x3), (y0, y1, y2, y3) = px[s:s + 4], py[s:s + 4]
+        d0, d1, d2 = d[s], d[s + 1], d[s + 2]
+
+        def tangent(a0, a1, a2, da, db):
+            """Barry-Goldman tangent at the middle point, times the segment's parameter length d1."""
+            return ((a1 - a0) / da - (a2 - a0) / (da + db) + (a2 - a1) / db) * d1
+        mx1, my1 = tangent(x0, x1, x2, d0, d1), tangent(y0, y1, y2, d0, d1)
+        mx2, my2 = tangent(x1, x2, x3, d1, d2), tangent(y1, y2, y3, d1, d2)
+        dx = x2 - x1
+        for mx, my in ((mx1, my1), (mx2, my2)):
+            shrink = np.where(mx > 3.0 * dx, 3.0 * dx / np.where(mx > 0, mx, 1.0), 1.0)
+            shrink = np.where(mx < 0, 0.0, shrink)       # cannot happen for increasing knots; be safe
+            mx *= shrink
+            my *= shrink
+        target = np.broadcast_to(xen[idx][:, None], (idx.size, m))
+        lo = np.zeros((idx.size, m))
+        hi = np.ones((idx.size, m))
+        for _ in range(50):
             mid = 0.5 * (lo + hi)
-            right = _barry_goldman(qx, t, mid) < target
+            right = _hermite_unit(x1, mx1, x2, mx2, mid) < target
             lo = np.where(right, mid, lo)
             hi = np.where(right, hi, mid)
-        out[idx] = _barry_goldman(qy, t, 0.5 * (lo + hi)) * rng + lo_y
+        out[idx] = _hermite_unit(y1, my1, y2, my2, 0.5 * (lo + hi)) * rng + lo_y
     return out.reshape((xe.size,) + y.shape[1:])
 
 
-def _barry_goldman(p, t, tt):
-    """The Barry-Goldman pyramid for one coordinate: p (4, M) control values, t (4, M) knots, tt (N, M)."""
-    def lerp(a, b, ta, tb):
-        return ((tb - tt) * a + (tt - ta) * b) / (tb - ta)
-    a1 = lerp(p[0], p[1], t[0], t[1])
-    a2 = lerp(p[1], p[2], t[1], t[2])
-    a3 = lerp(p[2], p[3], t[2], t[3])
-    b1 = lerp(a1, a2, t[0], t[2])
-    b2 = lerp(a2, a3, t[1], t[3])
-    return lerp(b1, b2, t[1], t[2])
+def _hermite_unit(p1, m1, p2, m2, s):
+    """Cubic Hermite on s in [0, 1] from p1 (tangent m1) to p2 (tangent m2); (M,) ends, (N, M) s."""
+    s2, s3 = s * s, s * s * s
+    return (2 * s3 - 3 * s2 + 1) * p1 + (s3 - 2 * s2 + s) * m1 + (-2 * s3 + 3 * s2) * p2 + (s3 - s2) * m2
 
 
 def interpolate(x_knots, y_knots, x_eval, *, method: str = "knot-aware") -> np.ndarray:
     """Interpolate ``y_knots`` (K, ...) given at ``x_knots`` (K,) to ``x_eval`` (N,) -> (N, ...).
 
-    Outside [x_0, x_K-1] the end segments continue (callers clamp or add ghost knots first).
+    Outside [x_0, x_K-1] the end segments continue, except ``centripetal``, which holds the end
+    values (callers clamp or add ghost knots first).
 
     Examples
     --------
@@ -173,7 +184,8 @@ def interpolate(x_knots, y_knots, x_eval, *, method: str = "knot-aware") -> np.n
         return _centripetal(x, y, xe)
     if method == "pchip":
         from scipy.interpolate import PchipInterpolator
-        return PchipInterpolator(x, y, axis=0, extrapolate=True)(xe)
+        with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):  # subnormal y
+            return PchipInterpolator(x, y, axis=0, extrapolate=True)(xe)
     raise AssertionError(method)  # pragma: no cover - canonical_method has checked it
 
 

@@ -64,6 +64,8 @@ def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_d
     beta = np.arcsin(radius_mm / d)
     pc = camera.project(c)
     r_px = camera.focal_px * np.tan(beta) * (1.0 + abs(c[0]) / c[2] + abs(c[1]) / c[2]) + 3
+    if camera.distortion is not None:
+        r_px = 1.2 * r_px + 4
     x0, x1 = int(max(np.floor(pc[0] - r_px), 0)), int(min(np.ceil(pc[0] + r_px), w - 1))
     y0, y1 = int(max(np.floor(pc[1] - r_px), 0)), int(min(np.ceil(pc[1] + r_px), h - 1))
     if x1 < x0 or y1 < y0:

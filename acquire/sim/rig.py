@@ -68,7 +68,8 @@ def sim_camera_model(session: Session, config: SimConfig) -> PinholeCamera:
     w, h = image_size(session, config.width_px)
     return PinholeCamera.from_sensor(width_px=w, height_px=h, sensor_width_mm=session.camera.sensor_width_mm,
                                      focal_length_mm=session.camera.focal_length_mm,
-                                     principal_point_px=session.camera.principal_point_px)
+                                     principal_point_px=session.camera.principal_point_px,
+                                     distortion=session.camera.distortion)
 
 
 def place_spheres(session: Session, config: SimConfig) -> SimConfig:

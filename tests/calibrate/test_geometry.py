@@ -66,3 +66,29 @@ def test_textbook_geometry():
     w /= np.linalg.norm(w)
     assert angle_between(v, w) == pytest.approx(1e-9, rel=1e-6)
     assert angle_between(v, -v) == pytest.approx(math.pi)
+
+
+def test_lens_distortion_is_modelled(tmp_path):
+    """A barrel-distorted camera (k1 = -0.15): with the session's coefficients the 3D centres hold."""
+    from dataclasses import replace
+
+    from acquire.session import read_session, write_session
+    from acquire.engine import run_capture
+    from acquire.plan import plan_session
+    from acquire.sim.rig import SimConfig, make_sim_rig
+
+    folder = tmp_path / "dist"
+    s = plan_session(folder, radii_mm=(40, 20), darks=0)
+    s = replace(s, camera=replace(s.camera, distortion=(-0.15, 0.02, 0.0, 0.0, 0.0)))
+    write_session(s)
+    s = read_session(folder)
+    run_capture(make_sim_rig(s, SimConfig(width_px=800, seed=4, off_axis_mm=35.0)), s)
+    truth = {t["id"]: t for t in load_truth(folder)["spheres"]}
+    res = calibrate_session(folder)
+    for sp in res.spheres:
+        # measured: 0.16 mm worst with the coefficients; ignoring them: 1.5 mm
+        assert np.linalg.norm(sp.fit.centre_mm - truth[sp.spec.id]["centre_mm"]) < 0.6
+    write_session(replace(s, camera=replace(s.camera, distortion=None)))
+    wrong = calibrate_session(folder)
+    worst = max(np.linalg.norm(sp.fit.centre_mm - truth[sp.spec.id]["centre_mm"]) for sp in wrong.spheres)
+    assert worst > 1.0
