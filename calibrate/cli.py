@@ -14,7 +14,8 @@ what it does:
   sphere's silhouette and 3D position, measures brightness against theta and phi on every
   valid pixel, removes the view falloff, fills the angles the camera cannot see, and
   interpolates across curvature into the LUT. Writes SESSION/calib/: summary.json,
-  profiles.csv, lut.exr + lut.json (the LUT for engines), lut_sigma.exr, lut_mask.png.
+  profiles.csv, lut.exr + lut.json (the LUT for engines), lut_sigma.exr, lut_mask.png and
+  report.html (open it in a browser: every figure, the beta table and the QA flags).
 
 example:
   calibrate fixtures/sample_session
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
     p.add_argument("--check-polarization", action="store_true",
                    help="require the cross-polarization check (a parallel shot beside a cross one for some sphere)")
+    p.add_argument("--no-report", action="store_true", help="skip report.html (saves about 2 s)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     return p
@@ -87,6 +89,10 @@ def _run(args) -> int:
         raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: {result.warnings[0]}")
     out = args.out or Path(args.session) / "calib"
     files = write_products(result, products, out, half=args.half_float)
+    if not args.no_report:
+        from calibrate.report import write_report
+        progress("writing the report")
+        files.append(write_report(result, products.built, out / "report.html"))
     print(format_summary(result, products, files))
     return 0
 

@@ -48,7 +48,7 @@ class CalibrationOptions:
     phi_bin_deg: float = 2.0
     phi_max_deg: float = 80.0
     edge_margin_px: float = 2.5
-    min_count: int = 5
+    min_count: int = 3
     min_count_fit: int = 3
     limb_eta: float | None = 1.44
     clip_limit: float = 0.005
@@ -343,7 +343,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         phis.append(phi)
         values.append(vals)
         group_ids.append(np.full(theta.size, gi))
-        beta_app = float(np.arctan(fit.ellipse_axes_px[0] / cam.focal_px))
+        if gi == 0:
+            beta_app = float(np.arctan(fit.ellipse_axes_px[0] / cam.focal_px))
     theta = np.concatenate(thetas)
     phi = np.concatenate(phis)
     vals = np.concatenate(values)
@@ -457,6 +458,9 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     falloff = fits[chosen]
     warnings += list(falloff.warnings)
     warnings += qa.check_separability(falloff.residual_by_phi)
+    if falloff.at_bounds:
+        warnings.append(f"view falloff: the {chosen} fit ends at its bound ({', '.join(falloff.at_bounds)}): "
+                        "the model does not describe these data")
     for s in spheres:
         _profile(s, falloff.params, options)
         warnings += s.warnings

@@ -172,6 +172,7 @@ class FalloffFit:
     n_rows: int = 0
     n_bins: int = 0
     warnings: tuple[str, ...] = ()
+    at_bounds: tuple[str, ...] = ()
 
 
 def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", phi_max_deg: float = 80.0,
@@ -267,8 +268,11 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
         if m.sum() >= 3:
             by_phi.append({"phi_deg": float(edges[j] + 1.0), "rms_log": float(np.sqrt(np.average(res_unw[m] ** 2, weights=w[m]))),
                            "mean_log": float(np.average(res_unw[m], weights=w[m])), "bins": int(m.sum())})
+    at_bounds = tuple(f"{n} = {v:g}" for n, v, a, b in zip(names, sol.x, lo, hi)
+                      if min(abs(v - a), abs(v - b)) < 1e-6 * max(1.0, abs(v)))
     return FalloffFit(params=params, stderr=stderr, rms_log=float(np.sqrt(np.average(res_unw ** 2, weights=w))),
-                      residual_by_phi=by_phi, n_rows=len(rows), n_bins=int(r.size), warnings=tuple(warnings))
+                      residual_by_phi=by_phi, n_rows=len(rows), n_bins=int(r.size), warnings=tuple(warnings),
+                      at_bounds=at_bounds)
 
 
 # --------------------------------------------------------------------------- profile along theta
@@ -324,13 +328,19 @@ def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.
     with np.errstate(invalid="ignore", divide="ignore"):
         pooled = (var_px * n2[..., None]).sum(axis=1) / n2.sum(axis=1)[:, None]
         corr = (w[..., None] * mean0 / vs[..., None]).sum(axis=1) / wsum[:, None]
+        # rows without a multi-pixel bin borrow the sphere's typical relative per-pixel scatter
+        rel = pooled / corr ** 2
+        ok_rel = np.isfinite(rel) & (corr > 0)
+        typical = np.array([np.median(rel[ok_rel[:, k], k]) if ok_rel[:, k].any() else np.nan
+                            for k in range(rel.shape[1])])
+        pooled = np.where(np.isfinite(pooled), pooled, typical[None, :] * corr ** 2)
         se = np.sqrt((w ** 2 / np.maximum(n, 1))[..., None].sum(axis=1) * pooled) / wsum[:, None]
         raw = (n[..., None] * mean0).sum(axis=1) / n.sum(axis=1)[:, None]
     count = n.sum(axis=1).astype(np.int64)
     bad = (wsum <= 0) | (count < min_count)
     corr[bad] = np.nan
     se[bad] = np.nan
-    se[~bad] = np.where(np.isfinite(se[~bad]), se[~bad], np.abs(corr[~bad]))   # no scatter known: 100 %
+    se[~bad] = np.where(np.isfinite(se[~bad]), se[~bad], np.abs(corr[~bad]))   # nothing known at all: 100 %
     raw[count == 0] = np.nan
     return raw, corr, se, count
 
