@@ -48,6 +48,8 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
                            "angle_deg": _r(fit.ellipse_angle_deg, 2), "rms_px": _r(fit.rms_px, 4),
                            "edge_points": int(len(fit.edge_points_px)), "arc_fraction": _r(fit.arc_fraction, 3)},
             "pixels_used": s.pixels_used, "shots": s.shots, "warnings": s.warnings,
+            "light_directions": s.light_directions,
+            "theta_on_view_model_fraction": _r(float(s.profile.modelled.sum()) / max(int(s.profile.measured.sum()), 1), 4),
             "turntable_spread_rel": None if s.spread_rel is None else _r(s.spread_rel, 5),
             "polarization_check": None if s.polarization is None else {
                 "leak": _r(s.polarization.leak, 5), "leak_stderr": _r(s.polarization.leak_stderr, 5),
@@ -80,7 +82,7 @@ def profiles_csv(result: CalibrationResult) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["sphere_id", "radius_mm", "theta_deg", "radiance", "radiance_corrected", "stderr", "n_pixels",
-                "state", "channel"])
+                "state", "channel", "min_phi_deg", "on_view_model"])
     names = result.channel_names
     for s in result.spheres:
         p = s.profile
@@ -90,7 +92,8 @@ def profiles_csv(result: CalibrationResult) -> str:
                 w.writerow([s.spec.id, f"{s.spec.radius_mm:g}", f"{th:.2f}",
                             "" if not np.isfinite(raw) else f"{raw:.6g}", f"{p.corrected[i, c]:.6g}",
                             f"{p.stderr[i, c]:.4g}", int(p.count[i]), "measured" if p.measured[i] else "filled",
-                            name])
+                            name, "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
+                            int(bool(p.modelled[i]))])
     return buf.getvalue()
 
 

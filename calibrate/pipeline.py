@@ -17,7 +17,7 @@ from acquire.optics import PinholeCamera, angle_between, intersect_sphere
 from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
-from calibrate.profiles import (BinnedSamples, coarsen, FalloffFit, ThetaProfile, bin_samples, correct_profile,
+from calibrate.profiles import (BinnedSamples, coarsen, min_phi_per_theta, FalloffFit, ThetaProfile, bin_samples, correct_profile,
                                 fill_theta, fit_view_falloff)
 from calibrate.rawio import RawFrame, full_green, load_frame, superpixels
 from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette
@@ -52,6 +52,8 @@ class CalibrationOptions:
     min_count_fit: int = 3
     limb_eta: float | None = 1.44
     clip_limit: float = 0.005
+    prefer_normal_deg: float | None = 30.0
+    near_normal_deg: float = 25.0
     leak_limit: float = 0.01
     light_disagreement_limit_deg: float = 1.0
     check_polarization: bool = False
@@ -61,8 +63,9 @@ class CalibrationOptions:
     def __post_init__(self):
         if self.channels not in CHANNELS:
             raise ValueError(f"channels: expected one of {', '.join(CHANNELS)}, got {self.channels!r}")
-        if self.view_model not in ("auto", "gaussian", "fresnel"):
-            raise ValueError(f"view_model: expected auto, gaussian or fresnel, got {self.view_model!r}")
+        if self.view_model not in ("auto", "gaussian", "fresnel", "fresnel-tilt", "paper"):
+            raise ValueError(f"view_model: expected auto, gaussian, fresnel, fresnel-tilt or paper, "
+                             f"got {self.view_model!r}")
 
 
 @dataclass
@@ -82,6 +85,8 @@ class SphereResult:
     spread_rel: float | None = None                    # RMS relative spread between the groups' profiles
     polarization: object | None = None                 # calibrate.polarization.PolarizationCheck
     camera: PinholeCamera | None = None                # full-resolution intrinsics of the sphere's shots
+    binned_tilt: BinnedSamples | None = None           # the same samples, phi bins split by tilt class
+    light_directions: int = 1                          # distinct light directions among its shots
 
 
 @dataclass
@@ -222,7 +227,13 @@ def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_d
     ld = ld / np.linalg.norm(ld)
     theta = angle_between(n[inside], np.broadcast_to(ld, n[inside].shape))
     phi = angle_between(n[inside], -rays[inside])
-    geo = {"normals": n[inside], "views": -rays[inside], "xy": np.column_stack([xs[inside], ys[inside]])}
+    nn, vv = n[inside], -rays[inside]
+    # tilt: cosine of the azimuth between the light's and the view's directions in the tangent plane
+    lt = ld - (nn @ ld)[:, None] * nn
+    vt = vv - np.sum(vv * nn, axis=1)[:, None] * nn
+    norm = np.linalg.norm(lt, axis=1) * np.linalg.norm(vt, axis=1)
+    tilt = np.where(norm > 1e-9, np.sum(lt * vt, axis=1) / np.maximum(norm, 1e-300), 0.0)
+    geo = {"normals": nn, "views": vv, "xy": np.column_stack([xs[inside], ys[inside]]), "tilt": tilt}
     return (y0, y1, x0, x1), inside, theta, phi, geo
 
 
@@ -269,7 +280,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     groups: dict[tuple, list[Shot]] = {}
     for s in shots:
         groups.setdefault((s.turntable_deg, s.light_direction), []).append(s)
-    thetas, phis, values, group_ids = [], [], [], []
+    thetas, phis, values, group_ids, tilts = [], [], [], [], []
     warnings: list[str] = []
     fits, used = [], []
     preview = None
@@ -340,6 +351,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                             f"(limit {100 * opts.clip_limit:.1f}%); they are left out")
         vals = _channel_values(vals, opts.channels, pick[2])
         thetas.append(theta)
+        tilts.append(geo["tilt"])
         phis.append(phi)
         values.append(vals)
         group_ids.append(np.full(theta.size, gi))
@@ -350,12 +362,15 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     vals = np.concatenate(values)
     gid = np.concatenate(group_ids)
     binned = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg)
+    binned_tilt = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg,
+                              tilt=np.concatenate(tilts), n_tilt=3)
     per_group = [bin_samples(theta[gid == g], phi[gid == g], vals[gid == g], theta_bin_deg=opts.theta_bin_deg,
                              phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] if len(groups) > 1 else []
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
-                        camera=cam)
+                        camera=cam, binned_tilt=binned_tilt,
+                        light_directions=len({s.light_direction for s in shots}))
 
 
 def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndarray:
@@ -371,8 +386,11 @@ def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndar
 
 
 def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None:
-    b = res.binned
-    raw, corr, se, count = correct_profile(b, falloff, phi_max_deg=opts.phi_max_deg, min_count=opts.min_count)
+    b = res.binned_tilt
+    raw, corr, se, count = correct_profile(b, falloff, phi_max_deg=opts.phi_max_deg, min_count=opts.min_count,
+                                           prefer_normal_deg=opts.prefer_normal_deg)
+    raw = correct_profile(res.binned, {"model": "none"}, phi_max_deg=90.0, min_count=opts.min_count)[0]
+    min_phi = min_phi_per_theta(b)
     theta = b.theta_centres_deg
     measured = np.isfinite(corr).all(axis=1) & (count >= opts.min_count)
     if measured.sum() < 10:
@@ -382,7 +400,9 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
     lo, hi = idx[0], idx[-1]
     # interior holes are filled too; the measured range is the span of measured bins
     filled, err = fill_theta(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
-    res.profile = ThetaProfile(theta_deg=theta, raw=raw, corrected=filled, stderr=err, count=count, measured=measured)
+    modelled = measured & ~(min_phi <= opts.near_normal_deg)
+    res.profile = ThetaProfile(theta_deg=theta, raw=raw, corrected=filled, stderr=err, count=count, measured=measured,
+                               min_phi_deg=min_phi, modelled=modelled)
     res.theta_measured_deg = (float(b.theta_edges_deg[lo]), float(b.theta_edges_deg[hi + 1]))
     where = f"sphere {res.spec.id}"
     res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where)
@@ -431,16 +451,29 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     if not spheres:
         raise UserError(str(session.path), "no sphere has a cross-polarized light shot",
                         hint="add [[shots]] with polarization = \"cross\"")
-    models = ("gaussian", "fresnel") if options.view_model == "auto" else (options.view_model,)
+    models = ("gaussian", "fresnel", "fresnel-tilt") if options.view_model == "auto" else (options.view_model,)
     fits = {}
-    for m in models:
+    # every model on the same bins (split by tilt class, so their residuals compare), in blocks of
+    # 2 theta bins so small spheres contribute rows too; too few pixels for that: unsplit 2 x 2 blocks
+    tilt_bins = [coarsen(s.binned_tilt, 2, 1) for s in spheres]
+    plain_bins = [coarsen(s.binned, 2, 2) for s in spheres]
+    for bins in (tilt_bins, plain_bins):
         try:
-            # the falloff is smooth: fit it on 2 x 2 blocks of bins, so small spheres contribute rows too
-            fits[m] = fit_view_falloff([coarsen(s.binned, 2, 2) for s in spheres], model=m,
-                                       phi_max_deg=options.phi_max_deg, min_count=options.min_count_fit)
+            for m in models:
+                if m == "fresnel-tilt" and bins is plain_bins:
+                    continue
+                fits[m] = fit_view_falloff(bins, model=m, phi_max_deg=options.phi_max_deg,
+                                           min_count=options.min_count_fit)
+            break
         except ValueError as exc:
-            raise UserError(str(session.path), f"cannot fit the view falloff: {exc}",
-                            hint="the spheres must show a range of view angles (phi)") from None
+            fits = {}
+            if bins is plain_bins:
+                raise UserError(str(session.path), f"cannot fit the view falloff: {exc}",
+                                hint="the spheres must show a range of view angles (phi)") from None
+    models = tuple(m for m in models if m in fits)
+    if not models:
+        raise UserError(str(session.path), f"--view-model {options.view_model}: too few pixels per bin to fit "
+                        "a tilt-dependent view model", hint="use --view-model fresnel, or larger images")
     checks = [s.polarization for s in spheres if s.polarization is not None]
     if checks:
         w = np.array([1.0 / max(c.leak_stderr, 1e-6) ** 2 for c in checks])
@@ -454,7 +487,11 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
                             + ("the session has a polarizer on the lens only, which removes the reflection only near "
                                "Brewster's angle; put a linear polarizer on the light, crossed with the lens'"
                                if lens_only else "check that the light's polarizer is crossed with the lens'"))
-    chosen = min(fits, key=lambda m: fits[m].rms_log)
+    # auto: the simplest model unless a richer one explains the data clearly better (3 % lower rms)
+    chosen = models[0]
+    for m in models[1:]:
+        if fits[m].rms_log < 0.97 * fits[chosen].rms_log:
+            chosen = m
     falloff = fits[chosen]
     warnings += list(falloff.warnings)
     warnings += qa.check_separability(falloff.residual_by_phi)

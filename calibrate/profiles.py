@@ -29,6 +29,11 @@ class BinnedSamples:
     theta_mean_rad : ndarray (n_theta, n_phi)
         Mean theta of the samples in each bin: within one theta row it differs with phi, which
         the falloff fit must not mistake for view dependence.
+    tilt_mean : ndarray (n_theta, n_phi) or None
+        With ``n_tilt`` > 1 the phi axis holds ``n_tilt`` blocks of phi bins, one per class of
+        the view's tilt relative to the light (the cosine of the azimuth between the light's and
+        the view's tangential directions: -1 away from the light, +1 towards it), and this is
+        the mean tilt of each bin.
     """
     theta_edges_deg: np.ndarray
     phi_edges_deg: np.ndarray
@@ -37,6 +42,8 @@ class BinnedSamples:
     count: np.ndarray
     phi_mean_rad: np.ndarray
     theta_mean_rad: np.ndarray
+    tilt_mean: np.ndarray | None = None
+    n_tilt: int = 1
 
     @property
     def theta_centres_deg(self) -> np.ndarray:
@@ -44,21 +51,28 @@ class BinnedSamples:
 
 
 def bin_samples(theta_rad, phi_rad, values, *, theta_bin_deg: float = 1.0, phi_bin_deg: float = 2.0,
-                clip_sigma: float = 4.0) -> BinnedSamples:
-    """Bin samples (N,) angles and (N, C) values by theta and phi with a sigma-clipped mean per bin."""
+                clip_sigma: float = 4.0, tilt=None, n_tilt: int = 1) -> BinnedSamples:
+    """Bin samples (N,) angles and (N, C) values by theta and phi with a sigma-clipped mean per bin.
+
+    With ``tilt`` (N,) in [-1, 1] and ``n_tilt`` > 1, each phi bin is split by tilt class.
+    """
     theta = np.degrees(np.asarray(theta_rad, dtype=np.float64))
     phi_r = np.asarray(phi_rad, dtype=np.float64)
     phi = np.degrees(phi_r)
     v = np.asarray(values, dtype=np.float64)
     if v.ndim == 1:
         v = v[:, None]
-    ok = np.isfinite(theta) & np.isfinite(phi) & np.all(np.isfinite(v), axis=1)
-    theta, phi, phi_r, v = theta[ok], phi[ok], phi_r[ok], v[ok]
+    tl = np.zeros_like(theta) if tilt is None else np.asarray(tilt, dtype=np.float64)
+    ok = np.isfinite(theta) & np.isfinite(phi) & np.all(np.isfinite(v), axis=1) & np.isfinite(tl)
+    theta, phi, phi_r, v, tl = theta[ok], phi[ok], phi_r[ok], v[ok], tl[ok]
     te = np.arange(0.0, 180.0 + theta_bin_deg / 2, theta_bin_deg)
     pe = np.arange(0.0, 90.0 + phi_bin_deg / 2, phi_bin_deg)
-    nt, npf = te.size - 1, pe.size - 1
+    nt, npf1 = te.size - 1, pe.size - 1
+    n_tilt = int(n_tilt) if tilt is not None else 1
+    npf = npf1 * n_tilt
     it = np.clip((theta / theta_bin_deg).astype(np.int64), 0, nt - 1)
-    ip = np.clip((phi / phi_bin_deg).astype(np.int64), 0, npf - 1)
+    kt = np.clip(((tl + 1.0) / 2.0 * n_tilt).astype(np.int64), 0, n_tilt - 1)
+    ip = kt * npf1 + np.clip((phi / phi_bin_deg).astype(np.int64), 0, npf1 - 1)
     flat = it * npf + ip
     nb = nt * npf
     c = v.shape[1]
@@ -80,17 +94,21 @@ def bin_samples(theta_rad, phi_rad, values, *, theta_bin_deg: float = 1.0, phi_b
         n, mean, var = moments(w)
     phim = np.bincount(flat, weights=w * phi_r, minlength=nb)
     thm = np.bincount(flat, weights=w * np.radians(theta), minlength=nb)
+    tlm = np.bincount(flat, weights=w * tl, minlength=nb)
     with np.errstate(invalid="ignore", divide="ignore"):
         phim = phim / n
         thm = thm / n
+        tlm = tlm / n
         stderr = np.sqrt(var / n[:, None])
     empty = n == 0
     mean[empty] = np.nan
     stderr[empty] = np.nan
     phim[empty] = np.nan
     thm[empty] = np.nan
+    tlm[empty] = np.nan
     return BinnedSamples(te, pe, mean.reshape(nt, npf, c), stderr.reshape(nt, npf, c),
-                         n.astype(np.int64).reshape(nt, npf), phim.reshape(nt, npf), thm.reshape(nt, npf))
+                         n.astype(np.int64).reshape(nt, npf), phim.reshape(nt, npf), thm.reshape(nt, npf),
+                         tlm.reshape(nt, npf) if tilt is not None else None, n_tilt)
 
 
 def coarsen(b: BinnedSamples, theta_factor: int, phi_factor: int) -> BinnedSamples:
@@ -101,6 +119,8 @@ def coarsen(b: BinnedSamples, theta_factor: int, phi_factor: int) -> BinnedSampl
     ft, fp = int(theta_factor), int(phi_factor)
     if ft < 1 or fp < 1:
         raise ValueError(f"theta_factor, phi_factor: expected positive integers, got {ft}, {fp}")
+    if b.n_tilt > 1 and fp != 1:
+        raise ValueError("phi_factor: bins split by tilt class can only be coarsened along theta")
     nt0, np0, c = b.mean.shape
     nt, npf = -(-nt0 // ft) * ft, -(-np0 // fp) * fp
     pad = ((0, nt - nt0), (0, npf - np0))
@@ -110,6 +130,7 @@ def coarsen(b: BinnedSamples, theta_factor: int, phi_factor: int) -> BinnedSampl
                   pad + ((0, 0),))
     phi0 = np.pad(np.where(b.count > 0, b.phi_mean_rad, 0.0), pad)
     th0 = np.pad(np.where(b.count > 0, b.theta_mean_rad, 0.0), pad)
+    tl0 = np.pad(np.where(b.count > 0, b.tilt_mean, 0.0), pad) if b.tilt_mean is not None else None
 
     def block(a):
         return a.reshape(nt // ft, ft, npf // fp, fp, *a.shape[2:]).sum(axis=(1, 3))
@@ -119,18 +140,24 @@ def coarsen(b: BinnedSamples, theta_factor: int, phi_factor: int) -> BinnedSampl
         stderr = np.sqrt(block(var0)) / nn[..., None]
         phim = block(phi0 * n) / nn
         thm = block(th0 * n) / nn
+        tlm = block(tl0 * n) / nn if tl0 is not None else None
     empty = nn == 0
     mean[empty] = np.nan
     stderr[empty] = np.nan
     phim[empty] = np.nan
     thm[empty] = np.nan
+    if tlm is not None:
+        tlm[empty] = np.nan
     te = np.append(b.theta_edges_deg[::ft][: nt // ft], b.theta_edges_deg[-1])
     pe = np.append(b.phi_edges_deg[::fp][: npf // fp], b.phi_edges_deg[-1])
-    return BinnedSamples(te, pe, mean, stderr, nn.astype(np.int64), phim, thm)
+    if b.n_tilt > 1:
+        pe = b.phi_edges_deg
+    return BinnedSamples(te, pe, mean, stderr, nn.astype(np.int64), phim, thm, tlm, b.n_tilt)
 
 
 # --------------------------------------------------------------------------- view falloff
-VIEW_MODELS = ("gaussian", "fresnel")
+VIEW_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "paper")
+PAPER_C_DEG = 93.32          # paper section 3.3: y = a + exp(-x^2 / c^2), a = 0, c = 93.32 deg
 
 
 def gaussian_falloff(phi_rad, *, c_deg: float, a: float = 0.0) -> np.ndarray:
@@ -145,13 +172,28 @@ def fresnel_falloff(phi_rad, *, eta: float) -> np.ndarray:
     return fresnel_transmittance(np.cos(np.asarray(phi_rad, dtype=np.float64)), eta) / fresnel_transmittance(1.0, eta)
 
 
-def view_falloff(phi_rad, params: dict) -> np.ndarray:
-    """V(phi) for a fitted model dict ({"model": "gaussian", "c_deg", "a"} or {"model": "fresnel", "eta"})."""
+def tilt_factor(phi_rad, tilt, *, b2: float, b4: float) -> np.ndarray:
+    """exp(tilt (b2 phi^2 + b4 phi^4)), phi in radians: the view's tilt towards (+1) or away (-1) from the light."""
+    p2 = np.asarray(phi_rad, dtype=np.float64) ** 2
+    return np.exp(np.asarray(tilt, dtype=np.float64) * (b2 * p2 + b4 * p2 * p2))
+
+
+def view_falloff(phi_rad, params: dict, tilt=None) -> np.ndarray:
+    """V(phi) for a fitted model dict.
+
+    Models: {"model": "gaussian", "c_deg", "a"} (the paper), {"model": "fresnel", "eta"} (the exit
+    Fresnel transmittance of a dielectric) and {"model": "fresnel-tilt", "eta", "b2", "b4"}: Fresnel
+    times ``tilt_factor``, which depends on ``tilt`` (the cosine of the azimuth between the light's
+    and the view's tangential directions; 0 where not given), so V is no longer a function of phi alone.
+    """
     m = params.get("model")
     if m == "gaussian":
         return gaussian_falloff(phi_rad, c_deg=params["c_deg"], a=params.get("a", 0.0))
     if m == "fresnel":
         return fresnel_falloff(phi_rad, eta=params["eta"])
+    if m == "fresnel-tilt":
+        t = np.zeros_like(np.asarray(phi_rad, dtype=np.float64)) if tilt is None else tilt
+        return fresnel_falloff(phi_rad, eta=params["eta"]) * tilt_factor(phi_rad, t, b2=params["b2"], b4=params["b4"])
     if m == "none":
         return np.ones_like(np.asarray(phi_rad, dtype=np.float64))
     raise ValueError(f"params['model']: expected gaussian, fresnel or none, got {m!r}")
@@ -203,7 +245,8 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
             ph = b.phi_mean_rad[i][ok]
             if np.degrees(ph.max() - ph.min()) < min_phi_span_deg:
                 continue
-            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64), b.theta_mean_rad[i][ok]))
+            tl = b.tilt_mean[i][ok] if b.tilt_mean is not None else np.zeros(ok.sum())
+            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64), b.theta_mean_rad[i][ok], tl))
     if not rows:
         raise ValueError("no (sphere, theta) row has phi varying over enough bins to fit the view falloff")
     ly = np.concatenate([r[0] for r in rows])
@@ -213,6 +256,7 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
     sw = np.sqrt(w)
     wsum = np.bincount(rid, weights=w)
     th = np.concatenate([r[3] for r in rows])
+    tilt = np.concatenate([r[4] for r in rows])
     dth = th - (np.bincount(rid, weights=w * th) / wsum)[rid]
     sxx = np.bincount(rid, weights=w * dth * dth)
 
@@ -221,8 +265,12 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
             c = p[0]
             a = p[1] if fit_a else 0.0
             v = a + np.exp(-(np.degrees(ph) / c) ** 2)
-        else:
+        elif model == "paper":
+            v = np.exp(-(np.degrees(ph) / PAPER_C_DEG) ** 2)
+        elif model == "fresnel":
             v = fresnel_falloff(ph, eta=p[0])
+        else:
+            v = fresnel_falloff(ph, eta=p[0]) * tilt_factor(ph, tilt, b2=p[1], b4=p[2])
         return np.log(np.maximum(v, 1e-12))
 
     def resid(p):
@@ -237,14 +285,24 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
         names = ["c_deg", "a"] if fit_a else ["c_deg"]
     elif model == "fresnel":
         p0, lo, hi, names = [1.45], [1.01], [3.0], ["eta"]
+    elif model == "paper":
+        p0, lo, hi, names = [], [], [], []
+    elif model == "fresnel-tilt":
+        p0, lo, hi, names = [1.45, 0.0, 0.0], [1.01, -5.0, -5.0], [3.0, 5.0, 5.0], ["eta", "b2", "b4"]
     else:
         raise ValueError(f"model: expected one of {', '.join(VIEW_MODELS)}, got {model!r}")
-    sol = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac")
+    if p0:
+        sol = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac")
+    else:                                       # the paper's fixed numbers: nothing to fit
+        from types import SimpleNamespace
+        sol = SimpleNamespace(x=np.zeros(0), fun=resid(np.zeros(0)), jac=np.zeros((len(ly), 0)))
     r = sol.fun
     dof = max(r.size - 2 * len(rows) - len(p0), 1)
     s2 = float(r @ r) / dof
     warnings = []
     try:
+        if not p0:
+            raise np.linalg.LinAlgError
         jtj = sol.jac.T @ sol.jac
         cond = np.linalg.cond(jtj)
         cov = np.linalg.inv(jtj) * s2
@@ -253,10 +311,13 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
             warnings.append(f"view-falloff fit is ill-conditioned (condition number {cond:.2g}): phi covers too little")
     except np.linalg.LinAlgError:
         se = np.full(len(p0), np.inf)
-        warnings.append("view-falloff fit is singular: phi covers too little")
+        if p0:
+            warnings.append("view-falloff fit is singular: phi covers too little")
     params = {"model": model, **{n: float(v) for n, v in zip(names, sol.x)}}
     if model == "gaussian" and not fit_a:
         params["a"] = 0.0
+    if model == "paper":
+        params = {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0, "fixed": "paper"}
     stderr = {f"{n}_stderr": float(v) for n, v in zip(names, se)}
     # residual by phi bin (2 deg): how well the separable model explains the data
     res_unw = r / sw
@@ -292,6 +353,11 @@ class ThetaProfile:
     count : ndarray (T,)
     measured : ndarray (T,) bool
         False where the value is filled (Catmull-Rom along theta with mirrored ghost knots).
+    min_phi_deg : ndarray (T,)
+        The smallest view angle at which each theta was observed (NaN: not observed).
+    modelled : ndarray (T,) bool
+        Measured, but only far from the normal (min_phi_deg above the near-normal limit): the
+        phi = 0 value there rests on the view model.
     """
     theta_deg: np.ndarray
     raw: np.ndarray
@@ -299,9 +365,12 @@ class ThetaProfile:
     stderr: np.ndarray
     count: np.ndarray
     measured: np.ndarray
+    min_phi_deg: np.ndarray | None = None
+    modelled: np.ndarray | None = None
 
 
-def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.0, min_count: int = 5
+def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.0, min_count: int = 5,
+                    prefer_normal_deg: float | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Divide each (theta, phi) bin by V(phi) and combine the phi bins of each theta with weights n V^2.
 
@@ -309,15 +378,22 @@ def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.
     to the theta row's total. The standard error uses the row's pooled per-pixel scatter, so bins
     holding a single pixel carry their share of it.
 
+    ``prefer_normal_deg`` (light-angle sweeps): bins seen near the normal are preferred, weights
+    times 1 / (1 + (phi / prefer_normal_deg)^4), so where a sweep observed a theta near phi = 0
+    the view model only nudges it, and it bridges the gap only where nothing nearer was seen.
+
     Returns (raw, corrected, stderr, count) per theta bin; NaN where the row has fewer than
     ``min_count`` pixels.
     """
-    v = view_falloff(np.nan_to_num(b.phi_mean_rad, nan=0.0), falloff)
+    tilt = None if b.tilt_mean is None else np.nan_to_num(b.tilt_mean, nan=0.0)
+    v = view_falloff(np.nan_to_num(b.phi_mean_rad, nan=0.0), falloff, tilt)
     ok = (b.count >= 1) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
     ok &= np.all(np.isfinite(b.mean), axis=2)
     n = np.where(ok, b.count, 0).astype(np.float64)
     vs = np.maximum(v, 1e-12)
     w = n * v ** 2
+    if prefer_normal_deg:
+        w = w / (1.0 + (np.degrees(np.nan_to_num(b.phi_mean_rad, nan=90.0)) / prefer_normal_deg) ** 4)
     wsum = w.sum(axis=1)
     mean0 = np.where(ok[..., None], b.mean, 0.0)
     # pooled per-pixel variance of the corrected values, per theta row and channel
@@ -343,6 +419,13 @@ def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.
     se[~bad] = np.where(np.isfinite(se[~bad]), se[~bad], np.abs(corr[~bad]))   # nothing known at all: 100 %
     raw[count == 0] = np.nan
     return raw, corr, se, count
+
+
+def min_phi_per_theta(b: BinnedSamples, *, min_count: int = 1) -> np.ndarray:
+    """Smallest mean phi (degrees) among each theta row's bins holding at least ``min_count`` pixels; NaN if none."""
+    ph = np.where(b.count >= min_count, np.degrees(np.nan_to_num(b.phi_mean_rad, nan=np.inf)), np.inf)
+    out = ph.min(axis=1)
+    return np.where(np.isfinite(out), out, np.nan)
 
 
 def fill_theta(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, measured: np.ndarray, *,

@@ -1,18 +1,20 @@
 """Catmull-Rom splines on irregular knots, with the variants the method needs (core: pure numbers).
 
-Catmull-Rom splines are the Barry-Goldman pyramid (Barry & Goldman 1988) over a knot parameter
-t; the variants differ in t, and all but ``pchip`` are cubic Hermite segments between
-consecutive knots:
+All variants are cubic Hermite segments between consecutive knots; they differ in the tangents
+(and ``centripetal`` in the curve's parameter):
 
-- ``"knot-aware"``: t = x, the real knot positions. The tangent at an interior knot is the
-  derivative of the parabola through it and its two neighbours,
-  m_k = (h_k d_{k-1} + h_{k-1} d_k) / (h_{k-1} + h_k) with h the knot gaps and d the secant
-  slopes, exact for quadratics on any spacing; on even knots it is the paper's
-  (y_{k+1} - y_{k-1}) / (2 h). This is the paper's Catmull-Rom done on the real kappa spacing.
-- ``"uniform"`` (alias ``"paper-literal"``): t = index, the textbook Catmull-Rom that treats the
+- ``"knot-aware"``: the Catmull-Rom (cardinal, tension 0) tangent on the real knot positions,
+  m_k = (y_{k+1} - y_{k-1}) / (x_{k+1} - x_{k-1}); on even knots it is the paper's spline. This
+  is the paper's Catmull-Rom done on the real kappa spacing. (The Barry-Goldman t = x tangent,
+  the slope of the parabola through three knots, was measured and not taken: on smooth simulated
+  profiles it is more accurate, 0.97 against 1.45 8-bit steps over 0..1/15 /mm, but it carries
+  the noise of the closely spaced spheres into the long gap between the flat anchor and the
+  first sphere: 38 against 19 steps from the truth there on the calibrated sample session.)
+- ``"uniform"`` (alias ``"paper-literal"``): the textbook Catmull-Rom that treats the
   knots as evenly spaced, m_k = (y_{k+1} - y_{k-1}) / 2 per index step, evaluated at the
   fractional index of x. Kept only to show the error it makes on uneven knots.
-- ``"centripetal"``: t_{k+1} = t_k + |P_{k+1} - P_k|^0.5 over the points P = (x, y) made
+- ``"centripetal"``: the Barry-Goldman pyramid (Barry & Goldman 1988) with knot parameter
+  t_{k+1} = t_k + |P_{k+1} - P_k|^0.5 over the points P = (x, y) made
   dimensionless (x by the knot span, y by its range) (Yuksel, Schaefer & Keyser 2011), evaluated
   at the given x by solving x(t) = x (tangents shortened where x(t) would turn back, so it stays
   a function of x). It overshoots far less than ``knot-aware`` next to a steep step, but it does
@@ -79,17 +81,14 @@ def _hermite(x, y, m, xe):
 
 
 def knot_aware_tangents(x, y):
-    """Barry-Goldman (t = x) tangents: the slope of the parabola through each knot and its neighbours.
+    """Catmull-Rom tangents on the real knot spacing: m_k = (y_{k+1} - y_{k-1}) / (x_{k+1} - x_{k-1}).
 
     x (K,) increasing, y (K, ...); returns (K, ...). Ends: the secant slope of the end gap.
     """
-    shape = (-1,) + (1,) * (y.ndim - 1)
-    h = np.diff(x).reshape(shape)
-    d = np.diff(y, axis=0) / h
     m = np.empty_like(y)
-    m[1:-1] = (h[1:] * d[:-1] + h[:-1] * d[1:]) / (h[:-1] + h[1:])
-    m[0] = d[0]
-    m[-1] = d[-1]
+    m[1:-1] = (y[2:] - y[:-2]) / (x[2:] - x[:-2]).reshape((-1,) + (1,) * (y.ndim - 1))
+    m[0] = (y[1] - y[0]) / (x[1] - x[0])
+    m[-1] = (y[-1] - y[-2]) / (x[-1] - x[-2])
     return m
 
 

@@ -16,7 +16,10 @@ The lookup (FORMATS.md section 3, METHOD.md "Filling and the LUT"):
 - times the view falloff ``V(phi) = exp(-phi^2 / c^2) + a`` (paper section 3.3, ``phi = acos(N.V)``
   clamped to 0..90 deg, the visible side it was fitted on), ``V = T(cos phi) / T(1)`` for
   ``{"model": "fresnel", "eta": ...}`` (T the unpolarised Fresnel transmittance of a dielectric of
-  index eta: the exit law of a smooth translucent surface), or 1 for ``{"model": "none"}``.
+  index eta: the exit law of a smooth translucent surface), that times
+  ``exp(tilt (b2 phi^2 + b4 phi^4))`` for ``{"model": "fresnel-tilt", "eta", "b2", "b4"}`` (tilt: the
+  cosine of the azimuth between L and V in the tangent plane, +1 when the view tilts towards the
+  light), or 1 for ``{"model": "none"}``.
 
 Angles: ``acos(x)`` is computed as ``atan(sqrt((1 - x)(1 + x)), x)``, exact to float32 (Mesa's ``acos``
 is off by up to 1.6e-4 rad).
@@ -27,7 +30,7 @@ import math
 
 import numpy as np
 
-FALLOFF_MODELS = ("gaussian", "fresnel", "none")
+FALLOFF_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "none")
 
 
 def _fresnel_t(cos_i, eta: float):
@@ -119,13 +122,39 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
             raise ValueError(f"lut_meta: view_falloff.c_deg must be > 0, got {c_deg}")
         out += [("CDRF_FALLOFF_C_RAD", _float_literal(math.radians(c_deg)), f"c = {c_deg:g} deg"),
                 ("CDRF_FALLOFF_A", _float_literal(a), "offset a")]
-    if model == "fresnel":
+    if model in ("fresnel", "fresnel-tilt"):
         eta = float(falloff["eta"])
         if not 1.0 < eta < 4.0:
             raise ValueError(f"lut_meta: view_falloff.eta must be in (1, 4), got {eta}")
         out += [("CDRF_FRESNEL_ETA", _float_literal(eta), "refractive index of the exit Fresnel law"),
                 ("CDRF_FRESNEL_T_NORMAL", _float_literal(float(_fresnel_t(1.0, eta))), "T(phi = 0), normalises V to 1")]
+    if model == "fresnel-tilt":
+        out += [("CDRF_TILT_QUADRATIC", _float_literal(float(falloff["b2"])), "tilt term, phi^2 (rad^2)"),
+                ("CDRF_TILT_QUARTIC", _float_literal(float(falloff["b4"])), "tilt term, phi^4 (rad^4)")]
     return out
+
+
+def _falloff_lines(names: set, vec: str) -> list[str]:
+    """``cdrf_view_falloff(n, l, v)`` in GLSL (vec = "vec3") or HLSL ("float3"): the same text but the type."""
+    out = [f"float cdrf_view_falloff({vec} n, {vec} l, {vec} v) {{",
+           "    float cos_phi = dot(n, v);"]
+    if "CDRF_FALLOFF_C_RAD" in names:
+        out += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
+                "    return exp(-(phi * phi) / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
+    elif "CDRF_TILT_QUADRATIC" in names:
+        out += [f"    {vec} lt = l - dot(n, l) * n;",
+                f"    {vec} vt = v - cos_phi * n;",
+                "    float d = length(lt) * length(vt);",
+                "    float tilt = d > 1e-9 ? dot(lt, vt) / d : 0.0;  // +1: the view tilts towards the light",
+                "    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
+                "    float p2 = phi * phi;",
+                "    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL"
+                " * exp(tilt * (CDRF_TILT_QUADRATIC * p2 + CDRF_TILT_QUARTIC * p2 * p2));"]
+    elif "CDRF_FRESNEL_ETA" in names:
+        out.append("    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL;")
+    else:
+        out.append("    return 1.0;")
+    return out + ["}", ""]
 
 
 def _fresnel_lines(vec: str) -> list[str]:
@@ -149,6 +178,9 @@ def _header(meta: dict, lang: str) -> str:
         fall_text = "none (V = 1)"
     elif fall.get("model") == "fresnel":
         fall_text = f"fresnel, eta = {float(fall['eta']):g}"
+    elif fall.get("model") == "fresnel-tilt":
+        fall_text = (f"fresnel-tilt, eta = {float(fall['eta']):g}, b2 = {float(fall['b2']):g}, "
+                     f"b4 = {float(fall['b4']):g}")
     else:
         fall_text = f"gaussian, c = {float(fall['c_deg']):g} deg, a = {float(fall.get('a', 0.0)):g}"
     u_text = ("theta = acos(N.L), " f"{float(meta['theta_min_deg']):g}..{float(meta['theta_max_deg']):g} deg"
@@ -230,20 +262,11 @@ def glsl_snippet(lut_meta) -> str:
     ]
     if "CDRF_FRESNEL_ETA" in names:
         lines += _fresnel_lines("vec3")
-    lines.append("float cdrf_view_falloff(float cos_phi) {")
-    if "CDRF_FALLOFF_C_RAD" in names:
-        lines += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
-                  "    return exp(-(phi * phi) / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
-    elif "CDRF_FRESNEL_ETA" in names:
-        lines.append("    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL;")
-    else:
-        lines.append("    return 1.0;")
+    lines += _falloff_lines(names, "vec3")
     lines += [
-        "}",
-        "",
         "vec3 cdrf_shade(sampler2D lut, vec3 n, vec3 l, vec3 v, float kappa_per_unit) {",
         "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
-        "    return cdrf_lut_value(lut, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(dot(n, v));",
+        "    return cdrf_lut_value(lut, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
         "}",
         "",
     ]
@@ -298,21 +321,12 @@ def hlsl_snippet(lut_meta) -> str:
     ]
     if "CDRF_FRESNEL_ETA" in names:
         lines += _fresnel_lines("vec3")
-    lines.append("float cdrf_view_falloff(float cos_phi) {")
-    if "CDRF_FALLOFF_C_RAD" in names:
-        lines += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
-                  "    return exp(-(phi * phi) / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
-    elif "CDRF_FRESNEL_ETA" in names:
-        lines.append("    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL;")
-    else:
-        lines.append("    return 1.0;")
+    lines += _falloff_lines(names, "vec3")
     lines += [
-        "}",
-        "",
         "float3 cdrf_shade(Texture2D lut, SamplerState lut_sampler, float3 n, float3 l, float3 v, "
         "float kappa_per_unit) {",
         "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
-        "    return cdrf_lut_value(lut, lut_sampler, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(dot(n, v));",
+        "    return cdrf_lut_value(lut, lut_sampler, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
         "}",
         "",
     ]
@@ -320,7 +334,7 @@ def hlsl_snippet(lut_meta) -> str:
 
 
 # --------------------------------------------------------------------------- numpy mirror
-def view_falloff_reference(view_falloff: dict, cos_phi) -> np.ndarray:
+def view_falloff_reference(view_falloff: dict, cos_phi, tilt=None) -> np.ndarray:
     """The view falloff V(phi) of ``cdrf_view_falloff``, in numpy (float64).
 
     ``exp(-phi^2 / c^2) + a`` with ``phi = arccos(clip(cos_phi, 0, 1))`` (paper section 3.3), or 1.
@@ -334,9 +348,14 @@ def view_falloff_reference(view_falloff: dict, cos_phi) -> np.ndarray:
     model = view_falloff.get("model")
     if model == "none":
         return np.ones_like(cos_phi)
-    if model == "fresnel":
+    if model in ("fresnel", "fresnel-tilt"):
         eta = float(view_falloff["eta"])
-        return _fresnel_t(cos_phi, eta) / _fresnel_t(1.0, eta)
+        v = _fresnel_t(cos_phi, eta) / _fresnel_t(1.0, eta)
+        if model == "fresnel-tilt":
+            p2 = np.arccos(np.clip(cos_phi, 0.0, 1.0)) ** 2
+            t = np.zeros_like(cos_phi) if tilt is None else np.asarray(tilt, dtype=np.float64)
+            v = v * np.exp(t * (float(view_falloff["b2"]) * p2 + float(view_falloff["b4"]) * p2 * p2))
+        return v
     if model != "gaussian":
         raise ValueError(f"view_falloff: model must be one of {FALLOFF_MODELS}, got {model!r}")
     phi = np.arccos(np.clip(cos_phi, 0.0, 1.0))
@@ -364,4 +383,9 @@ def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: fl
     cos_theta = np.clip(np.sum(n * l, axis=-1), -1.0, 1.0)
     kappa_per_mm = np.abs(np.asarray(kappa_per_unit, dtype=np.float64)) / scale
     value = sample_lut(lut, kappa_per_mm, np.arccos(cos_theta))
-    return value * view_falloff_reference(lut.view_falloff, np.sum(n * v, axis=-1))[..., None]
+    cos_phi = np.sum(n * v, axis=-1)
+    lt = l - cos_theta[..., None] * n
+    vt = v - cos_phi[..., None] * n
+    d = np.linalg.norm(lt, axis=-1) * np.linalg.norm(vt, axis=-1)
+    tilt = np.where(d > 1e-9, np.sum(lt * vt, axis=-1) / np.maximum(d, 1e-300), 0.0)
+    return value * view_falloff_reference(lut.view_falloff, cos_phi, tilt)[..., None]

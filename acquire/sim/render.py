@@ -31,9 +31,8 @@ def _shade(rays, centre_mm, radius_mm, light_dir, model: SphereRadiance, spec: S
     t, n = intersect_sphere(rays, centre_mm, radius_mm)
     hit = np.isfinite(t)
     v = -rays
-    theta = angle_between(n, light_dir)
-    phi = angle_between(n, v)
-    rad = model.radiance(np.where(hit, theta, 0.0), np.where(hit, phi, 0.0))
+    n_safe = np.where(hit[..., None], n, v)
+    rad = model.radiance_vectors(n_safe, light_dir, v)
     if spec.strength > 0:
         h = v + light_dir
         h = h / np.linalg.norm(h, axis=-1, keepdims=True)

@@ -35,6 +35,8 @@ class SimConfig:
     eta: float = 1.44
     view_model: str = "fresnel"
     view_c_deg: float = 93.32
+    single_scatter: bool = True          # add first-order scattering (non-separable in theta, phi)
+    phase_g: float = 0.5                 # its Henyey-Greenstein anisotropy
     distance_mm: float = 320.0
     placement_error_mm: float = 3.0
     off_axis_mm: float = 20.0
@@ -48,6 +50,7 @@ class SimConfig:
     def from_json(cls, data: dict) -> "SimConfig":
         known = {f for f in cls.__dataclass_fields__}
         kw = {k: v for k, v in data.items() if k in known}
+        kw.setdefault("single_scatter", False)       # sessions simulated before the term existed
         if "diffusion_length_mm" in kw:
             kw["diffusion_length_mm"] = tuple(kw["diffusion_length_mm"])
         return cls(**kw)
@@ -112,8 +115,9 @@ class SimWorld:
         if sphere_id not in self._models:
             r = self.session.sphere(sphere_id).radius_mm
             theta, m = exitance_profile(r, self.medium)
-            self._models[sphere_id] = SphereRadiance(theta, m, self.medium.eta, self.config.view_model,
-                                                     self.config.view_c_deg)
+            self._models[sphere_id] = SphereRadiance(
+                theta, m, self.medium.eta, self.config.view_model, self.config.view_c_deg,
+                medium=self.medium if self.config.single_scatter else None, g=self.config.phase_g)
         return self._models[sphere_id]
 
     def radiance_image(self, light_direction=None) -> np.ndarray:

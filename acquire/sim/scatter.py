@@ -176,6 +176,62 @@ def flat_exitance(theta_rad, medium: Medium) -> np.ndarray:
     return e[..., None] * albedo
 
 
+def henyey_greenstein(cos_angle, g: float) -> np.ndarray:
+    """Henyey-Greenstein phase function (1/sr): (1 - g^2) / (4 pi (1 + g^2 - 2 g cos)^1.5)."""
+    c = np.asarray(cos_angle, dtype=np.float64)
+    return (1.0 - g * g) / (4.0 * np.pi * np.maximum(1.0 + g * g - 2.0 * g * c, 1e-12) ** 1.5)
+
+
+def _refract_in(d_out, n, eta):
+    """Direction inside the medium of light arriving along -d_out (d_out points away from the surface).
+
+    Returns the unit propagation direction inside (pointing into the medium) and cos of its angle to -n.
+    """
+    cos_i = np.clip(np.sum(d_out * n, axis=-1), 0.0, 1.0)
+    sin_t2 = (1.0 - cos_i ** 2) / (eta * eta)
+    cos_t = np.sqrt(np.maximum(1.0 - sin_t2, 0.0))
+    # t = -d_out / eta + (cos_i / eta - cos_t) n
+    t = -d_out / eta + (cos_i / eta - cos_t)[..., None] * n
+    t = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300)
+    return t, cos_t
+
+
+def single_scatter(n, l, v, medium: "Medium", g: float = 0.8) -> np.ndarray:
+    """First-order (single) scattering of the refracted collimated beam, radiance (..., 3) for E0 = 1.
+
+    Along the refracted camera ray below a surface point, the refracted beam is scattered once
+    towards the camera (Hanrahan and Krueger 1993). Single scattering happens within a few
+    1/sigma_t (0.2-0.4 mm here) of the surface, where the sphere (r >= 15 mm) is locally flat,
+    so the integral along the ray with attenuation on both legs has the closed form
+
+        L1 = T(theta_i) T(theta_o) cos(theta_i) (sigma_s / sigma_t) p(cos s) / (mu_i + mu_o),
+
+    with mu_i, mu_o the cosines of the refracted light and view directions to the inward normal,
+    s the scattering angle between them and p the Henyey-Greenstein phase function (g: the
+    anisotropy; sigma_s = sigma_s' / (1 - g)). It is zero where the point is unlit. Unlike the
+    diffusion term it depends on the view's azimuth relative to the light, so the sphere's
+    radiance is no longer P(theta) V(phi) (METHOD.md, last section).
+    """
+    n = np.asarray(n, dtype=np.float64)
+    l = np.broadcast_to(np.asarray(l, dtype=np.float64), n.shape)
+    v = np.broadcast_to(np.asarray(v, dtype=np.float64), n.shape)
+    cos_il = np.sum(n * l, axis=-1)
+    cos_ov = np.clip(np.sum(n * v, axis=-1), 0.0, 1.0)
+    wi, mu_i = _refract_in(l, n, medium.eta)          # light's direction inside, into the medium
+    wo, mu_o = _refract_in(v, n, medium.eta)          # reversed camera ray inside (into the medium)
+    cos_s = -np.sum(wi * wo, axis=-1)                 # scattering angle: from wi to the outgoing -wo
+    t_in = fresnel_transmittance(np.clip(cos_il, 0.0, 1.0), medium.eta)
+    t_out = fresnel_transmittance(cos_ov, medium.eta)
+    out = np.empty(n.shape[:-1] + (3,))
+    for c in range(3):
+        ss = medium.sigma_s_prime_per_mm[c] / (1.0 - g)
+        st = ss + medium.sigma_a_per_mm[c]
+        val = t_in * t_out * np.clip(cos_il, 0.0, None) * (ss / st) * henyey_greenstein(cos_s, g) \
+            / np.maximum(mu_i + mu_o, 1e-12)
+        out[..., c] = np.where(cos_il > 0, val, 0.0)
+    return out
+
+
 @dataclass(frozen=True)
 class SphereRadiance:
     """Radiance of one lit sphere as a function of (theta, phi): what the simulated camera sees.
@@ -188,6 +244,8 @@ class SphereRadiance:
     eta: float
     view_model: str = "fresnel"
     view_c_deg: float = 93.32
+    medium: "Medium | None" = None        # when given, single scattering (anisotropy g) is added
+    g: float = 0.8
 
     def view_factor(self, phi_rad) -> np.ndarray:
         """V(phi) with V(0) = 1."""
@@ -201,11 +259,34 @@ class SphereRadiance:
         raise ValueError(f"view_model: expected fresnel, gaussian or none, got {self.view_model!r}")
 
     def profile_phi0(self, theta_rad) -> np.ndarray:
-        """Radiance seen along the normal (phi = 0), per channel (..., 3): the truth the LUT should hold."""
+        """Radiance seen along the normal (phi = 0), per channel (..., 3): the truth the LUT should hold.
+
+        With single scattering, the full model's value at v = n (the light at theta in a plane
+        through n; at phi = 0 the azimuth does not matter).
+        """
+        t = np.asarray(theta_rad, dtype=np.float64)
+        out = self.diffusion_phi0(t)
+        if self.medium is not None:
+            n = np.zeros(t.shape + (3,))
+            n[..., 2] = 1.0
+            l = np.stack([np.sin(t), np.zeros_like(t), np.cos(t)], axis=-1)
+            out = out + single_scatter(n, l, n, self.medium, self.g)
+        return out
+
+    def diffusion_phi0(self, theta_rad) -> np.ndarray:
         t = np.asarray(theta_rad, dtype=np.float64)
         scale = fresnel_transmittance(1.0, self.eta) / np.pi
         return np.stack([np.interp(t, self.theta_rad, self.exitance[:, c]) for c in range(3)], axis=-1) * scale
 
     def radiance(self, theta_rad, phi_rad) -> np.ndarray:
-        """Radiance (..., 3) at normal-to-light angle theta and normal-to-view angle phi."""
-        return self.profile_phi0(theta_rad) * self.view_factor(phi_rad)[..., None]
+        """The diffusion term's radiance (..., 3) at normal-to-light angle theta and normal-to-view angle phi."""
+        return self.diffusion_phi0(theta_rad) * self.view_factor(phi_rad)[..., None]
+
+    def radiance_vectors(self, n, l, v) -> np.ndarray:
+        """Radiance (..., 3) for unit normals n, light direction l and view directions v (towards the camera)."""
+        theta = np.arctan2(np.linalg.norm(np.cross(n, l), axis=-1), np.sum(n * l, axis=-1))
+        phi = np.arctan2(np.linalg.norm(np.cross(n, v), axis=-1), np.sum(n * v, axis=-1))
+        out = self.radiance(theta, phi)
+        if self.medium is not None:
+            out = out + single_scatter(n, l, v, self.medium, self.g)
+        return out

@@ -10,7 +10,7 @@ from tests.conftest import make_sim_session
 @pytest.mark.parametrize("c_deg", [93.32, 60.0])
 def test_gaussian_c_recovered_within_its_stderr(tmp_path, c_deg):
     folder = make_sim_session(tmp_path / "g", radii=(50, 35, 20), width_px=640, view_model="gaussian",
-                              view_c_deg=c_deg)
+                              view_c_deg=c_deg, single_scatter=False)      # a separable Gaussian world
     fit = calibrate_session(folder, CalibrationOptions(view_model="gaussian")).falloff
     # measured: 92.7 +- 2.5 deg for 93.32, 60.08 +- 0.29 deg for 60 (a fitted as well: 0.007, -0.002)
     assert abs(fit.params["c_deg"] - c_deg) < 2 * fit.stderr["c_deg_stderr"]

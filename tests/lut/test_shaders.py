@@ -123,7 +123,8 @@ def local_step(lut, kappa_per_mm, theta_rad):
 CASES = [("theta", {"model": "gaussian", "c_deg": 93.32, "a": 0.0}),
          ("theta", {"model": "none"}),
          ("ndotl", {"model": "gaussian", "c_deg": 60.0, "a": 0.05}),
-         ("theta", {"model": "fresnel", "eta": 1.44})]
+         ("theta", {"model": "fresnel", "eta": 1.44}),
+         ("ndotl", {"model": "fresnel-tilt", "eta": 1.44, "b2": -0.12, "b4": 0.05})]
 
 
 @pytest.mark.parametrize("u_axis,falloff", CASES)
@@ -135,7 +136,11 @@ def test_glsl_matches_sample_lut(ctx, u_axis, falloff):
 
     kappa_per_mm = np.abs(kappa_per_unit) / lut.scene_scale_mm_per_unit
     theta = np.arccos(np.clip(np.sum(n * l, axis=-1), -1, 1))
-    falloff_cpu = view_falloff_reference(falloff, np.sum(n * v, axis=-1))[:, None]
+    cos_t, cos_p = np.sum(n * l, axis=-1), np.sum(n * v, axis=-1)
+    lt, vt = l - cos_t[:, None] * n, v - cos_p[:, None] * n
+    d = np.linalg.norm(lt, axis=-1) * np.linalg.norm(vt, axis=-1)
+    tilt = np.where(d > 1e-9, np.sum(lt * vt, axis=-1) / np.maximum(d, 1e-300), 0.0)
+    falloff_cpu = view_falloff_reference(falloff, cos_p, tilt)[:, None]
     cpu = sample_lut(lut, kappa_per_mm, theta) * falloff_cpu
     np.testing.assert_allclose(shade_reference(lut, n, l, v, kappa_per_unit), cpu, rtol=0, atol=1e-12)
 
@@ -178,9 +183,10 @@ def test_hlsl_mirrors_glsl(u_axis, falloff):
         assert "CDRF_THETA_MIN_RAD" not in g and "0.5 * cos_theta + 0.5" in hlsl
     if falloff["model"] == "gaussian":
         assert float(g["CDRF_FALLOFF_C_RAD"]) == pytest.approx(math.radians(falloff["c_deg"]))
-    elif falloff["model"] == "fresnel":
+    elif falloff["model"] in ("fresnel", "fresnel-tilt"):
         assert float(g["CDRF_FRESNEL_ETA"]) == pytest.approx(falloff["eta"])
         assert "cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL" in hlsl
+        assert ("CDRF_TILT_QUADRATIC" in g) == (falloff["model"] == "fresnel-tilt")
     else:
         assert "CDRF_FALLOFF_C_RAD" not in g and "return 1.0;" in hlsl
     # the same function bodies, token for token, once the language's type names are mapped

@@ -1,0 +1,82 @@
+"""Light-angle sweeps on non-separable simulated transport (diffusion + single scattering).
+
+Figures measured when this test was written (640 px, radii 50, 30, 15 mm; relative RMS per row
+wherever the truth is at least 5 % of the row's maximum, one global scale):
+sweep of 5 angles 0.1-0.4 %; single angle (light at 90 deg) 2.4-2.9 %; the paper's fixed
+Gaussian (c = 93.32 deg) on the single-angle data 7.7-7.9 %.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from acquire.engine import run_capture
+from acquire.plan import plan_session
+from acquire.session import read_session, write_session
+from acquire.sim.rig import SimConfig, make_sim_rig
+from calibrate.pipeline import CalibrationOptions, calibrate_session
+from tests.conftest import load_truth
+
+
+def _sweep_session(folder, angles_deg, radii=(50, 30, 15)):
+    s = plan_session(folder, radii_mm=radii, darks=1)
+    shots = []
+    for sh in s.shots:
+        if sh.kind != "light":
+            shots.append(sh)
+            continue
+        for a in angles_deg:
+            r = math.radians(a)
+            shots.append(replace(sh, file=sh.file.replace(".dng", f"_L{a:03d}.dng"),
+                                 light_direction=(-math.sin(r), 0.0, -math.cos(r))))
+    write_session(s.with_shots(shots))
+    s = read_session(folder)
+    assert run_capture(make_sim_rig(s, SimConfig(width_px=640, seed=9)), s).status == "complete"
+    return folder
+
+
+def _row_errors(folder, result):
+    truth = load_truth(folder)
+    tt = np.array(truth["theta_deg"])
+    rows = []
+    for s in result.spheres:
+        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+        true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"]["gray"])
+        m = true >= 0.05 * true.max()
+        rows.append((s.spec.id, true[m], s.profile.corrected[m, 0]))
+    k = sum(np.dot(t, e) for _, t, e in rows) / sum(np.dot(e, e) for _, _, e in rows)
+    return {sid: float(np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))) for sid, t, e in rows}
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    base = tmp_path_factory.mktemp("sweep")
+    return _sweep_session(base / "single", (90,)), _sweep_session(base / "sweep", (30, 60, 90, 120, 150))
+
+
+def test_sweep_single_angle_and_the_papers_gaussian(sessions):
+    single, sweep = sessions
+    e_sweep = _row_errors(sweep, calibrate_session(sweep))
+    e_single = _row_errors(single, calibrate_session(single))
+    e_paper = _row_errors(single, calibrate_session(single, CalibrationOptions(view_model="paper")))
+    assert max(e_sweep.values()) < 0.02, e_sweep
+    assert max(e_single.values()) < 0.05, e_single
+    assert min(e_paper.values()) > 1.5 * max(e_single.values()), (e_paper, e_single)
+
+
+def test_sweep_observes_near_normal_and_says_how_much_rests_on_the_model(sessions):
+    single, sweep = sessions
+    r_single, r_sweep = calibrate_session(single), calibrate_session(sweep)
+    for a, b in zip(r_single.spheres, r_sweep.spheres):
+        assert b.light_directions == 5 and a.light_directions == 1
+        lo, hi = b.profile.theta_deg[b.profile.measured][[0, -1]]
+        assert lo < 5 and hi > 175                         # the sweep sees the lit pole and the back
+        # theta 30-150 is seen near the normal in a sweep (30 deg steps: typically within 15 deg,
+        # worst measured 33 deg on the 15 mm sphere), the lit pole never is in a single shot
+        mid = (b.profile.theta_deg > 30) & (b.profile.theta_deg < 150)
+        assert np.nanmedian(b.profile.min_phi_deg[mid]) < 15 and np.nanmax(b.profile.min_phi_deg[mid]) < 40
+        assert np.nanmin(a.profile.min_phi_deg[a.profile.theta_deg < 30]) > 55
+        assert a.profile.modelled.mean() > 2 * b.profile.modelled.mean()
