@@ -82,6 +82,7 @@ def render_figures(result, built, *, dpi: int = DPI) -> dict[str, bytes]:
     out["profiles_overview"] = _png(_profiles_overview_figure(result, built), dpi)
     out["profiles_spheres"] = _png(_profiles_grid_figure(result, built), dpi)
     out["falloff"] = _png(_falloff_figure(result), dpi)
+    out["coverage"] = _png(_coverage_figure(result), dpi)
     out["lut"] = _png(_lut_figure(result, built), dpi)
     out["beta"] = _png(_beta_figure(result), dpi)
     return out
@@ -516,6 +517,45 @@ def _falloff_figure(result):
 
 
 # --------------------------------------------------------------------------- 4. the LUT
+def _coverage_figure(result):
+    """For each theta: the smallest view angle phi at which it was observed, and how many pixels.
+
+    A single light at 90 deg to the camera sees theta near 0 only at grazing phi: there the phi = 0
+    value rests on the view model. A sweep of light angles brings every theta near the normal.
+    """
+    fig = _figure(10.0, 3.4)
+    colours = _radius_colours(result)
+    near = result.options.near_normal_deg
+    ax = fig.add_axes([0.07, 0.16, 0.42, 0.72])
+    ax2 = fig.add_axes([0.57, 0.16, 0.41, 0.72])
+    ax.axhspan(near, 90, color="0.92", zorder=0)
+    ax.text(2, 87, f"grey: φ > {near:g}°, the φ = 0 value rests on the view model", ha="left",
+            va="top", fontsize=7, color="0.35")
+    for s in result.spheres:
+        p = s.profile
+        c = colours[s.spec.id]
+        # minimum over 3 neighbouring bins: small spheres leave 1-degree bins empty between quads
+        mp = np.where(np.isfinite(p.min_phi_deg), p.min_phi_deg, np.inf)
+        mp = np.minimum(np.minimum(mp, np.roll(mp, 1)), np.roll(mp, -1))
+        mp = np.where(np.isfinite(mp), mp, np.nan)
+        ax.plot(p.theta_deg, mp, color=c, lw=1.2, label=f"{s.spec.id} ({s.light_directions} light dir.)")
+        ax2.semilogy(p.theta_deg, np.maximum(p.count, 0.5), color=c, lw=1.0)
+    ax.set_xlim(0, 180)
+    ax.set_ylim(0, 90)
+    ax.set_xlabel("θ (°)")
+    ax.set_ylabel("smallest φ observed (°)")
+    ax.set_title("coverage: how close to the normal each θ was seen", fontsize=9)
+    ax.legend(fontsize=6.5, ncol=1, loc="center left")
+    ax2.set_xlim(0, 180)
+    ax2.set_xlabel("θ (°)")
+    ax2.set_ylabel("pixels per 1° θ bin")
+    ax2.set_title("pixels behind each θ", fontsize=9)
+    for a in (ax, ax2):
+        a.grid(alpha=0.3)
+        a.tick_params(labelsize=7)
+    return fig
+
+
 def _lut_figure(result, built):
     """The LUT (linear, as the texture; log, for the dark side) and its measured / filled / extrapolated mask."""
     from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
@@ -752,6 +792,20 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
                'a mean drifting from 0 means the falloff is not a function of φ alone.</p>')
     out.append(_img(figs["falloff"], "view falloff"))
     out.append(_view_model_table(result))
+
+    # 3b. coverage
+    near = result.options.near_normal_deg
+    rows = [[s.spec.id, f"{s.spec.radius_mm:g}", str(s.light_directions),
+             f"{100 * s.profile.modelled.sum() / max(int(s.profile.measured.sum()), 1):.0f} %"] for s in result.spheres]
+    total = sum(int(s.profile.modelled.sum()) for s in result.spheres)
+    meas = max(sum(int(s.profile.measured.sum()) for s in result.spheres), 1)
+    out.append('<h2 id="coverage">Coverage: what was seen near the normal</h2><p class="note">The LUT holds '
+               'brightness seen along the normal (φ = 0). Where a θ was only seen obliquely, that value comes from '
+               'the view model. With one light at 90° to the camera the lit pole is only ever seen at grazing '
+               f'angles; a sweep of light angles fixes that. <b>{100 * total / meas:.0f} % of the measured θ bins '
+               f'rest on the view model</b> (smallest φ above {near:g}°).</p>')
+    out.append(_img(figs["coverage"], "coverage: smallest phi per theta"))
+    out.append(_table(["sphere", "r mm", "light directions", "θ on the view model"], rows))
 
     # 4. LUT
     rep = built.report
