@@ -10,12 +10,34 @@ from acquire.errors import UserError, run_cli
 EPILOG = """\
 typical afternoon:
   acquire plan wax-2026-12-12 --radii 50 45 40 35 30 25 20 15 --exposures 0.25 --darks 2
-  acquire run wax-2026-12-12 --rig sim          # or a real rig, see README
+  acquire run wax-2026-12-12 --rig serial --turntable /dev/ttyUSB0 --light /dev/ttyACM0 \\
+      --camera hotfolder:/home/lab/tether
   acquire status wax-2026-12-12
   calibrate wax-2026-12-12
 
-an interrupted run (Ctrl-C, cable, power) resumes with the same 'acquire run': recorded shots
-are never retaken or overwritten.
+an interrupted run (Ctrl-C, cable, power) resumes with 'acquire run SESSION' (the rig of the last
+run is kept in SESSION/rig.json): recorded shots are never retaken or overwritten.
+"""
+
+RUN_EPILOG = """\
+rigs (one engine; devices are identified when opened and homed at the start of the run):
+  sim     the simulated rig: manual steps are instant, the simulated camera renders the scene;
+          --turntable/--light/--light-arm PORT put real serial drivers in the loop
+  serial  serial devices (at least one port) and the technician for the other steps
+  manual  the technician does every step at the prompts ("turn the sphere to 90 deg, press Enter")
+
+devices (pyserial port names or URLs):
+  --turntable PORT   GRBL 1.1 controller, rotary A axis (protocol: acquire/turntable.py)
+  --light PORT       light controller, on/off and intensity with read-back (acquire/lightctl.py)
+  --light-arm PORT   a second GRBL 1.1 controller whose A axis carries the light, for sessions
+                     planned with --light-angles; without it the light is moved by hand
+
+cameras:
+  sim                the simulated camera (default with --rig sim; with serial/manual: a rehearsal)
+  hotfolder:DIR      the tethering software saves each photo into DIR; you are told when to shoot
+
+exit status: 0 every shot recorded, 1 stopped by an error (the message says why; fix it and run
+again to resume), 130 stopped by Ctrl-C or 'q' at a prompt.
 """
 
 
@@ -32,7 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="acquire", description=__doc__, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
-    pl = sub.add_parser("plan", help="write SESSION/session.toml from a few arguments")
+    pl = sub.add_parser("plan", help="write SESSION/session.toml from a few arguments",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        epilog="light angles: the angle at the sphere between the direction to the camera and the\n"
+                               "direction to the light, in the camera's x-z plane, positive with the light on the\n"
+                               "camera's left: light_direction = [-sin a, 0, -cos a] (90 deg = [-1, 0, 0], the\n"
+                               "default; 30 deg = [-0.5, 0, -0.866], near the camera; 150 deg behind the sphere).")
     pl.add_argument("session", type=Path)
     pl.add_argument("--radii", nargs="+", type=_floats("--radii"), metavar="MM",
                     default=[50, 45, 40, 35, 30, 25, 20, 15], help="sphere radii in mm (default: the paper's 8)")
@@ -42,14 +69,33 @@ def build_parser() -> argparse.ArgumentParser:
                     help="turntable angles in degrees (default: no turntable)")
     pl.add_argument("--polarizations", nargs="+", choices=("cross", "parallel"), default=["cross"])
     pl.add_argument("--darks", type=int, default=1, help="dark frames (lens capped) to take (default 1)")
-    pl.add_argument("--light-direction", nargs=3, type=_floats("--light-direction"), default=[-1.0, 0.0, 0.0],
-                    metavar=("X", "Y", "Z"), help="unit vector sphere -> light, camera coordinates")
+    light = pl.add_mutually_exclusive_group()
+    light.add_argument("--light-direction", nargs=3, type=_floats("--light-direction"), default=None,
+                       metavar=("X", "Y", "Z"), help="unit vector sphere -> light, camera coordinates "
+                                                     "(default -1 0 0: the light at 90 deg on the left)")
+    light.add_argument("--light-angles", nargs="+", type=_floats("--light-angles"), metavar="DEG",
+                       help="a light-angle sweep: every shot at each of these light angles (see below), "
+                            "e.g. 30 60 90 120 150")
     pl.add_argument("--name", help="session name (default: the folder name)")
     pl.add_argument("--force", action="store_true", help="replace an existing session.toml with no shots taken")
 
-    rn = sub.add_parser("run", help="take every shot of the plan that is not recorded yet")
+    rn = sub.add_parser("run", help="take every shot of the plan that is not recorded yet",
+                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=RUN_EPILOG)
     rn.add_argument("session", type=Path)
-    rn.add_argument("--rig", choices=("sim",), default="sim", help="which rig (sim: the simulated rig)")
+    rn.add_argument("--rig", choices=("sim", "serial", "manual"), default=None,
+                    help="which rig (default: the last run's, from SESSION/rig.json; else sim)")
+    rn.add_argument("--camera", metavar="sim|hotfolder:DIR", help="which camera (see below)")
+    rn.add_argument("--turntable", metavar="PORT", help="serial port of the turntable (GRBL 1.1)")
+    rn.add_argument("--light", metavar="PORT", help="serial port of the light controller")
+    rn.add_argument("--light-arm", metavar="PORT", help="serial port of the light arm (GRBL 1.1)")
+    rn.add_argument("--light-arm-zero", type=_floats("--light-arm-zero"), metavar="DEG", default=None,
+                    help="the light angle at which the light arm reads 0 deg after homing (default 0)")
+    rn.add_argument("--serial-timeout", type=_floats("--serial-timeout"), metavar="S", default=None,
+                    help="longest wait for one reply of a serial device (default 1 s)")
+    rn.add_argument("--camera-timeout", type=_floats("--camera-timeout"), metavar="S", default=None,
+                    help="hot folder: longest wait for each photo (default 300 s)")
+    rn.add_argument("--camera-settle", type=_floats("--camera-settle"), metavar="S", default=None,
+                    help="hot folder: a file is complete when unchanged this long (default 1 s)")
     rn.add_argument("--width", type=int, default=None, help="sim: image width in px (default 640, or as before)")
     rn.add_argument("--seed", type=int, default=None, help="sim: random seed (default 1, or as before)")
     rn.add_argument("--view-model", choices=("fresnel", "gaussian", "none"), default=None,
@@ -66,9 +112,9 @@ def main(argv=None) -> int:
 
 
 def _plan(args) -> int:
+    from acquire.journal import read_journal
     from acquire.plan import plan_session
     from acquire.session import SESSION_FILE, write_session
-    from acquire.journal import read_journal
 
     folder = args.session
     if (folder / SESSION_FILE).exists():
@@ -84,52 +130,125 @@ def _plan(args) -> int:
     try:
         session = plan_session(folder, name=args.name, radii_mm=args.radii, exposures_s=args.exposures,
                                turntable_deg=args.turntable or (None,), polarizations=args.polarizations,
-                               darks=args.darks, light_direction=args.light_direction)
+                               darks=args.darks, light_direction=args.light_direction or (-1.0, 0.0, 0.0),
+                               light_angles_deg=args.light_angles)
     except ValueError as exc:
         raise UserError("acquire plan", str(exc)) from None
     path = write_session(session)
-    print(f"{path}: {len(session.spheres)} spheres, {len(session.shots)} shots planned")
+    sweep = ""
+    if args.light_angles:
+        sweep = f", {len(args.light_angles)} light angles ({' '.join(f'{a:g}' for a in args.light_angles)} deg)"
+    print(f"{path}: {len(session.spheres)} spheres, {len(session.shots)} shots planned{sweep}")
     return 0
 
 
+def _rig_options(args):
+    from dataclasses import replace
+
+    from acquire.rigs import RIG_FILE, RigOptions, read_rig_options
+
+    given = {"camera": args.camera, "turntable": args.turntable, "light": args.light, "light_arm": args.light_arm,
+             "light_arm_zero_deg": args.light_arm_zero, "serial_timeout_s": args.serial_timeout,
+             "camera_timeout_s": args.camera_timeout, "camera_settle_s": args.camera_settle,
+             "width_px": args.width, "seed": args.seed, "view_model": args.view_model}
+    given = {k: v for k, v in given.items() if v is not None}
+    if args.rig is not None:
+        return RigOptions(rig=args.rig, **given)
+    last = read_rig_options(args.session)
+    if last is None:
+        return RigOptions(**given)
+    options = replace(last, **given)
+    print(f"rig as in the last run ({args.session / RIG_FILE}): {options.describe()}")
+    return options
+
+
 def _run(args) -> int:
-    from acquire.engine import run_capture
+    from dataclasses import replace
+
+    from acquire.engine import run_capture, session_progress
+    from acquire.rigs import build_rig, check_rig_options, write_rig_options
     from acquire.session import read_session
 
     session = read_session(args.session)
-    if args.rig == "sim":
-        from acquire.sim.rig import load_sim_config, make_sim_rig
-        overrides = {k: v for k, v in (("width_px", args.width), ("seed", args.seed),
-                                       ("view_model", args.view_model)) if v is not None}
-        rig = make_sim_rig(session, load_sim_config(session.folder, **overrides))
-    else:  # pragma: no cover - argparse restricts the choices
-        raise UserError("--rig", f"unknown rig {args.rig!r}")
+    for w in session.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    options = check_rig_options(_rig_options(args))
+    before = session_progress(session)
+    counter = {"done": len(before.done), "total": len(session.shots)}
 
-    def progress(ev):
-        if ev.kind in ("shot", "adopted"):
-            print(f"[{ev.done:>3}/{ev.total}] {ev.kind:<7} {ev.step.shot.file}", flush=True)
+    def prefix() -> str:
+        return f"[{min(counter['done'] + 1, counter['total']):>3}/{counter['total']}] "
 
+    if not before.missing:
+        print(f"{session.name}: all {counter['total']} shots are recorded; nothing to do")
+        for w in before.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        return 0
     try:
+        rig = build_rig(session, options, prefix=prefix, say=lambda text: print(text, flush=True))
+    except OSError as exc:  # the simulator's files on a full or read-only disk
+        raise _write_error(exc, session.folder) from None
+    try:
+        try:
+            write_rig_options(session.folder, replace(options, width_px=None, seed=None, view_model=None))
+        except OSError as exc:
+            raise _write_error(exc, session.folder) from None
+        print(f"{session.name}: {counter['total']} shots planned, {len(before.done)} recorded, "
+              f"{len(before.missing)} to take; rig: {options.describe()}", flush=True)
+
+        def progress(ev):
+            counter["done"] = ev.done
+            if ev.kind in ("shot", "adopted"):
+                print(f"[{ev.done:>3}/{ev.total}] {ev.kind:<7} {ev.step.shot.file}", flush=True)
+            elif ev.kind == "step" and ev.detail:
+                print(f"          {ev.detail}", flush=True)
+            elif ev.kind == "tidied":
+                print(f"removed a leftover temporary: {ev.detail}", flush=True)
+            elif ev.kind == "warning":
+                print(f"warning: {ev.detail}", file=sys.stderr, flush=True)
+
         result = run_capture(rig, session, progress=progress)
     finally:
         rig.close()
-    for w in result.warnings:
-        print(f"warning: {w}", file=sys.stderr)
-    print(f"{result.status}: {result.reason} ({result.shots_done}/{result.shots_total} shots)")
-    return 0 if result.status == "complete" else 2
+    summary = f"{result.shots_done} of {result.shots_total} shots recorded"
+    if result.status == "complete":
+        print(f"complete: {summary}")
+        return 0
+    if result.status == "stopped":
+        print(f"stopped: {result.reason}; {summary}. Run 'acquire run {args.session}' to go on.")
+        return 130
+    print(f"failed: {result.reason}", file=sys.stderr)
+    print(f"{summary}; fix the cause, then run 'acquire run {args.session}' again to resume.", file=sys.stderr)
+    return 1
+
+
+def _write_error(exc: OSError, folder: Path) -> UserError:
+    return UserError(exc.filename or str(folder), f"cannot write: {exc.strerror or exc}",
+                     "free some disk space (or make the session folder writable), then run again")
 
 
 def _status(args) -> int:
-    from acquire.engine import capture_status
+    from acquire.engine import session_progress
     from acquire.session import read_session
 
     session = read_session(args.session)
-    done, missing = capture_status(session)
-    print(f"{session.name}: {len(done)} of {len(done) + len(missing)} shots recorded")
-    for f in missing[:20]:
+    prog = session_progress(session)
+    total = len(session.shots)
+    print(f"{session.name}: {len(prog.done)} of {total} shots recorded, {len(prog.missing)} to take")
+    done = set(prog.done)
+    groups: dict[str, list[int]] = {}
+    for shot in session.shots:
+        key = shot.sphere if shot.kind == "light" else f"{shot.kind}s"
+        g = groups.setdefault(key or "other", [0, 0])
+        g[0] += shot.file in done
+        g[1] += 1
+    print("  " + "  ".join(f"{k} {d}/{n}" for k, (d, n) in groups.items()))
+    for f in prog.missing[:10]:
         print(f"  to take: {f}")
-    if len(missing) > 20:
-        print(f"  ... and {len(missing) - 20} more")
+    if len(prog.missing) > 10:
+        print(f"  ... and {len(prog.missing) - 10} more")
+    for w in (*session.warnings, *prog.warnings):
+        print(f"warning: {w}")
     return 0
 
 

@@ -3,9 +3,29 @@
 ``plan_session`` writes a session from a few arguments (what ``acquire plan`` does);
 ``expand_plan`` turns a session into steps that one engine (``acquire.engine``) executes for the
 simulated and the real rig alike.
+
+Light angles (light-angle sweeps)
+---------------------------------
+A light angle ``a`` (degrees) is the angle at the sphere between the direction towards the camera
+and the direction towards the light, measured in the camera's x-z plane, positive with the light on
+the camera's left (towards -x). Camera coordinates are OpenCV's (x right, y down, z forward, the
+camera at the origin looking along +z), so the direction from a sphere in front of the camera
+towards the camera is ``[0, 0, -1]`` and::
+
+    light_direction(a) = [-sin a, 0, -cos a]        (unit vector sphere -> light)
+
+    a =   0 deg: [ 0, 0, -1]  light beside the camera (frontal)
+    a =  30 deg: [-0.5, 0, -0.866]
+    a =  90 deg: [-1, 0,  0]  light at the camera's left, the paper's rig and the default [light]
+    a = 150 deg: [-0.5, 0, 0.866]  light behind the sphere, still on the left
+    a = -90 deg: [ 1, 0,  0]  negative angles put the light on the camera's right
+
+:func:`light_direction_from_angle` and :func:`light_angle_from_direction` are the one place this
+convention is written down in code.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,10 +33,51 @@ from acquire.session import Camera, Light, Session, Shot, SphereSpec
 
 PAPER_RADII_MM = (50.0, 45.0, 40.0, 35.0, 30.0, 25.0, 20.0, 15.0)
 
+#: The actions a step may have, in the order the engine brings the rig into a state.
+ACTIONS = ("home_turntable", "home_light_arm", "place_sphere", "set_polarization", "turn_table", "move_light",
+           "light", "capture")
+
+
+def light_direction_from_angle(angle_deg: float) -> tuple[float, float, float]:
+    """The unit vector sphere -> light of a light angle (module docstring): ``[-sin a, 0, -cos a]``.
+
+    Components are rounded to 12 decimals so that 30 deg is written ``-0.5``, not ``-0.49999999999999994``.
+
+    >>> light_direction_from_angle(90.0)
+    (-1.0, 0.0, 0.0)
+    >>> light_direction_from_angle(30.0)
+    (-0.5, 0.0, -0.866025403784)
+    """
+    a = math.radians(float(angle_deg))
+    if not math.isfinite(a):
+        raise ValueError(f"angle_deg: expected a finite angle, got {angle_deg!r}")
+    return (round(-math.sin(a), 12) + 0.0, 0.0, round(-math.cos(a), 12) + 0.0)
+
+
+def light_angle_from_direction(direction, *, tol: float = 1e-6) -> float | None:
+    """The light angle (degrees, -180 < a <= 180) of a direction sphere -> light, or None if it leaves the x-z plane.
+
+    >>> light_angle_from_direction((-0.5, 0.0, -0.8660254037844386))
+    30.0
+    >>> light_angle_from_direction((0.0, -1.0, 0.0)) is None
+    True
+    """
+    x, y, z = (float(v) for v in direction)
+    norm = math.sqrt(x * x + y * y + z * z)
+    if not norm > 0 or abs(y) > tol * norm:
+        return None
+    return round(math.degrees(math.atan2(-x + 0.0, -z)), 9) + 0.0   # + 0.0: no -0.0, so 180 is not -180
+
 
 @dataclass(frozen=True)
 class Step:
-    """One step. ``action`` is one of place_sphere, set_polarization, turn_table, light, capture."""
+    """One step of a plan. ``action`` is one of :data:`ACTIONS`; ``capture`` steps carry the shot.
+
+    State steps and their params: ``home_turntable`` and ``home_light_arm`` (none: home the device
+    if the rig has it), ``place_sphere`` (sphere), ``set_polarization`` (polarization),
+    ``turn_table`` (angle_deg), ``move_light`` (light_direction, light_angle_deg: None when the
+    direction is not in the x-z plane), ``light`` (on).
+    """
     action: str
     params: dict = field(default_factory=dict)
     shot: Shot | None = None
@@ -27,15 +88,32 @@ class Step:
         return f"{self.action} " + " ".join(f"{k}={v}" for k, v in self.params.items())
 
 
+def shot_light_direction(session: Session, shot: Shot) -> tuple[float, float, float] | None:
+    """The light direction in effect for ``shot``: its own, else the session's; None for darks."""
+    if shot.kind == "dark":
+        return None
+    return tuple(shot.light_direction or session.light.direction)
+
+
 def expand_plan(session: Session) -> list[Step]:
-    """The steps that take every shot of ``session`` in order, with the state changes between them."""
+    """The steps that take every shot of ``session`` in order, with the state changes between them.
+
+    A state step is emitted only where the state changes. ``move_light`` steps appear only in
+    sessions where some shot has its own ``light_direction`` (a sweep); homing steps come first,
+    for the devices the plan uses.
+    """
     steps: list[Step] = []
     state: dict = {}
+    if any(s.turntable_deg is not None for s in session.shots if s.kind != "dark"):
+        steps.append(Step("home_turntable"))
+    sweep = any(s.light_direction is not None for s in session.shots if s.kind != "dark")
+    if sweep:
+        steps.append(Step("home_light_arm"))
 
-    def want(action: str, key: str, value):
-        if state.get(key, object()) != value:
-            steps.append(Step(action, {key: value}))
-            state[key] = value
+    def want(action: str, key: str, value, **more):
+        if state.get(action, object()) != value:
+            steps.append(Step(action, {key: value, **more}))
+            state[action] = value
 
     for shot in session.shots:
         if shot.kind == "dark":
@@ -46,25 +124,42 @@ def expand_plan(session: Session) -> list[Step]:
             want("set_polarization", "polarization", shot.polarization)
             if shot.turntable_deg is not None:
                 want("turn_table", "angle_deg", shot.turntable_deg)
+            if sweep:
+                d = shot_light_direction(session, shot)
+                want("move_light", "light_direction", d, light_angle_deg=light_angle_from_direction(d))
             want("light", "on", True)
         steps.append(Step("capture", {}, shot))
     return steps
 
 
 def shot_file_name(sphere: str | None, *, polarization: str, exposure_s: float, turntable_deg: float | None,
-                   kind: str = "light", index: int = 0) -> str:
+                   kind: str = "light", index: int = 0, light_angle_deg: float | None = None) -> str:
+    """``raw/<sphere>_<polarization>[_tt<deg>][_la<deg>]_<ms>ms.dng`` (``p`` for the decimal point)."""
     ms = f"{exposure_s * 1000:g}ms".replace(".", "p")
     if kind == "dark":
         return f"raw/dark_{ms}_{index:02d}.dng"
     tt = "" if turntable_deg is None else f"_tt{turntable_deg:05.1f}".replace(".", "p")
-    return f"raw/{sphere}_{polarization}{tt}_{ms}.dng"
+    la = "" if light_angle_deg is None else f"_la{light_angle_deg:05.1f}".replace(".", "p")
+    return f"raw/{sphere}_{polarization}{tt}{la}_{ms}.dng"
 
 
 def plan_session(folder: str | Path, *, name: str | None = None, material: str = "paraffin wax 135F",
                  radii_mm=PAPER_RADII_MM, exposures_s=(0.25,), turntable_deg=(None,),
                  polarizations=("cross",), darks: int = 0, light_direction=(-1.0, 0.0, 0.0),
-                 camera: Camera | None = None, nominal_distance_mm: float = 300.0) -> Session:
-    """A session with one sphere per radius, each shot at every turntable angle, polarization and exposure."""
+                 light_angles_deg=None, camera: Camera | None = None,
+                 nominal_distance_mm: float = 300.0) -> Session:
+    """A session with one sphere per radius, each shot at every turntable angle, light angle, polarization and exposure.
+
+    Shot order: sphere, then turntable angle, then light angle, then polarization, then exposure
+    (innermost): both polarizations of one light placement are taken without moving the light.
+
+    Parameters
+    ----------
+    light_angles_deg : sequence of float, optional
+        A light-angle sweep (module docstring for the convention): every shot gets its own
+        ``light_direction`` and ``[light] direction`` is that of the first angle. Exclusive with
+        a ``light_direction`` other than the default.
+    """
     folder = Path(folder)
     camera = camera or Camera(sensor_width_mm=23.4, sensor_height_mm=16.7, focal_length_mm=34.0)
     spheres = []
@@ -73,14 +168,29 @@ def plan_session(folder: str | Path, *, name: str | None = None, material: str =
         if any(s.id == sid for s in spheres):
             raise ValueError(f"radii_mm: duplicate radius {r}")
         spheres.append(SphereSpec(id=sid, radius_mm=float(r), nominal_distance_mm=nominal_distance_mm))
+    if light_angles_deg is not None:
+        angles = [float(a) for a in light_angles_deg]
+        if not angles:
+            raise ValueError("light_angles_deg: expected at least one angle")
+        for a in angles:
+            if not (math.isfinite(a) and -180.0 <= a <= 180.0):
+                raise ValueError(f"light_angles_deg: {a:g} deg is outside -180..180 deg")
+        if len({round(a, 1) for a in angles}) != len(angles):
+            raise ValueError(f"light_angles_deg: duplicate angle in {', '.join(f'{a:g}' for a in angles)}")
+        light_direction = light_direction_from_angle(angles[0])
+        sweep = [(a, light_direction_from_angle(a)) for a in angles]
+    else:
+        sweep = [(None, None)]
     shots = []
     for s in spheres:
         for tt in turntable_deg:
-            for pol in polarizations:
-                for ex in exposures_s:
-                    shots.append(Shot(file=shot_file_name(s.id, polarization=pol, exposure_s=ex, turntable_deg=tt),
-                                      sphere=s.id, kind="light", polarization=pol, exposure_s=float(ex),
-                                      turntable_deg=None if tt is None else float(tt)))
+            for la, ld in sweep:
+                for pol in polarizations:
+                    for ex in exposures_s:
+                        shots.append(Shot(file=shot_file_name(s.id, polarization=pol, exposure_s=ex, turntable_deg=tt,
+                                                              light_angle_deg=la),
+                                          sphere=s.id, kind="light", polarization=pol, exposure_s=float(ex),
+                                          turntable_deg=None if tt is None else float(tt), light_direction=ld))
     for i in range(darks):
         ex = exposures_s[0]
         shots.append(Shot(file=shot_file_name(None, polarization="cross", exposure_s=ex, turntable_deg=None,

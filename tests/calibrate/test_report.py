@@ -117,7 +117,7 @@ def test_report_is_self_contained_and_complete(sample, tmp_path):
     ids = {a.get("id") for _, a in page.tags}
     assert set(SECTIONS) <= ids
     pngs = _assert_self_contained(page)
-    assert len(pngs) == len(result.spheres) + 5     # spheres, 2 profile figures, falloff, LUT, beta
+    assert len(pngs) == len(result.spheres) + 6     # spheres, 2 profile figures, falloff, coverage, LUT, beta
     assert sorted(_sphere_imgs(page)) == sorted(f"sphere {s.spec.id}" for s in result.spheres)
 
     # the beta table: every sphere, both betas, and the paper's Table 1 beside the paper's radii
@@ -157,7 +157,7 @@ def test_one_sphere_session_rgb_and_no_warnings(sample_calibration, sample, tmp_
     one = replace(result, spheres=[result.spheres[-1]], warnings=[])
     built_one = build_products(one).built
     page = _parse(write_report(one, built_one, tmp_path / "one.html"))
-    assert len(_assert_self_contained(page)) == 6
+    assert len(_assert_self_contained(page)) == 7
     assert _sphere_imgs(page) == [f"sphere {one.spheres[0].spec.id}"]
     assert [r[0] for r in _beta_table(page)[1:]] == [one.spheres[0].spec.id]
     assert "no warnings" in " ".join(page.text)
@@ -165,7 +165,7 @@ def test_one_sphere_session_rgb_and_no_warnings(sample_calibration, sample, tmp_
     rgb = calibrate_session(folder, CalibrationOptions(channels="rgb"))
     assert rgb.channel_names == ("R", "G", "B")
     page = _parse(write_report(rgb, build_products(rgb).built, tmp_path / "rgb.html"))
-    assert len(_assert_self_contained(page)) == len(rgb.spheres) + 5
+    assert len(_assert_self_contained(page)) == len(rgb.spheres) + 6
     assert "channels rgb" in " ".join(" ".join(page.text).split())
 
 
