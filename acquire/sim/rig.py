@@ -168,7 +168,8 @@ class SimCamera:
 
     def capture(self, dest: Path, *, exposure_s: float) -> Path:
         shot = self._shots.get(Path(dest).resolve())
-        ld = getattr(shot, "light_direction", None)
+        # where the light actually is (an operator or arm moved it), else where the plan says
+        ld = self.world.state.get("light_direction") or getattr(shot, "light_direction", None)
         rad = self.world.radiance_image(ld)
         mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
