@@ -1,7 +1,6 @@
 """Shared fixtures: the bundled sample session, and simulated sessions made from known truth."""
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -30,8 +29,7 @@ def make_sim_session(folder: Path, *, radii=(50, 30, 15), width_px=640, seed=5, 
     return folder
 
 
-def load_truth(folder: Path) -> dict:
-    return json.loads((Path(folder) / "truth.json").read_text())
+from acquire.sim.truth import load_truth, row_errors  # noqa: E402,F401  (shared with bench/)
 
 
 @pytest.fixture

@@ -10,27 +10,12 @@ import pytest
 
 from calibrate.cli import main as calibrate_main
 from lut.io import read_lut, sample_lut
-from tests.conftest import load_truth
-
-
-def _row_errors(folder, result):
-    """Relative RMS of each recovered phi = 0 row against the truth over its measured range, one global scale."""
-    truth = load_truth(folder)
-    tt = np.array(truth["theta_deg"])
-    rows = []
-    for s in result.spheres:
-        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
-        true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"]["gray"])
-        lo, hi = s.theta_measured_deg
-        m = (s.profile.theta_deg >= lo) & (s.profile.theta_deg <= hi)
-        rows.append((s.spec.id, true[m], s.profile.corrected[m, 0]))
-    k = sum(np.dot(t, e) for _, t, e in rows) / sum(np.dot(e, e) for _, _, e in rows)
-    return {sid: float(np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))) for sid, t, e in rows}, k
+from tests.conftest import load_truth, row_errors
 
 
 def test_profiles_recover_truth(sample_calibration):
     folder, result = sample_calibration
-    errors, _ = _row_errors(folder, result)
+    errors = row_errors(load_truth(folder), result)
     # measured on the 640 px sample: 0.4-0.8 % relative RMS per row (worst r20: 0.77 %)
     for sid, e in errors.items():
         assert e < 0.02, (sid, e)
@@ -45,8 +30,8 @@ def test_gaussian_view_model_is_worse_on_physical_data(sample_calibration, tmp_p
     from calibrate.pipeline import CalibrationOptions, calibrate_session
     folder, auto = sample_calibration
     gauss = calibrate_session(folder, CalibrationOptions(view_model="gaussian"))
-    e_auto, _ = _row_errors(folder, auto)
-    e_gauss, _ = _row_errors(folder, gauss)
+    e_auto = row_errors(load_truth(folder), auto)
+    e_gauss = row_errors(load_truth(folder), gauss)
     assert auto.falloff.params["model"] == "fresnel"
     assert np.mean(list(e_gauss.values())) > 1.5 * np.mean(list(e_auto.values()))
 

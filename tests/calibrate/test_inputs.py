@@ -9,7 +9,7 @@ from acquire.session import read_session, write_session
 from acquire.sim.rig import SimConfig, SimWorld
 from calibrate.cli import main as calibrate_main
 from calibrate.pipeline import CalibrationOptions, calibrate_session
-from tests.conftest import load_truth
+from tests.conftest import load_truth, row_errors
 
 
 def _rgb_session(tmp_path, kind):
@@ -46,17 +46,7 @@ def _rgb_session(tmp_path, kind):
 
 
 def _worst_row_error(folder, result):
-    truth = load_truth(folder)
-    tt = np.array(truth["theta_deg"])
-    rows = []
-    for s in result.spheres:
-        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
-        true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"]["gray"])
-        lo, hi = s.theta_measured_deg
-        m = (s.profile.theta_deg >= lo) & (s.profile.theta_deg <= hi)
-        rows.append((true[m], s.profile.corrected[m, 0]))
-    k = sum(np.dot(t, e) for t, e in rows) / sum(np.dot(e, e) for _, e in rows)
-    return max(float(np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))) for t, e in rows)
+    return max(row_errors(load_truth(folder), result).values())
 
 
 @pytest.mark.parametrize("kind", ["tif", "exr"])

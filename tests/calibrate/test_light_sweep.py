@@ -18,7 +18,7 @@ from acquire.plan import plan_session
 from acquire.session import read_session, write_session
 from acquire.sim.rig import SimConfig, make_sim_rig
 from calibrate.pipeline import CalibrationOptions, calibrate_session
-from tests.conftest import load_truth
+from tests.conftest import load_truth, row_errors
 
 
 def _sweep_session(folder, angles_deg, radii=(50, 30, 15)):
@@ -39,16 +39,7 @@ def _sweep_session(folder, angles_deg, radii=(50, 30, 15)):
 
 
 def _row_errors(folder, result):
-    truth = load_truth(folder)
-    tt = np.array(truth["theta_deg"])
-    rows = []
-    for s in result.spheres:
-        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
-        true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"]["gray"])
-        m = true >= 0.05 * true.max()
-        rows.append((s.spec.id, true[m], s.profile.corrected[m, 0]))
-    k = sum(np.dot(t, e) for _, t, e in rows) / sum(np.dot(e, e) for _, _, e in rows)
-    return {sid: float(np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))) for sid, t, e in rows}
+    return row_errors(load_truth(folder), result, region="significant")
 
 
 @pytest.fixture(scope="module")
