@@ -1,35 +1,46 @@
 """Build the curvature x angle LUT from calibrated theta profiles (core: pure numbers).
 
 Paper sections 3.5-3.6 with METHOD.md's decisions:
+
 - along theta, each profile is resampled to the LUT columns by the same mirrored-ghost spline
-  that filled its unmeasured ends;
+  that filled its unmeasured ends (``knot-aware`` Catmull-Rom, zero slope at 0 and 180 deg);
 - across curvature, the measured rows (kappa = 1/r) are interpolated per column with a spline on
-  the real kappa spacing (``knot-aware`` Catmull-Rom by default; ``uniform`` is the paper-literal
-  index-uniform spline kept to show its error; ``centripetal`` and ``pchip`` also offered);
+  the real kappa spacing (``knot-aware`` Catmull-Rom by default; ``uniform`` alias
+  ``paper-literal`` is the index-uniform spline kept to show its error; ``centripetal`` and
+  ``pchip`` also offered; see :mod:`calibrate.splines`);
 - the flat limit kappa = 0 is the anchor row: A max(cos theta, 0), with A chosen so that the
-  integral of P(theta) sin(theta) equals that of the flattest measured sphere;
+  integral of P(theta) sin(theta) equals that of the flattest measured sphere (computed on a
+  fixed 0.1-degree grid, so A does not depend on the LUT's width);
 - above the most curved sphere the LUT holds that sphere's row (clamped) and is flagged;
 - negatives never leave: clamped at 0, and the cells clamped are counted;
 - scale: each channel is divided by its A, so kappa = 0, theta = 0 is 1.
+
+:class:`LutFunction` is the continuous table (any theta, any kappa) that :func:`build_lut`
+samples at texel centres; the resolution search (:mod:`lut.resolution`) samples it too.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from calibrate.splines import METHODS, interpolate, interpolation_weights
+from calibrate.splines import METHODS, canonical_method, interpolate, interpolation_weights
 from lut.io import Lut
 
 MASK_MEASURED, MASK_FILLED, MASK_EXTRAPOLATED = 0, 1, 2
+#: One 8-bit step on the LUT's scale (kappa = 0, theta = 0 is 1): how errors are quoted.
+STEP_8BIT = 1.0 / 255.0
+#: The grid on which the flat anchor's amplitude is integrated (degrees, ends included).
+_ANCHOR_GRID_DEG = np.linspace(0.0, 180.0, 1801)
 
 
 @dataclass(frozen=True)
 class ProfileRow:
     """One sphere's phi = 0 profile, the input of the builder.
 
-    theta_deg (T,) ascending in [0, 180]; values and stderr (T, C); measured (T,) bool;
-    ``theta_measured_deg`` the measured span.
+    theta_deg (T,) ascending in [0, 180]; values and stderr (T, C) with C = 1 (gray) or 3
+    (R, G, B); measured (T,) bool; ``theta_measured_deg`` the measured span (degrees).
     """
     kappa_per_mm: float
     theta_deg: np.ndarray
@@ -48,11 +59,36 @@ class BuiltLut:
     report: dict = field(default_factory=dict)
 
 
-def _mirror_resample(theta_deg, values, theta_out_deg):
-    xk = np.concatenate([-theta_deg[::-1], theta_deg, 360.0 - theta_deg[::-1]])
-    yk = np.concatenate([values[::-1], values, values[::-1]])
-    keep = np.concatenate([[True], np.diff(xk) > 1e-9])
-    return interpolate(xk[keep], yk[keep], theta_out_deg, method="knot-aware"), (xk[keep], keep)
+def _check_rows(rows: list[ProfileRow]) -> int:
+    if not rows:
+        raise ValueError("rows: expected at least one measured profile")
+    c = None
+    for i, r in enumerate(rows):
+        t = np.asarray(r.theta_deg, dtype=np.float64)
+        v = np.asarray(r.values, dtype=np.float64)
+        if t.ndim != 1 or t.size < 2 or np.any(np.diff(t) <= 0) or t[0] < 0 or t[-1] > 180:
+            raise ValueError(f"rows[{i}].theta_deg: expected >= 2 increasing angles in [0, 180] deg")
+        if v.ndim != 2 or v.shape[0] != t.size or v.shape[1] not in (1, 3):
+            raise ValueError(f"rows[{i}].values: expected shape ({t.size}, 1 or 3), got {v.shape}")
+        if np.shape(r.stderr) != v.shape or np.shape(r.measured) != t.shape:
+            raise ValueError(f"rows[{i}]: stderr must have the shape of values and measured that of theta_deg")
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(r.stderr))):
+            raise ValueError(f"rows[{i}]: NaN or Inf in values or stderr")
+        if not (math.isfinite(r.kappa_per_mm) and r.kappa_per_mm >= 0):
+            raise ValueError(f"rows[{i}].kappa_per_mm: expected a finite number >= 0, got {r.kappa_per_mm!r}")
+        if c is not None and v.shape[1] != c:
+            raise ValueError(f"rows[{i}].values: {v.shape[1]} channels, the first row has {c}")
+        c = v.shape[1]
+    return int(c)
+
+
+def _to_gray(r: ProfileRow) -> ProfileRow:
+    """The paper's gray (section 3.2): the mean of R, G and B; its stderr from independent channels."""
+    if r.values.shape[1] == 1:
+        return r
+    return ProfileRow(r.kappa_per_mm, r.theta_deg, r.values.mean(axis=1, keepdims=True),
+                      np.sqrt((np.asarray(r.stderr) ** 2).sum(axis=1, keepdims=True)) / 3.0,
+                      r.measured, r.theta_measured_deg)
 
 
 def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[str]]:
@@ -66,15 +102,125 @@ def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[st
         if len(group) == 1:
             out.append(group[0])
             continue
+        theta = group[0].theta_deg
+        if any(g.theta_deg.shape != theta.shape or not np.allclose(g.theta_deg, theta) for g in group):
+            raise ValueError(f"rows: spheres of kappa {k:.6g}/mm have different theta grids; resample them first")
         w = np.stack([1.0 / np.maximum(g.stderr, 1e-12) ** 2 for g in group])
         v = np.stack([g.values for g in group])
         mean = (w * v).sum(axis=0) / w.sum(axis=0)
         se = np.sqrt(1.0 / w.sum(axis=0))
         meas = np.any([g.measured for g in group], axis=0)
         span = (min(g.theta_measured_deg[0] for g in group), max(g.theta_measured_deg[1] for g in group))
-        out.append(ProfileRow(group[0].kappa_per_mm, group[0].theta_deg, mean, se, meas, span))
+        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span))
         notes.append(f"{len(group)} spheres share kappa {k:.4f}/mm: averaged into one row")
     return out, notes
+
+
+def _mirror_knots(theta_deg: np.ndarray, values: np.ndarray):
+    """Knots mirrored about 0 and 180 deg (the profile is even there); coinciding ghosts dropped."""
+    xk = np.concatenate([-theta_deg[::-1], theta_deg, 360.0 - theta_deg[::-1]])
+    yk = np.concatenate([values[::-1], values, values[::-1]])
+    keep = np.concatenate([[True], np.diff(xk) > 1e-9])
+    return xk[keep], yk[keep], keep
+
+
+def _theta_resample(r: ProfileRow, theta_out_deg: np.ndarray, *, with_variance: bool):
+    xk, yk, keep = _mirror_knots(np.asarray(r.theta_deg, float), np.asarray(r.values, float))
+    v = interpolate(xk, yk, theta_out_deg, method="knot-aware")
+    if not with_variance:
+        return v, None
+    wts = interpolation_weights(xk, theta_out_deg)
+    sk = np.concatenate([r.stderr[::-1], r.stderr, r.stderr[::-1]])[keep]
+    return v, (wts ** 2) @ (sk ** 2)
+
+
+class LutFunction:
+    """The continuous LUT: value at any (kappa, theta), normalised so that kappa = 0, theta = 0 is 1.
+
+    Made by :func:`lut_function`; :meth:`grid` tabulates it on texel centres exactly as
+    :func:`build_lut` does (without the uncertainty and mask), for resolution searches.
+    """
+
+    def __init__(self, rows: list[ProfileRow], *, method: str, gray: bool):
+        c = _check_rows(rows)
+        self.method = canonical_method(method)
+        rows = [_to_gray(r) for r in rows] if gray else list(rows)
+        self.gray = bool(gray or c == 1)
+        self.rows, self.notes = _merge_duplicates(sorted(rows, key=lambda r: r.kappa_per_mm))
+        self.kappas = np.array([r.kappa_per_mm for r in self.rows])
+        self.flat_measured = bool(self.kappas[0] == 0.0)
+        t = np.radians(_ANCHOR_GRID_DEG)
+        flat, _ = _theta_resample(self.rows[0], _ANCHOR_GRID_DEG, with_variance=False)
+        flat = np.maximum(flat, 0.0)
+        if self.flat_measured:
+            amp = flat[0]
+        else:
+            # the integral of max(cos, 0) sin over [0, pi] is 1/2
+            amp = np.trapezoid(flat * np.sin(t)[:, None], t, axis=0) / 0.5
+        if np.any(amp <= 0):
+            raise ValueError("rows: the flattest profile integrates to zero; cannot scale the flat anchor")
+        self.amplitude = np.asarray(amp, dtype=np.float64)            # (C,)
+        self.knots = self.kappas if self.flat_measured else np.concatenate([[0.0], self.kappas])
+
+    @property
+    def kappa_top_per_mm(self) -> float:
+        """The most curved measured row: above it the table holds that row (clamped)."""
+        return float(self.knots[-1])
+
+    def _knot_values(self, theta_deg: np.ndarray, *, with_variance: bool):
+        vals, var = [], []
+        for r in self.rows:
+            v, s2 = _theta_resample(r, theta_deg, with_variance=with_variance)
+            vals.append(v)
+            var.append(s2)
+        vals = np.maximum(np.stack(vals), 0.0)                      # (K, W, C)
+        if not self.flat_measured:
+            anchor = np.maximum(np.cos(np.radians(theta_deg)), 0.0)[:, None] * self.amplitude[None, :]
+            vals = np.concatenate([anchor[None], vals])
+            if with_variance:
+                var = [np.zeros_like(anchor)] + var
+        return vals, (np.stack(var) if with_variance else None)
+
+    def _across_kappa(self, kvals: np.ndarray, kappa_per_mm: np.ndarray) -> np.ndarray:
+        k_eval = np.minimum(kappa_per_mm, self.kappa_top_per_mm)
+        if self.knots.size == 1:
+            return np.repeat(kvals, k_eval.size, axis=0)
+        return interpolate(self.knots, kvals, k_eval, method=self.method)
+
+    def raw(self, theta_deg, kappa_per_mm) -> np.ndarray:
+        """Unclamped, normalised values (H, W, C) on the outer product of ``kappa_per_mm`` (H,) and ``theta_deg`` (W,)."""
+        theta_deg = np.asarray(theta_deg, dtype=np.float64).ravel()
+        kappa = np.asarray(kappa_per_mm, dtype=np.float64).ravel()
+        kvals, _ = self._knot_values(theta_deg, with_variance=False)
+        return self._across_kappa(kvals, kappa) / self.amplitude
+
+    def __call__(self, theta_deg, kappa_per_mm) -> np.ndarray:
+        """Values (H, W, 3) clamped at 0 (gray repeated in R, G, B)."""
+        out = np.maximum(self.raw(theta_deg, kappa_per_mm), 0.0)
+        return np.repeat(out, 3, axis=2) if out.shape[2] == 1 else out
+
+    def grid(self, width: int, height: int, *, kappa_min_per_mm: float = 0.0,
+             kappa_max_per_mm: float = 0.07) -> np.ndarray:
+        """The table at the texel centres of a (height, width) LUT, shape (H, W, 3)."""
+        theta = (np.arange(width) + 0.5) / width * 180.0
+        kappa = kappa_min_per_mm + (np.arange(height) + 0.5) / height * (kappa_max_per_mm - kappa_min_per_mm)
+        return self(theta, kappa)
+
+
+def lut_function(rows: list[ProfileRow], *, method: str = "knot-aware", gray: bool = True) -> LutFunction:
+    """The continuous table that :func:`build_lut` samples (see :class:`LutFunction`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> th = np.linspace(0.5, 179.5, 180)
+    >>> p = np.maximum(np.cos(np.radians(th)), 0.05)[:, None]
+    >>> row = ProfileRow(0.02, th, p, 0.01 * p, np.ones(180, bool), (0.0, 180.0))
+    >>> f = lut_function([row])
+    >>> f.grid(4, 2).shape
+    (2, 4, 3)
+    """
+    return LutFunction(rows, method=method, gray=gray)
 
 
 def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kappa_min_per_mm: float = 0.0,
@@ -85,59 +231,53 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     Parameters
     ----------
     rows : list of ProfileRow
-        At least one; values with C = 1 (gray) or 3 (R, G, B) channels.
-    method : one of ``calibrate.splines.METHODS``
+        At least one; values with C = 1 (gray) or 3 (R, G, B) channels. Rows of equal kappa
+        are merged (inverse-variance mean).
+    width, height : int
+        Columns along theta (>= 2) and rows along kappa (>= 1), texel centres (FORMATS.md 3).
+    method : one of ``calibrate.splines.METHODS`` (or ``"paper-literal"``)
     gray : bool
-        True when the rows hold one gray channel (stored in R, G and B alike).
+        True for one gray channel (stored in R, G and B alike); three-channel rows are averaged
+        into it (the paper's gray, section 3.2).
+
+    Returns
+    -------
+    BuiltLut
+        ``report`` holds ``clamped_negative_cells`` (cells where the spline went below 0, set
+        to 0), ``max_negative_clamped`` (the deepest of them, on the LUT scale),
+        ``extrapolated_rows`` and ``anchor_amplitude``.
+
+    Raises
+    ------
+    ValueError
+        Unknown method (the message lists them), bad sizes or rows.
     """
-    if method not in METHODS:
-        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
-    if not rows:
-        raise ValueError("rows: expected at least one measured profile")
-    if width < 2 or height < 1:
-        raise ValueError(f"width, height: expected width >= 2 and height >= 1, got {width}x{height}")
-    rows, notes = _merge_duplicates(rows)
+    f = LutFunction(rows, method=method, gray=gray)
+    if int(width) != width or int(height) != height or width < 2 or height < 1:
+        raise ValueError(f"width, height: expected integers, width >= 2 and height >= 1, got {width}x{height}")
+    if not kappa_max_per_mm > kappa_min_per_mm >= 0:
+        raise ValueError("kappa_min_per_mm, kappa_max_per_mm: expected 0 <= kappa_min < kappa_max")
+    width, height = int(width), int(height)
     theta_out = (np.arange(width) + 0.5) / width * 180.0
-    kappas = np.array([r.kappa_per_mm for r in rows])
-    c = rows[0].values.shape[1]
-    # resample each row along theta (values and variances through the same linear weights)
-    vals, var, meas_cols = [], [], []
-    for r in rows:
-        v, (xk, keep) = _mirror_resample(r.theta_deg, r.values, theta_out)
-        wts = interpolation_weights(xk, theta_out)
-        sk = np.concatenate([r.stderr[::-1], r.stderr, r.stderr[::-1]])[keep]
-        vals.append(v)
-        var.append((wts ** 2) @ (sk ** 2))
-        meas_cols.append((theta_out >= r.theta_measured_deg[0]) & (theta_out <= r.theta_measured_deg[1]))
-    vals = np.maximum(np.stack(vals), 0.0)           # (K, W, C)
-    var = np.stack(var)
-    # the flat anchor: A max(cos, 0) with the flattest sphere's integral of P sin(theta)
-    t = np.radians(theta_out)
-    flat = vals[0]
-    integral = np.trapezoid(flat * np.sin(t)[:, None], t, axis=0)
-    amp = integral / 0.5                  # the integral of max(cos, 0) sin over [0, pi] is 1/2
-    if np.any(amp <= 0):
-        raise ValueError("rows: the flattest profile integrates to zero; cannot scale the flat anchor")
-    anchor = np.maximum(np.cos(t), 0.0)[:, None] * amp[None, :]
-    knots = np.concatenate([[0.0], kappas]) if kappas[0] > 0 else kappas
-    kvals = np.concatenate([anchor[None], vals]) if kappas[0] > 0 else vals
-    kvar = np.concatenate([np.zeros_like(anchor)[None], var]) if kappas[0] > 0 else var
-    kmeas = [np.zeros(width, bool)] + meas_cols if kappas[0] > 0 else meas_cols
     k_rows = kappa_min_per_mm + (np.arange(height) + 0.5) / height * (kappa_max_per_mm - kappa_min_per_mm)
-    k_top = knots[-1]
+    kvals, kvar = f._knot_values(theta_out, with_variance=True)
+    kmeas = [(theta_out >= r.theta_measured_deg[0]) & (theta_out <= r.theta_measured_deg[1]) for r in f.rows]
+    if not f.flat_measured:
+        kmeas = [np.zeros(width, bool)] + kmeas
+    knots, k_top = f.knots, f.kappa_top_per_mm
     k_eval = np.minimum(k_rows, k_top)
+    out = f._across_kappa(kvals, k_rows)                                  # (H, W, C)
     if knots.size == 1:
-        out = np.repeat(kvals, height, axis=0)
         out_var = np.repeat(kvar, height, axis=0)
     else:
-        out = interpolate(knots, kvals, k_eval, method=method)             # (H, W, C)
-        wts = interpolation_weights(knots, k_eval, method=method)
+        wts = interpolation_weights(knots, k_eval, method=f.method)
         out_var = np.einsum("hk,kwc->hwc", wts ** 2, kvar)
     negative = out < 0
     clamped_cells = int(np.any(negative, axis=2).sum())
-    max_negative = float(-out[negative].min()) if negative.any() else 0.0
+    max_negative = float(np.max(-out[negative] / np.broadcast_to(f.amplitude, out.shape)[negative])) \
+        if negative.any() else 0.0
     out = np.maximum(out, 0.0)
-    # mask: extrapolated above the most curved sphere; filled where the bracketing rows were filled
+    # mask: extrapolated above the most curved sphere; filled where a bracketing row was filled
     mask = np.full((height, width), MASK_MEASURED, np.uint8)
     seg = np.clip(np.searchsorted(knots, k_eval, side="right") - 1, 0, max(knots.size - 2, 0))
     for j in range(height):
@@ -146,31 +286,82 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
         mask[j, ~(lo & hi)] = MASK_FILLED
         if knots.size > 1 and k_eval[j] == knots[seg[j] + 1]:
             mask[j] = np.where(kmeas[seg[j] + 1], MASK_MEASURED, MASK_FILLED)
-    mask[k_rows > k_top + 1e-12] = MASK_EXTRAPOLATED
-    scale = 1.0 / amp
+    extrapolated = k_rows > k_top + 1e-12
+    mask[extrapolated] = MASK_EXTRAPOLATED
+    scale = 1.0 / f.amplitude
     out = out * scale
     sigma = np.sqrt(out_var) * scale
-    if gray or c == 1:
-        out = np.repeat(out[..., :1], 3, axis=2)
-        sigma = np.repeat(sigma[..., :1], 3, axis=2)
+    if out.shape[2] == 1:
+        out = np.repeat(out, 3, axis=2)
+        sigma = np.repeat(sigma, 3, axis=2)
     lut = Lut(values=out.astype(np.float32), u_axis="theta", theta_min_deg=0.0, theta_max_deg=180.0,
               kappa_min_per_mm=kappa_min_per_mm, kappa_max_per_mm=kappa_max_per_mm,
               view_falloff=view_falloff or {"model": "none"},
-              measured_kappa_per_mm=tuple(float(k) for k in kappas), source=source or {},
-              extra={"interpolation": method, "channels_meaning": "gray" if (gray or c == 1) else "rgb"})
-    report = {"method": method, "clamped_negative_cells": clamped_cells, "max_negative_clamped": max_negative * float(scale.max()),
-              "extrapolated_rows": int((k_rows > k_top + 1e-12).sum()), "anchor_amplitude": amp.tolist(),
-              "notes": notes}
-    return BuiltLut(lut=lut, sigma=sigma.astype(np.float32), mask=mask, anchor_amplitude=amp, report=report)
+              measured_kappa_per_mm=tuple(float(k) for k in f.kappas), source=source or {},
+              extra={"interpolation": f.method, "channels_meaning": "gray" if f.gray else "rgb"})
+    report = {"method": f.method, "clamped_negative_cells": clamped_cells, "max_negative_clamped": max_negative,
+              "extrapolated_rows": int(extrapolated.sum()), "anchor_amplitude": f.amplitude.tolist(),
+              "notes": list(f.notes)}
+    return BuiltLut(lut=lut, sigma=sigma.astype(np.float32), mask=mask, anchor_amplitude=f.amplitude, report=report)
 
 
-def compare_methods(rows: list[ProfileRow], **kw) -> dict:
-    """Build with every method and report how far each departs from ``knot-aware`` (max and RMS)."""
-    ref = build_lut(rows, method="knot-aware", **kw).lut.values
+def compare_methods(rows: list[ProfileRow], *, reference: str = "knot-aware", methods=METHODS,
+                    threshold_steps: float = 0.5, **kw) -> dict:
+    """Build with every method and say which cells each changes against ``reference``, and by how much.
+
+    Parameters
+    ----------
+    rows, **kw
+        As :func:`build_lut` (``width``, ``height``, ``kappa_max_per_mm``, ``gray``, ...).
+    reference : str
+        The method the others are measured against.
+    methods : sequence of str
+    threshold_steps : float
+        A cell counts as changed where any channel moves by more than this many 8-bit steps.
+
+    Returns
+    -------
+    dict
+        method -> ``max_abs``, ``rms`` (LUT scale), ``max_steps_8bit``, ``rms_steps_8bit``,
+        ``cells_changed`` (over ``threshold_steps``), ``cells_changed_over_1e-3``,
+        ``changed_kappa_per_mm`` / ``changed_theta_deg`` ([lo, hi] of the changed cells, or
+        None), ``max_at`` ({kappa_per_mm, theta_deg}), ``by_interval`` (one entry per gap
+        between knots: its kappa ends and the largest change there in 8-bit steps), and
+        ``clamped_negative_cells`` of that method.
+    """
+    ref_built = build_lut(rows, method=reference, **kw)
+    ref = ref_built.lut.values.astype(np.float64)
+    lut = ref_built.lut
+    kappa = lut.kappa_centres_per_mm()
+    theta = np.degrees(lut.theta_centres_rad())
+    knots = np.concatenate([[0.0], np.array(lut.measured_kappa_per_mm)])
+    knots = np.unique(np.concatenate([knots, [max(lut.kappa_max_per_mm, knots[-1])]]))
     out = {}
-    for m in METHODS:
-        v = build_lut(rows, method=m, **kw).lut.values
-        d = v - ref
-        out[m] = {"max_abs": float(np.abs(d).max()), "rms": float(np.sqrt(np.mean(d ** 2))),
-                  "cells_changed_over_1e-3": int((np.abs(d).max(axis=2) > 1e-3).sum())}
+    for m in methods:
+        built = ref_built if canonical_method(m) == canonical_method(reference) else build_lut(rows, method=m, **kw)
+        d = built.lut.values.astype(np.float64) - ref
+        cell = np.abs(d).max(axis=2)
+        changed = cell > threshold_steps * STEP_8BIT
+        j, i = np.unravel_index(int(np.argmax(cell)), cell.shape)
+        rows_changed = np.nonzero(changed.any(axis=1))[0]
+        cols_changed = np.nonzero(changed.any(axis=0))[0]
+        by_interval = []
+        for lo, hi in zip(knots[:-1], knots[1:]):
+            sel = (kappa >= lo) & (kappa < hi) if hi < knots[-1] else (kappa >= lo)
+            if sel.any():
+                by_interval.append({"kappa_per_mm": [float(lo), float(hi)],
+                                    "max_steps_8bit": float(cell[sel].max() / STEP_8BIT)})
+        out[m] = {
+            "max_abs": float(cell.max()), "rms": float(np.sqrt(np.mean(d ** 2))),
+            "max_steps_8bit": float(cell.max() / STEP_8BIT),
+            "rms_steps_8bit": float(np.sqrt(np.mean(d ** 2)) / STEP_8BIT),
+            "cells_changed": int(changed.sum()), "cells_changed_over_1e-3": int((cell > 1e-3).sum()),
+            "changed_kappa_per_mm": ([float(kappa[rows_changed[0]]), float(kappa[rows_changed[-1]])]
+                                     if rows_changed.size else None),
+            "changed_theta_deg": ([float(theta[cols_changed[0]]), float(theta[cols_changed[-1]])]
+                                  if cols_changed.size else None),
+            "max_at": {"kappa_per_mm": float(kappa[j]), "theta_deg": float(theta[i])},
+            "by_interval": by_interval,
+            "clamped_negative_cells": built.report["clamped_negative_cells"],
+        }
     return out

@@ -1,0 +1,499 @@
+"""``lut export``: a LUT as engine files, resampled to the axis, range and size asked for.
+
+Writes into one folder, each file whole or not at all (:func:`acquire.fileio.atomic_path`):
+
+- ``lut.exr`` + ``lut.json`` exactly as FORMATS.md section 3 (FLOAT, or HALF with ``half``);
+- ``lut_sigma.exr`` (+ json) and ``lut_mask.png`` when they lie beside the input;
+- ``lut.png`` (16-bit, linear, ``png16``) and ``lut.csv`` (one line per texel, ``csv``);
+- ``lut.glsl`` and ``lut.hlsl`` from :mod:`lut.shaders` (the one source of shader code);
+- ``lut_fit.json`` (the analytic fit, and for Unity the Burley diffusion profile) and
+  ``IMPORT.md``: the preset's import settings, the axes, the fits with their errors.
+
+Resampling (core, :func:`resample_lut`) reads the input exactly as a shader would
+(:func:`lut.io.sample_lut`: texel centres, bilinear, clamp to edge) at the new texel centres.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from acquire.errors import UserError, run_cli
+from lut.io import Lut
+
+#: Error the scene-aware export keeps when none is asked for: half an 8-bit step.
+DEFAULT_SCENE_ERROR = 0.5 / 255.0
+#: lut.json keys this module writes itself (dropped from the input before writing anew).
+_OWN_KEYS = ("companions", "export")
+
+
+# --------------------------------------------------------------------------- core
+def target_lut(src: Lut, *, u_axis: str | None = None, kappa_range=None, width: int | None = None,
+               height: int | None = None, scene_scale_mm_per_unit: float | None = None) -> Lut:
+    """An all-zero LUT with ``src``'s metadata on the asked grid (the axes of :func:`resample_lut`)."""
+    u_axis = u_axis or src.u_axis
+    a, b = kappa_range if kappa_range is not None else (src.kappa_min_per_mm, src.kappa_max_per_mm)
+    w = int(width or src.width)
+    h = int(height or src.height)
+    theta = (src.theta_min_deg, src.theta_max_deg) if (u_axis == "theta" and src.u_axis == "theta") else (0.0, 180.0)
+    return Lut(values=np.zeros((h, w, 3), np.float32), u_axis=u_axis, theta_min_deg=theta[0], theta_max_deg=theta[1],
+               kappa_min_per_mm=float(a), kappa_max_per_mm=float(b), view_falloff=dict(src.view_falloff),
+               measured_kappa_per_mm=tuple(src.measured_kappa_per_mm),
+               scene_scale_mm_per_unit=float(scene_scale_mm_per_unit or src.scene_scale_mm_per_unit),
+               source=dict(src.source), extra={k: v for k, v in src.extra.items() if k not in _OWN_KEYS})
+
+
+def _same_grid(a: Lut, b: Lut) -> bool:
+    return (a.width, a.height, a.u_axis, a.kappa_min_per_mm, a.kappa_max_per_mm) == \
+        (b.width, b.height, b.u_axis, b.kappa_min_per_mm, b.kappa_max_per_mm) and \
+        (a.u_axis == "ndotl" or (a.theta_min_deg, a.theta_max_deg) == (b.theta_min_deg, b.theta_max_deg))
+
+
+def resample_values(src_values: np.ndarray, src: Lut, grid: Lut) -> np.ndarray:
+    """``src_values`` (on ``src``'s grid) read by the shader lookup at ``grid``'s texel centres, (H, W, 3)."""
+    from lut.io import sample_lut
+
+    if _same_grid(src, grid):
+        return np.asarray(src_values, dtype=np.float32).copy()
+    carrier = replace(src, values=np.asarray(src_values, dtype=np.float32))
+    theta = grid.theta_centres_rad()[None, :]
+    kappa = grid.kappa_centres_per_mm()[:, None]
+    return sample_lut(carrier, kappa, theta).astype(np.float32)
+
+
+def resample_lut(src: Lut, **grid) -> Lut:
+    """``src`` on a new grid (see :func:`target_lut` for the keywords), read as a shader reads it.
+
+    On the same grid the values are copied exactly.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> src = Lut(values=np.ones((4, 8, 3), np.float32))
+    >>> resample_lut(src, u_axis="ndotl", width=5, height=2).values.shape
+    (2, 5, 3)
+    """
+    out = target_lut(src, **grid)
+    return replace(out, values=resample_values(src.values, src, out))
+
+
+def resample_mask(mask: np.ndarray, src: Lut, grid: Lut) -> np.ndarray:
+    """The mask (H, W) uint8 at ``grid``'s texel centres: the nearest ``src`` texel (no blending)."""
+    from lut.io import u_from_theta, v_from_kappa
+
+    u = np.clip(u_from_theta(src, grid.theta_centres_rad()), 0.0, 1.0)
+    v = np.clip(v_from_kappa(src, grid.kappa_centres_per_mm()), 0.0, 1.0)
+    i = np.clip(np.floor(u * src.width).astype(int), 0, src.width - 1)
+    j = np.clip(np.floor(v * src.height).astype(int), 0, src.height - 1)
+    return np.asarray(mask)[np.ix_(j, i)].astype(np.uint8)
+
+
+def png16_full_scale(values: np.ndarray) -> float:
+    """The value stored as 65535 in the 16-bit PNG: 1, or the largest value rounded up to 1/16."""
+    top = float(np.max(values)) if np.size(values) else 0.0
+    return 1.0 if top <= 1.0 else math.ceil(top * 16.0) / 16.0
+
+
+# --------------------------------------------------------------------------- writers (IO)
+def write_png16(lut: Lut, path, *, full_scale: float) -> Path:
+    """``lut.png``: 16-bit RGB, linear, value * 65535 / full_scale, row 0 = kappa_min at the top."""
+    import cv2
+
+    q = np.clip(np.rint(lut.values.astype(np.float64) / full_scale * 65535.0), 0, 65535).astype(np.uint16)
+    bgr = np.ascontiguousarray(q[:, :, ::-1])          # OpenCV's channel order, swapped here only
+    from acquire.fileio import atomic_path
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), bgr):
+            raise OSError(f"{path}: cannot write PNG")
+    return Path(path)
+
+
+def lut_csv_text(lut: Lut) -> str:
+    """``lut.csv``: one line per texel (row-major from row 0), with its kappa, theta, N.L and R, G, B."""
+    import io
+
+    kappa = lut.kappa_centres_per_mm()
+    theta = np.degrees(lut.theta_centres_rad())
+    ndotl = np.cos(lut.theta_centres_rad())
+    u, v = lut.u_centres(), lut.v_centres()
+    buf = io.StringIO()
+    buf.write("row,col,u,v,kappa_per_mm,theta_deg,ndotl,R,G,B\n")
+    vals = lut.values
+    for j in range(lut.height):
+        for i in range(lut.width):
+            r, g, b = vals[j, i]
+            buf.write(f"{j},{i},{u[i]:.9g},{v[j]:.9g},{kappa[j]:.9g},{theta[i]:.9g},{ndotl[i]:.9g},"
+                      f"{r:.9g},{g:.9g},{b:.9g}\n")
+    return buf.getvalue()
+
+
+_UNITY_SAMPLE = "lut.SampleLevel(lut_sampler, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0)"
+_UNITY_UV = """// Unity: texture v = 0 is the bottom row of the image, so the file's top row (kappa_min) is at v = 1;
+// this copy of the snippet flips v where it samples (cdrf_unity_uv): call cdrf_shade as usual.
+float2 cdrf_unity_uv(float2 uv) {
+    return float2(uv.x, 1.0 - uv.y);
+}
+
+"""
+
+
+def unity_hlsl(hlsl: str) -> str:
+    """:func:`lut.shaders.hlsl_snippet` for Unity: the one texture read flips v (Unity's v = 0 is the bottom row).
+
+    Raises
+    ------
+    ValueError
+        The snippet no longer samples the way this edit expects (then this function needs updating).
+    """
+    if hlsl.count(_UNITY_SAMPLE) != 1 or "float3 cdrf_lut_value(" not in hlsl:
+        raise ValueError("hlsl: the snippet's texture read changed; update lut.export.unity_hlsl")
+    hlsl = hlsl.replace(_UNITY_SAMPLE, _UNITY_SAMPLE.replace("cdrf_lut_uv(kappa_per_mm, cos_theta)",
+                                                             "cdrf_unity_uv(cdrf_lut_uv(kappa_per_mm, cos_theta))"))
+    return hlsl.replace("float3 cdrf_lut_value(", _UNITY_UV + "float3 cdrf_lut_value(", 1)
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_lut` wrote and decided."""
+    lut: Lut
+    files: list
+    size_choice: object | None = None
+    scene: object | None = None
+    analytic: object | None = None
+    burley: object | None = None
+    warnings: list = field(default_factory=list)
+
+
+def _steps(x: float) -> str:
+    return f"{x:.3g} ({x * 255:.2f} 8-bit steps)"
+
+
+def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=None, size_choice=None,
+                 png16_scale=None, half=False) -> str:
+    """``IMPORT.md``: one screen on getting the files into ``preset``'s engine."""
+    u_text = ("u = 0.5 * N.L + 0.5 (N.L = -1 at u = 0, +1 at u = 1), the pre-integrated skin convention"
+              if lut.u_axis == "ndotl" else
+              f"u = (theta - {lut.theta_min_deg:g} deg) / ({lut.theta_max_deg:g} - {lut.theta_min_deg:g} deg), "
+              "theta = acos(N.L)")
+    lines = [f"# cdrf LUT for {preset.title}", "",
+             f"Curvature-dependent reflectance measured on translucent spheres "
+             f"(session {lut.source.get('session', '-')}), format `cdrf-lut/1` (lut.json says it all).", "",
+             "## The texture", "",
+             f"- `lut.exr`: {lut.width} x {lut.height} texels, RGB, linear, {'HALF' if half else 'FLOAT'} "
+             "(no transfer function).",
+             f"- u (columns): {u_text}.",
+             f"- v (rows): kappa = {lut.kappa_min_per_mm:g} + v * ({lut.kappa_max_per_mm:g} - "
+             f"{lut.kappa_min_per_mm:g}) per mm; row 0 (top of the image) is kappa_min.",
+             "- Texel centres: column i holds u = (i + 0.5) / W, row j holds v = (j + 0.5) / H.",
+             "- Scale: kappa = 0, N.L = 1 reads 1; multiply by albedo and light colour.",
+             f"- Curvature: per-vertex mean curvature in 1/scene unit; the snippets divide by "
+             f"{lut.scene_scale_mm_per_unit:g} mm per scene unit (`CDRF_SCALE_MM_PER_UNIT`).",
+             (f"- Measured spheres: kappa {min(lut.measured_kappa_per_mm):.4g}..{max(lut.measured_kappa_per_mm):.4g} "
+              "/mm; above, the LUT holds the most curved sphere's row (extrapolated)."
+              if lut.measured_kappa_per_mm else "- Measured spheres: none (a formula LUT)."),
+             f"- View falloff: {_falloff_text(lut.view_falloff)} (the snippets' `cdrf_view_falloff`).", "",
+             f"## Import settings ({preset.title})", "",
+             "Linear (not sRGB), clamp (not repeat), bilinear, no mipmaps, float format: "
+             f"{preset.float_format}.", ""]
+    lines += [f"1. {s}" for s in preset.steps]
+    lines += ["", "## Shader", ""] + [f"- {s}" for s in preset.shader]
+    if preset.v_origin == "bottom":
+        lines += ["- v origin: this engine's v = 0 is the image's bottom row; this lut.hlsl flips v where it samples "
+                  "(`cdrf_unity_uv`). Do not also flip the image on import."]
+    if size_choice is not None:
+        lines += ["", "## Size", "", f"Chosen by error: {size_choice.describe()}."]
+    if scene is not None:
+        lines += ["", "## Scene", ""] + [f"- {t.strip()}" for t in scene.describe()] + [f"- warning: {w}" for w in scene.warnings]
+    if burley is not None:
+        h = burley.hdrp(lut.scene_scale_mm_per_unit)
+        lines += ["", "## Unity HDRP diffusion profile (Burley normalized diffusion fitted to this LUT)", "",
+                  "HDRP's Subsurface Scattering takes a Diffusion Profile; the profile whose response on spheres "
+                  "of curvature kappa matches this LUT best (least squares over the measured rows):", "",
+                  f"- Scattering Distance d (R, G, B): {', '.join(f'{v:.4g}' for v in h['scattering_distance_mm'])} mm",
+                  f"- HDRP 14+: Scattering Color = ({', '.join(f'{v:.4f}' for v in h['scattering_color'])}), "
+                  f"Multiplier = {h['multiplier_mm']:.4g} (mm); older HDRP: Scattering Distance colour = d.",
+                  f"- World Scale = {h['world_scale_m_per_unit']:g} m per unit; HDRP then shows Max Radius about "
+                  f"{h['max_radius_mm']:.3g} mm.",
+                  f"- Fit error against the LUT, R G B: max {', '.join(_steps(e) for e in burley.max_error)}; "
+                  f"RMS {', '.join(_steps(e) for e in burley.rms_error)}"
+                  + (f"; on the measured cells only, max {', '.join(_steps(e) for e in burley.max_error_measured)}."
+                     if burley.max_error_measured is not None else "."),
+                  "- Transmission, thickness and IOR are separate settings; this fit covers reflection only."]
+    if analytic is not None:
+        lines += ["", "## Analytic fit (for a target without a texture slot)", "",
+                  preset.fit_use, "",
+                  "```", _formula_text(), "```", "",
+                  "| channel | a1 | a2 | s1 | s2 | m1 | max error | RMS |", "|---|---|---|---|---|---|---|---|"]
+        for name, c, mx, rms in zip("RGB", analytic.coefficients, analytic.max_error, analytic.rms_error):
+            lines.append(f"| {name} | " + " | ".join(f"{v:.6g}" for v in c) + f" | {_steps(mx)} | {_steps(rms)} |")
+        if analytic.max_error_measured is not None:
+            lines += ["", "Max error on the measured cells only (lut_mask.png), R G B: "
+                      + ", ".join(_steps(e) for e in analytic.max_error_measured)
+                      + "; the rest is filled (angles the camera could not see) or extrapolated."]
+        lines += ["", f"kappa_top_per_mm = {analytic.kappa_top_per_mm:.6g}. GLSL and HLSL: `cdrf_fit_rgb` at the end "
+                  "of lut.glsl / lut.hlsl; coefficients in lut_fit.json. Multiply by the view falloff as for the LUT."]
+    if png16_scale is not None:
+        lines += ["", f"`lut.png`: 16-bit linear copy, value = pixel / 65535 * {png16_scale:g} (not sRGB)."]
+    lines += ["", "## Files", ""] + [f"- `{Path(f).name}`" for f in files] + [""]
+    return "\n".join(lines)
+
+
+def _falloff_text(vf: dict) -> str:
+    params = ", ".join(f"{k} = {v:.4g}" for k, v in vf.items() if k != "model" and isinstance(v, (int, float)))
+    return f"{vf.get('model')}" + (f" ({params})" if params else "")
+
+
+def _formula_text() -> str:
+    from lut.fits import ANALYTIC_FORMULA
+    return ANALYTIC_FORMULA
+
+
+# --------------------------------------------------------------------------- orchestration
+def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = None, png16: bool = False,
+               csv: bool = False, preset: str = "raw", kappa_range=None, scene=(),
+               scene_scale_mm_per_unit: float | None = None, max_error: float | None = None,
+               size: tuple[int, int] | None = None) -> ExportResult:
+    """Read ``lut_path`` (and its sigma and mask beside it), resample, and write every file into ``out_dir``.
+
+    Size: ``size``; else the smallest within ``max_error`` of the input as read by a shader (for
+    ``scene``, ``max_error`` defaults to half an 8-bit step); else the input's size.
+
+    Raises
+    ------
+    UserError
+        Unreadable input, a bad range or scale, an error below what the storage allows, unwritable output.
+    """
+    from lut import fits, shaders
+    from lut.io import read_lut, write_lut
+    from lut.presets import preset as get_preset
+    from lut.resolution import choose_size
+
+    lut_path, out_dir = Path(lut_path), Path(out_dir)
+    src = read_lut(lut_path)
+    try:
+        p = get_preset(preset)
+    except ValueError as exc:
+        raise UserError("--preset", str(exc).removeprefix("preset: ")) from None
+    u_axis = u_axis or p.u_axis or src.u_axis
+    warnings = []
+    scale = float(scene_scale_mm_per_unit) if scene_scale_mm_per_unit is not None else src.scene_scale_mm_per_unit
+    scene_range = None
+    if scene:
+        if kappa_range is not None:
+            raise UserError("--scene", "choose the kappa range from the scene or give --kappa-range, not both")
+        if scene_scale_mm_per_unit is None:
+            raise UserError("--scene", "needs --scene-scale-mm-per-unit (millimetres per mesh unit: 1000 for metres, "
+                            "10 for centimetres, 1 for millimetres)")
+        from lut.scene import load_scene_curvature, scene_kappa_range
+        meshes = load_scene_curvature(scene, scale_mm_per_unit=scale)
+        for m in meshes:
+            warnings += [f"{m.name}: {w}" for w in m.warnings]
+        measured_top = max(src.measured_kappa_per_mm) if src.measured_kappa_per_mm else src.kappa_max_per_mm
+        scene_range = scene_kappa_range(meshes, lut_kappa_min_per_mm=src.kappa_min_per_mm,
+                                        lut_kappa_max_per_mm=src.kappa_max_per_mm, measured_max_per_mm=measured_top)
+        warnings += scene_range.warnings
+        kappa_range = (scene_range.kappa_min_per_mm, scene_range.kappa_max_per_mm)
+        if max_error is None and size is None:
+            max_error = DEFAULT_SCENE_ERROR
+    if kappa_range is not None:
+        a, b = (float(v) for v in kappa_range)
+        if not (math.isfinite(a) and math.isfinite(b) and b > a >= 0):
+            raise UserError("--kappa-range", f"expected 0 <= A < B, got {a:g} {b:g}")
+        if a < src.kappa_min_per_mm or b > src.kappa_max_per_mm:
+            warnings.append(f"--kappa-range {a:g}..{b:g} /mm reaches past {lut_path}'s {src.kappa_min_per_mm:g}.."
+                            f"{src.kappa_max_per_mm:g} /mm: those rows repeat the LUT's edge row")
+        kappa_range = (a, b)
+    grid_kw = dict(u_axis=u_axis, kappa_range=kappa_range, scene_scale_mm_per_unit=scale)
+    choice = None
+    if size is None and max_error is not None:
+        def table(w, h):
+            g = target_lut(src, width=w, height=h, **grid_kw)
+            return resample_values(src.values, src, g)
+        full = (max(720, 4 * src.width), max(280, 4 * src.height))
+        probe = target_lut(src, width=src.width, height=src.height, **grid_kw)
+        same_u = probe.u_axis == src.u_axis and (src.u_axis == "ndotl" or (probe.theta_min_deg, probe.theta_max_deg)
+                                                 == (src.theta_min_deg, src.theta_max_deg))
+        same_v = (probe.kappa_min_per_mm, probe.kappa_max_per_mm) == (src.kappa_min_per_mm, src.kappa_max_per_mm)
+        try:
+            choice = choose_size(table, max_error=max_error, full_size=full, quantize="float16" if half else None,
+                                 widths=(src.width,) if same_u else (), heights=(src.height,) if same_v else ())
+        except ValueError as exc:
+            raise UserError("--max-error", str(exc).removeprefix("max_error: "),
+                            hint="ask for a larger error, or drop --half") from None
+        size = (choice.width, choice.height)
+    width, height = size or (None, None)
+    out = resample_lut(src, width=width, height=height, **grid_kw)
+    out = replace(out, source={**out.source, "exported_from": lut_path.name, "preset": p.name})
+    # the fits (on the exported table: the range the target uses)
+    mask_path = lut_path.with_name("lut_mask.png")
+    sigma_path = lut_path.with_name("lut_sigma.exr")
+    mask = resample_mask(_read_mask(mask_path, src), src, out) if mask_path.is_file() else None
+    measured = None if mask is None else mask < 64
+    analytic = fits.fit_analytic(out, report_mask=measured)
+    burley = fits.fit_burley(out, report_mask=measured) if p.name == "unity" else None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files, companions = [], {}
+    png_scale = png16_full_scale(out.values) if png16 else None
+    names = ["lut.exr", "lut.json"]
+    if sigma_path.is_file():
+        names.append("lut_sigma.exr")
+        companions["sigma"] = "lut_sigma.exr"
+    if mask_path.is_file():
+        names.append("lut_mask.png")
+        companions["mask"] = "lut_mask.png"
+    if png16:
+        names.append("lut.png")
+        companions["png16"] = {"file": "lut.png", "full_scale": png_scale}
+    if csv:
+        names.append("lut.csv")
+        companions["csv"] = "lut.csv"
+    names += ["lut.glsl", "lut.hlsl", "lut_fit.json", "IMPORT.md"]
+    companions.update({"glsl": "lut.glsl", "hlsl": "lut.hlsl", "fit": "lut_fit.json", "notes": "IMPORT.md"})
+    export_meta = {"preset": p.name, "from": str(lut_path)}
+    if choice is not None:
+        export_meta["max_error"] = choice.limit
+        export_meta["reconstruction_error"] = choice.max_error
+    if scene_range is not None:
+        export_meta["scene"] = {"meshes": [m["name"] for m in scene_range.per_mesh],
+                                "scene_scale_mm_per_unit": scale,
+                                "area_below_fraction": scene_range.below_fraction,
+                                "area_above_fraction": scene_range.above_fraction}
+    out = replace(out, extra={**out.extra, "companions": companions, "export": export_meta})
+    try:
+        from acquire.fileio import write_json_atomic, write_text_atomic
+
+        files.append(write_lut(out, out_dir / "lut.exr", half=half))
+        files.append(out_dir / "lut.json")
+        if sigma_path.is_file():
+            sig_src = read_lut(sigma_path)
+            sig = replace(out, values=resample_values(sig_src.values, sig_src, out),
+                          extra={"content": "standard error of lut.exr"})
+            files.append(write_lut(sig, out_dir / "lut_sigma.exr", half=half))
+        if mask_path.is_file():
+            from lut.products import write_mask_png
+            files.append(write_mask_png(np.digitize(mask, [64, 192]).astype(np.uint8), out_dir / "lut_mask.png"))
+        if png16:
+            files.append(write_png16(out, out_dir / "lut.png", full_scale=png_scale))
+        if csv:
+            write_text_atomic(out_dir / "lut.csv", lut_csv_text(out))
+            files.append(out_dir / "lut.csv")
+        glsl = shaders.glsl_snippet(out) + "\n" + analytic.shader("glsl")
+        hlsl = shaders.hlsl_snippet(out)
+        hlsl = (unity_hlsl(hlsl) if p.v_origin == "bottom" else hlsl) + "\n" + analytic.shader("hlsl")
+        write_text_atomic(out_dir / "lut.glsl", glsl)
+        write_text_atomic(out_dir / "lut.hlsl", hlsl)
+        files += [out_dir / "lut.glsl", out_dir / "lut.hlsl"]
+        fit_doc = {"format": "cdrf-lut-fit/1", "formula": fits.ANALYTIC_FORMULA,
+                   "coefficient_names": list(fits.ANALYTIC_COEFFICIENTS),
+                   "analytic": {"coefficients": {c: list(v) for c, v in zip("RGB", analytic.coefficients)},
+                                "kappa_top_per_mm": analytic.kappa_top_per_mm,
+                                "max_error": list(analytic.max_error), "rms_error": list(analytic.rms_error)}}
+        if burley is not None:
+            fit_doc["burley"] = {**burley.hdrp(scale), "max_error": list(burley.max_error),
+                                 "rms_error": list(burley.rms_error), "kappa_top_per_mm": burley.kappa_top_per_mm}
+        write_json_atomic(out_dir / "lut_fit.json", fit_doc)
+        files.append(out_dir / "lut_fit.json")
+        text = import_notes(out, p, files=[out_dir / n for n in names], analytic=analytic, burley=burley,
+                            scene=scene_range, size_choice=choice, png16_scale=png_scale, half=half)
+        write_text_atomic(out_dir / "IMPORT.md", text)
+        files.append(out_dir / "IMPORT.md")
+    except OSError as exc:
+        raise UserError(str(out_dir), f"cannot write ({exc.strerror or exc})",
+                        hint="check that the folder is writable and has space") from None
+    return ExportResult(lut=out, files=files, size_choice=choice, scene=scene_range, analytic=analytic,
+                        burley=burley, warnings=warnings)
+
+
+def _read_mask(path: Path, src: Lut) -> np.ndarray:
+    """``lut_mask.png`` as 0 measured / 128 filled / 255 extrapolated gray, checked against the LUT's size."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise UserError(str(path), "not a readable PNG")
+    if img.shape != (src.height, src.width):
+        raise UserError(str(path), f"{img.shape[1]}x{img.shape[0]} but the LUT is {src.width}x{src.height}")
+    return img
+
+
+# --------------------------------------------------------------------------- CLI
+EXPORT_EPILOG = """\
+examples:
+  lut export calib/lut.exr --out unity/ --preset unity --half
+  lut export calib/lut.exr --out small/ --max-error 0.002 --png16 --csv
+  lut export calib/lut.exr --out game/ --scene head.glb ears.obj --scene-scale-mm-per-unit 10
+
+--max-error E: the smallest size whose bilinear reading stays within E of the input as a shader
+reads it (E on the LUT's scale, kappa = 0, theta = 0 being 1; one 8-bit step is 0.0039).
+--scene: export only the kappa range the meshes use (area quantiles 0.5%..99.5% with a margin),
+at the size that keeps --max-error (default half an 8-bit step).
+"""
+
+
+def add_export_command(subparsers):
+    """Register ``lut export LUT.exr --out DIR [...]``; ``func`` is :func:`run_export_command`."""
+    from lut.cli import _positive, _nonnegative, _size
+
+    p = subparsers.add_parser("export", help="write engine files (EXR/JSON, PNG16, CSV, GLSL/HLSL, IMPORT.md)",
+                              description="Export a cdrf-lut/1 LUT for an engine: resampled to the axis, kappa "
+                                          "range and size asked for, with shader snippets and import notes.",
+                              epilog=EXPORT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("lut", metavar="LUT.exr", help="input LUT (lut.json beside it; lut_sigma.exr and lut_mask.png "
+                                                  "are carried along when present)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--half", action="store_true", help="HALF floats in the EXR files")
+    p.add_argument("--u-axis", choices=("theta", "ndotl"), help="column axis (default: the preset's; raw keeps the input's)")
+    p.add_argument("--png16", action="store_true", help="also a 16-bit linear PNG copy (lut.png)")
+    p.add_argument("--csv", action="store_true", help="also a CSV copy, one line per texel (lut.csv)")
+    p.add_argument("--preset", choices=("unreal", "unity", "godot", "raw"), default="raw",
+                   help="engine import notes in IMPORT.md (default raw)")
+    p.add_argument("--kappa-range", nargs=2, type=_nonnegative, metavar=("A", "B"), help="export kappa A..B per mm only")
+    p.add_argument("--scene", nargs="+", metavar="MESH", help="export the kappa range these meshes use")
+    p.add_argument("--scene-scale-mm-per-unit", type=_positive, metavar="S",
+                   help="millimetres per scene unit (written into lut.json; required with --scene)")
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--max-error", type=_positive, metavar="E", help="choose the size by error (see below)")
+    size.add_argument("--size", type=_size, metavar="WxH", help="columns x rows (default: the input's)")
+    p.set_defaults(func=run_export_command)
+    return p
+
+
+def run_export_command(args) -> int:
+    """Handler of ``lut export``."""
+    import sys
+
+    def body() -> int:
+        res = export_lut(args.lut, args.out, half=args.half, u_axis=args.u_axis, png16=args.png16, csv=args.csv,
+                         preset=args.preset, kappa_range=args.kappa_range, scene=args.scene or (),
+                         scene_scale_mm_per_unit=args.scene_scale_mm_per_unit, max_error=args.max_error,
+                         size=args.size)
+        lut = res.lut
+        print(f"exported {args.lut} for {args.preset}: {lut.width}x{lut.height}, u axis {lut.u_axis}, kappa "
+              f"{lut.kappa_min_per_mm:.4g}..{lut.kappa_max_per_mm:.4g} /mm, {lut.scene_scale_mm_per_unit:g} mm per "
+              f"scene unit, {'HALF' if args.half else 'FLOAT'}")
+        if res.size_choice is not None:
+            print(f"size: chose {res.size_choice.describe()}")
+        if res.scene is not None:
+            for line in res.scene.describe():
+                print(line)
+        a = res.analytic
+        def measured(fit):
+            return ("" if fit.max_error_measured is None
+                    else f" ({max(fit.max_error_measured) * 255:.2f} on measured cells)")
+        print(f"analytic fit (5 coefficients per channel): max error {max(a.max_error) * 255:.2f} 8-bit steps"
+              f"{measured(a)}, RMS {max(a.rms_error) * 255:.2f}")
+        if res.burley is not None:
+            b = res.burley
+            print(f"HDRP Burley fit: d = {', '.join(f'{v:.3g}' for v in b.d_mm)} mm (R, G, B), max error "
+                  f"{max(b.max_error) * 255:.2f} 8-bit steps{measured(b)}, RMS {max(b.rms_error) * 255:.2f}")
+        for w in res.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        print("written:")
+        for f in res.files:
+            print(f"  {f}")
+        return 0
+
+    return run_cli(body)

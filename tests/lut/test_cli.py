@@ -1,0 +1,143 @@
+"""The ``lut`` command: build from a calib folder, export, bad input, and an instant ``--help``."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lut.cli import main
+from lut.io import Lut, read_lut, sample_lut
+
+
+@pytest.fixture(scope="module")
+def calib(sample_calibration, tmp_path_factory):
+    """The sample session's calib folder, as ``calibrate`` writes it (read-only for tests)."""
+    from lut.products import build_products, write_products
+
+    _, result = sample_calibration
+    out = tmp_path_factory.mktemp("calib") / "calib"
+    write_products(result, build_products(result), out)
+    return out
+
+
+def _copy(calib, tmp_path):
+    dst = tmp_path / "calib"
+    shutil.copytree(calib, dst)
+    return dst
+
+
+def _fails(capsys, argv, *expected):
+    rc = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert "Traceback" not in err
+    first = err.strip().splitlines()[0]
+    for e in expected:
+        assert e in first, first
+    return first
+
+
+# --------------------------------------------------------------------------- help
+def test_help_is_instant_and_imports_nothing_heavy():
+    code = ("import sys, lut.cli\n"
+            "p = lut.cli.build_parser()\n"
+            "heavy = [m for m in ('cv2', 'OpenEXR', 'scipy', 'moderngl', 'trimesh', 'matplotlib', 'skimage') "
+            "if m in sys.modules]\n"
+            "print(heavy)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    for sub in ([], ["build"], ["export"], ["baseline"], ["compare"]):
+        r = subprocess.run([sys.executable, "-m", "lut.cli", *sub, "--help"], capture_output=True, text=True)
+        assert r.returncode == 0 and "usage: lut" in r.stdout
+
+
+def test_unknown_command_suggests_the_nearest(capsys):
+    assert main(["biuld"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown command 'biuld'" in err and "did you mean 'build'?" in err
+
+
+# --------------------------------------------------------------------------- build
+def test_build_reproduces_the_calibration_lut(calib, tmp_path, capsys):
+    out = tmp_path / "rebuilt"
+    assert main(["build", str(calib), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    for name in ("lut.exr", "lut.json", "lut_sigma.exr", "lut_mask.png", "build_report.json"):
+        assert (out / name).is_file() and str(out / name) in text
+    assert not list(out.glob(".*part*"))
+    a, b = read_lut(calib / "lut.exr"), read_lut(out / "lut.exr")
+    assert (b.width, b.height) == (181, 64)
+    np.testing.assert_allclose(b.values, a.values, atol=2e-5)         # profiles.csv keeps 6 digits
+    assert b.view_falloff == a.view_falloff and b.measured_kappa_per_mm == a.measured_kappa_per_mm
+    np.testing.assert_allclose(read_lut(out / "lut_sigma.exr").values, read_lut(calib / "lut_sigma.exr").values,
+                               rtol=1e-3, atol=1e-7)
+    assert "interpolation methods against knot-aware" in text and "pchip" in text
+    report = json.loads((out / "build_report.json").read_text())
+    assert set(report["methods_vs_knot_aware"]) == {"knot-aware", "uniform", "centripetal", "pchip"}
+
+
+def test_build_max_error_chooses_and_says_the_size(calib, tmp_path, capsys):
+    out = tmp_path / "small"
+    limit = 0.004
+    assert main(["build", str(calib), "--out", str(out), "--max-error", str(limit), "--method", "pchip"]) == 0
+    text = capsys.readouterr().out
+    small = read_lut(out / "lut.exr")
+    assert f"size: chose {small.width}x{small.height}" in text
+    # the claim, checked with the shader's lookup against a full 720 x 280 build
+    full_dir = tmp_path / "full"
+    assert main(["build", str(calib), "--out", str(full_dir), "--size", "720x280", "--method", "pchip"]) == 0
+    full = read_lut(full_dir / "lut.exr")
+    err = np.abs(sample_lut(small, full.kappa_centres_per_mm()[:, None], full.theta_centres_rad()[None, :])
+                 - full.values).max()
+    assert err <= limit + 1e-6
+    assert small.width * small.height < 720 * 280 / 4
+
+
+def test_build_rgb_from_a_gray_calibration_is_refused(calib, tmp_path, capsys):
+    _fails(capsys, ["build", calib, "--out", tmp_path / "o", "--channels", "rgb"],
+           "profiles.csv", "column 'channel'", "R, G and B")
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda s: s.update(format="cdrf-calibration/2"), ("summary.json", "key 'format'", "cdrf-calibration/1")),
+    (lambda s: s["spheres"][0].pop("theta_measured_deg"), ("summary.json", "spheres[0].theta_measured_deg", "missing")),
+    (lambda s: s["view_falloff"].update(model="cosine"), ("summary.json", "view_falloff.model", "gaussian")),
+])
+def test_build_bad_summary(calib, tmp_path, capsys, edit, expected):
+    folder = _copy(calib, tmp_path)
+    summary = json.loads((folder / "summary.json").read_text())
+    edit(summary)
+    (folder / "summary.json").write_text(json.dumps(summary))
+    _fails(capsys, ["build", folder, "--out", tmp_path / "o"], *expected)
+    assert not (tmp_path / "o").exists()
+
+
+def test_build_bad_profiles_csv(calib, tmp_path, capsys):
+    folder = _copy(calib, tmp_path)
+    lines = (folder / "profiles.csv").read_text().splitlines()
+    lines[5] = lines[5].replace(lines[5].split(",")[5], "abc")
+    (folder / "profiles.csv").write_text("\n".join(lines) + "\n")
+    _fails(capsys, ["build", folder, "--out", tmp_path / "o"], "profiles.csv", "line 6", "column 'stderr'", "'abc'")
+    (folder / "profiles.csv").unlink()
+    _fails(capsys, ["build", folder, "--out", tmp_path / "o"], "profiles.csv", "no such file")
+    _fails(capsys, ["build", tmp_path / "nowhere", "--out", tmp_path / "o"], "nowhere", "no such folder")
+
+
+def test_build_size_and_max_error_exclude_each_other(calib, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["build", str(calib), "--out", str(tmp_path), "--size", "9x9", "--max-error", "0.01"])
+    assert exc.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
+
+
+def test_baseline_and_compare_are_wired(tmp_path, capsys):
+    a, b = tmp_path / "a.exr", tmp_path / "b.exr"
+    assert main(["baseline", "lambert", "--out", str(a), "--width", "32", "--height", "4"]) == 0
+    assert main(["baseline", "wrap", "--out", str(b), "--width", "32", "--height", "4", "--param", "w=0.5"]) == 0
+    assert main(["compare", str(a), str(b)]) == 0
+    assert "max |diff|" in capsys.readouterr().out
+    assert isinstance(read_lut(a), Lut)
