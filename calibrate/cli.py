@@ -39,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="view falloff model: the paper's Gaussian, the dielectric Fresnel law, or auto "
                         "(the better fit; both are reported)")
     p.add_argument("--interpolation", choices=("knot-aware", "uniform", "centripetal", "pchip"),
-                   default="knot-aware", help="spline across curvature (default knot-aware Catmull-Rom)")
+                   default="pchip", help="spline across curvature (default pchip: monotone, the smallest "
+                                         "error against simulated truth; knot-aware is the paper's Catmull-Rom)")
     p.add_argument("--lut-size", default="181x64", metavar="WxH", help="LUT columns (theta) x rows (kappa)")
     p.add_argument("--kappa-max", type=float, default=0.07, metavar="PER_MM", help="LUT kappa range top (1/mm)")
     p.add_argument("--phi-max", type=float, default=80.0, metavar="DEG",

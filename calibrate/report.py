@@ -38,8 +38,8 @@ from calibrate.profiles import view_falloff
 PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0: (9.53, 6.32),
                 30.0: (8.15, 5.41), 25.0: (6.62, 4.40), 20.0: (5.45, 3.63), 15.0: (3.92, 2.61)}
 PAPER_C_DEG = 93.32                      # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
-MASK_NAMES = ("measured", "filled", "extrapolated")   # lut.build: MASK_MEASURED, _FILLED, _EXTRAPOLATED
-MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d")
+MASK_NAMES = ("measured", "filled", "extrapolated", "on the view model")   # lut.build: MASK_MEASURED, ...
+MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d", "#7fbf7b")
 ISO_THETA, ISO_PHI, SILHOUETTE_COLOUR, EDGE_COLOUR = "#ff9f1c", "#4cc9f0", "#ff2a2a", "#ffe600"
 CHANNEL_COLOURS = {"gray": "#222222", "R": "#d62728", "G": "#2ca02c", "B": "#1f77b4"}
 DPI = 90
@@ -596,7 +596,7 @@ def _lut_figure(result, built):
     cb.ax.tick_params(labelsize=7)
     axs[1].set_title("LUT, log scale", fontsize=9, y=1.0)
     mask = np.asarray(built.mask, dtype=np.int64)
-    axs[2].imshow(mask, cmap=ListedColormap(MASK_COLOURS), norm=BoundaryNorm([-0.5, 0.5, 1.5, 2.5], 3), **kw)
+    axs[2].imshow(mask, cmap=ListedColormap(MASK_COLOURS), norm=BoundaryNorm([-0.5, 0.5, 1.5, 2.5, 3.5], 4), **kw)
     total = max(mask.size, 1)
     axs[2].legend(handles=[Patch(color=c, label=f"{nm}: {100 * np.mean(mask == i):.0f} % of cells")
                            for i, (nm, c) in enumerate(zip(MASK_NAMES, MASK_COLOURS))],

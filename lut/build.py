@@ -8,7 +8,8 @@ Paper sections 3.5-3.6 with METHOD.md's decisions:
   the real kappa spacing (``knot-aware`` Catmull-Rom by default; ``uniform`` alias
   ``paper-literal`` is the index-uniform spline kept to show its error; ``centripetal`` and
   ``pchip`` also offered; see :mod:`calibrate.splines`);
-- the flat limit kappa = 0 is the anchor row: A max(cos theta, 0), with A chosen so that the
+- the flat limit kappa = 0 is the anchor row: A max(cos theta, 0) (times the entry Fresnel
+  transmittance when the calibration fitted a refractive index), with A chosen so that the
   integral of P(theta) sin(theta) equals that of the flattest measured sphere (computed on a
   fixed 0.1-degree grid, so A does not depend on the LUT's width);
 - above the most curved sphere the LUT holds that sphere's row (clamped) and is flagged;
@@ -28,7 +29,12 @@ import numpy as np
 from calibrate.splines import METHODS, canonical_method, interpolate, interpolation_weights
 from lut.io import Lut
 
-MASK_MEASURED, MASK_FILLED, MASK_EXTRAPOLATED = 0, 1, 2
+MASK_MEASURED, MASK_FILLED, MASK_EXTRAPOLATED, MASK_VIEW_MODEL = 0, 1, 2, 3
+#: Across curvature, the default spline: monotone PCHIP. Measured against the simulator's truth
+#: (bench/bench_lut.py, 48 truth rows) it errs least (0.15 8-bit steps; knot-aware Catmull-Rom
+#: 0.27, paper-literal 0.81) and never dips below zero in the uneven gap between the flat anchor
+#: and the largest sphere, where knot-aware Catmull-Rom had 68 cells clamped on the sample session.
+DEFAULT_METHOD = "pchip"
 #: One 8-bit step on the LUT's scale (kappa = 0, theta = 0 is 1): how errors are quoted.
 STEP_8BIT = 1.0 / 255.0
 #: The grid on which the flat anchor's amplitude is integrated (degrees, ends included).
@@ -40,7 +46,9 @@ class ProfileRow:
     """One sphere's phi = 0 profile, the input of the builder.
 
     theta_deg (T,) ascending in [0, 180]; values and stderr (T, C) with C = 1 (gray) or 3
-    (R, G, B); measured (T,) bool; ``theta_measured_deg`` the measured span (degrees).
+    (R, G, B); measured (T,) bool; ``theta_measured_deg`` the measured span (degrees);
+    ``modelled`` (T,) bool, optional: bins seen only obliquely, whose phi = 0 value rests on the
+    view model (the LUT mask marks the cells they feed).
     """
     kappa_per_mm: float
     theta_deg: np.ndarray
@@ -48,6 +56,7 @@ class ProfileRow:
     stderr: np.ndarray
     measured: np.ndarray
     theta_measured_deg: tuple[float, float]
+    modelled: np.ndarray | None = None      # (T,) measured only far from the normal: rests on the view model
 
 
 @dataclass(frozen=True)
@@ -88,7 +97,7 @@ def _to_gray(r: ProfileRow) -> ProfileRow:
         return r
     return ProfileRow(r.kappa_per_mm, r.theta_deg, r.values.mean(axis=1, keepdims=True),
                       np.sqrt((np.asarray(r.stderr) ** 2).sum(axis=1, keepdims=True)) / 3.0,
-                      r.measured, r.theta_measured_deg)
+                      r.measured, r.theta_measured_deg, r.modelled)
 
 
 def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[str]]:
@@ -111,7 +120,9 @@ def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[st
         se = np.sqrt(1.0 / w.sum(axis=0))
         meas = np.any([g.measured for g in group], axis=0)
         span = (min(g.theta_measured_deg[0] for g in group), max(g.theta_measured_deg[1] for g in group))
-        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span))
+        mods = [g.modelled for g in group if g.modelled is not None]
+        modelled = np.all(mods, axis=0) if mods else None          # near-normal in any sphere is enough
+        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span, modelled))
         notes.append(f"{len(group)} spheres share kappa {k:.4f}/mm: averaged into one row")
     return out, notes
 
@@ -141,8 +152,11 @@ class LutFunction:
     :func:`build_lut` does (without the uncertainty and mask), for resolution searches.
     """
 
-    def __init__(self, rows: list[ProfileRow], *, method: str, gray: bool):
+    def __init__(self, rows: list[ProfileRow], *, method: str, gray: bool, anchor_eta: float | None = None):
         c = _check_rows(rows)
+        if anchor_eta is not None and not 1.0 < anchor_eta < 4.0:
+            raise ValueError(f"anchor_eta: expected a refractive index in (1, 4), got {anchor_eta}")
+        self.anchor_eta = anchor_eta
         self.method = canonical_method(method)
         rows = [_to_gray(r) for r in rows] if gray else list(rows)
         self.gray = bool(gray or c == 1)
@@ -155,12 +169,23 @@ class LutFunction:
         if self.flat_measured:
             amp = flat[0]
         else:
-            # the integral of max(cos, 0) sin over [0, pi] is 1/2
-            amp = np.trapezoid(flat * np.sin(t)[:, None], t, axis=0) / 0.5
+            shape = self.anchor_shape(_ANCHOR_GRID_DEG)
+            amp = np.trapezoid(flat * np.sin(t)[:, None], t, axis=0) / np.trapezoid(shape * np.sin(t), t)
         if np.any(amp <= 0):
             raise ValueError("rows: the flattest profile integrates to zero; cannot scale the flat anchor")
         self.amplitude = np.asarray(amp, dtype=np.float64)            # (C,)
         self.knots = self.kappas if self.flat_measured else np.concatenate([[0.0], self.kappas])
+
+    def anchor_shape(self, theta_deg) -> np.ndarray:
+        """The flat limit's shape, 1 at theta = 0: max(cos, 0), times the entry Fresnel transmittance
+        T(theta) / T(0) when ``anchor_eta`` is given (a flat slab's exitance is proportional to the
+        light it lets in, E cos(theta) T(theta); METHOD.md's max(cos, 0) leaves T out)."""
+        c = np.cos(np.radians(np.asarray(theta_deg, dtype=np.float64)))
+        shape = np.maximum(c, 0.0)
+        if self.anchor_eta is not None:
+            from calibrate.profiles import fresnel_falloff
+            shape = shape * np.where(c > 0, fresnel_falloff(np.arccos(np.clip(c, 0.0, 1.0)), eta=self.anchor_eta), 0.0)
+        return shape
 
     @property
     def kappa_top_per_mm(self) -> float:
@@ -175,7 +200,7 @@ class LutFunction:
             var.append(s2)
         vals = np.maximum(np.stack(vals), 0.0)                      # (K, W, C)
         if not self.flat_measured:
-            anchor = np.maximum(np.cos(np.radians(theta_deg)), 0.0)[:, None] * self.amplitude[None, :]
+            anchor = self.anchor_shape(theta_deg)[:, None] * self.amplitude[None, :]
             vals = np.concatenate([anchor[None], vals])
             if with_variance:
                 var = [np.zeros_like(anchor)] + var
@@ -207,7 +232,8 @@ class LutFunction:
         return self(theta, kappa)
 
 
-def lut_function(rows: list[ProfileRow], *, method: str = "knot-aware", gray: bool = True) -> LutFunction:
+def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: bool = True,
+                 anchor_eta: float | None = None) -> LutFunction:
     """The continuous table that :func:`build_lut` samples (see :class:`LutFunction`).
 
     Examples
@@ -220,12 +246,20 @@ def lut_function(rows: list[ProfileRow], *, method: str = "knot-aware", gray: bo
     >>> f.grid(4, 2).shape
     (2, 4, 3)
     """
-    return LutFunction(rows, method=method, gray=gray)
+    return LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta)
+
+
+def anchor_eta_from(view_falloff: dict | None) -> float | None:
+    """The refractive index a fitted view model carries (the Fresnel models), for the flat anchor."""
+    if view_falloff and view_falloff.get("model") in ("fresnel", "fresnel-tilt") and "eta" in view_falloff:
+        return float(view_falloff["eta"])
+    return None
 
 
 def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kappa_min_per_mm: float = 0.0,
-              kappa_max_per_mm: float = 0.07, method: str = "knot-aware", gray: bool = True,
-              view_falloff: dict | None = None, source: dict | None = None) -> BuiltLut:
+              kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD, gray: bool = True,
+              view_falloff: dict | None = None, source: dict | None = None,
+              anchor_eta: float | None = None) -> BuiltLut:
     """Interpolate measured rows into a (height, width) LUT over [kappa_min, kappa_max] x [0, 180] deg.
 
     Parameters
@@ -252,7 +286,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     ValueError
         Unknown method (the message lists them), bad sizes or rows.
     """
-    f = LutFunction(rows, method=method, gray=gray)
+    f = LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta)
     if int(width) != width or int(height) != height or width < 2 or height < 1:
         raise ValueError(f"width, height: expected integers, width >= 2 and height >= 1, got {width}x{height}")
     if not kappa_max_per_mm > kappa_min_per_mm >= 0:
@@ -286,6 +320,18 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
         mask[j, ~(lo & hi)] = MASK_FILLED
         if knots.size > 1 and k_eval[j] == knots[seg[j] + 1]:
             mask[j] = np.where(kmeas[seg[j] + 1], MASK_MEASURED, MASK_FILLED)
+    # measured cells fed by a bin seen only obliquely rest on the view model
+    kmod = [np.zeros(width, bool)] if not f.flat_measured else []
+    for r in f.rows:
+        if r.modelled is None:
+            kmod.append(np.zeros(width, bool))
+        else:
+            idx = np.clip(np.searchsorted(r.theta_deg, theta_out), 1, r.theta_deg.size - 1)
+            near = np.where(np.abs(r.theta_deg[idx - 1] - theta_out) <= np.abs(r.theta_deg[idx] - theta_out), idx - 1, idx)
+            kmod.append(np.asarray(r.modelled, bool)[near])
+    for j in range(height):
+        on_model = kmod[seg[j]] | kmod[min(seg[j] + 1, len(kmod) - 1)]
+        mask[j, (mask[j] == MASK_MEASURED) & on_model] = MASK_VIEW_MODEL
     extrapolated = k_rows > k_top + 1e-12
     mask[extrapolated] = MASK_EXTRAPOLATED
     scale = 1.0 / f.amplitude
@@ -300,6 +346,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
               measured_kappa_per_mm=tuple(float(k) for k in f.kappas), source=source or {},
               extra={"interpolation": f.method, "channels_meaning": "gray" if f.gray else "rgb"})
     report = {"method": f.method, "clamped_negative_cells": clamped_cells, "max_negative_clamped": max_negative,
+              "view_model_cells": int((mask == MASK_VIEW_MODEL).sum()),
               "extrapolated_rows": int(extrapolated.sum()), "anchor_amplitude": f.amplitude.tolist(),
               "notes": list(f.notes)}
     return BuiltLut(lut=lut, sigma=sigma.astype(np.float32), mask=mask, anchor_amplitude=f.amplitude, report=report)

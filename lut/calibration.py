@@ -153,6 +153,7 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
     data: dict[tuple[str, str], list] = {}
     radius: dict[str, float] = {}
     states: dict[str, dict[float, bool]] = {}
+    modelled: dict[str, set[float]] = {}
     with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.DictReader(fh)
         header = reader.fieldnames or []
@@ -187,6 +188,8 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
                 raise UserError(where, f"line {line}: column 'channel': expected gray, R, G or B, got {ch!r}")
             data.setdefault((sid, ch), []).append((theta, value, se))
             states.setdefault(sid, {})[theta] = states.get(sid, {}).get(theta, False) or state == "measured"
+            if (row.get("on_view_model") or "").strip() == "1":          # optional column (newer calibrations)
+                modelled.setdefault(sid, set()).add(theta)
     absent = [sid for sid in spans if sid not in radius]
     if absent:
         raise UserError(where, f"no rows for sphere {absent[0]!r} of summary.json")
@@ -219,9 +222,10 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
         values = np.stack([c[:, 1] for c in cols], axis=1)
         stderr = np.stack([c[:, 2] for c in cols], axis=1)
         measured = np.array([states[sid][t] for t in theta_ref])
+        on_model = np.array([t in modelled.get(sid, ()) for t in theta_ref])
         lo, hi = (float(v) for v in s["theta_measured_deg"])
         rows.append(ProfileRow(kappa_per_mm=1.0 / radius[sid], theta_deg=theta_ref, values=values, stderr=stderr,
-                               measured=measured, theta_measured_deg=(lo, hi)))
+                               measured=measured, theta_measured_deg=(lo, hi), modelled=on_model))
     rows.sort(key=lambda r: r.kappa_per_mm)
     return rows, channels
 

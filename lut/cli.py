@@ -78,8 +78,8 @@ def add_build_command(subparsers):
     size = p.add_mutually_exclusive_group()
     size.add_argument("--size", type=_size, metavar="WxH", help="columns (theta) x rows (kappa), default 181x64")
     size.add_argument("--max-error", type=_positive, metavar="E", help="choose the size by error (see below)")
-    p.add_argument("--method", default="knot-aware", choices=_method_names(),
-                   help="spline across curvature (default knot-aware Catmull-Rom)")
+    p.add_argument("--method", default="pchip", choices=_method_names(),
+                   help="spline across curvature (default pchip: monotone; knot-aware is the paper's Catmull-Rom)")
     p.add_argument("--kappa-max", type=_positive, default=0.07, metavar="PER_MM",
                    help="top of the kappa range, 1/mm (default 0.07)")
     p.add_argument("--channels", choices=("gray", "rgb"),

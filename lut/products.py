@@ -13,7 +13,7 @@ import numpy as np
 from acquire.fileio import atomic_path
 from calibrate.outputs import write_summary
 from calibrate.pipeline import CalibrationResult
-from lut.build import BuiltLut, ProfileRow, build_lut
+from lut.build import DEFAULT_METHOD, BuiltLut, ProfileRow, anchor_eta_from, build_lut
 from lut.io import Lut, write_lut
 
 
@@ -28,25 +28,27 @@ def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
     for s in sorted(result.spheres, key=lambda s: 1.0 / s.spec.radius_mm):
         p = s.profile
         rows.append(ProfileRow(kappa_per_mm=1.0 / s.spec.radius_mm, theta_deg=p.theta_deg, values=p.corrected,
-                               stderr=p.stderr, measured=p.measured, theta_measured_deg=s.theta_measured_deg))
+                               stderr=p.stderr, measured=p.measured, theta_measured_deg=s.theta_measured_deg,
+                               modelled=p.modelled))
     return rows
 
 
 def build_products(result: CalibrationResult, *, width: int = 181, height: int = 64,
-                   kappa_max_per_mm: float = 0.07, method: str = "knot-aware") -> Products:
+                   kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD) -> Products:
     rows = profile_rows(result)
     vf = {k: v for k, v in result.falloff.params.items()}
     built = build_lut(rows, width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, method=method,
-                      gray=result.options.channels != "rgb", view_falloff=vf,
+                      gray=result.options.channels != "rgb", view_falloff=vf, anchor_eta=anchor_eta_from(vf),
                       source={"session": result.session.name, "material": result.session.material})
     return Products(built=built, rows=rows)
 
 
 def write_mask_png(mask: np.ndarray, path: Path) -> Path:
-    """``lut_mask.png``: 8-bit gray, 0 measured, 128 filled, 255 extrapolated (same layout as the LUT)."""
+    """``lut_mask.png``: 8-bit gray, 0 measured, 128 filled, 255 extrapolated, 64 measured only obliquely
+    (the value rests on the view model); same layout as the LUT."""
     import cv2
 
-    img = np.choose(mask, [0, 128, 255]).astype(np.uint8)
+    img = np.choose(mask, [0, 128, 255, 64]).astype(np.uint8)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), img):
             raise OSError(f"{path}: cannot write PNG")
@@ -94,7 +96,7 @@ class Rebuild:
 
 
 def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None = None,
-                             max_error: float | None = None, method: str = "knot-aware",
+                             max_error: float | None = None, method: str = DEFAULT_METHOD,
                              kappa_max_per_mm: float = 0.07, channels: str | None = None,
                              half: bool = False) -> Rebuild:
     """Rebuild the LUT from ``calib_dir``'s summary.json + profiles.csv and write it into ``out_dir``.
@@ -106,7 +108,7 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     """
     from acquire.errors import UserError
     from acquire.fileio import write_json_atomic
-    from lut.build import compare_methods, lut_function
+    from lut.build import anchor_eta_from, compare_methods, lut_function
     from lut.calibration import read_calibration
     from lut.resolution import FULL_SIZE, choose_size
 
@@ -114,7 +116,7 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     gray = cal.channels == "gray"
     choice = None
     if max_error is not None:
-        f = lut_function(cal.rows, method=method, gray=gray)
+        f = lut_function(cal.rows, method=method, gray=gray, anchor_eta=anchor_eta_from(cal.view_falloff))
         try:
             choice = choose_size(lambda w, h: f.grid(w, h, kappa_max_per_mm=kappa_max_per_mm), max_error=max_error,
                                  full_size=FULL_SIZE, quantize="float16" if half else None)
@@ -123,7 +125,8 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
                             hint="ask for a larger error, or drop --half") from None
         size = (choice.width, choice.height)
     width, height = size or (181, 64)
-    kw = dict(width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, gray=gray)
+    kw = dict(width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, gray=gray,
+              anchor_eta=anchor_eta_from(cal.view_falloff))
     built = build_lut(cal.rows, method=method, view_falloff=cal.view_falloff, source=cal.source, **kw)
     comparison = compare_methods(cal.rows, **kw)
     files = write_lut_files(built, out_dir, half=half)

@@ -55,8 +55,14 @@ def test_cli_writes_every_output(sample_session, capsys):
             assert key in s
     lut = read_lut(calib / "lut.exr")
     assert (lut.width, lut.height) == (181, 64)
-    # FORMATS.md scale: kappa = 0, theta = 0 is 1 (the first texel is half a texel in: the anchor is flat there)
-    assert sample_lut(lut, 0.0, 0.0)[0] == pytest.approx(1.0, abs=2e-3)
+    # FORMATS.md scale: kappa = 0, theta = 0 is 1 on the continuous table; the first texel sits half a
+    # texel in (kappa 0.00055 /mm, theta 0.5 deg), where the rows' slope moves it (measured -0.86 %)
+    from lut.build import anchor_eta_from, lut_function
+    from lut.calibration import read_calibration
+    cal = read_calibration(calib)
+    f = lut_function(cal.rows, anchor_eta=anchor_eta_from(cal.view_falloff))
+    assert f.raw([0.0], [0.0])[0, 0, 0] == pytest.approx(1.0, abs=1e-9)
+    assert sample_lut(lut, 0.0, 0.0)[0] == pytest.approx(1.0, abs=0.015)
     assert np.all(np.isfinite(lut.values)) and lut.values.min() >= 0
     meta = json.loads((calib / "lut.json").read_text())
     assert meta["format"] == "cdrf-lut/1" and len(meta["measured_kappa_per_mm"]) == 8

@@ -71,3 +71,12 @@ def test_sweep_observes_near_normal_and_says_how_much_rests_on_the_model(session
         assert np.nanmedian(b.profile.min_phi_deg[mid]) < 15 and np.nanmax(b.profile.min_phi_deg[mid]) < 40
         assert np.nanmin(a.profile.min_phi_deg[a.profile.theta_deg < 30]) > 55
         assert a.profile.modelled.mean() > 2 * b.profile.modelled.mean()
+
+
+def test_lut_mask_marks_cells_on_the_view_model(sessions):
+    from lut.build import MASK_VIEW_MODEL
+    from lut.products import build_products
+    single, sweep = sessions
+    n_single = int((build_products(calibrate_session(single)).built.mask == MASK_VIEW_MODEL).sum())
+    n_sweep = int((build_products(calibrate_session(sweep)).built.mask == MASK_VIEW_MODEL).sum())
+    assert n_single > 3 * max(n_sweep, 1), (n_single, n_sweep)
