@@ -313,7 +313,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
             raise UserError(str(pick[2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
         fits.append(fit)
-        green = superpixels(pick[2])[0][..., 1]
+        quads = {id(frame): superpixels(frame) for _, _, frame in frames}      # (rgb, saturated) per frame
+        green = quads[id(pick[2])][0][..., 1]
         sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
         peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
         where = str(pick[2].path)
@@ -321,10 +322,9 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         warnings += qa.check_ambient(fit.background, peak, where=where)
         off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
         warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where)
-        exps = []
-        for shot, t, frame in frames:
-            rgb, sat = superpixels(frame)
-            exps.append(Exposure(np.nan_to_num(rgb, nan=0.0), sat, t))
+        exps = [Exposure(np.nan_to_num(quads[id(frame)][0], nan=0.0), quads[id(frame)][1], t)
+                for _, t, frame in frames]
+        del quads
         merged = merge_exposures(exps, white_dn=frames[0][2].white_dn * frames[0][2].wb,
                                  read_noise_dn=corr.read_noise_dn)
         rad = merged.radiance
@@ -364,8 +364,11 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     binned = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg)
     binned_tilt = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg,
                               tilt=np.concatenate(tilts), n_tilt=3)
+    # the spread between turntable angles (a sphere's inhomogeneity), when the light stayed put
+    same_light = len({light for _, light in groups}) == 1
     per_group = [bin_samples(theta[gid == g], phi[gid == g], vals[gid == g], theta_bin_deg=opts.theta_bin_deg,
-                             phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] if len(groups) > 1 else []
+                             phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] \
+        if len(groups) > 1 and same_light else []
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,

@@ -134,3 +134,16 @@ def test_frame_edge_rejected(tmp_path, capsys):
     folder = make_sim_session(tmp_path / "edge", radii=(50,), width_px=320, darks=0,
                               centres_mm={"r50": [62.0, 0.0, 320.0]})
     _fail(folder, capsys, "r50", "touches the frame edge")
+
+
+def test_turntable_angles_are_averaged_and_their_spread_reported(tmp_path):
+    from calibrate.outputs import summary_dict
+    from calibrate.pipeline import calibrate_session
+    from tests.conftest import make_sim_session
+    folder = make_sim_session(tmp_path / "tt", radii=(30, 20), width_px=480, turntable=(0.0, 180.0))
+    res = calibrate_session(folder)
+    for s in res.spheres:
+        assert len(s.fits) == 2 and len(s.shots) == 2
+        # a homogeneous simulated sphere: the spread between the two angles is photon noise (measured 0.2 %)
+        assert s.spread_rel is not None and 0 < s.spread_rel < 0.03
+    assert all("turntable_spread_rel" in s for s in summary_dict(res)["spheres"])
