@@ -10,10 +10,22 @@ from __future__ import annotations
 import numpy as np
 
 
+def colour_science():
+    """Import colour-science lazily, undoing its one global side effect.
+
+    ``import colour`` switches numpy to its 1.13 print style for the whole process
+    (``np.set_printoptions(legacy="1.13")``), which changes how every array prints afterwards;
+    the options in force before the import are restored.
+    """
+    opts = np.get_printoptions()
+    import colour
+    np.set_printoptions(**opts)
+    return colour
+
+
 def camera_to_xyz_matrix(color_matrix: np.ndarray, wb: np.ndarray) -> np.ndarray:
     """3x3 matrix taking white-balanced camera RGB to CIE XYZ (Y of the white point = 1)."""
-    import colour
-
+    colour = colour_science()
     srgb = colour.RGB_COLOURSPACES["sRGB"].matrix_RGB_to_XYZ
     cm = np.asarray(color_matrix, dtype=np.float64)
     if cm.shape == (3, 3) and np.any(cm) and abs(np.linalg.det(cm)) > 1e-12:
@@ -30,12 +42,11 @@ def luminance(rgb: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 def chromaticity(rgb, matrix: np.ndarray) -> np.ndarray:
     """CIE xy of a few white-balanced camera RGB triplets, via colour-science's XYZ_to_xy."""
-    import colour
-
+    colour = colour_science()
     xyz = np.asarray(rgb, dtype=np.float64) @ np.asarray(matrix).T
     return np.asarray(colour.XYZ_to_xy(xyz))
 
 
 def d65_xy() -> np.ndarray:
-    import colour
+    colour = colour_science()
     return np.asarray(colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"], dtype=np.float64)

@@ -213,8 +213,8 @@ def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame,
         if not allow_srgb:
             raise UserError(str(path), "8-bit image: its values are sRGB-encoded, not linear",
                             hint="shoot RAW; or pass --allow-srgb to decode it (with less dynamic range)")
-        import colour
-        img = np.asarray(colour.cctf_decoding(img.astype(np.float64) / 255.0, function="sRGB")) * 65535.0
+        from calibrate.color import colour_science
+        img = np.asarray(colour_science().cctf_decoding(img.astype(np.float64) / 255.0, function="sRGB")) * 65535.0
         warnings.append(f"{path}: 8-bit sRGB input decoded with the sRGB transfer function: 8 bits leave "
                         "little signal on the dark side; calibrate from RAW where you can")
         white = 65535.0 * 0.999

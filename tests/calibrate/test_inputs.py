@@ -36,7 +36,8 @@ def _rgb_session(tmp_path, kind):
             OpenEXR.File({"type": OpenEXR.scanlineimage},
                          {"RGB": np.ascontiguousarray(rad.astype(np.float32))}).write(str(path))
         else:
-            import colour
+            from calibrate.color import colour_science
+            colour = colour_science()
             import cv2
             enc = np.asarray(colour.cctf_encoding(np.clip(rad / rad.max(), 0, 1), function="sRGB"))
             cv2.imwrite(str(path), np.rint(enc * 255).astype(np.uint8)[..., ::-1])
@@ -87,3 +88,10 @@ def test_fast_mode_geometry(sample_calibration):
         # the profiles barely notice (worst row 0.67 % against 0.71 %)
         assert np.linalg.norm(s.fit.centre_mm - truth[s.spec.id]["centre_mm"]) < 1.0
     assert _worst_row_error(folder, fast) < 0.02
+
+
+def test_colour_science_leaves_numpy_printing_alone():
+    from calibrate.color import colour_science
+    before = np.get_printoptions()
+    colour_science()
+    assert np.get_printoptions() == before
