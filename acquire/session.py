@@ -13,6 +13,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from acquire.errors import UserError, did_you_mean
 from acquire.fileio import write_text_atomic
 
@@ -309,14 +311,14 @@ def read_session(folder: str | Path) -> Session:
 
 # --------------------------------------------------------------------------- writing
 def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
+    if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
         if not math.isfinite(v):
             raise ValueError(f"cannot write non-finite number {v!r} to TOML")
-        return repr(v)
+        return repr(float(v))          # numpy 2 scalars repr as 'np.float64(...)', which is not TOML
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
     if isinstance(v, (list, tuple)):

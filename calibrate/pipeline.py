@@ -86,6 +86,7 @@ class SphereResult:
     polarization: object | None = None                 # calibrate.polarization.PolarizationCheck
     camera: PinholeCamera | None = None                # full-resolution intrinsics of the sphere's shots
     binned_tilt: BinnedSamples | None = None           # the same samples, phi bins split by tilt class
+    preview_offset: tuple[int, int] = (0, 0)           # (row, col) of image_preview's first quad
     light_directions: int = 1                          # distinct light directions among its shots
 
 
@@ -203,12 +204,8 @@ def _pick_silhouette_frame(frames):
     return pick
 
 
-def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_dir, margin_rad: float):
-    """Quads inside the sphere (minus an edge margin) with their theta and phi (radians).
-
-    Returns (y0, y1, x0, x1) of the bounding box on the half-resolution plane, the inside mask
-    of that box, and theta, phi of the inside quads.
-    """
+def _sphere_box(half: PinholeCamera, fit: SphereFit) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1), inclusive, of the quads that can hold the sphere on the half-resolution plane."""
     ex, ey = fit.ellipse_centre_px
     a = fit.ellipse_axes_px[0]
     if half.distortion is not None:                       # the outline is not the conic: widen the box
@@ -217,6 +214,16 @@ def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_d
     hx, hy, ha = (ex - 0.5) / 2, (ey - 0.5) / 2, a / 2 + 2
     x0, x1 = int(max(hx - ha, 0)), int(min(hx + ha, half.width_px - 1))
     y0, y1 = int(max(hy - ha, 0)), int(min(hy + ha, half.height_px - 1))
+    return y0, y1, x0, x1
+
+
+def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_dir, margin_rad: float):
+    """Quads inside the sphere (minus an edge margin) with their theta and phi (radians).
+
+    Returns (y0, y1, x0, x1) of the bounding box on the half-resolution plane, the inside mask
+    of that box, and theta, phi of the inside quads.
+    """
+    y0, y1, x0, x1 = _sphere_box(half, fit)
     ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
     rays = half.rays(xs.astype(np.float64), ys.astype(np.float64))
     t, n = intersect_sphere(rays, fit.centre_mm, radius_mm)
@@ -252,12 +259,11 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
         if frame.shape != frame0.shape:
             raise UserError(where, "parallel shot differs in size from the cross shots of its sphere")
         rgb, sat = superpixels(frame)
-        exps.append(Exposure(np.nan_to_num(rgb, nan=0.0), sat, t))
+        exps.append(Exposure(np.nan_to_num(rgb[box], nan=0.0), sat[box], t))
     merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
-    y0, y1, x0, x1 = box
-    par_vals = merged.radiance[y0:y1 + 1, x0:x1 + 1][inside]
+    par_vals = merged.radiance[inside]
     if corr.flat is not None:
-        par_vals = par_vals / corr.flat[y0:y1 + 1, x0:x1 + 1][inside][:, None]
+        par_vals = par_vals / corr.flat[box][inside][:, None]
     try:
         chk = check_polarization(cross_vals, par_vals, geo["xy"], geo["normals"], geo["views"], ld,
                                  to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy())
@@ -286,6 +292,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     preview = None
     beta_app = 0.0
     pol_check = None
+    preview_offset = (0, 0)
     for gi, ((angle, light), group) in enumerate(groups.items()):
         frames = []
         for shot in group:
@@ -313,7 +320,16 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
             raise UserError(str(pick[2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
         fits.append(fit)
-        quads = {id(frame): superpixels(frame) for _, _, frame in frames}      # (rgb, saturated) per frame
+        half = cam.scaled(0.5)
+        y0, y1, x0, x1 = _sphere_box(half, fit)
+        box = (slice(y0, y1 + 1), slice(x0, x1 + 1))
+        # everything after the fit works on the sphere's box of quads: time and memory scale with the
+        # sphere, not the frame
+        quads = {}
+        for _, _, frame in frames:
+            rgb, sat = superpixels(frame)
+            quads[id(frame)] = (np.ascontiguousarray(rgb[box]), np.ascontiguousarray(sat[box]))
+            del rgb, sat
         green = quads[id(pick[2])][0][..., 1]
         sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
         peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
@@ -329,20 +345,19 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                                  read_noise_dn=corr.read_noise_dn)
         rad = merged.radiance
         if corr.flat is not None:
-            if corr.flat.shape != rad.shape[:2]:
+            if corr.flat.shape != (half.height_px, half.width_px):
                 raise UserError(str(pick[2].path), "flat field and shot differ in size")
-            rad = rad / corr.flat[..., None]
+            rad = rad / corr.flat[box][..., None]
         if preview is None:
             preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
-        half = cam.scaled(0.5)
-        (y0, y1, x0, x1), inside, theta, phi, geo = _pixel_angles(half, fit, spec.radius_mm, ld,
-                                                                  opts.edge_margin_px / cam.focal_px)
-        vals = rad[y0:y1 + 1, x0:x1 + 1][inside]
+            preview_offset = (y0, x0)
+        _, inside, theta, phi, geo = _pixel_angles(half, fit, spec.radius_mm, ld, opts.edge_margin_px / cam.focal_px)
+        vals = rad[inside]
         par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
         if par and pol_check is None:
-            pol_check = _polarization(session, spec, par, corr, (y0, y1, x0, x1), inside, vals, geo, ld,
+            pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld,
                                       frames[0][2], warnings, opts)
-        clipped = merged.all_clipped[y0:y1 + 1, x0:x1 + 1][inside]
+        clipped = merged.all_clipped[inside]
         if clipped.mean() > opts.clip_limit:
             if clipped.mean() > 0.5:
                 raise UserError(str(pick[2].path), f"sphere {spec.id}: {100 * clipped.mean():.0f}% of the sphere is "
@@ -372,7 +387,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
-                        camera=cam, binned_tilt=binned_tilt,
+                        camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
                         light_directions=len({s.light_direction for s in shots}))
 
 

@@ -179,23 +179,24 @@ def _sphere_figure(result, s):
         img = np.asarray(img, dtype=np.float64)
         if img.ndim == 3:
             img = img.mean(axis=2)
-        scale = cam.width_px / img.shape[1]                 # full-res px per preview px
+        scale = 2.0                                         # full-res px per preview px (2x2 quads)
+        oy, ox = getattr(s, "preview_offset", (0, 0))       # the preview is a crop of the quad plane
 
-        def to_prev(v):
-            return (v + 0.5) / scale - 0.5
-        j0 = max(int(math.floor(to_prev(ex - half))), 0)
-        j1 = min(int(math.ceil(to_prev(ex + half))) + 1, img.shape[1])
-        i0 = max(int(math.floor(to_prev(ey - half))), 0)
-        i1 = min(int(math.ceil(to_prev(ey + half))) + 1, img.shape[0])
+        def to_prev(v, o):
+            return (v + 0.5) / scale - 0.5 - o
+        j0 = max(int(math.floor(to_prev(ex - half, ox))), 0)
+        j1 = min(int(math.ceil(to_prev(ex + half, ox))) + 1, img.shape[1])
+        i0 = max(int(math.floor(to_prev(ey - half, oy))), 0)
+        i1 = min(int(math.ceil(to_prev(ey + half, oy))) + 1, img.shape[0])
         crop = img[i0:i1, j0:j1]
         k = max(1, math.ceil(max(crop.shape) / 320))       # keep what is drawn under ~320 px
         crop = _block_mean(crop, k)
         if crop.size:
-            ext = (j0 * scale - 0.5, (j0 + crop.shape[1] * k) * scale - 0.5,
-                   (i0 + crop.shape[0] * k) * scale - 0.5, i0 * scale - 0.5)
+            ext = ((ox + j0) * scale - 0.5, (ox + j0 + crop.shape[1] * k) * scale - 0.5,
+                   (oy + i0 + crop.shape[0] * k) * scale - 0.5, (oy + i0) * scale - 0.5)
             # log display between the background noise and the lit side's 99.5th percentile
             yy, xx = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]
-            rr = np.hypot((j0 + (xx + 0.5) * k) * scale - 0.5 - ex, (i0 + (yy + 0.5) * k) * scale - 0.5 - ey)
+            rr = np.hypot((ox + j0 + (xx + 0.5) * k) * scale - 0.5 - ex, (oy + i0 + (yy + 0.5) * k) * scale - 0.5 - ey)
             fin = np.isfinite(crop)
             inside = fin & (rr < 0.95 * min(ea, eb))
             bg = crop[fin & (rr > 1.08 * max(ea, eb))]

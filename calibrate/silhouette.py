@@ -203,7 +203,9 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
-    img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model)[..., 1]
+    # the estimator samples +-6 px about the edge (plus 2.5 px beyond): shade a 10 px band only
+    img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model,
+                        band_px=10.0)[..., 1]
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
     c_dir, b_fit, _ = _fit_cone(camera, pts)

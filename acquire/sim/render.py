@@ -48,10 +48,12 @@ def _shade(rays, centre_mm, radius_mm, light_dir, model: SphereRadiance, spec: S
 
 def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir, model: SphereRadiance,
                   specular: Specular = Specular(), polarization: str = "cross", ambient: float = 0.0,
-                  supersample: int = 8) -> np.ndarray:
+                  supersample: int = 8, band_px: float | None = None) -> np.ndarray:
     """Radiance image (rows, cols, 3) float64 of one sphere on a black background.
 
-    ``ambient`` is a uniform radiance added everywhere (stray light in the box).
+    ``ambient`` is a uniform radiance added everywhere (stray light in the box). ``band_px``:
+    shade only the pixels within that many pixels of the silhouette (the rest stay 0), for
+    callers that look at the edge alone.
     """
     light_dir = np.asarray(light_dir, dtype=np.float64)
     light_dir = light_dir / np.linalg.norm(light_dir)
@@ -71,10 +73,15 @@ def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_d
         return img + ambient
     ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
     rays = camera.rays(xs, ys)
-    rad, hit = _shade(rays, c, radius_mm, light_dir, model, specular, polarization)
-    # pixels near the silhouette: the angular distance to the cone edge is within ~1 pixel
     axis = c / d
     ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
+    if band_px is None:
+        rad, hit = _shade(rays, c, radius_mm, light_dir, model, specular, polarization)
+    else:
+        band = np.abs(ang - beta) < band_px / camera.focal_px
+        rad = np.zeros(rays.shape[:-1] + (3,))
+        rad[band], _ = _shade(rays[band], c, radius_mm, light_dir, model, specular, polarization)
+    # pixels near the silhouette: the angular distance to the cone edge is within ~1 pixel
     edge = np.abs(ang - beta) < 1.5 / camera.focal_px
     if supersample > 1 and np.any(edge):
         ey, ex = np.nonzero(edge)

@@ -86,3 +86,13 @@ def test_unknown_key_is_a_warning_with_hint(tmp_path):
     s = read_session(write(tmp_path, GOOD.replace("radius_mm = 50.0", "radius_mm = 50.0\nradius_m = 0.05")))
     assert len(s.warnings) == 1
     assert "spheres[0].radius_m" in s.warnings[0] and "did you mean 'radius_mm'" in s.warnings[0]
+
+
+def test_numpy_scalars_are_written_as_plain_toml(tmp_path):
+    import numpy as np
+    from dataclasses import replace
+    s = plan_session(tmp_path, radii_mm=(np.float64(30.0),), darks=0)
+    s = replace(s, light=replace(s.light, direction=tuple(np.array([-0.6, 0.0, -0.8]))))
+    write_session(s)
+    assert "np.float64" not in (tmp_path / "session.toml").read_text()
+    assert read_session(tmp_path).light.direction == pytest.approx((-0.6, 0.0, -0.8))
