@@ -112,7 +112,8 @@ def _rough_circle(img, bg, noise, rng):
     import cv2
 
     finite = np.where(np.isfinite(img), img, bg)
-    peak = float(np.percentile(finite, 99.9))
+    step = max(1, int(np.sqrt(finite.size / 250_000)))     # the 99.9th percentile of a subsample will do
+    peak = float(np.percentile(finite[::step, ::step], 99.9))
     thr = bg + max(8.0 * noise, 0.02 * (peak - bg))
     mask = (finite > thr).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -152,8 +153,14 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=No
     g = np.where(sel, np.maximum(grad, 0.0), 0.0)
     wsum = g.sum(axis=1)
     edge_rho = (g * rho[None, :]).sum(axis=1) / np.maximum(wsum, 1e-300)
-    inside = np.array([np.interp(e - 2.0, rho, p) for e, p in zip(edge_rho, prof)])
-    outside = np.array([np.interp(e + 2.5, rho, p) for e, p in zip(edge_rho, prof)])
+    def at(offset):            # each profile linearly interpolated at its own edge + offset
+        f = np.clip((edge_rho + offset - rho[0]) / step, 0.0, rho.size - 1.000001)
+        i = f.astype(np.int64)
+        w = f - i
+        rows = np.arange(prof.shape[0])
+        return prof[rows, i] * (1 - w) + prof[rows, i + 1] * w
+    inside = at(-2.0)
+    outside = at(2.5)
     height = inside - outside
     ok = (height > min_step_sigma * noise) & (np.abs(outside - bg) < 0.2 * np.maximum(height, 1e-300) + 6 * noise)
     ok &= (k > win) & (k < rho.size - 1 - win)
@@ -205,7 +212,7 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     model = SphereRadiance(t, shape, eta, "fresnel")
     # the estimator samples +-6 px about the edge (plus 2.5 px beyond): shade a 10 px band only
     img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model,
-                        band_px=10.0)[..., 1]
+                        band_px=10.0, supersample=4)[..., 1]
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
     c_dir, b_fit, _ = _fit_cone(camera, pts)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.optics import PinholeCamera, angle_between, intersect_sphere
+from acquire.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
 from acquire.sim.scatter import SphereRadiance, fresnel_reflectance
 
 
@@ -72,12 +72,22 @@ def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_d
     if x1 < x0 or y1 < y0:
         return img + ambient
     ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-    rays = camera.rays(xs, ys)
     axis = c / d
-    ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
     if band_px is None:
+        rays = camera.rays(xs, ys)
+        ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
         rad, hit = _shade(rays, c, radius_mm, light_dir, model, specular, polarization)
     else:
+        # only an annulus about the outline: pick it in the image first (cheap), then by angle
+        (ecx, ecy), (ea, eb), _ = conic_to_ellipse(sphere_conic(camera, c, radius_mm))
+        slack = 3.0 + (0.2 * ea if camera.distortion is not None else 0.0)
+        rr = np.hypot(xs - ecx, ys - ecy)
+        cand = (rr > eb - band_px - slack) & (rr < ea + band_px + slack)
+        rays = np.zeros(xs.shape + (3,))
+        rays[..., 2] = 1.0
+        rays[cand] = camera.rays(xs[cand], ys[cand])
+        ang = np.full(xs.shape, np.inf)
+        ang[cand] = np.arccos(np.clip(rays[cand] @ axis, -1.0, 1.0))
         band = np.abs(ang - beta) < band_px / camera.focal_px
         rad = np.zeros(rays.shape[:-1] + (3,))
         rad[band], _ = _shade(rays[band], c, radius_mm, light_dir, model, specular, polarization)
