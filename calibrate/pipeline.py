@@ -17,8 +17,8 @@ from acquire.optics import PinholeCamera, angle_between, intersect_sphere
 from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
-from calibrate.profiles import (BinnedSamples, coarsen, min_phi_per_theta, FalloffFit, ThetaProfile, bin_samples, correct_profile,
-                                fill_theta, fit_view_falloff)
+from calibrate.profiles import (PAPER_C_DEG, BinnedSamples, FalloffFit, ThetaProfile, bin_samples, coarsen,
+                                correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta)
 from calibrate.rawio import RawFrame, full_green, load_frame, superpixels
 from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette
 
@@ -364,6 +364,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                                 "clipped in every exposure of the bracket", hint="add a shorter exposure")
             warnings.append(f"{pick[2].path}: {100 * clipped.mean():.1f}% of sphere pixels clipped in every exposure "
                             f"(limit {100 * opts.clip_limit:.1f}%); they are left out")
+        vals = _occlusion(vals, theta, geo["xy"], where=f"{pick[2].path}: sphere {spec.id}", warnings=warnings)
         vals = _channel_values(vals, opts.channels, pick[2])
         thetas.append(theta)
         tilts.append(geo["tilt"])
@@ -389,6 +390,39 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
                         camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
                         light_directions=len({s.light_direction for s in shots}))
+
+
+def _occlusion(vals: np.ndarray, theta: np.ndarray, xy: np.ndarray, *, where: str, warnings: list,
+               lit_deg: float = 60.0, level: float = 0.2, limit: float = 0.01) -> np.ndarray:
+    """Leave out lit-side pixels at background level (something in front of the sphere) and say so.
+
+    Where theta < ``lit_deg`` every pixel of a lit sphere is bright: its value over max(cos theta,
+    0.25) stays near the lit side's median. A pixel below ``level`` of that is taken as occluded
+    (set NaN, so it is not binned); more than ``limit`` of the lit side so is a warning. The dark
+    side cannot be told from darkness, so beyond a warning the occluder is taken as straight-edged:
+    every pixel at or beyond the occluded lit pixels along the direction from the visible to the
+    occluded ones (in the image) is left out too (losing a little data rather than keeping a wrong one).
+    """
+    gray = vals.mean(axis=1)
+    lit = (theta < np.radians(lit_deg)) & np.isfinite(gray)
+    if lit.sum() < 50:
+        return vals
+    ratio = gray / np.maximum(np.cos(theta), 0.25)
+    ref = float(np.median(ratio[lit]))
+    occluded = lit & (ratio < level * ref)
+    frac = occluded.sum() / lit.sum()
+    if frac > limit:
+        warnings.append(f"{where}: {100 * frac:.1f}% of the lit side is at background level (limit "
+                        f"{100 * limit:.0f}%): occluded or shadowed? those pixels are left out")
+    if frac > limit:
+        d = xy[occluded].mean(axis=0) - xy[lit & ~occluded].mean(axis=0)
+        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        proj = xy @ d
+        occluded = occluded | (proj >= proj[occluded].min() - 1.0)
+    if occluded.any():
+        vals = vals.copy()
+        vals[occluded] = np.nan
+    return vals
 
 
 def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndarray:
@@ -483,15 +517,33 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
                 fits[m] = fit_view_falloff(bins, model=m, phi_max_deg=options.phi_max_deg,
                                            min_count=options.min_count_fit)
             break
-        except ValueError as exc:
+        except ValueError:                  # no row with phi varying enough on these bins
             fits = {}
-            if bins is plain_bins:
-                raise UserError(str(session.path), f"cannot fit the view falloff: {exc}",
-                                hint="the spheres must show a range of view angles (phi)") from None
     models = tuple(m for m in models if m in fits)
-    if not models:
+    if options.view_model == "fresnel-tilt" and not models:
         raise UserError(str(session.path), f"--view-model {options.view_model}: too few pixels per bin to fit "
                         "a tilt-dependent view model", hint="use --view-model fresnel, or larger images")
+    # auto: the simplest model unless a richer one explains the data clearly better (3 % lower rms);
+    # models whose fit is ill-conditioned are not taken
+    usable = [m for m in models if not fits[m].warnings]
+    chosen = None
+    for m in usable:
+        if chosen is None or fits[m].rms_log < 0.97 * fits[chosen].rms_log:
+            chosen = m
+    if chosen is None:
+        why = "no (sphere, theta) row shows phi varying enough" if not fits else \
+            "; ".join(w for m in models for w in fits[m].warnings)
+        warnings.append(f"view falloff: {why}; using the paper's Gaussian, c = {PAPER_C_DEG} deg, a = 0, instead "
+                        "(photograph larger spheres or more view angles to fit it)")
+        try:
+            paper = fit_view_falloff(bins, model="paper", phi_max_deg=options.phi_max_deg, min_count=1)
+        except ValueError:                  # nothing to even compare it with
+            paper = FalloffFit(params={"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0},
+                               stderr={}, rms_log=0.0)
+        fits["paper"] = paper
+        chosen = "paper"
+    falloff = fits[chosen]
+    warnings += [w for w in falloff.warnings]
     checks = [s.polarization for s in spheres if s.polarization is not None]
     if checks:
         w = np.array([1.0 / max(c.leak_stderr, 1e-6) ** 2 for c in checks])
@@ -505,13 +557,6 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
                             + ("the session has a polarizer on the lens only, which removes the reflection only near "
                                "Brewster's angle; put a linear polarizer on the light, crossed with the lens'"
                                if lens_only else "check that the light's polarizer is crossed with the lens'"))
-    # auto: the simplest model unless a richer one explains the data clearly better (3 % lower rms)
-    chosen = models[0]
-    for m in models[1:]:
-        if fits[m].rms_log < 0.97 * fits[chosen].rms_log:
-            chosen = m
-    falloff = fits[chosen]
-    warnings += list(falloff.warnings)
     warnings += qa.check_separability(falloff.residual_by_phi)
     if falloff.at_bounds:
         warnings.append(f"view falloff: the {chosen} fit ends at its bound ({', '.join(falloff.at_bounds)}): "

@@ -260,7 +260,7 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
     dth = th - (np.bincount(rid, weights=w * th) / wsum)[rid]
     sxx = np.bincount(rid, weights=w * dth * dth)
 
-    def logv(p):
+    def logv(p, ph=ph, tilt=tilt):
         if model == "gaussian":
             c = p[0]
             a = p[1] if fit_a else 0.0
@@ -307,8 +307,16 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
         cond = np.linalg.cond(jtj)
         cov = np.linalg.inv(jtj) * s2
         se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        if not np.isfinite(cond) or cond > 1e12:
-            warnings.append(f"view-falloff fit is ill-conditioned (condition number {cond:.2g}): phi covers too little")
+        # judged by what matters, the uncertainty of V itself at phi = 60 deg (a condition number
+        # depends on the parameters' units and is 1 for a one-parameter model)
+        at60 = (np.array([np.radians(60.0)]), np.zeros(1))        # phi = 60 deg, side-on tilt
+        steps = np.diag(np.maximum(np.abs(sol.x) * 1e-4, 1e-6))
+        grad = np.array([(logv(sol.x + dp, *at60)[0] - logv(sol.x - dp, *at60)[0]) / (2 * dp[k])
+                         for k, dp in enumerate(steps)])
+        sd_v60 = float(np.sqrt(max(grad @ cov @ grad, 0.0)))
+        if not np.isfinite(cond) or not np.isfinite(sd_v60) or sd_v60 > 0.05:
+            warnings.append(f"view-falloff {model} fit is ill-conditioned: V(60 deg) uncertain by "
+                            f"{100 * sd_v60:.0f}% (limit 5%): phi covers too little")
     except np.linalg.LinAlgError:
         se = np.full(len(p0), np.inf)
         if p0:
@@ -317,7 +325,7 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
     if model == "gaussian" and not fit_a:
         params["a"] = 0.0
     if model == "paper":
-        params = {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0, "fixed": "paper"}
+        params = {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0}
     stderr = {f"{n}_stderr": float(v) for n, v in zip(names, se)}
     # residual by phi bin (2 deg): how well the separable model explains the data
     res_unw = r / sw

@@ -111,7 +111,10 @@ def _ransac_circle(pts: np.ndarray, rng: np.random.Generator, *, tol_px: float =
 def _rough_circle(img, bg, noise, rng):
     import cv2
 
-    finite = np.where(np.isfinite(img), img, bg)
+    ok = np.isfinite(img)
+    # NaN marks clipped photosites: they are the brightest part of the sphere, not background
+    brightest = float(img[ok].max()) if ok.any() else bg
+    finite = np.where(ok, img, brightest)
     step = max(1, int(np.sqrt(finite.size / 250_000)))     # the 99.9th percentile of a subsample will do
     peak = float(np.percentile(finite[::step, ::step], 99.9))
     thr = bg + max(8.0 * noise, 0.02 * (peak - bg))
@@ -142,8 +145,9 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=No
     rho = np.arange(radius - half_window, radius + half_window + step / 2, step)
     xs = centre[0] + np.cos(psi)[:, None] * rho[None, :]
     ys = centre[1] + np.sin(psi)[:, None] * rho[None, :]
-    top = np.nanmax(img) if np.isfinite(img).any() else bg
-    safe = np.where(np.isfinite(img), img, top)        # NaN marks clipped (bright) pixels
+    ok = np.isfinite(img)
+    top = float(img[ok].max()) if ok.any() else bg
+    safe = np.where(ok, img, top)                      # NaN (or Inf) marks clipped, bright pixels
     prof = map_coordinates(safe, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
     grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
     k = np.argmax(grad, axis=1)

@@ -155,10 +155,10 @@ def _blur_series(theta: np.ndarray, sigma: np.ndarray, terms: int = _SERIES_TERM
 
     max(cos t, 0) = 1/pi + cos(t)/2 + sum_{m>=1} (2/pi) (-1)^{m+1} / (4 m^2 - 1) cos(2 m t).
     """
-    s2 = (sigma * sigma)[..., None]
     m = np.arange(1, terms + 1, dtype=np.float64)
     coeff = (2.0 / np.pi) * (-1.0) ** (m + 1) / (4.0 * m * m - 1.0)
-    with np.errstate(over="ignore", under="ignore"):
+    with np.errstate(over="ignore", under="ignore"):          # sigma -> inf: every harmonic -> 0
+        s2 = (sigma * sigma)[..., None]
         damp = np.exp(-2.0 * m * m * s2)
         out = (1.0 / np.pi + 0.5 * np.exp(-0.5 * sigma * sigma) * np.cos(theta)
                + np.sum(coeff * damp * np.cos(2.0 * m * theta[..., None]), axis=-1))
@@ -249,7 +249,9 @@ def cdrf(theta_rad, kappa_per_mm, *, l_d_mm: float):
         raise ValueError(f"l_d_mm: expected a finite diffusion length >= 0 mm, got {l_d}")
     kappa = _as_float(kappa_per_mm)
     _check_kappa(kappa)
-    return blur_clamped_cosine(theta_rad, l_d * kappa)
+    with np.errstate(over="ignore"):                           # absurd kappa: sigma = inf, the 1/pi limit
+        sigma = l_d * kappa
+    return blur_clamped_cosine(theta_rad, sigma)
 
 
 # --------------------------------------------------------------------------- pre-integrated
@@ -412,7 +414,8 @@ def preintegrated(theta_rad, kappa_per_mm, *, profile: str = "skin", sigma_mm=No
         for v, w in zip(variances, weights):
             if not np.any(w > 0):
                 continue
-            beta = 1.0 / (k * k * v)
+            with np.errstate(under="ignore"):                  # k -> inf: beta -> 0, the 1/pi limit
+                beta = (1.0 / k) ** 2 / v
             n_i = ring_kernel_norm(beta) / (2.0 * np.pi * v)
             d_i = ring_blur_clamped_cosine(th, beta)
             num += (w[None, :] * n_i[:, None]) * d_i[:, None]

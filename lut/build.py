@@ -198,7 +198,10 @@ class LutFunction:
             v, s2 = _theta_resample(r, theta_deg, with_variance=with_variance)
             vals.append(v)
             var.append(s2)
-        vals = np.maximum(np.stack(vals), 0.0)                      # (K, W, C)
+        vals = np.stack(vals)                                        # (K, W, C)
+        self.theta_ringing = (int(np.any(vals < 0, axis=2).sum()),    # resampling along theta rang below 0
+                              float(max(0.0, -vals.min() / float(np.max(self.amplitude)))))
+        vals = np.maximum(vals, 0.0)
         if not self.flat_measured:
             anchor = self.anchor_shape(theta_deg)[:, None] * self.amplitude[None, :]
             vals = np.concatenate([anchor[None], vals])
@@ -307,9 +310,10 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
         wts = interpolation_weights(knots, k_eval, method=f.method)
         out_var = np.einsum("hk,kwc->hwc", wts ** 2, kvar)
     negative = out < 0
-    clamped_cells = int(np.any(negative, axis=2).sum())
-    max_negative = float(np.max(-out[negative] / np.broadcast_to(f.amplitude, out.shape)[negative])) \
-        if negative.any() else 0.0
+    theta_cells, theta_depth = f.theta_ringing
+    clamped_cells = int(np.any(negative, axis=2).sum()) + theta_cells
+    max_negative = max(float(np.max(-out[negative] / np.broadcast_to(f.amplitude, out.shape)[negative]))
+                       if negative.any() else 0.0, theta_depth)
     out = np.maximum(out, 0.0)
     # mask: extrapolated above the most curved sphere; filled where a bracketing row was filled
     mask = np.full((height, width), MASK_MEASURED, np.uint8)
@@ -347,6 +351,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
               extra={"interpolation": f.method, "channels_meaning": "gray" if f.gray else "rgb"})
     report = {"method": f.method, "clamped_negative_cells": clamped_cells, "max_negative_clamped": max_negative,
               "view_model_cells": int((mask == MASK_VIEW_MODEL).sum()),
+              "clamped_negative_theta_samples": theta_cells,
               "extrapolated_rows": int(extrapolated.sum()), "anchor_amplitude": f.amplitude.tolist(),
               "notes": list(f.notes)}
     return BuiltLut(lut=lut, sigma=sigma.astype(np.float32), mask=mask, anchor_amplitude=f.amplitude, report=report)

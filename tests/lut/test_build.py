@@ -108,8 +108,8 @@ def test_negatives_never_leave_the_builder(method):
     assert b.lut.values.min() >= 0.0 and np.all(np.isfinite(b.lut.values)) and np.all(np.isfinite(b.sigma))
     if method != "pchip":
         assert b.report["clamped_negative_cells"] > 0 and b.report["max_negative_clamped"] > 0
-    else:
-        assert b.report["clamped_negative_cells"] == 0
+    else:       # monotone across kappa: what is clamped comes from the theta resampling alone
+        assert b.report["clamped_negative_cells"] == b.report["clamped_negative_theta_samples"]
 
 
 def test_steep_profile_pchip_stays_within_the_bracketing_spheres_knot_aware_rings():
