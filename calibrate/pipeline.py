@@ -503,7 +503,13 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     if not spheres:
         raise UserError(str(session.path), "no sphere has a cross-polarized light shot",
                         hint="add [[shots]] with polarization = \"cross\"")
-    models = ("gaussian", "fresnel", "fresnel-tilt") if options.view_model == "auto" else (options.view_model,)
+    # the tilt term is offered only when some sphere was lit from several directions: with one light,
+    # a pixel's tilt is fixed by where it sits, and the fit can trade it against P(theta) (on a 24 MP
+    # single-light session it took fresnel-tilt for a 3 % lower residual and the rows came out
+    # 2.1 % off instead of 0.4 % with plain fresnel)
+    swept = any(s.light_directions > 1 for s in spheres)
+    auto = ("gaussian", "fresnel", "fresnel-tilt") if swept else ("gaussian", "fresnel")
+    models = auto if options.view_model == "auto" else (options.view_model,)
     fits = {}
     # every model on the same bins (split by tilt class, so their residuals compare), in blocks of
     # 2 theta bins so small spheres contribute rows too; too few pixels for that: unsplit 2 x 2 blocks
