@@ -255,7 +255,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     if not radius_mm > 0:
         raise ValueError(f"radius_mm: expected > 0, got {radius_mm}")
     rng = rng or np.random.default_rng(0)
-    img = np.asarray(image, dtype=np.float64)
+    img = np.asarray(image, dtype=np.float32)          # float32: a 24 MP frame is 96 MB, not 192
     bg, noise = _border_stats(img)
     centre, radius = _rough_circle(img, bg, noise, rng)
     h, w = img.shape
