@@ -134,6 +134,33 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
     return out
 
 
+def _angle_and_uv_lines(names: set, lang: str) -> list[str]:
+    """``cdrf_angle`` and ``cdrf_lut_uv`` in GLSL or HLSL: one text, the language's names swapped in."""
+    atan, vec2, note = (("atan", "vec2", "acos via atan, accurate to float32 (Mesa's acos is off by 1.6e-4 rad)")
+                        if lang == "glsl" else ("atan2", "float2", "acos via atan2, accurate to float32"))
+    clamp_note = "GL_CLAMP_TO_EDGE" if lang == "glsl" else "CLAMP addressing"
+    out = [f"// the angle of a cosine, 0..pi: {note}",
+           "float cdrf_angle(float c) {",
+           f"    return {atan}(sqrt(max((1.0 - c) * (1.0 + c), 0.0)), c);",
+           "}",
+           "",
+           f"{vec2} cdrf_lut_uv(float kappa_per_mm, float cos_theta) {{",
+           "    cos_theta = clamp(cos_theta, -1.0, 1.0);"]
+    if "CDRF_THETA_MIN_RAD" in names:
+        out.append("    float u = (cdrf_angle(cos_theta) - CDRF_THETA_MIN_RAD) / (CDRF_THETA_MAX_RAD - CDRF_THETA_MIN_RAD);")
+    else:
+        out.append("    float u = 0.5 * cos_theta + 0.5;")
+    return out + [
+        "    float v = (kappa_per_mm - CDRF_KAPPA_MIN_PER_MM) / (CDRF_KAPPA_MAX_PER_MM - CDRF_KAPPA_MIN_PER_MM);",
+        f"    // clamp to the edge texel centres: {clamp_note} whatever the sampler says",
+        "    u = clamp(u, 0.5 / CDRF_LUT_WIDTH, 1.0 - 0.5 / CDRF_LUT_WIDTH);",
+        "    v = clamp(v, 0.5 / CDRF_LUT_HEIGHT, 1.0 - 0.5 / CDRF_LUT_HEIGHT);",
+        f"    return {vec2}(u, v);",
+        "}",
+        "",
+    ]
+
+
 def _falloff_lines(names: set, vec: str) -> list[str]:
     """``cdrf_view_falloff(n, l, v)`` in GLSL (vec = "vec3") or HLSL ("float3"): the same text but the type."""
     out = [f"float cdrf_view_falloff({vec} n, {vec} l, {vec} v) {{",
@@ -233,28 +260,8 @@ def glsl_snippet(lut_meta) -> str:
     lines = [_header(meta, "glsl"), ""]
     lines += [f"const float {n} = {v};  // {c}" for n, v, c in consts]
     lines.append("")
+    lines += _angle_and_uv_lines(names, "glsl")
     lines += [
-        "// the angle of a cosine, 0..pi: acos via atan, accurate to float32 (Mesa's acos is off by 1.6e-4 rad)",
-        "float cdrf_angle(float c) {",
-        "    return atan(sqrt(max((1.0 - c) * (1.0 + c), 0.0)), c);",
-        "}",
-        "",
-    ]
-    lines.append("vec2 cdrf_lut_uv(float kappa_per_mm, float cos_theta) {")
-    lines.append("    cos_theta = clamp(cos_theta, -1.0, 1.0);")
-    if "CDRF_THETA_MIN_RAD" in names:
-        lines.append("    float u = (cdrf_angle(cos_theta) - CDRF_THETA_MIN_RAD)"
-                     " / (CDRF_THETA_MAX_RAD - CDRF_THETA_MIN_RAD);")
-    else:
-        lines.append("    float u = 0.5 * cos_theta + 0.5;")
-    lines += [
-        "    float v = (kappa_per_mm - CDRF_KAPPA_MIN_PER_MM) / (CDRF_KAPPA_MAX_PER_MM - CDRF_KAPPA_MIN_PER_MM);",
-        "    // clamp to the edge texel centres: GL_CLAMP_TO_EDGE whatever the sampler says",
-        "    u = clamp(u, 0.5 / CDRF_LUT_WIDTH, 1.0 - 0.5 / CDRF_LUT_WIDTH);",
-        "    v = clamp(v, 0.5 / CDRF_LUT_HEIGHT, 1.0 - 0.5 / CDRF_LUT_HEIGHT);",
-        "    return vec2(u, v);",
-        "}",
-        "",
         "vec3 cdrf_lut_value(sampler2D lut, float kappa_per_mm, float cos_theta) {",
         "    return textureLod(lut, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
         "}",
@@ -292,28 +299,8 @@ def hlsl_snippet(lut_meta) -> str:
     lines = [_header(meta, "hlsl"), ""]
     lines += [f"static const float {n} = {v};  // {c}" for n, v, c in consts]
     lines.append("")
+    lines += _angle_and_uv_lines(names, "hlsl")
     lines += [
-        "// the angle of a cosine, 0..pi: acos via atan2, accurate to float32",
-        "float cdrf_angle(float c) {",
-        "    return atan2(sqrt(max((1.0 - c) * (1.0 + c), 0.0)), c);",
-        "}",
-        "",
-    ]
-    lines.append("float2 cdrf_lut_uv(float kappa_per_mm, float cos_theta) {")
-    lines.append("    cos_theta = clamp(cos_theta, -1.0, 1.0);")
-    if "CDRF_THETA_MIN_RAD" in names:
-        lines.append("    float u = (cdrf_angle(cos_theta) - CDRF_THETA_MIN_RAD)"
-                     " / (CDRF_THETA_MAX_RAD - CDRF_THETA_MIN_RAD);")
-    else:
-        lines.append("    float u = 0.5 * cos_theta + 0.5;")
-    lines += [
-        "    float v = (kappa_per_mm - CDRF_KAPPA_MIN_PER_MM) / (CDRF_KAPPA_MAX_PER_MM - CDRF_KAPPA_MIN_PER_MM);",
-        "    // clamp to the edge texel centres: CLAMP addressing whatever the sampler says",
-        "    u = clamp(u, 0.5 / CDRF_LUT_WIDTH, 1.0 - 0.5 / CDRF_LUT_WIDTH);",
-        "    v = clamp(v, 0.5 / CDRF_LUT_HEIGHT, 1.0 - 0.5 / CDRF_LUT_HEIGHT);",
-        "    return float2(u, v);",
-        "}",
-        "",
         "float3 cdrf_lut_value(Texture2D lut, SamplerState lut_sampler, float kappa_per_mm, float cos_theta) {",
         "    return lut.SampleLevel(lut_sampler, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
         "}",
