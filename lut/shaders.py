@@ -134,6 +134,36 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
     return out
 
 
+def _snippet(lut_meta, lang: str) -> str:
+    """The whole snippet in GLSL or HLSL: one sequence of functions, the language's types swapped in."""
+    meta = _meta_dict(lut_meta)
+    consts = shader_constants(meta)
+    names = {n for n, _, _ in consts}
+    glsl = lang == "glsl"
+    const = "const float" if glsl else "static const float"
+    vec3 = "vec3" if glsl else "float3"
+    tex, tex_args, fetch = (("sampler2D lut", "lut", "textureLod(lut, ") if glsl else
+                            ("Texture2D lut, SamplerState lut_sampler", "lut, lut_sampler",
+                             "lut.SampleLevel(lut_sampler, "))
+    lines = [_header(meta, lang), ""]
+    lines += [f"{const} {n} = {v};  // {c}" for n, v, c in consts]
+    lines.append("")
+    lines += _angle_and_uv_lines(names, lang)
+    lines += [f"{vec3} cdrf_lut_value({tex}, float kappa_per_mm, float cos_theta) {{",
+              f"    return {fetch}cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
+              "}",
+              ""]
+    if "CDRF_FRESNEL_ETA" in names:
+        lines += _fresnel_lines(vec3)
+    lines += _falloff_lines(names, vec3)
+    lines += [f"{vec3} cdrf_shade({tex}, {vec3} n, {vec3} l, {vec3} v, float kappa_per_unit) {{",
+              "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
+              f"    return cdrf_lut_value({tex_args}, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
+              "}",
+              ""]
+    return "\n".join(lines)
+
+
 def _angle_and_uv_lines(names: set, lang: str) -> list[str]:
     """``cdrf_angle`` and ``cdrf_lut_uv`` in GLSL or HLSL: one text, the language's names swapped in."""
     atan, vec2, note = (("atan", "vec2", "acos via atan, accurate to float32 (Mesa's acos is off by 1.6e-4 rad)")
@@ -254,30 +284,7 @@ def glsl_snippet(lut_meta) -> str:
     >>> "vec3 cdrf_shade(sampler2D lut" in glsl_snippet(meta)
     True
     """
-    meta = _meta_dict(lut_meta)
-    consts = shader_constants(meta)
-    names = {n for n, _, _ in consts}
-    lines = [_header(meta, "glsl"), ""]
-    lines += [f"const float {n} = {v};  // {c}" for n, v, c in consts]
-    lines.append("")
-    lines += _angle_and_uv_lines(names, "glsl")
-    lines += [
-        "vec3 cdrf_lut_value(sampler2D lut, float kappa_per_mm, float cos_theta) {",
-        "    return textureLod(lut, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
-        "}",
-        "",
-    ]
-    if "CDRF_FRESNEL_ETA" in names:
-        lines += _fresnel_lines("vec3")
-    lines += _falloff_lines(names, "vec3")
-    lines += [
-        "vec3 cdrf_shade(sampler2D lut, vec3 n, vec3 l, vec3 v, float kappa_per_unit) {",
-        "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
-        "    return cdrf_lut_value(lut, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
-        "}",
-        "",
-    ]
-    return "\n".join(lines)
+    return _snippet(lut_meta, "glsl")
 
 
 def hlsl_snippet(lut_meta) -> str:
@@ -293,31 +300,8 @@ def hlsl_snippet(lut_meta) -> str:
     >>> "static const float CDRF_LUT_WIDTH = 181.0;" in hlsl_snippet(meta)
     True
     """
-    meta = _meta_dict(lut_meta)
-    consts = shader_constants(meta)
-    names = {n for n, _, _ in consts}
-    lines = [_header(meta, "hlsl"), ""]
-    lines += [f"static const float {n} = {v};  // {c}" for n, v, c in consts]
-    lines.append("")
-    lines += _angle_and_uv_lines(names, "hlsl")
-    lines += [
-        "float3 cdrf_lut_value(Texture2D lut, SamplerState lut_sampler, float kappa_per_mm, float cos_theta) {",
-        "    return lut.SampleLevel(lut_sampler, cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
-        "}",
-        "",
-    ]
-    if "CDRF_FRESNEL_ETA" in names:
-        lines += _fresnel_lines("vec3")
-    lines += _falloff_lines(names, "vec3")
-    lines += [
-        "float3 cdrf_shade(Texture2D lut, SamplerState lut_sampler, float3 n, float3 l, float3 v, "
-        "float kappa_per_unit) {",
-        "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
-        "    return cdrf_lut_value(lut, lut_sampler, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
-        "}",
-        "",
-    ]
-    return "\n".join(lines)
+    return _snippet(lut_meta, "hlsl")
+
 
 
 # --------------------------------------------------------------------------- numpy mirror
