@@ -174,6 +174,7 @@ def test_hlsl_mirrors_glsl(u_axis, falloff):
     h = dict(CONST.findall(hlsl))
     assert g == h == {n: v for n, v, _ in shader_constants(lut)}
     assert all(f"static const float {n} = {v};" in hlsl for n, v in g.items())
+    assert not re.search(r"\bvec[234]\b|\bsampler2D\b|textureLod", hlsl)     # no GLSL left in the HLSL
     assert float(g["CDRF_KAPPA_MAX_PER_MM"]) == pytest.approx(0.07)
     assert float(g["CDRF_SCALE_MM_PER_UNIT"]) == pytest.approx(2.5)
     if u_axis == "theta":
