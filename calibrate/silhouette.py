@@ -149,6 +149,7 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=No
     top = float(img[ok].max()) if ok.any() else bg
     safe = np.where(ok, img, top)                      # NaN (or Inf) marks clipped, bright pixels
     prof = map_coordinates(safe, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
+    prof = prof.astype(np.float64)                     # the profiles are small: do their arithmetic in float64
     grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
     k = np.argmax(grad, axis=1)
     win = int(round(1.5 / step))
