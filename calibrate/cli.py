@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+from acquire.cliargs import size_type
 from acquire.errors import UserError, run_cli
 
 EPILOG = """\
@@ -41,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interpolation", choices=("knot-aware", "uniform", "centripetal", "pchip"),
                    default="pchip", help="spline across curvature (default pchip: monotone, the smallest "
                                          "error against simulated truth; knot-aware is the paper's Catmull-Rom)")
-    p.add_argument("--lut-size", default="181x64", metavar="WxH", help="LUT columns (theta) x rows (kappa)")
+    p.add_argument("--lut-size", type=size_type(min_width=2), default="181x64", metavar="WxH", help="LUT columns (theta) x rows (kappa)")
     p.add_argument("--kappa-max", type=float, default=0.07, metavar="PER_MM", help="LUT kappa range top (1/mm)")
     p.add_argument("--phi-max", type=float, default=80.0, metavar="DEG",
                    help="ignore pixels seen more obliquely than this (default 80)")
@@ -54,16 +55,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-        if w < 2 or h < 1:
-            raise ValueError
-        return w, h
-    except ValueError:
-        raise UserError("--lut-size", f"expected WIDTHxHEIGHT like 181x64, got {text!r}") from None
-
-
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     return run_cli(lambda: _run(args))
@@ -73,7 +64,7 @@ def _run(args) -> int:
     from calibrate.pipeline import CalibrationOptions, calibrate_session
     from lut.products import build_products, write_products   # the CLI composes calibrate -> lut
 
-    width, height = _size(args.lut_size)
+    width, height = args.lut_size
     t0 = time.perf_counter()
 
     def progress(msg: str) -> None:

@@ -7,43 +7,17 @@ is instant; every user error is one message and exit status 1 (:func:`acquire.er
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
+from acquire.cliargs import nonnegative, positive, size_type
 from acquire.errors import UserError, did_you_mean, run_cli
 
 STEP = 1.0 / 255.0
 
 
 # --------------------------------------------------------------------------- argument types
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT like 181x64, got {text!r}") from None
-    if w < 2 or h < 1:
-        raise argparse.ArgumentTypeError(f"expected width >= 2 and height >= 1, got {text!r}")
-    return w, h
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _nonnegative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
+_size = size_type(min_width=2, min_height=1)
+_positive, _nonnegative = positive, nonnegative
 
 
 def _method_names() -> tuple[str, ...]:

@@ -11,6 +11,7 @@ import argparse
 import math
 import sys
 
+from acquire.cliargs import positive, size_type
 from acquire.errors import UserError, did_you_mean, run_cli
 from viewer.modes import GRID_DEFAULT, MODES
 
@@ -27,24 +28,8 @@ def _pair(text: str) -> tuple[float, float]:
     return a, b
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(x) for x in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels, got {text!r}") from None
-    if not (8 <= w <= 8192 and 8 <= h <= 8192):
-        raise argparse.ArgumentTypeError(f"expected 8..8192 pixels a side, got {text!r}")
-    return w, h
-
-
-def _positive(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return x
+_size = size_type(min_width=8, min_height=8, max_side=8192)
+_positive = positive
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -91,7 +91,14 @@ def test_fast_mode_geometry(sample_calibration):
 
 
 def test_colour_science_leaves_numpy_printing_alone():
-    from calibrate.color import colour_science
-    before = np.get_printoptions()
-    colour_science()
-    assert np.get_printoptions() == before
+    """In a fresh interpreter (colour may already be imported here): import colour switches numpy to
+    legacy printing, our import must not."""
+    import subprocess
+    import sys
+    code = ("import numpy as np; from calibrate.color import colour_science; colour_science(); "
+            "print(np.get_printoptions()['legacy'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False"
+    raw = ("import numpy as np, colour; print(np.get_printoptions()['legacy'])")
+    assert subprocess.run([sys.executable, "-c", raw], capture_output=True, text=True,
+                          check=True).stdout.strip() != "False"             # the side effect being undone
