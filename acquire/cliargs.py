@@ -38,3 +38,16 @@ def positive(text: str) -> float:
 def nonnegative(text: str) -> float:
     """A finite number >= 0."""
     return _number(text, lambda v: v >= 0, "a number >= 0")
+
+
+def count_type(*, lo: int = 0, hi: int | None = None):
+    """An argparse type: an integer in lo..hi (hi None: no upper bound)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < lo or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"expected an integer {lo}..{'' if hi is None else hi}, got {text!r}")
+        return value
+    return parse

@@ -58,6 +58,11 @@ class PinholeCamera:
                              self.focal_px * factor, (self.cx + 0.5) * factor - 0.5,
                              (self.cy + 0.5) * factor - 0.5, self.distortion)
 
+    def cropped(self, x0: int, y0: int, width_px: int, height_px: int) -> "PinholeCamera":
+        """The same camera on the window of ``width_px`` x ``height_px`` pixels whose top-left pixel is ``(x0, y0)``."""
+        return PinholeCamera(int(width_px), int(height_px), self.focal_px, self.cx - x0, self.cy - y0,
+                             self.distortion)
+
     def _k(self) -> np.ndarray:
         return np.array([[self.focal_px, 0.0, self.cx], [0.0, self.focal_px, self.cy], [0.0, 0.0, 1.0]])
 
@@ -73,8 +78,8 @@ class PinholeCamera:
             und = cv2.undistortPointsIter(pts, self._k(), np.array(self.distortion), None, None,
                                           (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
             nx, ny = und[:, 0, 0].reshape(x.shape), und[:, 0, 1].reshape(x.shape)
-        d = np.stack([nx, ny, np.ones_like(nx)], axis=-1)
-        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+        inv = 1.0 / np.sqrt(nx * nx + ny * ny + 1.0)
+        return np.stack([nx * inv, ny * inv, inv], axis=-1)
 
     def project(self, points_mm) -> np.ndarray:
         """Image coordinates (..., 2) of camera-frame points (..., 3), z > 0."""

@@ -8,7 +8,9 @@
    into ``bench/out/calib_session_<width>px/`` and reused while its parameters match (the
    generation time is printed either way).
 2. The floor: the time to decode the same RAW files with rawpy alone (``rawpy.imread`` +
-   a copy of ``raw_image_visible``), in a child process, before and after the settings (best kept).
+   a copy of ``raw_image_visible``), in a child process, before and after the settings (best kept);
+   one file after another (the issue's floor, the one the target is judged on), and also in as many
+   threads as calibrate's default uses (calibrate works on spheres in parallel; so can a decode).
 3. Each speed setting runs ``calibrate_session`` + ``build_products`` in its own child process:
    wall time (inside the child, imports excluded), its peak RSS (``ru_maxrss`` of that child via
    ``os.wait4``), a stage breakdown from the progress callback, and the error against the
@@ -48,7 +50,12 @@ LUT_SIZE = (181, 64)
 
 #: name -> (CalibrationOptions keyword arguments, one line saying what it changes)
 SETTINGS: dict[str, tuple[dict, str]] = {
-    "default": ({}, "full-res green silhouette + limb model, theta 1 deg, phi 2 deg, view model auto"),
+    "default": ({}, "full-res green silhouette + limb model, theta 1 deg, phi 2 deg, view model auto, every quad "
+                    "up to ~300k per sphere (a stride beyond), one thread per core (at most 4)"),
+    "1thread": ({"workers": 1}, "the default on one thread (spheres one at a time)"),
+    "stride1": ({"pixel_stride": 1}, "every quad of every sphere"),
+    "stride2": ({"pixel_stride": 2}, "every 2nd quad along each axis (a quarter)"),
+    "stride4": ({"pixel_stride": 4}, "every 4th quad along each axis (1/16)"),
     "fast": ({"fast": True}, "--fast: silhouette on the half-size green plane"),
     "theta0.5": ({"theta_bin_deg": 0.5}, "theta bins 0.5 deg"),
     "theta2": ({"theta_bin_deg": 2.0}, "theta bins 2 deg"),
@@ -57,6 +64,7 @@ SETTINGS: dict[str, tuple[dict, str]] = {
     "fresnel": ({"view_model": "fresnel"}, "one view model (fresnel) instead of auto (both fitted)"),
     "nolimb": ({"limb_eta": None}, "no limb-bias model in the silhouette fit"),
     "fast+nolimb": ({"fast": True, "limb_eta": None}, "--fast and no limb-bias model"),
+    "fast+stride4": ({"fast": True, "pixel_stride": 4}, "--fast and every 4th quad"),
 }
 TARGET_RATIO = 2.0
 TARGET_PEAK_BYTES = 2 * 1024 ** 3
@@ -117,8 +125,17 @@ def ensure_session(width: int, *, regenerate: bool) -> tuple[Path, dict]:
 
 
 # --------------------------------------------------------------------------- child: floor
-def child_floor(folder: Path, out_json: Path) -> int:
-    """Decode every RAW file calibrate reads with rawpy alone: open + copy of raw_image_visible."""
+def default_workers() -> int:
+    """The threads calibrate's default (workers 0) uses here."""
+    import os
+    return min(os.cpu_count() or 1, 4)
+
+
+def child_floor(folder: Path, out_json: Path, threads: int = 1) -> int:
+    """Decode every RAW file calibrate reads with rawpy alone: open + copy of raw_image_visible,
+    one file after another or in ``threads`` threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
     import numpy as np
     import rawpy
 
@@ -126,14 +143,19 @@ def child_floor(folder: Path, out_json: Path) -> int:
 
     s = read_session(folder)
     paths = [s.shot_path(shot) for shot in s.shots if shot.polarization == "cross" or shot.kind != "light"]
-    t0 = time.perf_counter()
-    total = 0
-    for p in paths:
+
+    def decode(p) -> int:
         with rawpy.imread(str(p)) as raw:
-            a = np.array(raw.raw_image_visible)
-        total += a.size
+            return np.array(raw.raw_image_visible).size
+
+    t0 = time.perf_counter()
+    if threads > 1:
+        with ThreadPoolExecutor(threads) as ex:
+            total = sum(ex.map(decode, paths))
+    else:
+        total = sum(decode(p) for p in paths)
     dt = time.perf_counter() - t0
-    out_json.write_text(json.dumps({"floor_s": dt, "files": len(paths), "pixels": total,
+    out_json.write_text(json.dumps({"floor_s": dt, "files": len(paths), "pixels": total, "threads": threads,
                                     "peak_bytes": bc.self_maxrss_bytes()}))
     return 0
 
@@ -240,9 +262,9 @@ def run_setting(folder: Path, setting: str, *, profile: bool = False) -> dict:
     return data
 
 
-def measure_floor(folder: Path) -> dict:
+def measure_floor(folder: Path, threads: int = 1) -> dict:
     out_json = bc.out_dir() / ".child_floor.json"
-    run = bc.run_child(bc.python_argv(__file__, "--child-floor", folder, out_json))
+    run = bc.run_child(bc.python_argv(__file__, "--child-floor", folder, out_json, threads))
     if run.returncode != 0:
         raise SystemExit(f"rawpy floor failed (exit {run.returncode}):\n{run.stderr[-2000:]}")
     data = json.loads(out_json.read_text())
@@ -254,23 +276,25 @@ def measure_floor(folder: Path) -> dict:
 def report(data: dict) -> Path | None:
     """Print the table, the stage breakdown and the verdicts of a run, and draw its plot; returns the plot path."""
     results, floor = data["results"], data["floor"]["best_s"]
+    par, threads = data["floor"].get("parallel_best_s", floor), data["floor"].get("threads", 1)
     size, info = data["session"]["image_size_px"], data["machine"]
     n_files = data["floor"]["before"]["files"]
-    headers = ["setting", "calib s", "x floor", "LUT s", "peak MB", "prof rms % mean", "worst",
+    headers = ["setting", "calib s", "x floor", f"x {threads}-thr floor", "LUT s", "peak MB", "prof rms % mean", "worst",
                "LUT rms % all", "LUT max % all", "LUT rel rms % measured", "warnings"]
     rows = []
     for r in results:
         if "failed" in r:
-            rows.append([r["setting"], "FAILED", "", "", f"{r['peak_bytes'] / bc.MB:.0f}", "", "", "", "", "", ""])
+            rows.append([r["setting"], "FAILED", "", "", "", f"{r['peak_bytes'] / bc.MB:.0f}", "", "", "", "", "", ""])
             continue
-        rows.append([r["setting"], f"{r['calibrate_s']:.2f}", f"{r['calibrate_s'] / floor:.1f}",
+        rows.append([r["setting"], f"{r['calibrate_s']:.2f}", f"{r['calibrate_s'] / floor:.1f}", f"{r['calibrate_s'] / par:.1f}",
                      f"{r['lut_s']:.3f}", f"{r['peak_bytes'] / bc.MB:.0f}",
                      f"{100 * r['profile_rms_mean']:.2f}", f"{100 * r['profile_rms_worst']:.2f}",
                      f"{100 * r['lut_rms']:.2f}", f"{100 * r['lut_max']:.2f}",
                      "" if r["lut_rms_measured"] is None else f"{100 * r['lut_rms_measured']:.2f}",
                      str(len(r["warnings"]))])
     bc.print_table(headers, rows, right=set(range(1, len(headers))))
-    print(f"(floor {floor:.3f} s = rawpy decode of the same {n_files} files; prof rms: relative RMS per sphere row "
+    print(f"(floor {floor:.3f} s = rawpy decode of the same {n_files} files one after another, {par:.3f} s in "
+          f"{threads} threads; prof rms: relative RMS per sphere row "
           "over its measured theta range, one global scale; LUT: 181x64 against the table built from the true "
           "profiles after one scale; 'all': on the LUT scale, 1 = kappa 0 theta 0, one 8-bit step = 0.39 %; "
           "'measured': relative to the true cells' RMS)")
@@ -298,7 +322,8 @@ def report(data: dict) -> Path | None:
     for r in ok:
         ratio = r["calibrate_s"] / floor
         gb = r["peak_bytes"] / 1024 ** 3
-        print(f"  {r['setting']:12s} time {ratio:5.1f}x the floor ({bc.verdict(ratio, TARGET_RATIO, unit='x')}); "
+        print(f"  {r['setting']:12s} time {ratio:5.1f}x the floor ({bc.verdict(ratio, TARGET_RATIO, unit='x')}; "
+              f"{r['calibrate_s'] / par:.1f}x the {threads}-thread floor); "
               f"peak {gb:.2f} GB ({bc.verdict(gb, TARGET_PEAK_BYTES / 1024 ** 3, unit='GB')})")
     best = min(ok, key=lambda r: r["calibrate_s"])
     print(f"  fastest setting {best['setting']}: {best['calibrate_s']:.2f} s = {best['calibrate_s'] / floor:.1f}x "
@@ -336,14 +361,14 @@ def main(argv=None) -> int:
     p.add_argument("--report-only", type=Path, metavar="JSON",
                    help="print the table and redraw the plot of an earlier run's bench/out/bench_calibrate_*.json")
     p.add_argument("--child-generate", nargs=2, metavar=("FOLDER", "WIDTH"), help=argparse.SUPPRESS)
-    p.add_argument("--child-floor", nargs=2, metavar=("FOLDER", "JSON"), help=argparse.SUPPRESS)
+    p.add_argument("--child-floor", nargs=3, metavar=("FOLDER", "JSON", "THREADS"), help=argparse.SUPPRESS)
     p.add_argument("--child-calibrate", nargs=3, metavar=("FOLDER", "SETTING", "JSON"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
     if args.child_generate:
         return child_generate(Path(args.child_generate[0]), int(args.child_generate[1]))
     if args.child_floor:
-        return child_floor(Path(args.child_floor[0]), Path(args.child_floor[1]))
+        return child_floor(Path(args.child_floor[0]), Path(args.child_floor[1]), int(args.child_floor[2]))
     if args.child_calibrate:
         f, setting, out = args.child_calibrate
         return child_calibrate(Path(f), setting, Path(out), profile=args.profile)
@@ -373,10 +398,14 @@ def main(argv=None) -> int:
     print(f"          {how} in {gen['generate_s']:.1f} s (peak {gen['generate_peak_bytes'] / bc.MB:.0f} MB) "
           f"on {gen['date']}" + (f", commit {gen['commit']}" if gen.get("commit") else ""))
 
+    threads = default_workers()
     floor_a = measure_floor(folder)
     print(f"floor     rawpy open + raw_image_visible copy of {floor_a['files']} files: {floor_a['floor_s']:.3f} s "
           f"({1e3 * floor_a['floor_s'] / floor_a['files']:.0f} ms/file), peak {floor_a['peak_bytes'] / bc.MB:.0f} MB",
           flush=True)
+    par_a = measure_floor(folder, threads) if threads > 1 else floor_a
+    if threads > 1:
+        print(f"          the same in {threads} threads (as calibrate's default): {par_a['floor_s']:.3f} s", flush=True)
     results = []
     for n in names:
         t0 = time.perf_counter()
@@ -385,13 +414,17 @@ def main(argv=None) -> int:
         state = r.get("failed") or f"calibrate {r['calibrate_s']:.2f} s, peak {r['peak_bytes'] / bc.MB:.0f} MB"
         print(f"  {n:12s} {state}  ({time.perf_counter() - t0:.1f} s with start-up)", flush=True)
     floor_b = measure_floor(folder)
+    par_b = measure_floor(folder, threads) if threads > 1 else floor_b
     floor = min(floor_a["floor_s"], floor_b["floor_s"])
-    print(f"floor     again after the settings: {floor_b['floor_s']:.3f} s; using the best, {floor:.3f} s")
+    par = min(par_a["floor_s"], par_b["floor_s"])
+    print(f"floor     again after the settings: {floor_b['floor_s']:.3f} s ({par_b['floor_s']:.3f} s in {threads} "
+          f"threads); using the best, {floor:.3f} s ({par:.3f} s)")
     info["load_1min_end"] = bc.machine_info()["load_1min"]
     print(f"load      {info['load_1min']} at the start, {info['load_1min_end']} at the end (1-minute average)")
     print()
     data = {"machine": info, "session": {"folder": str(folder), **gen, "image_size_px": size},
-            "floor": {"before": floor_a, "after": floor_b, "best_s": floor},
+            "floor": {"before": floor_a, "after": floor_b, "best_s": floor, "threads": threads,
+                      "parallel_before": par_a, "parallel_after": par_b, "parallel_best_s": par},
             "results": results, "settings": {k: v[0] for k, v in SETTINGS.items()}}
     json_path = bc.write_json(f"bench_calibrate_{width}px.json", data)
     plot = report(data)

@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from acquire.cliargs import size_type
+from acquire.cliargs import count_type, size_type
 from acquire.errors import UserError, run_cli
 
 EPILOG = """\
@@ -34,6 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "colour matrix; rgb: one LUT per channel")
     p.add_argument("--fast", action="store_true",
                    help="fit silhouettes on the half-size green plane (faster; see README for the error)")
+    p.add_argument("--pixel-stride", type=count_type(lo=0, hi=16), default=0, metavar="N",
+                   help="sample every N-th 2x2 quad of each sphere along each axis (default 0: every quad up to "
+                        "about 300k per sphere, a stride beyond; see README for the error)")
+    p.add_argument("--workers", type=count_type(lo=0, hi=64), default=0, metavar="N",
+                   help="spheres calibrated at once (default 0: one per CPU core, at most 4)")
     p.add_argument("--allow-srgb", action="store_true",
                    help="accept 8-bit sRGB images (decoded with the sRGB curve; RAW is better)")
     p.add_argument("--view-model", choices=("auto", "gaussian", "fresnel"), default="auto",
@@ -73,7 +78,7 @@ def _run(args) -> int:
 
     opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
                               check_polarization=args.check_polarization, fast=args.fast,
-                              allow_srgb=args.allow_srgb)
+                              allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers)
     result = calibrate_session(args.session, opts, progress=progress)
     products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
                               method=args.interpolation)

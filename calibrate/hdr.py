@@ -28,7 +28,7 @@ class Exposure:
 
 @dataclass(frozen=True)
 class MergedImage:
-    """``radiance`` (h, w, C) in DN/s (NaN where every exposure clipped), ``stderr`` alike,
+    """``radiance`` (h, w, C) float32 in DN/s (NaN where every exposure clipped), ``stderr`` alike,
     ``n_used`` (h, w) exposures used per quad, ``all_clipped`` (h, w)."""
     radiance: np.ndarray
     stderr: np.ndarray
@@ -68,19 +68,32 @@ def merge_exposures(exposures: list[Exposure], *, white_dn, read_noise_dn: float
     white = np.broadcast_to(np.asarray(white_dn, dtype=np.float64), shape[-1:])
     if not np.all(white > 0) or read_noise_dn < 0 or not gain_e_per_dn > 0:
         raise ValueError("white_dn, read_noise_dn, gain_e_per_dn: expected positive values")
-    lim = near_clip * white
-    usable = [(~e.clipped)[..., None] & (e.signal_dn < lim) & np.isfinite(e.signal_dn) for e in exposures]
-    var_r = max(read_noise_dn, 1e-3) ** 2
+    # float32 and in place: a 50 mm sphere at 24 MP is 2 M quads x 3 channels per exposure
+    lim = (near_clip * white).astype(np.float32)
+    signals = [np.asarray(e.signal_dn, dtype=np.float32) for e in exposures]
+    unusable = []
+    for e, sig in zip(exposures, signals):
+        bad = ~((sig < lim) & (sig > np.float32(-np.inf)))  # NaN and -Inf compare False: unusable too
+        if e.clipped.any():
+            bad |= e.clipped[..., None]
+        unusable.append(bad)
+    var_r = np.float32(max(read_noise_dn, 1e-3) ** 2)
     est = None
-    for _ in range(2):
-        num = np.zeros(shape)
-        den = np.zeros(shape)
-        for e, ok in zip(exposures, usable):
-            t = e.exposure_s
-            x = np.maximum(np.nan_to_num(est if est is not None else e.signal_dn / t), 0.0)
-            w = np.where(ok, t * t / (x * t / gain_e_per_dn + var_r), 0.0)
-            num += w * np.where(ok, e.signal_dn / t, 0.0)
+    for _ in range(2 if len(exposures) > 1 else 1):        # one exposure: the first pass is final
+        num = np.zeros(shape, np.float32)
+        den = np.zeros(shape, np.float32)
+        for e, sig, bad in zip(exposures, signals, unusable):
+            t = np.float32(e.exposure_s)
+            rate = sig / t
+            np.copyto(rate, np.float32(0.0), where=bad)
+            w = np.maximum(est if est is not None else rate, np.float32(0.0))
+            w *= t / np.float32(gain_e_per_dn)
+            w += var_r
+            np.divide(t * t, w, out=w)
+            np.copyto(w, np.float32(0.0), where=bad)
             den += w
+            rate *= w
+            num += rate
         with np.errstate(invalid="ignore", divide="ignore"):
             est = num / den
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -88,6 +101,6 @@ def merge_exposures(exposures: list[Exposure], *, white_dn, read_noise_dn: float
     none = den <= 0
     est[none] = np.nan
     stderr[none] = np.nan
-    n_used = np.sum([np.all(ok, axis=-1) for ok in usable], axis=0)
+    n_used = np.sum([~np.any(bad, axis=-1) for bad in unusable], axis=0)
     all_clipped = np.all(none, axis=-1)
     return MergedImage(radiance=est, stderr=stderr, n_used=n_used, all_clipped=all_clipped)

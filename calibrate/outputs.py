@@ -47,7 +47,7 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
                            "axes_px": [_r(v, 3) for v in fit.ellipse_axes_px],
                            "angle_deg": _r(fit.ellipse_angle_deg, 2), "rms_px": _r(fit.rms_px, 4),
                            "edge_points": int(len(fit.edge_points_px)), "arc_fraction": _r(fit.arc_fraction, 3)},
-            "pixels_used": s.pixels_used, "shots": s.shots, "warnings": s.warnings,
+            "pixels_used": s.pixels_used, "pixel_stride": s.pixel_stride, "shots": s.shots, "warnings": s.warnings,
             "light_directions": s.light_directions,
             "theta_on_view_model_fraction": _r(float(s.profile.modelled.sum()) / max(int(s.profile.measured.sum()), 1), 4),
             "turntable_spread_rel": None if s.spread_rel is None else _r(s.spread_rel, 5),

@@ -19,8 +19,8 @@ from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
 from calibrate.profiles import (PAPER_C_DEG, BinnedSamples, FalloffFit, ThetaProfile, bin_samples, coarsen,
                                 correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta)
-from calibrate.rawio import RawFrame, full_green, load_frame, superpixels
-from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette
+from calibrate.rawio import RawFrame, RawMosaic, full_green, load_frame, open_frame, superpixels
+from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette, rough_outline
 
 CHANNELS = ("gray", "luminance", "rgb")
 
@@ -41,6 +41,10 @@ class CalibrationOptions:
     edge_margin_px : pixels within this distance (full-resolution px) of the silhouette are excluded:
         their 2x2 quad straddles the edge.
     limb_eta : refractive index of the limb model for the silhouette's bias correction (None: off).
+    pixel_stride : sample every n-th quad along each axis of a sphere (1: all; 2: a quarter, faster;
+        0: auto, every quad up to about AUTO_STRIDE_QUADS quads in the sphere's box, a stride beyond).
+    workers : spheres calibrated at once, in threads (0: one per CPU core, at most 4; 1: one at a time).
+        The results do not depend on it.
     """
     channels: str = "gray"
     view_model: str = "auto"
@@ -59,8 +63,14 @@ class CalibrationOptions:
     check_polarization: bool = False
     allow_srgb: bool = False
     fast: bool = False
+    pixel_stride: int = 0
+    workers: int = 0
 
     def __post_init__(self):
+        if not (isinstance(self.pixel_stride, int) and 0 <= self.pixel_stride <= 16):
+            raise ValueError(f"pixel_stride: expected an integer 0..16, got {self.pixel_stride!r}")
+        if not (isinstance(self.workers, int) and self.workers >= 0):
+            raise ValueError(f"workers: expected an integer >= 0, got {self.workers!r}")
         if self.channels not in CHANNELS:
             raise ValueError(f"channels: expected one of {', '.join(CHANNELS)}, got {self.channels!r}")
         if self.view_model not in ("auto", "gaussian", "fresnel", "fresnel-tilt", "paper"):
@@ -88,6 +98,7 @@ class SphereResult:
     binned_tilt: BinnedSamples | None = None           # the same samples, phi bins split by tilt class
     preview_offset: tuple[int, int] = (0, 0)           # (row, col) of image_preview's first quad
     light_directions: int = 1                          # distinct light directions among its shots
+    pixel_stride: int = 1                              # every n-th quad along each axis was sampled
 
 
 @dataclass
@@ -106,7 +117,7 @@ class CalibrationResult:
 
 
 def _camera_for(session: Session, frame: RawFrame) -> PinholeCamera:
-    rows, cols = frame.shape
+    rows, cols = frame.frame_shape
     return PinholeCamera.from_sensor(width_px=cols, height_px=rows, sensor_width_mm=session.camera.sensor_width_mm,
                                      focal_length_mm=session.camera.focal_length_mm,
                                      principal_point_px=session.camera.principal_point_px,
@@ -115,31 +126,37 @@ def _camera_for(session: Session, frame: RawFrame) -> PinholeCamera:
 
 @dataclass(frozen=True)
 class Corrections:
-    """Dark frames (mean signal per exposure time, DN), a flat field (quad gain, median 1), read noise."""
+    """Dark frames (mean signal per exposure time, DN), their means, a flat field (quad gain, median 1), read noise."""
     darks: dict
     flat: np.ndarray | None
     read_noise_dn: float
+    dark_means: dict = field(default_factory=dict)
 
 
 def _corrections(session: Session) -> Corrections:
-    groups: dict[float, list[np.ndarray]] = {}
+    """Darks (a single dark per exposure time is held as its mosaic and linearised per window), flat, read noise."""
+    groups: dict[float, list[RawMosaic]] = {}
     shape = None
     first = None
     for shot in session.shots:
         if shot.kind != "dark":
             continue
-        frame, _ = load_frame(session.shot_path(shot), allow_srgb=True)
-        if shape is not None and frame.shape != shape:
-            raise UserError(str(frame.path), f"dark frame is {frame.shape[1]}x{frame.shape[0]} px, "
+        mos, _ = open_frame(session.shot_path(shot), allow_srgb=True)
+        if shape is not None and mos.shape != shape:
+            raise UserError(str(mos.path), f"dark frame is {mos.shape[1]}x{mos.shape[0]} px, "
                             f"{first} is {shape[1]}x{shape[0]} px", hint="take every dark with the same camera")
-        shape, first = frame.shape, frame.path.name
-        groups.setdefault(shot.exposure_s or 0.0, []).append(frame.signal_dn)
-    darks = {t: np.mean(v, axis=0).astype(np.float32) for t, v in groups.items()}
+        shape, first = mos.shape, mos.path.name
+        groups.setdefault(shot.exposure_s or 0.0, []).append(mos)
+    darks = {t: (v[0] if len(v) == 1 else np.mean([m.frame().signal_dn for m in v], axis=0, dtype=np.float32))
+             for t, v in groups.items()}
     read_noise = 2.0
     if groups:
         one = next(iter(groups.values()))[0]
-        med = float(np.median(one))
-        read_noise = max(float(np.median(np.abs(one - med))) * 1.4826, 0.5)
+        rows, cols = one.shape                             # a central window of about 1 M photosites will do
+        y0, x0 = max(rows // 2 - 512, 0) // 2 * 2, max(cols // 2 - 512, 0) // 2 * 2
+        sig = one.frame((y0, min(y0 + 1024, rows), x0, min(x0 + 1024, cols))).signal_dn
+        med = float(np.median(sig))
+        read_noise = max(float(np.median(np.abs(sig - med))) * 1.4826, 0.5)
     flats = [s for s in session.shots if s.kind == "flat"]
     flat = None
     if flats:
@@ -155,7 +172,15 @@ def _corrections(session: Session) -> Corrections:
         if not np.all(np.isfinite(flat)) or flat.min() <= 0.05:
             raise UserError(str(session.shot_path(flats[0])), "flat field has dark or invalid regions "
                             f"(minimum gain {np.nanmin(flat):.3f}, limit 0.05)")
-    return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise)
+    return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise,
+                       dark_means={t: _mean_signal(d) for t, d in darks.items()})
+
+
+def _mean_signal(dark) -> float:
+    """Mean dark signal (DN) of a dark's mosaic or of a mean dark frame."""
+    if isinstance(dark, RawMosaic):
+        return float(np.mean(dark.mosaic, dtype=np.float64) - np.mean(dark.black_dn, dtype=np.float64))
+    return float(np.mean(dark, dtype=np.float64))
 
 
 def _subtract_dark(frame: RawFrame, exposure_s: float, corr: Corrections, where: str) -> RawFrame:
@@ -163,18 +188,22 @@ def _subtract_dark(frame: RawFrame, exposure_s: float, corr: Corrections, where:
 
     Scaling a per-pixel dark frame to another exposure would scale its read noise with it (20x
     for a 1 s shot with 50 ms darks), so only the mean dark current is carried across exposure times.
+    ``frame`` may be a window of its shot: the dark's same window is subtracted.
     """
     if not corr.darks:
         return frame
     from dataclasses import replace
     t = min(corr.darks, key=lambda k: abs(k - exposure_s))
     d = corr.darks[t]
-    if d.shape != frame.shape:
+    rows, cols = frame.frame_shape
+    if d.shape != (rows, cols):
         raise UserError(where, f"dark frame is {d.shape[1]}x{d.shape[0]} px but this shot is "
-                        f"{frame.shape[1]}x{frame.shape[0]} px", hint="take darks with the same camera settings")
+                        f"{cols}x{rows} px", hint="take darks with the same camera settings")
     if abs(t - exposure_s) <= 0.01 * exposure_s:
-        return replace(frame, signal_dn=frame.signal_dn - d)
-    rate = float(np.mean(d)) / t if t > 0 else 0.0
+        (y0, x0), (h, w) = frame.origin, frame.shape
+        window = d.frame((y0, y0 + h, x0, x0 + w)).signal_dn if isinstance(d, RawMosaic) else d[y0:y0 + h, x0:x0 + w]
+        return replace(frame, signal_dn=frame.signal_dn - window)
+    rate = corr.dark_means[t] / t if t > 0 else 0.0
     return replace(frame, signal_dn=frame.signal_dn - np.float32(rate * exposure_s))
 
 
@@ -195,56 +224,143 @@ def _to_full_plane(fit: SphereFit, cam: PinholeCamera, radius_mm: float) -> Sphe
 
 
 def _pick_silhouette_frame(frames):
-    """The longest exposure that is not noticeably clipped (else the shortest): the best edge contrast."""
+    """The longest exposure that is not noticeably clipped (else the shortest): the best edge contrast.
+
+    "Noticeably": 2 % of the whole frame's photosites (a shot may be held as a window about the
+    sphere; nothing outside it is bright enough to clip).
+    """
     frames = sorted(frames, key=lambda f: f[1])
     pick = frames[0]
     for f in frames:
-        if f[2].saturated.mean() < 0.02:
+        if f[2].saturated_count() < 0.02 * math.prod(f[2].frame_shape):
             pick = f
     return pick
 
 
-def _sphere_box(half: PinholeCamera, fit: SphereFit) -> tuple[int, int, int, int]:
-    """(y0, y1, x0, x1), inclusive, of the quads that can hold the sphere on the half-resolution plane."""
+#: ``pixel_stride`` 0 (auto) samples every quad of a sphere's box up to about this many quads, and
+#: every n-th along each axis beyond (see bench/bench_calibrate.py for its error and time)
+AUTO_STRIDE_QUADS = 300_000
+
+
+def auto_stride(box: tuple[int, int, int, int]) -> int:
+    """The pixel stride of ``pixel_stride`` 0 for an inclusive box of quads."""
+    y0, y1, x0, x1 = box
+    return max(1, int(round(math.sqrt((y1 - y0 + 1) * (x1 - x0 + 1) / AUTO_STRIDE_QUADS))))
+
+
+#: frames of more photosites than this are cut to a window about the sphere before linearising
+WINDOW_ABOVE_PX = 4_000_000
+
+
+def _sphere_window(mos: RawMosaic) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1) photosites about the sphere in a large frame, from its green photosites
+    subsampled to about 1 M; None (the whole frame) for small frames or when nothing is found.
+
+    The window reaches 25 % of the radius plus 8 subsampled pixels beyond the rough outline: the
+    fit checks that the outline stays clear of its inner sides and the caller retries on the whole
+    frame when it does not.
+    """
+    rows, cols = mos.shape
+    if rows * cols <= WINDOW_ABOVE_PX:
+        return None
+    s = max(1, int(np.ceil(np.sqrt(rows * cols / 4 / 1e6))))
+    gy, gx = (int(v[0]) for v in np.nonzero(mos.pattern == 1))
+    plane = mos.mosaic[gy::2 * s, gx::2 * s].astype(np.float32) - np.float32(mos.black_dn[gy, gx])
+    try:
+        (cx, cy), r = rough_outline(plane)
+    except SilhouetteError:
+        return None
+    x, y, rad = gx + 2 * s * cx, gy + 2 * s * cy, 2 * s * r
+    pad = 0.25 * rad + 16 * s + 24
+    y0, x0 = max(int(y - rad - pad) // 2 * 2, 0), max(int(x - rad - pad) // 2 * 2, 0)
+    y1, x1 = min(int(y + rad + pad) + 2, rows), min(int(x + rad + pad) + 2, cols)
+    if y1 - y0 < 16 or x1 - x0 < 16:
+        return None
+    return y0, y1, x0, x1
+
+
+def _sphere_box(half: PinholeCamera, fit: SphereFit, frame: RawFrame) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1), inclusive, of the quads that can hold the sphere on the half-resolution plane,
+    within ``frame`` (the whole frame or the window the fit was made on)."""
     ex, ey = fit.ellipse_centre_px
     a = fit.ellipse_axes_px[0]
     if half.distortion is not None:                       # the outline is not the conic: widen the box
         ex, ey = 2 * half.project(fit.centre_mm) + 0.5
         a = 1.2 * a + 4
+    (oy, ox), (h, w) = frame.origin, frame.shape
     hx, hy, ha = (ex - 0.5) / 2, (ey - 0.5) / 2, a / 2 + 2
-    x0, x1 = int(max(hx - ha, 0)), int(min(hx + ha, half.width_px - 1))
-    y0, y1 = int(max(hy - ha, 0)), int(min(hy + ha, half.height_px - 1))
+    x0, x1 = int(max(hx - ha, ox // 2)), int(min(hx + ha, (ox + w) // 2 - 1, half.width_px - 1))
+    y0, y1 = int(max(hy - ha, oy // 2)), int(min(hy + ha, (oy + h) // 2 - 1, half.height_px - 1))
     return y0, y1, x0, x1
 
 
-def _pixel_angles(half: PinholeCamera, fit: SphereFit, radius_mm: float, light_dir, margin_rad: float):
-    """Quads inside the sphere (minus an edge margin) with their theta and phi (radians).
+def _quad_window(box: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """The photosites (y0, y1, x0, x1), ends exclusive, of an inclusive box of quads."""
+    y0, y1, x0, x1 = box
+    return 2 * y0, 2 * y1 + 2, 2 * x0, 2 * x1 + 2
 
-    Returns (y0, y1, x0, x1) of the bounding box on the half-resolution plane, the inside mask
-    of that box, and theta, phi of the inside quads.
+
+def _pixel_angles(half: PinholeCamera, fit: SphereFit, box, radius_mm: float, light_dir, margin_rad: float,
+                  stride: int = 1):
+    """Quads of ``box`` (inclusive, half-resolution plane; every ``stride``-th along each axis) inside
+    the sphere, minus an edge margin, with their theta and phi (radians).
+
+    Returns the inside mask of the (strided) box, and theta, phi and the geometry of the inside quads.
     """
-    y0, y1, x0, x1 = _sphere_box(half, fit)
-    ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
+    y0, y1, x0, x1 = box
+    ys, xs = np.mgrid[y0:y1 + 1:stride, x0:x1 + 1:stride]
     rays = half.rays(xs.astype(np.float64), ys.astype(np.float64))
-    t, n = intersect_sphere(rays, fit.centre_mm, radius_mm)
     axis = fit.centre_mm / np.linalg.norm(fit.centre_mm)
-    ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
-    inside = np.isfinite(t) & (ang < fit.beta_rad - margin_rad)
+    # inside the cone of half-angle beta - margin about the sphere's direction: a dot product per quad
+    inside = rays @ axis > np.cos(max(fit.beta_rad - margin_rad, 0.0))
+    vv = rays[inside]
+    t, nn = intersect_sphere(vv, fit.centre_mm, radius_mm)
+    hit = np.isfinite(t)
+    if not hit.all():                                   # rounding at the very edge
+        inside[inside] = hit
+        vv, nn = vv[hit], nn[hit]
+    vv = -vv
     ld = np.asarray(light_dir, dtype=np.float64)
     ld = ld / np.linalg.norm(ld)
-    theta = angle_between(n[inside], np.broadcast_to(ld, n[inside].shape))
-    phi = angle_between(n[inside], -rays[inside])
-    nn, vv = n[inside], -rays[inside]
-    # tilt: cosine of the azimuth between the light's and the view's directions in the tangent plane
-    lt = ld - (nn @ ld)[:, None] * nn
-    vt = vv - np.sum(vv * nn, axis=1)[:, None] * nn
-    norm = np.linalg.norm(lt, axis=1) * np.linalg.norm(vt, axis=1)
-    tilt = np.where(norm > 1e-9, np.sum(lt * vt, axis=1) / np.maximum(norm, 1e-300), 0.0)
+    # arccos of the clipped dot: within 2e-8 rad of atan2(|a x b|, a . b) at 0 and pi, far below a bin
+    cos_t = np.clip(nn @ ld, -1.0, 1.0)
+    cos_p = np.clip(np.sum(nn * vv, axis=1), -1.0, 1.0)
+    theta, phi = np.arccos(cos_t), np.arccos(cos_p)
+    # tilt: cosine of the azimuth between the light's and the view's directions in the tangent plane,
+    # (l . v - cos theta cos phi) / (sin theta sin phi)
+    norm = np.sqrt(np.maximum(1.0 - cos_t ** 2, 0.0) * np.maximum(1.0 - cos_p ** 2, 0.0))
+    tilt = np.where(norm > 1e-9, (vv @ ld - cos_t * cos_p) / np.maximum(norm, 1e-300), 0.0)
+    tilt = np.clip(tilt, -1.0, 1.0)
     geo = {"normals": nn, "views": vv, "xy": np.column_stack([xs[inside], ys[inside]]), "tilt": tilt}
-    return (y0, y1, x0, x1), inside, theta, phi, geo
+    return inside, theta, phi, geo
 
 
-def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts):
+def _read_window(session: Session, shot: Shot, opts: CalibrationOptions, warnings: list,
+                 window) -> tuple[RawMosaic, tuple[int, int, int, int] | None]:
+    """Decode one shot and keep ``window`` of its mosaic ("locate": about the sphere, found first).
+
+    The rest of the decoded frame is dropped before the next shot is read. Returns the mosaic
+    (or its window) and the window used.
+    """
+    mos, notes = open_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
+    warnings += notes
+    if window == "locate":
+        window = _sphere_window(mos)
+    if window is None:
+        return mos, None
+    if window[1] > mos.shape[0] or window[3] > mos.shape[1]:
+        raise UserError(str(session.shot_path(shot)), f"shot is {mos.shape[1]}x{mos.shape[0]} px, smaller than "
+                        "the other shots of its sphere")
+    return mos.window(*window), window
+
+
+def _linear(session: Session, shot: Shot, mos: RawMosaic, corr: Corrections, window=None) -> RawFrame:
+    """The linear frame of a held mosaic (or of ``window`` of it), its dark subtracted."""
+    where = str(session.shot_path(shot))
+    return _subtract_dark(mos.frame(window), _exposure(shot, where), corr, where)
+
+
+def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts, stride):
     """Decode and merge the parallel shots of one group and compare them with the cross ones."""
     from calibrate.color import camera_to_xyz_matrix, d65_xy
     from calibrate.polarization import check_polarization
@@ -252,18 +368,17 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
     exps = []
     for shot in par_shots:
         where = str(session.shot_path(shot))
-        t = _exposure(shot, where)
-        frame, notes = load_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
-        warnings += notes
-        frame = _subtract_dark(frame, t, corr, where)
-        if frame.shape != frame0.shape:
+        mos, _ = _read_window(session, shot, opts, warnings, _quad_window(box))
+        if mos.frame_shape != frame0.frame_shape:
             raise UserError(where, "parallel shot differs in size from the cross shots of its sphere")
-        rgb, sat = superpixels(frame)
-        exps.append(Exposure(np.nan_to_num(rgb[box], nan=0.0), sat[box], t))
+        rgb, sat = superpixels(_linear(session, shot, mos, corr))
+        k = stride
+        exps.append(Exposure(rgb[::k, ::k], sat[::k, ::k], _exposure(shot, where)))
     merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
     par_vals = merged.radiance[inside]
     if corr.flat is not None:
-        par_vals = par_vals / corr.flat[box][inside][:, None]
+        y0, y1, x0, x1 = box
+        par_vals = par_vals / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][inside][:, None]
     try:
         chk = check_polarization(cross_vals, par_vals, geo["xy"], geo["normals"], geo["views"], ld,
                                  to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy())
@@ -276,96 +391,127 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
     return chk
 
 
+def _group_frames(session: Session, group: list[Shot], opts: CalibrationOptions, warnings: list, progress,
+                  window="locate") -> list[tuple[Shot, float, RawMosaic]]:
+    """(shot, exposure, mosaic) of a group's shots in their order, each held as a window about the
+    sphere (located on the longest exposure, read first) or whole (``window=None``)."""
+    order = sorted(range(len(group)), key=lambda i: -(group[i].exposure_s or 0.0))
+    out: dict[int, tuple] = {}
+    for i in order:
+        shot = group[i]
+        where = str(session.shot_path(shot))
+        mos, window = _read_window(session, shot, opts, warnings, window)
+        if out and mos.frame_shape != next(iter(out.values()))[2].frame_shape:
+            raise UserError(where, "the shots of one sphere differ in size")
+        out[i] = (shot, _exposure(shot, where), mos)
+        progress(f"decoded {shot.file}")
+    return [out[i] for i in range(len(group))]
+
+
+def _fit_group(session: Session, spec: SphereSpec, frames, cam: PinholeCamera, ld, corr: Corrections,
+               opts: CalibrationOptions):
+    """The silhouette fit on the group's best-exposed shot; returns it and that shot's (linear) frame."""
+    shot, _, mos = _pick_silhouette_frame(frames)
+    frame = _linear(session, shot, mos, corr)
+    (oy, ox), (rows, cols) = frame.origin, frame.frame_shape
+    if opts.fast:       # the half-size green plane: 4x fewer pixels, no interpolation
+        fit = fit_sphere_silhouette(superpixels(frame)[0][..., 1], cam.scaled(0.5), spec.radius_mm,
+                                    limb_eta=opts.limb_eta, light_direction=ld, origin_px=(ox // 2, oy // 2),
+                                    frame_shape=(rows // 2, cols // 2))
+        return _to_full_plane(fit, cam, spec.radius_mm), frame
+    return fit_sphere_silhouette(full_green(frame), cam, spec.radius_mm, limb_eta=opts.limb_eta,
+                                 light_direction=ld, origin_px=(ox, oy), frame_shape=(rows, cols)), frame
+
+
 def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr: Corrections,
                     opts: CalibrationOptions, progress, parallel: list[Shot] = ()) -> SphereResult:
     """Decode a sphere's shots, fit it and sample every valid pixel, one (turntable angle, light) group at a time.
 
     Within a group the exposures are merged (``calibrate.hdr``); groups are fitted separately (the
-    sphere may move when turned) and their samples binned together.
+    sphere may move when turned) and their samples binned together. Only a window about the
+    sphere of each shot is linearised and kept, so time and memory follow the sphere, not the frame.
     """
     groups: dict[tuple, list[Shot]] = {}
     for s in shots:
         groups.setdefault((s.turntable_deg, s.light_direction), []).append(s)
     thetas, phis, values, group_ids, tilts = [], [], [], [], []
     warnings: list[str] = []
-    fits, used = [], []
+    fits, used, strides = [], [], []
     preview = None
     beta_app = 0.0
     pol_check = None
     preview_offset = (0, 0)
     for gi, ((angle, light), group) in enumerate(groups.items()):
-        frames = []
-        for shot in group:
-            where = str(session.shot_path(shot))
-            t = _exposure(shot, where)
-            frame, notes = load_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
-            warnings += notes
-            frames.append((shot, t, _subtract_dark(frame, t, corr, where)))
-            used.append(shot.file)
-            progress(f"decoded {shot.file}")
-        cam = _camera_for(session, frames[0][2])
-        if any(f[2].shape != frames[0][2].shape for f in frames):
-            raise UserError(str(frames[0][2].path), "the shots of one sphere differ in size")
-        pick = _pick_silhouette_frame(frames)
         ld = np.asarray(light or session.light.direction, dtype=np.float64)
+        frames = _group_frames(session, group, opts, warnings, progress)
+        cam = _camera_for(session, frames[0][2])
         try:
-            if opts.fast:       # the half-size green plane: 4x fewer pixels, no interpolation
-                fit = _to_full_plane(fit_sphere_silhouette(superpixels(pick[2])[0][..., 1], cam.scaled(0.5),
-                                                           spec.radius_mm, limb_eta=opts.limb_eta,
-                                                           light_direction=ld), cam, spec.radius_mm)
-            else:
-                fit = fit_sphere_silhouette(full_green(pick[2]), cam, spec.radius_mm, limb_eta=opts.limb_eta,
-                                            light_direction=ld)
+            try:
+                fit, pick = _fit_group(session, spec, frames, cam, ld, corr, opts)
+            except SilhouetteError:
+                if frames[0][2].full_shape is None:
+                    raise
+                # the window about the sphere was too tight, or its location wrong: read the whole frames
+                frames = _group_frames(session, group, opts, warnings, progress, window=None)
+                fit, pick = _fit_group(session, spec, frames, cam, ld, corr, opts)
         except SilhouetteError as exc:
-            raise UserError(str(pick[2].path), f"sphere {spec.id}: {exc}",
+            raise UserError(str(frames[0][2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
+        used += [shot.file for shot in group]
         fits.append(fit)
         half = cam.scaled(0.5)
-        y0, y1, x0, x1 = _sphere_box(half, fit)
-        box = (slice(y0, y1 + 1), slice(x0, x1 + 1))
-        # everything after the fit works on the sphere's box of quads: time and memory scale with the
-        # sphere, not the frame
-        quads = {}
-        for _, _, frame in frames:
-            rgb, sat = superpixels(frame)
-            quads[id(frame)] = (np.ascontiguousarray(rgb[box]), np.ascontiguousarray(sat[box]))
-            del rgb, sat
-        green = quads[id(pick[2])][0][..., 1]
+        box = _sphere_box(half, fit, pick)
+        y0, y1, x0, x1 = box
+        win = _quad_window(box)
+        # everything after the fit works on the sphere's box of quads
+        k = opts.pixel_stride or auto_stride(box)
+        strides.append(k)
+        quads = [superpixels(_linear(session, shot, mos, corr, win)) for shot, _, mos in frames]
+        ip = [f[2].path for f in frames].index(pick.path)
+        green = quads[ip][0][..., 1]
         sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
+        if preview is None and k > 1:     # the silhouette shot's own quads (the merge is strided)
+            rgb = quads[ip][0]
+            preview = np.where(np.all(np.isfinite(rgb), axis=2), np.nan_to_num(rgb).mean(axis=2), np.nan) / frames[ip][1]
+            preview_offset = (y0, x0)
+        if k > 1:
+            quads = [(rgb[::k, ::k], sat[::k, ::k]) for rgb, sat in quads]
         peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
-        where = str(pick[2].path)
-        warnings += qa.check_exposure(peak, pick[2].white_dn, where=where)
+        where = str(pick.path)
+        warnings += qa.check_exposure(peak, pick.white_dn, where=where)
         warnings += qa.check_ambient(fit.background, peak, where=where)
         off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
         warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where)
-        exps = [Exposure(np.nan_to_num(quads[id(frame)][0], nan=0.0), quads[id(frame)][1], t)
-                for _, t, frame in frames]
+        exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
         del quads
-        merged = merge_exposures(exps, white_dn=frames[0][2].white_dn * frames[0][2].wb,
-                                 read_noise_dn=corr.read_noise_dn)
+        frame0 = pick
+        merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
+        del exps
         rad = merged.radiance
         if corr.flat is not None:
             if corr.flat.shape != (half.height_px, half.width_px):
-                raise UserError(str(pick[2].path), "flat field and shot differ in size")
-            rad = rad / corr.flat[box][..., None]
+                raise UserError(str(pick.path), "flat field and shot differ in size")
+            rad = rad / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][..., None]
         if preview is None:
             preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
             preview_offset = (y0, x0)
-        _, inside, theta, phi, geo = _pixel_angles(half, fit, spec.radius_mm, ld, opts.edge_margin_px / cam.focal_px)
+        inside, theta, phi, geo = _pixel_angles(half, fit, box, spec.radius_mm, ld, opts.edge_margin_px / cam.focal_px,
+                                                stride=k)
         vals = rad[inside]
         par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
         if par and pol_check is None:
-            pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld,
-                                      frames[0][2], warnings, opts)
+            pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld, frame0, warnings, opts,
+                                      k)
+        del frames
         clipped = merged.all_clipped[inside]
         if clipped.mean() > opts.clip_limit:
             if clipped.mean() > 0.5:
-                raise UserError(str(pick[2].path), f"sphere {spec.id}: {100 * clipped.mean():.0f}% of the sphere is "
+                raise UserError(str(pick.path), f"sphere {spec.id}: {100 * clipped.mean():.0f}% of the sphere is "
                                 "clipped in every exposure of the bracket", hint="add a shorter exposure")
-            warnings.append(f"{pick[2].path}: {100 * clipped.mean():.1f}% of sphere pixels clipped in every exposure "
+            warnings.append(f"{pick.path}: {100 * clipped.mean():.1f}% of sphere pixels clipped in every exposure "
                             f"(limit {100 * opts.clip_limit:.1f}%); they are left out")
-        vals = _occlusion(vals, theta, geo["xy"], where=f"{pick[2].path}: sphere {spec.id}", warnings=warnings)
-        vals = _channel_values(vals, opts.channels, pick[2])
+        vals = _occlusion(vals, theta, geo["xy"], where=f"{pick.path}: sphere {spec.id}", warnings=warnings)
+        vals = _channel_values(vals, opts.channels, pick)
         thetas.append(theta)
         tilts.append(geo["tilt"])
         phis.append(phi)
@@ -389,7 +535,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
                         camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
-                        light_directions=len({s.light_direction for s in shots}))
+                        light_directions=len({s.light_direction for s in shots}), pixel_stride=max(strides))
 
 
 def _occlusion(vals: np.ndarray, theta: np.ndarray, xy: np.ndarray, *, where: str, warnings: list,
@@ -472,6 +618,22 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
             res.spread_rel = float(np.sqrt(np.mean(profs[:, both].std(axis=0) ** 2)) / np.sqrt(np.mean(mean ** 2)))
 
 
+def _map_spheres(fn, jobs: list, workers: int) -> list:
+    """``[fn(j) for j in jobs]``, in threads (decoding and numpy release the GIL); the first error is raised
+    after the others are cancelled."""
+    import os
+    n = min(workers or min(os.cpu_count() or 1, 4), len(jobs))
+    if n <= 1:
+        return [fn(j) for j in jobs]
+    from concurrent.futures import ThreadPoolExecutor
+    ex = ThreadPoolExecutor(n, thread_name_prefix="sphere")
+    try:
+        futures = [ex.submit(fn, j) for j in jobs]
+        return [f.result() for f in futures]
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
 def calibrate_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions(), *,
                       progress: Callable[[str], None] | None = None) -> CalibrationResult:
     """Calibrate a session folder: every sphere's geometry and phi = 0 theta profile, and the view falloff."""
@@ -484,19 +646,23 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
             raise UserError(str(p), f"shot file is missing (session.toml shot '{shot.file}')",
                             hint="check the path, or run 'acquire status' to see what was captured")
     corr = _corrections(session)
-    spheres = []
-    cam = None
+    jobs = []
     for spec in session.spheres:
         shots = [s for s in session.shots_of(spec.id) if s.polarization == "cross"]
         parallel = [s for s in session.shots_of(spec.id) if s.polarization == "parallel"]
         if not shots:
             warnings.append(f"sphere {spec.id}: no cross-polarized light shot; left out")
             continue
+        jobs.append((spec, shots, parallel))
+
+    def one(job) -> SphereResult:
+        spec, shots, parallel = job
         res = _sphere_samples(session, spec, shots, corr, options, progress, parallel)
-        spheres.append(res)
         progress(f"sphere {spec.id}: fitted, {res.pixels_used} pixels")
-        if cam is None:
-            cam = res.camera
+        return res
+
+    spheres = _map_spheres(one, jobs, options.workers)
+    cam = spheres[0].camera if spheres else None
     if options.check_polarization and not any(s.polarization for s in spheres):
         raise UserError(str(session.path), "--check-polarization: no sphere has both a cross and a parallel shot "
                         "at the same turntable angle", hint="add a shot with polarization = \"parallel\"")

@@ -5,7 +5,7 @@ auto-brightness, colour conversion) can creep in: value = raw - black(channel), 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +15,7 @@ from acquire.errors import UserError
 
 @dataclass(frozen=True)
 class RawFrame:
-    """One decoded RAW exposure.
+    """One decoded RAW exposure, or a window of one.
 
     Attributes
     ----------
@@ -34,6 +34,11 @@ class RawFrame:
     color_matrix : ndarray (3, 3)
         XYZ -> camera matrix (LibRaw's rgb_xyz_matrix) where LibRaw knows the camera, else zeros.
     path : Path
+    origin : (int, int)
+        (row, column) of this window's top-left photosite in the whole frame; both even, so the
+        CFA pattern is the whole frame's.
+    full_shape : (int, int) or None
+        (rows, cols) of the whole frame; None: this is the whole frame.
     """
     signal_dn: np.ndarray
     channel: np.ndarray
@@ -43,14 +48,104 @@ class RawFrame:
     white_dn: float
     color_matrix: np.ndarray
     path: Path
+    origin: tuple[int, int] = (0, 0)
+    full_shape: tuple[int, int] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.signal_dn.shape
 
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the whole frame this window was cut from."""
+        return self.full_shape or self.shape
 
-def load_raw(path: str | Path) -> RawFrame:
-    """Decode a camera RAW file (anything LibRaw reads) without modifying it.
+    def crop(self, y0: int, y1: int, x0: int, x1: int) -> "RawFrame":
+        """The window rows y0..y1-1, columns x0..x1-1 (whole-frame coordinates) of this frame, as views."""
+        oy, ox = self.origin
+        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
+        sl = (slice(y0 - oy, y1 - oy), slice(x0 - ox, x1 - ox))
+        return replace(self, signal_dn=self.signal_dn[sl], channel=self.channel[sl], saturated=self.saturated[sl],
+                       origin=(y0, x0), full_shape=self.frame_shape)
+
+
+def _check_window(y0: int, y1: int, x0: int, x1: int, shape) -> None:
+    if y0 % 2 or x0 % 2 or not (0 <= y0 < y1 <= shape[0]) or not (0 <= x0 < x1 <= shape[1]):
+        raise ValueError(f"window rows {y0}..{y1}, columns {x0}..{x1}: expected an even top-left corner inside "
+                         f"the {shape[1]}x{shape[0]} frame")
+
+
+@dataclass(frozen=True)
+class RawMosaic:
+    """A decoded shot as its file holds it, before linearisation (uint16 photosites for a RAW).
+
+    Two bytes a photosite where a :class:`RawFrame` takes six (float32 signal, channel, saturation):
+    the pipeline holds these and linearises only the window about a sphere (:meth:`frame`).
+
+    Attributes
+    ----------
+    mosaic : ndarray (rows, cols) uint16 or float32
+    black_dn : ndarray (2, 2) float32
+        Black level of each position of the 2x2 CFA tile at the top-left.
+    white_level : float
+        Value at or above which a photosite is saturated.
+    pattern, wb, color_matrix, path
+        As in :class:`RawFrame`.
+    """
+    mosaic: np.ndarray
+    black_dn: np.ndarray
+    white_level: float
+    pattern: np.ndarray
+    wb: np.ndarray
+    color_matrix: np.ndarray
+    path: Path
+    origin: tuple[int, int] = (0, 0)
+    full_shape: tuple[int, int] | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.mosaic.shape
+
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the whole frame."""
+        return self.full_shape or self.shape
+
+    def saturated_count(self) -> int:
+        """Photosites at or above the white level."""
+        return int(np.count_nonzero(self.mosaic >= self.white_level))
+
+    def window(self, y0: int, y1: int, x0: int, x1: int) -> "RawMosaic":
+        """A copy of rows y0..y1-1, columns x0..x1-1 (whole-frame coordinates), so the rest can be freed."""
+        oy, ox = self.origin
+        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
+        return replace(self, mosaic=self.mosaic[y0 - oy:y1 - oy, x0 - ox:x1 - ox].copy(), origin=(y0, x0),
+                       full_shape=self.frame_shape)
+
+    def frame(self, window: tuple[int, int, int, int] | None = None) -> RawFrame:
+        """The linear :class:`RawFrame` of all of it, or of ``window`` = (y0, y1, x0, x1), ends exclusive,
+        in whole-frame coordinates."""
+        oy, ox = self.origin
+        rows, cols = self.shape
+        y0, y1, x0, x1 = window if window is not None else (oy, oy + rows, ox, ox + cols)
+        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
+        m = self.mosaic[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
+        signal = m.astype(np.float32)
+        for dy in range(2):
+            for dx in range(2):
+                if self.black_dn[dy, dx]:
+                    signal[dy::2, dx::2] -= self.black_dn[dy, dx]
+        h, w = signal.shape
+        channel = np.tile(self.pattern, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+        whole = (y1 - y0, x1 - x0) == self.frame_shape
+        return RawFrame(signal_dn=signal, channel=channel, saturated=m >= self.white_level, wb=self.wb,
+                        pattern=self.pattern, white_dn=float(self.white_level - self.black_dn.max()),
+                        color_matrix=self.color_matrix, path=self.path, origin=(y0, x0),
+                        full_shape=None if whole else self.frame_shape)
+
+
+def open_raw(path: str | Path) -> RawMosaic:
+    """Decode a camera RAW file (anything LibRaw reads) without modifying it; see :func:`load_raw`.
 
     Raises
     ------
@@ -66,8 +161,11 @@ def load_raw(path: str | Path) -> RawFrame:
         raise UserError(str(path), "empty file, expected a camera RAW", hint="copy the file again from the camera card")
     try:
         with rawpy.imread(str(path)) as raw:
-            mosaic = np.array(raw.raw_image_visible, dtype=np.float32)
-            colors = np.array(raw.raw_colors_visible, dtype=np.int8)
+            mosaic = np.array(raw.raw_image_visible)
+            # the CFA tile at the visible area's corner; raw_colors_visible would tile it over the
+            # whole frame first (a 24 MP array per shot, 25 ms)
+            tile = raw.raw_pattern
+            margins = (raw.sizes.top_margin, raw.sizes.left_margin)
             black = np.array(raw.black_level_per_channel, dtype=np.float32)
             white = float(raw.white_level)
             desc = raw.color_desc.decode("ascii", "replace")
@@ -84,18 +182,29 @@ def load_raw(path: str | Path) -> RawFrame:
                         hint="copy the file again from the camera card") from None
     except rawpy.LibRawError as exc:
         raise UserError(str(path), f"cannot decode RAW file ({type(exc).__name__}: {exc})") from None
-    if mosaic.ndim != 2 or n_colors != 3 or mosaic.shape[0] < 4 or mosaic.shape[1] < 4:
-        raise UserError(str(path), f"not a 3-colour Bayer RAW (colors {desc!r}, shape {mosaic.shape})")
+    if mosaic.ndim != 2 or n_colors != 3 or mosaic.shape[0] < 4 or mosaic.shape[1] < 4 or tile is None \
+            or np.shape(tile) != (2, 2):
+        raise UserError(str(path), f"not a 3-colour 2x2 Bayer RAW (colors {desc!r}, CFA tile "
+                        f"{None if tile is None else np.shape(tile)}, shape {mosaic.shape})")
+    colors = np.roll(np.asarray(tile, dtype=np.int8), (-margins[0], -margins[1]), axis=(0, 1))
     # LibRaw's colour indices point into color_desc (e.g. 'RGBG'); map them to R, G, B.
     lut = np.array(["RGB".index(ch) if ch in "RGB" else 1 for ch in desc[:4].ljust(4, "G")], dtype=np.int8)
-    channel = lut[colors]
-    saturated = mosaic >= white
-    signal = mosaic - black[colors]
+    pattern = lut[colors]
     wb3 = np.array([wb[0], wb[1], wb[2]]) if wb[:3].min() > 0 else np.ones(3)
     wb3 = wb3 / wb3[1]
-    return RawFrame(signal_dn=signal, channel=channel, saturated=saturated, wb=wb3,
-                    pattern=channel[:2, :2].copy(), white_dn=float(white - black.max()),
-                    color_matrix=cm, path=path)
+    return RawMosaic(mosaic=mosaic, black_dn=black[colors], white_level=white, pattern=pattern, wb=wb3,
+                     color_matrix=cm, path=path)
+
+
+def load_raw(path: str | Path) -> RawFrame:
+    """Decode a camera RAW file (anything LibRaw reads) without modifying it, the whole frame linearised.
+
+    Raises
+    ------
+    UserError
+        Missing file, not a RAW file, truncated or corrupt data, or a non-Bayer sensor.
+    """
+    return open_raw(path).frame()
 
 
 def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -110,17 +219,16 @@ def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:
     """
     h, w = (frame.shape[0] // 2) * 2, (frame.shape[1] // 2) * 2
     s = frame.signal_dn[:h, :w]
-    out = np.zeros((h // 2, w // 2, 3), dtype=np.float32)
-    count = np.zeros(3)
-    for dy in range(2):
-        for dx in range(2):
-            c = int(frame.pattern[dy, dx])
-            out[..., c] += s[dy::2, dx::2]
-            count[c] += 1
-    if np.any(count == 0):
+    out = np.empty((h // 2, w // 2, 3), dtype=np.float32)
+    sites = {c: [(dy, dx) for dy in range(2) for dx in range(2) if frame.pattern[dy, dx] == c] for c in range(3)}
+    if any(not v for v in sites.values()):
         raise UserError(str(frame.path), f"the CFA pattern {frame.pattern.tolist()} lacks a colour")
-    out /= count.astype(np.float32)
-    out *= frame.wb.astype(np.float32)
+    for c, where in sites.items():          # one pass per channel: scale (white balance / count) folded in
+        scale = np.float32(frame.wb[c] / len(where))
+        dy, dx = where[0]
+        np.multiply(s[dy::2, dx::2], scale, out=out[..., c])
+        for dy, dx in where[1:]:
+            out[..., c] += s[dy::2, dx::2] * scale
     sat = frame.saturated[:h, :w]
     sat_q = sat[0::2, 0::2] | sat[0::2, 1::2] | sat[1::2, 0::2] | sat[1::2, 1::2]
     out[sat_q] = np.nan
@@ -152,7 +260,7 @@ def full_green(frame: RawFrame) -> np.ndarray:
 RGB_EXTENSIONS = {".tif", ".tiff", ".exr", ".png", ".jpg", ".jpeg"}
 
 
-def _remosaic(rgb: np.ndarray, *, white: float, path: Path, wb=(1.0, 1.0, 1.0)) -> RawFrame:
+def _remosaic(rgb: np.ndarray, *, white: float, path: Path, wb=(1.0, 1.0, 1.0)) -> RawMosaic:
     """A demosaiced RGB image laid out as an RGGB mosaic, so one pipeline serves RAW and RGB input.
 
     Each photosite keeps its own channel's value (2/3 of the data is set aside; the pipeline
@@ -164,17 +272,25 @@ def _remosaic(rgb: np.ndarray, *, white: float, path: Path, wb=(1.0, 1.0, 1.0)) 
     channel[0::2, 0::2] = 0
     channel[1::2, 1::2] = 2
     signal = np.take_along_axis(rgb, channel[..., None].astype(np.intp), axis=2)[..., 0].astype(np.float32)
-    bad = ~np.isfinite(signal)
-    saturated = (signal >= white) | bad
-    signal = np.where(bad, np.float32(white), signal)
-    return RawFrame(signal_dn=signal, channel=channel, saturated=saturated, wb=np.asarray(wb, dtype=np.float64),
-                    pattern=channel[:2, :2].copy(), white_dn=float(white), color_matrix=np.zeros((3, 3)), path=path)
+    signal[~np.isfinite(signal)] = np.float32(white)          # NaN and Inf read as saturated
+    return RawMosaic(mosaic=signal, black_dn=np.zeros((2, 2), np.float32), white_level=float(np.float32(white)),
+                     pattern=channel[:2, :2].copy(), wb=np.asarray(wb, dtype=np.float64),
+                     color_matrix=np.zeros((3, 3)), path=path)
 
 
 def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame, list[str]]:
     """Decode a shot: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB with ``allow_srgb``.
 
-    Returns the frame and warnings. Non-RAW input is taken as already white-balanced linear RGB.
+    Returns the whole frame, linearised, and warnings; see :func:`open_frame`.
+    """
+    mosaic, warnings = open_frame(path, allow_srgb=allow_srgb)
+    return mosaic.frame(), warnings
+
+
+def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic, list[str]]:
+    """Decode a shot, not yet linearised: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB.
+
+    Returns the mosaic and warnings. Non-RAW input is taken as already white-balanced linear RGB.
 
     Raises
     ------
@@ -184,7 +300,7 @@ def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame,
     path = Path(path)
     ext = path.suffix.lower()
     if ext not in RGB_EXTENSIONS:
-        return load_raw(path), []
+        return open_raw(path), []
     if not path.is_file():
         raise UserError(str(path), "shot file is missing", hint="check the 'file' of this shot in session.toml")
     try:

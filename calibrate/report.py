@@ -877,7 +877,8 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
         min_n = int(np.min(nb[meas])) if nb is not None and meas is not None and np.any(meas) else None
         ws = per[s.spec.id]
         qa.append([_e(s.spec.id), _num(f.rms_px, ".3f"), _num(getattr(f, "arc_fraction", None), ".2f"),
-                   _e(len(np.asarray(f.edge_points_px).reshape(-1, 2))), _e(s.pixels_used),
+                   _e(len(np.asarray(f.edge_points_px).reshape(-1, 2))),
+                   _e(s.pixels_used if getattr(s, "pixel_stride", 1) == 1 else f"{s.pixels_used} (every {s.pixel_stride}th)"),
                    _num(min_n, ".0f"), _e(len(s.shots)),
                    f'<span class="bad">{len(ws)}</span>' if ws else '<span class="ok">0</span>'])
     out.append(_table(["sphere", "silhouette rms (px)", "arc fraction", "edge points", "quads used",

@@ -108,33 +108,53 @@ def _ransac_circle(pts: np.ndarray, rng: np.random.Generator, *, tol_px: float =
     return _kasa_circle(pts[best])
 
 
-def _rough_circle(img, bg, noise, rng):
+def _rough_circle(img, bg, noise, rng, *, max_px: int = 1_500_000):
+    """Centre (x, y), radius and accuracy (px) of the brightest blob's circular outline.
+
+    Images of more than ``max_px`` pixels are searched on every s-th row and column (s chosen so
+    at most ``max_px`` remain); the outline is then good to about s px, and ``accuracy`` is s.
+    Nothing found that way (a sphere of a few px once subsampled): the search is repeated in full.
+    """
     import cv2
 
-    ok = np.isfinite(img)
+    s = max(1, int(np.ceil(np.sqrt(img.size / max_px))))
+    sub = img[::s, ::s]
+    ok = np.isfinite(sub)
     # NaN marks clipped photosites: they are the brightest part of the sphere, not background
-    brightest = float(img[ok].max()) if ok.any() else bg
-    finite = np.where(ok, img, brightest)
+    brightest = float(sub[ok].max()) if ok.any() else bg
+    finite = np.where(ok, sub, np.float32(brightest))
     step = max(1, int(np.sqrt(finite.size / 250_000)))     # the 99.9th percentile of a subsample will do
     peak = float(np.percentile(finite[::step, ::step], 99.9))
     thr = bg + max(8.0 * noise, 0.02 * (peak - bg))
     mask = (finite > thr).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) if n > 1 else 0
+    if s > 1 and (n <= 1 or stats[k, cv2.CC_STAT_AREA] < 30):
+        return _rough_circle(img, bg, noise, rng, max_px=img.size)
     if n <= 1:
         raise SilhouetteError("not-found", "no sphere found: nothing in the image rises above the background")
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     if stats[k, cv2.CC_STAT_AREA] < 30:
         raise SilhouetteError("not-found", f"no sphere found: the brightest blob has only {stats[k, cv2.CC_STAT_AREA]} px")
     comp = (labels == k).astype(np.uint8)
     contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    pts = max(contours, key=len)[:, 0, :].astype(np.float64)
-    c, r = _ransac_circle(pts, rng)
-    return c, r
+    pts = max(contours, key=len)[:, 0, :].astype(np.float64) * s
+    c, r = _ransac_circle(pts, rng, tol_px=float(s))
+    return c, r, s
+
+
+def _bright_where_invalid(img: np.ndarray) -> np.ndarray:
+    """``img`` with NaN (or Inf) photosites, which mark clipped, bright pixels, set to its brightest finite value."""
+    ok = np.isfinite(img)
+    if ok.all():
+        return img
+    top = float(img[ok].max()) if ok.any() else 0.0
+    return np.where(ok, img, np.float32(top))
 
 
 def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=None, half_window=6.0, step=0.05,
                   keep=None):
     """Edge points along radial profiles; ``keep`` (per angle, bool) forces which angles are used.
+    ``img`` must be finite (see ``_bright_where_invalid``).
 
     Returns (points (N, 2), fraction of angles used, the per-angle mask).
     """
@@ -145,10 +165,7 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=No
     rho = np.arange(radius - half_window, radius + half_window + step / 2, step)
     xs = centre[0] + np.cos(psi)[:, None] * rho[None, :]
     ys = centre[1] + np.sin(psi)[:, None] * rho[None, :]
-    ok = np.isfinite(img)
-    top = float(img[ok].max()) if ok.any() else bg
-    safe = np.where(ok, img, top)                      # NaN (or Inf) marks clipped, bright pixels
-    prof = map_coordinates(safe, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
+    prof = map_coordinates(img, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
     prof = prof.astype(np.float64)                     # the profiles are small: do their arithmetic in float64
     grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
     k = np.argmax(grad, axis=1)
@@ -209,15 +226,15 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     shift, which is then removed (a forward-model correction).
     Returns (delta_direction (3,), delta_beta_rad).
     """
-    from acquire.sim.render import render_sphere
+    from acquire.sim.render import render_band
     from acquire.sim.scatter import SphereRadiance
 
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
     # the estimator samples +-6 px about the edge (plus 2.5 px beyond): shade a 10 px band only
-    img = render_sphere(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model,
-                        band_px=10.0, supersample=4)[..., 1]
+    img = render_band(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model,
+                      band_px=10.0, supersample=4)
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
     c_dir, b_fit, _ = _fit_cone(camera, pts)
@@ -227,15 +244,17 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
 def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: float, *,
                           min_step_sigma: float = 12.0, edge_margin_px: float = 2.0,
                           limb_eta: float | None = 1.44, light_direction=(-1.0, 0.0, 0.0),
-                          rng: np.random.Generator | None = None) -> SphereFit:
+                          rng: np.random.Generator | None = None, origin_px=(0, 0),
+                          frame_shape: tuple[int, int] | None = None) -> SphereFit:
     """Fit a sphere of known radius to its silhouette in ``image``.
 
     Parameters
     ----------
     image : ndarray (rows, cols)
-        Linear brightness (black subtracted); NaN marks unusable pixels.
+        Linear brightness (black subtracted); NaN marks unusable pixels. The whole frame, or a
+        window of it (``origin_px``, ``frame_shape``).
     camera : PinholeCamera
-        Intrinsics of this image plane.
+        Intrinsics of the whole frame's plane.
     radius_mm : float
     min_step_sigma : float
         Smallest edge step, in background noise sigmas, for an edge point to count.
@@ -244,12 +263,21 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         ``_limb_bias``); None fits the raw edge points.
     edge_margin_px : float
         A silhouette closer than this to the frame edge is rejected.
+    origin_px : (x0, y0)
+        Frame coordinates of the image's top-left pixel when it is a window of the frame.
+    frame_shape : (rows, cols) or None
+        The whole frame's size; None: ``image`` is the whole frame.
+
+    Returns the fit in whole-frame coordinates. After the rough outline is found, the work is
+    done on a window about it, so time and memory follow the sphere, not the frame.
 
     Raises
     ------
     SilhouetteError
         ``not-found`` when no sphere outline is found, ``frame-edge`` when it touches the frame,
-        ``too-few-edges`` when the visible arc is too short to fit.
+        ``too-few-edges`` when the visible arc is too short to fit, ``window-edge`` when ``image``
+        is a window of the frame and the outline comes too near one of its inner sides (pass a
+        larger window).
     """
     if image.ndim != 2:
         raise ValueError(f"image: expected (rows, cols), got shape {image.shape}")
@@ -257,24 +285,40 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         raise ValueError(f"radius_mm: expected > 0, got {radius_mm}")
     rng = rng or np.random.default_rng(0)
     img = np.asarray(image, dtype=np.float32)          # float32: a 24 MP frame is 96 MB, not 192
+    fh, fw = frame_shape if frame_shape is not None else img.shape
+    ox, oy = int(origin_px[0]), int(origin_px[1])
     bg, noise = _border_stats(img)
-    centre, radius = _rough_circle(img, bg, noise, rng)
+    centre, radius, rough_px = _rough_circle(img, bg, noise, rng)
+    # from here on, a window about the rough outline: the radial profiles reach 6 px (and the
+    # refined centre a few px) beyond it
+    h0, w0 = img.shape
+    pad = 0.1 * radius + 16.0 + 2 * rough_px
+    wx0, wy0 = int(max(centre[0] - radius - pad, 0)), int(max(centre[1] - radius - pad, 0))
+    wx1, wy1 = int(min(centre[0] + radius + pad + 1, w0)), int(min(centre[1] + radius + pad + 1, h0))
+    inner = (ox > 0, oy > 0, ox + w0 < fw, oy + h0 < fh)    # sides of the image that are not the frame's
+    img = _bright_where_invalid(img[wy0:wy1, wx0:wx1])
+    centre = centre - (wx0, wy0)
+    ox, oy = ox + wx0, oy + wy0
     h, w = img.shape
-    for _ in range(2):
+    cam = camera.cropped(ox, oy, w, h)
+    for it in range(2):
         prev_centre, prev_radius = centre, radius
-        pts, frac, keep = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma)
+        # the first pass searches wider about a subsampled rough outline
+        hw = 6.0 + (2.0 * (rough_px - 1) if it == 0 else 0.0)
+        pts, frac, keep = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma,
+                                        half_window=hw)
         if len(pts) < 12 or frac < 0.15:
             raise SilhouetteError("too-few-edges", f"only {len(pts)} usable edge points "
                                   f"({100 * frac:.0f}% of the outline); the sphere is too dark or too small")
         centre, radius = _kasa_circle(pts)
-    c_dir, beta, res = _fit_cone(camera, pts)
+    c_dir, beta, res = _fit_cone(cam, pts)
     inl = np.abs(res) < max(4.0 * 1.4826 * np.median(np.abs(res)), 0.05)
     pts = pts[inl]
     keep = keep.copy()
     keep[np.nonzero(keep)[0][~inl]] = False
-    c_dir, beta, res = _fit_cone(camera, pts)
+    c_dir, beta, res = _fit_cone(cam, pts)
     if limb_eta is not None:
-        d_dir, d_beta = _limb_bias(camera, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
+        d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
                                    np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep)
         c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
         beta = beta - d_beta
@@ -282,11 +326,29 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     centre_mm = c_dir * distance
     (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(camera, centre_mm, radius_mm))
     a = axes[0]
-    if ex - a < edge_margin_px or ey - a < edge_margin_px or ex + a > w - 1 - edge_margin_px \
-            or ey + a > h - 1 - edge_margin_px:
+    if ex - a < edge_margin_px or ey - a < edge_margin_px or ex + a > fw - 1 - edge_margin_px \
+            or ey + a > fh - 1 - edge_margin_px:
         raise SilhouetteError("frame-edge", f"the silhouette (centre {ex:.1f}, {ey:.1f} px, radius {a:.1f} px) "
                               f"touches the frame edge")
+    # the window handed in must hold the radial profiles (+-6 px, and 2.5 px beyond the edge)
+    reach = a + 10.0
+    x0, y0 = int(origin_px[0]), int(origin_px[1])
+    if (inner[0] and ex - reach < x0) or (inner[1] and ey - reach < y0) or (inner[2] and ex + reach > x0 + w0 - 1) \
+            or (inner[3] and ey + reach > y0 + h0 - 1):
+        raise SilhouetteError("window-edge", f"the silhouette (centre {ex:.1f}, {ey:.1f} px, radius {a:.1f} px) "
+                              f"comes within 10 px of the inner side of the {w0}x{h0} px window at ({x0}, {y0})")
     return SphereFit(centre_mm=centre_mm, distance_mm=float(distance), beta_rad=beta,
                      ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
-                     rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=pts,
+                     rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=pts + (ox, oy),
                      arc_fraction=float(frac), background=bg, noise=noise)
+
+
+def rough_outline(image: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre (x, y) and radius (px) of the brightest blob's circular outline, roughly (a pixel or two).
+
+    For locating a sphere on a subsampled frame before the fit proper. Raises SilhouetteError
+    ``not-found`` as :func:`fit_sphere_silhouette`.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    bg, noise = _border_stats(img)
+    return _rough_circle(img, bg, noise, np.random.default_rng(0))[:2]

@@ -46,63 +46,109 @@ def _shade(rays, centre_mm, radius_mm, light_dir, model: SphereRadiance, spec: S
     return np.where(hit[..., None], rad, 0.0), hit
 
 
-def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir, model: SphereRadiance,
-                  specular: Specular = Specular(), polarization: str = "cross", ambient: float = 0.0,
-                  supersample: int = 8, band_px: float | None = None) -> np.ndarray:
-    """Radiance image (rows, cols, 3) float64 of one sphere on a black background.
-
-    ``ambient`` is a uniform radiance added everywhere (stray light in the box). ``band_px``:
-    shade only the pixels within that many pixels of the silhouette (the rest stay 0), for
-    callers that look at the edge alone.
-    """
-    light_dir = np.asarray(light_dir, dtype=np.float64)
-    light_dir = light_dir / np.linalg.norm(light_dir)
-    c = np.asarray(centre_mm, dtype=np.float64)
-    h, w = camera.height_px, camera.width_px
-    img = np.zeros((h, w, 3))
-    # bounding box of the silhouette, from the projected sphere (padded)
-    d = np.linalg.norm(c)
-    beta = np.arcsin(radius_mm / d)
+def _box(camera: PinholeCamera, c: np.ndarray, radius_mm: float) -> tuple[int, int, int, int]:
+    """(x0, x1, y0, y1), inclusive, of the pixels the sphere's silhouette can cover (padded)."""
+    beta = np.arcsin(radius_mm / np.linalg.norm(c))
     pc = camera.project(c)
     r_px = camera.focal_px * np.tan(beta) * (1.0 + abs(c[0]) / c[2] + abs(c[1]) / c[2]) + 3
     if camera.distortion is not None:
         r_px = 1.2 * r_px + 4
-    x0, x1 = int(max(np.floor(pc[0] - r_px), 0)), int(min(np.ceil(pc[0] + r_px), w - 1))
-    y0, y1 = int(max(np.floor(pc[1] - r_px), 0)), int(min(np.ceil(pc[1] + r_px), h - 1))
+    x0, x1 = int(max(np.floor(pc[0] - r_px), 0)), int(min(np.ceil(pc[0] + r_px), camera.width_px - 1))
+    y0, y1 = int(max(np.floor(pc[1] - r_px), 0)), int(min(np.ceil(pc[1] + r_px), camera.height_px - 1))
+    return x0, x1, y0, y1
+
+
+def _supersampled(camera, xs, ys, supersample, shade) -> np.ndarray:
+    """The box-filtered radiance (N, 3) of pixels (xs, ys) from an n x n grid of sub-pixel rays."""
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    oy, ox = np.meshgrid(offs, offs, indexing="ij")
+    sx = xs[:, None] + ox.ravel()[None, :]
+    sy = ys[:, None] + oy.ravel()[None, :]
+    return shade(camera.rays(sx, sy)).mean(axis=1)
+
+
+def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir, model: SphereRadiance,
+                  specular: Specular = Specular(), polarization: str = "cross", ambient: float = 0.0,
+                  supersample: int = 8) -> np.ndarray:
+    """Radiance image (rows, cols, 3) float64 of one sphere on a black background.
+
+    ``ambient`` is a uniform radiance added everywhere (stray light in the box).
+    """
+    light_dir = np.asarray(light_dir, dtype=np.float64)
+    light_dir = light_dir / np.linalg.norm(light_dir)
+    c = np.asarray(centre_mm, dtype=np.float64)
+    img = np.zeros((camera.height_px, camera.width_px, 3))
+    x0, x1, y0, y1 = _box(camera, c, radius_mm)
     if x1 < x0 or y1 < y0:
         return img + ambient
+    beta = np.arcsin(radius_mm / np.linalg.norm(c))
     ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-    axis = c / d
-    if band_px is None:
-        rays = camera.rays(xs, ys)
-        ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
-        rad, hit = _shade(rays, c, radius_mm, light_dir, model, specular, polarization)
-    else:
-        # only an annulus about the outline: pick it in the image first (cheap), then by angle
-        (ecx, ecy), (ea, eb), _ = conic_to_ellipse(sphere_conic(camera, c, radius_mm))
-        slack = 3.0 + (0.2 * ea if camera.distortion is not None else 0.0)
-        rr = np.hypot(xs - ecx, ys - ecy)
-        cand = (rr > eb - band_px - slack) & (rr < ea + band_px + slack)
-        rays = np.zeros(xs.shape + (3,))
-        rays[..., 2] = 1.0
-        rays[cand] = camera.rays(xs[cand], ys[cand])
-        ang = np.full(xs.shape, np.inf)
-        ang[cand] = np.arccos(np.clip(rays[cand] @ axis, -1.0, 1.0))
-        band = np.abs(ang - beta) < band_px / camera.focal_px
-        rad = np.zeros(rays.shape[:-1] + (3,))
-        rad[band], _ = _shade(rays[band], c, radius_mm, light_dir, model, specular, polarization)
+    axis = c / np.linalg.norm(c)
+    rays = camera.rays(xs, ys)
+    ang = angle_between(rays, np.broadcast_to(axis, rays.shape))
+    rad, hit = _shade(rays, c, radius_mm, light_dir, model, specular, polarization)
     # pixels near the silhouette: the angular distance to the cone edge is within ~1 pixel
     edge = np.abs(ang - beta) < 1.5 / camera.focal_px
     if supersample > 1 and np.any(edge):
         ey, ex = np.nonzero(edge)
-        offs = (np.arange(supersample) + 0.5) / supersample - 0.5
-        oy, ox = np.meshgrid(offs, offs, indexing="ij")
-        sx = xs[ey, ex][:, None] + ox.ravel()[None, :]
-        sy = ys[ey, ex][:, None] + oy.ravel()[None, :]
-        srad, _ = _shade(camera.rays(sx, sy), c, radius_mm, light_dir, model, specular, polarization)
-        rad[ey, ex] = srad.mean(axis=1)
+        rad[ey, ex] = _supersampled(camera, xs[ey, ex], ys[ey, ex], supersample,
+                                    lambda r: _shade(r, c, radius_mm, light_dir, model, specular, polarization)[0])
     img[y0:y1 + 1, x0:x1 + 1] = rad
     return img + ambient
+
+
+def render_band(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir, model: SphereRadiance,
+                band_px: float, supersample: int = 4, channel: int = 1) -> np.ndarray:
+    """One channel (rows, cols) float32 of :func:`render_sphere` (no specular, no ambient), shaded only
+    within ``band_px`` pixels of the silhouette; 0 elsewhere.
+
+    For callers that look at the edge alone (the silhouette's limb-bias model): the work and the
+    memory touched follow the band, not the frame (the zero image is allocated lazily).
+    """
+    light_dir = np.asarray(light_dir, dtype=np.float64)
+    light_dir = light_dir / np.linalg.norm(light_dir)
+    c = np.asarray(centre_mm, dtype=np.float64)
+    img = np.zeros((camera.height_px, camera.width_px), dtype=np.float32)
+    x0, x1, y0, y1 = _box(camera, c, radius_mm)
+    if x1 < x0 or y1 < y0:
+        return img
+    beta = np.arcsin(radius_mm / np.linalg.norm(c))
+    axis = c / np.linalg.norm(c)
+    # candidates: the annulus about the image ellipse, row by row (cheap), then picked by angle
+    (ecx, ecy), (ea, eb), _ = conic_to_ellipse(sphere_conic(camera, c, radius_mm))
+    slack = 3.0 + (0.2 * ea if camera.distortion is not None else 0.0)
+    r_out, r_in = ea + band_px + slack, max(eb - band_px - slack, 0.0)
+    rows = np.arange(y0, y1 + 1)
+    dy2 = (rows - ecy) ** 2
+    h_out = np.sqrt(np.maximum(r_out ** 2 - dy2, 0.0))
+    h_in = np.where(dy2 < r_in ** 2, np.sqrt(np.maximum(r_in ** 2 - dy2, 0.0)), -1.0)
+    spans = []
+    for y, ho, hi in zip(rows, h_out, h_in):
+        if ho <= 0:
+            continue
+        lo, hi_x = int(max(np.floor(ecx - ho), x0)), int(min(np.ceil(ecx + ho), x1))
+        xs_row = np.arange(lo, hi_x + 1)
+        if hi > 0:
+            xs_row = xs_row[np.abs(xs_row - ecx) >= hi - 1]
+        spans.append((np.full(xs_row.size, y), xs_row))
+    if not spans:
+        return img
+    ys = np.concatenate([s[0] for s in spans]).astype(np.float64)
+    xs = np.concatenate([s[1] for s in spans]).astype(np.float64)
+    rays = camera.rays(xs, ys)
+    ang = np.arccos(np.clip(rays @ axis, -1.0, 1.0))
+    band = np.abs(ang - beta) < band_px / camera.focal_px
+    xs, ys, rays, ang = xs[band], ys[band], rays[band], ang[band]
+
+    def shade(r):
+        return _shade(r, c, radius_mm, light_dir, model, Specular(), "cross")[0][..., channel]
+
+    val = shade(rays)
+    edge = np.abs(ang - beta) < 1.5 / camera.focal_px
+    if supersample > 1 and np.any(edge):
+        val[edge] = _supersampled(camera, xs[edge], ys[edge], supersample, lambda r: shade(r)[..., None])[:, 0]
+    img[ys.astype(np.intp), xs.astype(np.intp)] = val
+    return img
 
 
 @dataclass(frozen=True)

@@ -284,8 +284,11 @@ class SphereRadiance:
 
     def radiance_vectors(self, n, l, v) -> np.ndarray:
         """Radiance (..., 3) for unit normals n, light direction l and view directions v (towards the camera)."""
-        theta = np.arctan2(np.linalg.norm(np.cross(n, l), axis=-1), np.sum(n * l, axis=-1))
-        phi = np.arctan2(np.linalg.norm(np.cross(n, v), axis=-1), np.sum(n * v, axis=-1))
+        # arccos of the clipped dot product: within 2e-8 rad of atan2(|n x l|, n . l) at 0 and pi, and
+        # a third of its cost (the limb-bias model shades half a million rays per sphere)
+        theta = np.arccos(np.clip(n @ np.asarray(l, dtype=np.float64), -1.0, 1.0)) if np.ndim(l) == 1 else \
+            np.arccos(np.clip(np.sum(n * l, axis=-1), -1.0, 1.0))
+        phi = np.arccos(np.clip(np.sum(n * v, axis=-1), -1.0, 1.0))
         out = self.radiance(theta, phi)
         if self.medium is not None:
             out = out + single_scatter(n, l, v, self.medium, self.g)

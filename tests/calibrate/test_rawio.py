@@ -6,7 +6,7 @@ import pytest
 
 from acquire.errors import UserError
 from acquire.sim.dng import write_dng
-from calibrate.rawio import full_green, load_raw, superpixels
+from calibrate.rawio import full_green, load_raw, open_raw, superpixels
 from tests.conftest import REALDATA
 
 CANON = REALDATA / "canon_eos60d_mlvapp_img.dng"
@@ -30,6 +30,39 @@ def test_real_blackmagic_dng_without_rgb_xyz_matrix():
     f = load_raw(BMD)
     assert f.shape[0] > 2000 and f.pattern.tolist() == [[0, 1], [1, 2]]
     assert np.all(f.wb > 0) and f.wb[1] == 1.0
+
+
+@pytest.mark.skipif(not CANON.exists(), reason="shared/realdata not present")
+@pytest.mark.parametrize("path", [CANON, BMD])
+def test_cfa_tile_matches_libraw_per_photosite_colours(path):
+    """The 2x2 tile taken from raw_pattern and the margins is LibRaw's colour of every visible photosite."""
+    import rawpy
+    with rawpy.imread(str(path)) as raw:
+        colors = np.array(raw.raw_colors_visible)
+        desc = raw.color_desc.decode()
+    f = load_raw(path)
+    expected = np.array(["RGB".index(ch) if ch in "RGB" else 1 for ch in desc[:4]])[colors]
+    assert np.array_equal(f.channel, expected)
+
+
+def test_window_is_the_same_as_the_whole_frame_cut(tmp_path):
+    rng = np.random.default_rng(3)
+    m = rng.integers(500, 16383, (40, 60)).astype(np.uint16)
+    m[7, 9] = 16383
+    write_dng(tmp_path / "a.dng", m, black_level=512, white_level=16383, as_shot_neutral=(0.5, 1.0, 0.8))
+    mos = open_raw(tmp_path / "a.dng")
+    assert mos.mosaic.dtype == np.uint16                       # held as the file's photosites, 2 bytes each
+    whole, win = mos.frame(), mos.frame((6, 20, 8, 31))
+    assert win.origin == (6, 8) and win.frame_shape == (40, 60) and whole.frame_shape == (40, 60)
+    assert np.array_equal(win.signal_dn, whole.signal_dn[6:20, 8:31])
+    assert np.array_equal(win.saturated, whole.saturated[6:20, 8:31]) and win.saturated[1, 1]
+    assert np.array_equal(win.channel, whole.channel[6:20, 8:31])
+    sub = whole.crop(6, 20, 8, 30)
+    assert np.array_equal(superpixels(sub)[0], superpixels(whole)[0][3:10, 4:15], equal_nan=True)
+    with pytest.raises(ValueError, match="even top-left"):
+        mos.frame((5, 20, 8, 30))                              # an odd corner would shift the CFA pattern
+    with pytest.raises(ValueError, match="inside"):
+        whole.crop(0, 42, 0, 10)
 
 
 def test_simulated_values_and_clipping(tmp_path):
