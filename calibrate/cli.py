@@ -101,8 +101,9 @@ def format_summary(result, products, files) -> str:
         lo, hi = s.theta_measured_deg
         lines.append(f"{s.spec.id:<8}{s.spec.radius_mm:>6g}{s.pixels_used:>9d}{math.degrees(s.fit.beta_rad):>10.3f}"
                      f"{lo:>8.1f}-{hi:<7.1f}  {len(s.warnings) or '-'}")
+    from calibrate.profiles import describe_falloff
     vf = result.falloff.params
-    desc = ", ".join(f"{k}={v:.4g}" for k, v in vf.items() if k != "model")
+    desc = describe_falloff(vf)
     lines.append(f"view falloff: {vf['model']} ({desc}), log rms {result.falloff.rms_log:.4f}")
     rep = products.built.report
     lines.append(f"LUT: {products.built.lut.width}x{products.built.lut.height}, {rep['method']} across kappa, "

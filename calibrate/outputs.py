@@ -32,6 +32,12 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
     vf["rms_log"] = _r(f.rms_log, 5)
     vf["residual_by_phi"] = f.residual_by_phi
     vf["paper_c_deg"] = 93.32
+    if f.channels:                      # fitted per channel: how far apart, and the fits where used
+        from calibrate.profiles import RGB, channel_spread_sigma
+        vf["channel_spread_sigma"] = channel_spread_sigma(f)
+        if "per_channel" in vf:
+            vf["per_channel"] = {ch: {**vf["per_channel"][ch], **c.stderr, "rms_log": _r(c.rms_log, 5)}
+                                 for ch, c in zip(RGB, f.channels)}
     vf["alternatives"] = {m: {**fit.params, **fit.stderr, "rms_log": _r(fit.rms_log, 5)}
                           for m, fit in result.falloff_alternatives.items()}
     spheres = []

@@ -715,6 +715,11 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         fits["paper"] = paper
         chosen = "paper"
     falloff = fits[chosen]
+    if options.channels == "rgb" and chosen != "paper":
+        # the chosen model per channel too, used where the channels differ beyond their errors
+        from calibrate.profiles import adopt_per_channel
+        falloff = adopt_per_channel(fit_view_falloff(bins, model=chosen, phi_max_deg=options.phi_max_deg,
+                                                     min_count=options.min_count_fit, per_channel=True))
     warnings += [w for w in falloff.warnings]
     checks = [s.polarization for s in spheres if s.polarization is not None]
     if checks:
@@ -736,6 +741,7 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     for s in spheres:
         _profile(s, falloff.params, options)
         warnings += s.warnings
-    progress(f"view falloff: {chosen} model, rms {falloff.rms_log:.4f} (log)")
+    progress(f"view falloff: {chosen} model{', per channel' if 'per_channel' in falloff.params else ''}, "
+             f"rms {falloff.rms_log:.4f} (log)")
     return CalibrationResult(session=session, options=options, spheres=spheres, falloff=falloff,
                              falloff_alternatives=fits, camera=cam, warnings=warnings)

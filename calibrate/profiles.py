@@ -6,7 +6,8 @@ files people read are.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -206,6 +207,8 @@ class FalloffFit:
     ``params`` is the model dict; ``stderr`` the standard errors of its parameters;
     ``residual_by_phi`` the weighted RMS of log(data / model) per phi bin (separability check);
     ``rms_log`` the overall weighted RMS; ``n_rows`` and ``n_bins`` what the fit used.
+    ``channels``: with ``per_channel``, the same model fitted to each of R, G, B on its own (one
+    FalloffFit each, in channel order); empty otherwise. ``params`` stays the channel-averaged fit.
     """
     params: dict
     stderr: dict
@@ -215,27 +218,25 @@ class FalloffFit:
     n_bins: int = 0
     warnings: tuple[str, ...] = ()
     at_bounds: tuple[str, ...] = ()
+    channels: tuple = ()
 
 
-def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", phi_max_deg: float = 80.0,
-                     min_count: int = 5, min_phi_span_deg: float = 10.0, fit_a: bool = True,
-                     noise_floor: float = 0.0, min_snr: float = 10.0) -> FalloffFit:
-    """Fit V(phi) shared by all spheres, with a free amplitude per (sphere, theta) row.
+RGB = ("R", "G", "B")
 
-    In the log domain, log y_ij = log P_i(theta_ij) + log V(phi_ij); each row's log P_i is
-    profiled out as a straight line in the bins' mean theta (a row's bins do not all sit at the
-    same theta, and P changes by percents per degree where it is steep), so the non-linear fit has
-    only the model's one or two parameters.
-    Weights are the bin counts (relative errors dominate: model error, not photon noise).
-    Channels are averaged first (the falloff is a geometric effect). Bins whose mean is below
-    ``min_snr`` standard errors are left out: in the log domain their noise would swamp the shape.
+
+def _falloff_rows(binned: list[BinnedSamples], channel: int | None, *, phi_max_deg: float, min_count: int,
+                  min_phi_span_deg: float, noise_floor: float, min_snr: float) -> list[tuple]:
+    """(log y, phi, weight, mean theta, tilt) of every (sphere, theta) row at which phi varies enough.
+
+    ``channel``: the index of the channel to use, or None for the mean of all channels.
     """
-    from scipy.optimize import least_squares
-
     rows = []
     for b in binned:
-        y = b.mean.mean(axis=2)
-        se = np.sqrt((b.stderr ** 2).mean(axis=2) / b.mean.shape[2])
+        if channel is None:
+            y = b.mean.mean(axis=2)
+            se = np.sqrt((b.stderr ** 2).mean(axis=2) / b.mean.shape[2])
+        else:
+            y, se = b.mean[..., channel], b.stderr[..., channel]
         for i in range(y.shape[0]):
             ok = (b.count[i] >= min_count) & np.isfinite(y[i]) & (y[i] > max(noise_floor, 0.0))
             ok &= np.nan_to_num(y[i]) > min_snr * np.nan_to_num(se[i], nan=np.inf)
@@ -247,6 +248,57 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
                 continue
             tl = b.tilt_mean[i][ok] if b.tilt_mean is not None else np.zeros(ok.sum())
             rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64), b.theta_mean_rad[i][ok], tl))
+    return rows
+
+
+def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", phi_max_deg: float = 80.0,
+                     min_count: int = 5, min_phi_span_deg: float = 10.0, fit_a: bool = True,
+                     noise_floor: float = 0.0, min_snr: float = 10.0, per_channel: bool = False) -> FalloffFit:
+    """Fit V(phi) shared by all spheres, with a free amplitude per (sphere, theta) row.
+
+    In the log domain, log y_ij = log P_i(theta_ij) + log V(phi_ij); each row's log P_i is
+    profiled out as a straight line in the bins' mean theta (a row's bins do not all sit at the
+    same theta, and P changes by percents per degree where it is steep), so the non-linear fit has
+    only the model's one or two parameters.
+    Weights are the bin counts (relative errors dominate: model error, not photon noise).
+    Channels are averaged first (the falloff is mostly a geometric effect). Bins whose mean is below
+    ``min_snr`` standard errors are left out: in the log domain their noise would swamp the shape.
+
+    ``per_channel`` (R, G, B data only): also fit the same model to each channel on its own
+    (nothing shared but the model; each channel's rows chosen by its own signal-to-noise), in
+    ``FalloffFit.channels`` (left empty where a channel has no usable row). Whether the channels
+    differ: :func:`channel_spread_sigma`; whether to use them: :func:`adopt_per_channel`.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> phi = rng.uniform(0, 1.3, 20000); theta = rng.uniform(0, np.pi, 20000)
+    >>> y = np.stack([gaussian_falloff(phi, c_deg=c) * (2 + np.cos(theta)) for c in (70, 80, 90)], axis=1)
+    >>> fit = fit_view_falloff([bin_samples(theta, phi, y, theta_bin_deg=4, phi_bin_deg=4)], fit_a=False,
+    ...                        per_channel=True)
+    >>> [round(f.params["c_deg"], 1) for f in fit.channels]
+    [70.0, 80.0, 90.0]
+    """
+    kw = dict(phi_max_deg=phi_max_deg, min_count=min_count, min_phi_span_deg=min_phi_span_deg,
+              noise_floor=noise_floor, min_snr=min_snr)
+    shared = _fit_falloff_rows(_falloff_rows(binned, None, **kw), model=model, phi_max_deg=phi_max_deg, fit_a=fit_a)
+    if not per_channel:
+        return shared
+    n_chan = {b.mean.shape[2] for b in binned}
+    if n_chan != {3}:
+        raise ValueError(f"per_channel: expected R, G, B data (3 channels), got {sorted(n_chan)} channel(s)")
+    try:
+        fits = tuple(_fit_falloff_rows(_falloff_rows(binned, k, **kw), model=model, phi_max_deg=phi_max_deg,
+                                       fit_a=fit_a) for k in range(3))
+    except ValueError:                      # a channel too dark for any row: the shared fit alone
+        fits = ()
+    return replace(shared, channels=fits)
+
+
+def _fit_falloff_rows(rows: list[tuple], *, model: str, phi_max_deg: float, fit_a: bool) -> FalloffFit:
+    """The model fitted to rows of :func:`_falloff_rows` (the body of :func:`fit_view_falloff`)."""
+    from scipy.optimize import least_squares
+
     if not rows:
         raise ValueError("no (sphere, theta) row has phi varying over enough bins to fit the view falloff")
     ly = np.concatenate([r[0] for r in rows])
@@ -344,6 +396,100 @@ def fit_view_falloff(binned: list[BinnedSamples], *, model: str = "gaussian", ph
                       at_bounds=at_bounds)
 
 
+
+def channel_spread_sigma(fit: FalloffFit) -> dict[str, float]:
+    """How far apart the per-channel fits are, in standard errors: parameter -> the largest
+    |p_i - p_j| / sqrt(se_i^2 + se_j^2) over the pairs of channels (empty without ``fit.channels``;
+    pairs without a finite, positive error count as 0).
+
+    The channels' errors are taken as independent (each is the fit's own estimate, from its
+    residual scatter).
+
+    Examples
+    --------
+    >>> f = lambda eta, se: FalloffFit({"model": "fresnel", "eta": eta}, {"eta_stderr": se}, 0.0)
+    >>> channel_spread_sigma(replace(f(1.44, 0.01), channels=(f(1.40, 0.01), f(1.44, 0.01), f(1.43, 0.02))))
+    {'eta': 2.83}
+    """
+    out = {}
+    names = [k for k in fit.params if k != "model" and f"{k}_stderr" in fit.stderr]
+    for name in names:
+        worst = 0.0
+        for i in range(len(fit.channels)):
+            for j in range(i + 1, len(fit.channels)):
+                a, b = fit.channels[i], fit.channels[j]
+                se = math.hypot(a.stderr[f"{name}_stderr"], b.stderr[f"{name}_stderr"])
+                if math.isfinite(se) and se > 0:           # else the fits say nothing: no evidence
+                    worst = max(worst, abs(a.params[name] - b.params[name]) / se)
+        out[name] = round(worst, 2)
+    return out if fit.channels else {}
+
+
+def with_channels(fit: FalloffFit) -> dict:
+    """The shared model dict with its per-channel parameters added under ``"per_channel"``
+    (``{"R": {...}, "G": {...}, "B": {...}}``, each the model's parameters without ``model``):
+    what ``summary.json`` and ``lut.json`` store (FORMATS.md allows the extra key)."""
+    if len(fit.channels) != 3:
+        raise ValueError(f"fit.channels: expected the R, G, B fits, got {len(fit.channels)}")
+    return {**fit.params, "per_channel": {ch: {k: v for k, v in f.params.items() if k != "model"}
+                                          for ch, f in zip(RGB, fit.channels)}}
+
+
+#: per-channel falloffs are used when two channels' parameters differ by more than this many standard errors
+PER_CHANNEL_MIN_SIGMA = 3.0
+
+
+def adopt_per_channel(fit: FalloffFit, *, min_sigma: float = PER_CHANNEL_MIN_SIGMA) -> FalloffFit:
+    """``fit`` with its per-channel parameters in ``params`` (:func:`with_channels`) where they are worth it.
+
+    Worth it: two channels differ in some parameter by more than ``min_sigma`` standard errors
+    (:func:`channel_spread_sigma`) and every channel's fit is clean (no warning, no parameter at
+    its bound). Otherwise ``fit`` unchanged: the shared model, its ``channels`` kept for the report.
+
+    On the simulator (640 px, three spheres, single scattering), a strongly chromatic wax (diffusion
+    lengths 30, 9, 3 mm) gives 6.5-8.2 standard errors, and the per-channel correction lowers the
+    mean phi = 0 row error of R, G, B together by 13-20 % (blue: 1.7-1.9 -> 1.1-1.4 %); the default wax
+    (12, 9, 7 mm) gives 1.2-4 and gains or loses a few tenths of a percent per channel, within the
+    noise (tests/calibrate/test_falloff.py).
+    """
+    if len(fit.channels) != 3 or any(f.warnings or f.at_bounds for f in fit.channels):
+        return fit
+    spread = channel_spread_sigma(fit)
+    if not spread or max(spread.values()) <= min_sigma:
+        return fit
+    return replace(fit, params=with_channels(fit))
+
+
+def channel_falloffs(params: dict, n_channels: int) -> list[dict]:
+    """One model dict per channel: the shared model with each ``per_channel`` entry's parameters
+    (the entry alone, as the shader snippets read it), or the shared dict for every channel."""
+    per = params.get("per_channel")
+    if not per:
+        return [params] * n_channels
+    if n_channels != 3:
+        raise ValueError(f"params['per_channel']: R, G, B falloffs for {n_channels}-channel data")
+    return [{**per[ch], "model": params["model"]} for ch in RGB]
+
+
+
+def describe_falloff(params: dict) -> str:
+    """The parameters of a falloff model dict in one line, per channel too (for summaries on screen).
+
+    Examples
+    --------
+    >>> describe_falloff({"model": "fresnel", "eta": 1.414, "per_channel": {"R": {"eta": 1.441},
+    ...                   "G": {"eta": 1.375}, "B": {"eta": 1.291}}})
+    'eta=1.414; per channel R eta=1.441, G eta=1.375, B eta=1.291'
+    """
+    def numbers(d):
+        return " ".join(f"{k}={v:.4g}" for k, v in d.items() if k != "model" and isinstance(v, (int, float)))
+    text = ", ".join(f"{k}={v:.4g}" for k, v in params.items() if k != "model" and isinstance(v, (int, float)))
+    per = params.get("per_channel")
+    if per:
+        text += "; per channel " + ", ".join(f"{ch} {numbers(per[ch])}" for ch in RGB)
+    return text
+
+
 # --------------------------------------------------------------------------- profile along theta
 @dataclass(frozen=True)
 class ThetaProfile:
@@ -384,7 +530,8 @@ def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.
 
     Every non-empty bin takes part (a small sphere has a few pixels per bin); ``min_count`` applies
     to the theta row's total. The standard error uses the row's pooled per-pixel scatter, so bins
-    holding a single pixel carry their share of it.
+    holding a single pixel carry their share of it. With ``falloff["per_channel"]`` (R, G, B data)
+    each channel is divided by its own V (:func:`channel_falloffs`).
 
     ``prefer_normal_deg`` (light-angle sweeps): bins seen near the normal are preferred, weights
     times 1 / (1 + (phi / prefer_normal_deg)^4), so where a sweep observed a theta near phi = 0
@@ -394,34 +541,35 @@ def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.
     ``min_count`` pixels.
     """
     tilt = None if b.tilt_mean is None else np.nan_to_num(b.tilt_mean, nan=0.0)
-    v = view_falloff(np.nan_to_num(b.phi_mean_rad, nan=0.0), falloff, tilt)
+    phi = np.nan_to_num(b.phi_mean_rad, nan=0.0)
+    v = np.stack([view_falloff(phi, f, tilt) for f in channel_falloffs(falloff, b.mean.shape[2])], axis=-1)
     ok = (b.count >= 1) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
     ok &= np.all(np.isfinite(b.mean), axis=2)
     n = np.where(ok, b.count, 0).astype(np.float64)
     vs = np.maximum(v, 1e-12)
-    w = n * v ** 2
+    w = n[..., None] * v ** 2                                           # (theta, phi, channel)
     if prefer_normal_deg:
-        w = w / (1.0 + (np.degrees(np.nan_to_num(b.phi_mean_rad, nan=90.0)) / prefer_normal_deg) ** 4)
+        w = w / (1.0 + (np.degrees(np.nan_to_num(b.phi_mean_rad, nan=90.0)) / prefer_normal_deg) ** 4)[..., None]
     wsum = w.sum(axis=1)
     mean0 = np.where(ok[..., None], b.mean, 0.0)
     # pooled per-pixel variance of the corrected values, per theta row and channel
     se0 = np.where((ok & (b.count >= 2))[..., None], b.stderr, 0.0)
-    var_px = (se0 / vs[..., None]) ** 2 * n[..., None]                  # stderr^2 * n = per-pixel variance
+    var_px = (se0 / vs) ** 2 * n[..., None]                             # stderr^2 * n = per-pixel variance
     m2 = (ok & (b.count >= 2))
     n2 = np.where(m2, n - 1, 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         pooled = (var_px * n2[..., None]).sum(axis=1) / n2.sum(axis=1)[:, None]
-        corr = (w[..., None] * mean0 / vs[..., None]).sum(axis=1) / wsum[:, None]
+        corr = (w * mean0 / vs).sum(axis=1) / wsum
         # rows without a multi-pixel bin borrow the sphere's typical relative per-pixel scatter
         rel = pooled / corr ** 2
         ok_rel = np.isfinite(rel) & (corr > 0)
         typical = np.array([np.median(rel[ok_rel[:, k], k]) if ok_rel[:, k].any() else np.nan
                             for k in range(rel.shape[1])])
         pooled = np.where(np.isfinite(pooled), pooled, typical[None, :] * corr ** 2)
-        se = np.sqrt((w ** 2 / np.maximum(n, 1))[..., None].sum(axis=1) * pooled) / wsum[:, None]
+        se = np.sqrt((w ** 2 / np.maximum(n, 1)[..., None]).sum(axis=1) * pooled) / wsum
         raw = (n[..., None] * mean0).sum(axis=1) / n.sum(axis=1)[:, None]
     count = n.sum(axis=1).astype(np.int64)
-    bad = (wsum <= 0) | (count < min_count)
+    bad = np.any(wsum <= 0, axis=1) | (count < min_count)
     corr[bad] = np.nan
     se[bad] = np.nan
     se[~bad] = np.where(np.isfinite(se[~bad]), se[~bad], np.abs(corr[~bad]))   # nothing known at all: 100 %

@@ -480,9 +480,12 @@ def _falloff_figure(result):
     styles = {"gaussian": ("#d62728", "-"), "fresnel": ("#1f77b4", "-")}
     for name, fit in result.falloff_alternatives.items():
         col, _ = styles.get(name, ("k", "-"))
-        is_chosen = fit is chosen or fit.params == chosen.params
+        is_chosen = _is_chosen(fit, chosen)
         ax.plot(x, _shape(np.radians(x), fit.params), color=col, lw=2.0 if is_chosen else 1.2,
                 ls="-" if is_chosen else "--", label=("chosen: " if is_chosen else "") + _model_label(name, fit))
+    for ch, fit in zip("RGB", chosen.channels if "per_channel" in chosen.params else ()):
+        ax.plot(x, _shape(np.radians(x), fit.params), color=CHANNEL_COLOURS[ch], lw=1.0, ls="-.",
+                label=f"{ch} on its own (used): " + _model_label(fit.params["model"], fit))
     ax.plot(x, view_falloff(np.radians(x), {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0}), color="0.2",
             lw=1.0, ls=":", label=f"paper: Gaussian c = {PAPER_C_DEG}°, a = 0")
     ax.axvspan(phi_max, 90, color="0.92", lw=0)
@@ -502,9 +505,13 @@ def _falloff_figure(result):
         if not rb:
             continue
         pp = [r["phi_deg"] for r in rb]
-        is_chosen = fit is chosen or fit.params == chosen.params
+        is_chosen = _is_chosen(fit, chosen)
         axr.plot(pp, [r["rms_log"] for r in rb], color=col, lw=2.0 if is_chosen else 1.2, label=f"{name}: rms")
         axr.plot(pp, [r["mean_log"] for r in rb], color=col, lw=1.0, ls="--", label=f"{name}: mean")
+    for ch, fit in zip("RGB", chosen.channels if "per_channel" in chosen.params else ()):
+        rb = fit.residual_by_phi or []
+        axr.plot([r["phi_deg"] for r in rb], [r["rms_log"] for r in rb], color=CHANNEL_COLOURS[ch], lw=0.8, ls="-.",
+                 label=f"{ch} alone: rms")
     axr.axhline(0, color="0.5", lw=0.6)
     axr.set_xlim(0, 90)
     axr.set_xticks(range(0, 91, 15))
@@ -723,8 +730,15 @@ def _pm(value, stderr) -> str:
 
 
 def _param_text(fit) -> str:
-    parts = [f"{_e(k)} = {_pm(v, fit.stderr.get(f'{k}_stderr'))}" for k, v in fit.params.items() if k != "model"]
+    parts = [f"{_e(k)} = {_pm(v, fit.stderr.get(f'{k}_stderr'))}" for k, v in fit.params.items()
+             if k not in ("model", "per_channel")]
     return ", ".join(parts) or "—"
+
+
+def _is_chosen(fit, chosen) -> bool:
+    """``fit`` (an alternative) is the chosen model, whether or not that went per channel."""
+    shared = {k: v for k, v in chosen.params.items() if k != "per_channel"}
+    return fit is chosen or fit.params == shared
 
 
 def _html_page(result, built, figs: dict[str, bytes]) -> str:
@@ -743,8 +757,9 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     out.append('<div class="strip">'
                + (f'<span class="badge warn">⚠ {n_warn} warning{"s" if n_warn != 1 else ""}</span>' if n_warn
                   else '<span class="badge ok">✓ no warnings</span>')
-               + f'<span class="badge">view model: <b>{_e(chosen_name)}</b> ({_param_text(chosen)}), '
-                 f'rms log {_num(chosen.rms_log, ".4f")}</span>'
+               + f'<span class="badge">view model: <b>{_e(chosen_name)}</b> ({_param_text(chosen)})'
+                 + (" per channel" if "per_channel" in chosen.params else "")
+                 + f', rms log {_num(chosen.rms_log, ".4f")}</span>'
                + f'<span class="badge">LUT {built.lut.width}×{built.lut.height}, '
                  f'κ {_num(built.lut.kappa_min_per_mm, "g")}–{_num(built.lut.kappa_max_per_mm, "g")} /mm, '
                  f'{_e(built.report.get("method", "?"))}</span></div>')
@@ -793,6 +808,7 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
                'a mean drifting from 0 means the falloff is not a function of φ alone.</p>')
     out.append(_img(figs["falloff"], "view falloff"))
     out.append(_view_model_table(result))
+    out.append(_channel_falloff_table(result))
 
     # 3b. coverage
     near = result.options.near_normal_deg
@@ -906,11 +922,43 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     return "\n".join(out)
 
 
+def _channel_falloff_table(result) -> str:
+    """The chosen model fitted to R, G and B on their own, and whether the correction used them."""
+    from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma
+
+    chosen = result.falloff
+    if not chosen.channels:
+        return ""
+    spread = channel_spread_sigma(chosen)
+    worst = max(spread.values(), default=0.0)
+    used = "per_channel" in chosen.params
+    verdict = (f"<b>used</b>: the channels differ by up to {worst:.1f} standard errors (more than "
+               f"{PER_CHANNEL_MIN_SIGMA:g}), so each channel is divided by its own V(φ), and the LUT's shader "
+               "snippets carry one V per channel" if used else
+               f"<b>not used</b>: the channels differ by up to {worst:.1f} standard errors (limit "
+               f"{PER_CHANNEL_MIN_SIGMA:g}, and every channel's fit clean), so the channel-averaged fit "
+               "corrects all three")
+    rows, cls = [], []
+    for name, fit in [("R, G, B averaged", chosen)] + list(zip(RGB, chosen.channels)):
+        rb = fit.residual_by_phi or []
+        rows.append([_e(name), _param_text(fit), _num(fit.rms_log, ".4f"),
+                     _num(max((r["rms_log"] for r in rb), default=None), ".4f"),
+                     _num(max((abs(r["mean_log"]) for r in rb), default=None), ".4f"),
+                     _e(fit.n_rows), _e(fit.n_bins), _e("; ".join(fit.warnings + fit.at_bounds) or "—")])
+        cls.append("chosen" if (name in RGB) == used else "")
+    spread_text = ", ".join(f"{_e(k)} {v:.1f}" for k, v in spread.items()) or "—"
+    return (f'<p class="note" id="falloff-channels">The {_e(chosen.params.get("model", "?"))} model fitted to each '
+            f"channel on its own ({verdict}). Largest difference between two channels, in standard errors: "
+            f"{spread_text}.</p>"
+            + _table(["channel", "parameters ± standard error", "rms log residual", "worst rms by φ",
+                      "worst |mean| by φ", "rows", "bins", "notes"], rows, row_class=cls))
+
+
 def _view_model_table(result, *, title: bool = True) -> str:
     chosen = result.falloff
     rows, cls = [], []
     for name, fit in result.falloff_alternatives.items():
-        is_chosen = fit is chosen or fit.params == chosen.params
+        is_chosen = _is_chosen(fit, chosen)
         rows.append([_e(name) + (" ✓ chosen" if is_chosen else ""), _param_text(fit), _num(fit.rms_log, ".4f"),
                      _num(max((r["rms_log"] for r in fit.residual_by_phi), default=None), ".4f"),
                      _num(max((abs(r["mean_log"]) for r in fit.residual_by_phi), default=None), ".4f"),

@@ -242,7 +242,15 @@ def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=N
 
 
 def _falloff_text(vf: dict) -> str:
-    params = ", ".join(f"{k} = {v:.4g}" for k, v in vf.items() if k != "model" and isinstance(v, (int, float)))
+    """``fresnel (eta = 1.41)``; with ``per_channel`` the R, G, B parameters the snippets use."""
+    def numbers(d):
+        return ", ".join(f"{k} = {v:.4g}" for k, v in d.items() if k != "model" and isinstance(v, (int, float)))
+    per = vf.get("per_channel")
+    if per:
+        return (f"{vf.get('model')} per channel, " + "; ".join(f"{ch}: {numbers(per[ch])}" for ch in "RGB")
+                + f": one V per channel, each of the LUT's R, G, B times its own (lut.json keeps the "
+                f"channel-averaged fit, {numbers(vf)}, beside `per_channel` for older readers)")
+    params = numbers(vf)
     return f"{vf.get('model')}" + (f" ({params})" if params else "")
 
 

@@ -36,7 +36,9 @@ class Lut:
     kappa_min_per_mm, kappa_max_per_mm : float
         The v range.
     view_falloff : dict
-        ``{"model": "gaussian", "c_deg": ..., "a": ...}`` or ``{"model": "none"}``.
+        ``{"model": "gaussian", "c_deg": ..., "a": ...}`` or ``{"model": "none"}``; optionally
+        ``"per_channel": {"R": {...}, "G": {...}, "B": {...}}``, the model's parameters for each
+        channel (then the shaders use those, and the scalar keys are the channel-averaged fit).
     measured_kappa_per_mm : tuple of float
     scene_scale_mm_per_unit : float
         Millimetres per scene unit: a shader computes kappa_per_mm = kappa_per_unit / scale.
@@ -227,6 +229,9 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
                               f"got {lo} and {hi}")
     if not isinstance(meta["view_falloff"], dict) or "model" not in meta["view_falloff"]:
         raise _meta_error(where, "view_falloff", f"expected an object with a 'model', got {meta['view_falloff']!r}")
+    if "per_channel" in meta["view_falloff"]:          # R, G, B parameters of the model (lut.calibration)
+        from lut.calibration import read_view_falloff
+        read_view_falloff(meta["view_falloff"], str(where))
     mk = meta.get("measured_kappa_per_mm", [])
     if not isinstance(mk, list) or not all(isinstance(k, (int, float)) and not isinstance(k, bool) for k in mk):
         raise _meta_error(where, "measured_kappa_per_mm", f"expected a list of numbers, got {mk!r}")

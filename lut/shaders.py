@@ -19,7 +19,11 @@ The lookup (FORMATS.md section 3, METHOD.md "Filling and the LUT"):
   index eta: the exit law of a smooth translucent surface), that times
   ``exp(tilt (b2 phi^2 + b4 phi^4))`` for ``{"model": "fresnel-tilt", "eta", "b2", "b4"}`` (tilt: the
   cosine of the azimuth between L and V in the tangent plane, +1 when the view tilts towards the
-  light), or 1 for ``{"model": "none"}``.
+  light), or 1 for ``{"model": "none"}``;
+- per channel: with ``view_falloff["per_channel"] = {"R": {...}, "G": {...}, "B": {...}}`` (each
+  the model's parameters, the model the shared one's) every parameter is a vec3 / float3 of R, G, B
+  constants (``CDRF_FRESNEL_ETA_R`` ...), ``cdrf_view_falloff`` returns a vec3 / float3 and the
+  LUT's RGB is multiplied channel by channel. The shared parameters beside it are not used.
 
 Angles: ``acos(x)`` is computed as ``atan(sqrt((1 - x)(1 + x)), x)``, exact to float32 (Mesa's ``acos``
 is off by up to 1.6e-4 rad).
@@ -31,6 +35,8 @@ import math
 import numpy as np
 
 FALLOFF_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "none")
+CHANNELS = ("R", "G", "B")
+FALLOFF_PREFIXES = ("CDRF_FALLOFF_", "CDRF_FRESNEL_", "CDRF_TILT_")
 
 
 def _fresnel_t(cos_i, eta: float):
@@ -116,21 +122,54 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
             raise ValueError("lut_meta: expected theta_min_deg < theta_max_deg")
         out += [("CDRF_THETA_MIN_RAD", _float_literal(tmin), f"u = 0 ({float(meta['theta_min_deg']):g} deg)"),
                 ("CDRF_THETA_MAX_RAD", _float_literal(tmax), f"u = 1 ({float(meta['theta_max_deg']):g} deg)")]
+    if "per_channel" not in falloff:
+        return out + _falloff_constants(falloff, "view_falloff", "")
+    groups = [_falloff_constants(f, f"view_falloff.per_channel.{ch}", f"_{ch}")
+              for ch, f in zip(CHANNELS, _channel_falloffs(falloff))]
+    return out + [c for same in zip(*groups) for c in same]       # R, G, B of each constant together
+
+
+def _channel_falloffs(falloff: dict) -> list[dict]:
+    """The R, G, B model dicts of a ``view_falloff`` with ``per_channel`` (checked: ValueError)."""
+    per, model = falloff["per_channel"], falloff.get("model")
+    if model == "none":
+        raise ValueError("lut_meta: view_falloff.per_channel: the none model has no parameters to differ")
+    if not isinstance(per, dict) or set(per) != set(CHANNELS) or not all(isinstance(per[c], dict) for c in CHANNELS):
+        raise ValueError(f"lut_meta: view_falloff.per_channel must map R, G and B to parameter objects, got {per!r}")
+    return [{**per[ch], "model": model} for ch in CHANNELS]
+
+
+def _falloff_constants(falloff: dict, key: str, suffix: str) -> list[tuple[str, str, str]]:
+    """The constants of one falloff model dict; ``key`` names it in errors, ``suffix`` ends each name.
+
+    A missing parameter is a KeyError naming it below ``view_falloff`` (``"eta"``, ``"per_channel.R.eta"``).
+    """
+    where = key.removeprefix("view_falloff").lstrip(".")
+
+    def get(name, default=None):
+        if name not in falloff and default is None:
+            raise KeyError(f"{where}.{name}" if where else name)
+        return float(falloff.get(name, default))
+
+    model = falloff.get("model")
+    tag = f"{suffix[1:]}: " if suffix else ""
+    out = []
     if model == "gaussian":
-        c_deg, a = float(falloff["c_deg"]), float(falloff.get("a", 0.0))
+        c_deg, a = get("c_deg"), get("a", 0.0)
         if not c_deg > 0:
-            raise ValueError(f"lut_meta: view_falloff.c_deg must be > 0, got {c_deg}")
-        out += [("CDRF_FALLOFF_C_RAD", _float_literal(math.radians(c_deg)), f"c = {c_deg:g} deg"),
-                ("CDRF_FALLOFF_A", _float_literal(a), "offset a")]
+            raise ValueError(f"lut_meta: {key}.c_deg must be > 0, got {c_deg}")
+        out += [(f"CDRF_FALLOFF_C_RAD{suffix}", _float_literal(math.radians(c_deg)), f"{tag}c = {c_deg:g} deg"),
+                (f"CDRF_FALLOFF_A{suffix}", _float_literal(a), f"{tag}offset a")]
     if model in ("fresnel", "fresnel-tilt"):
-        eta = float(falloff["eta"])
+        eta = get("eta")
         if not 1.0 < eta < 4.0:
-            raise ValueError(f"lut_meta: view_falloff.eta must be in (1, 4), got {eta}")
-        out += [("CDRF_FRESNEL_ETA", _float_literal(eta), "refractive index of the exit Fresnel law"),
-                ("CDRF_FRESNEL_T_NORMAL", _float_literal(float(_fresnel_t(1.0, eta))), "T(phi = 0), normalises V to 1")]
+            raise ValueError(f"lut_meta: {key}.eta must be in (1, 4), got {eta}")
+        out += [(f"CDRF_FRESNEL_ETA{suffix}", _float_literal(eta), f"{tag}refractive index of the exit Fresnel law"),
+                (f"CDRF_FRESNEL_T_NORMAL{suffix}", _float_literal(float(_fresnel_t(1.0, eta))),
+                 f"{tag}T(phi = 0), normalises V to 1")]
     if model == "fresnel-tilt":
-        out += [("CDRF_TILT_QUADRATIC", _float_literal(float(falloff["b2"])), "tilt term, phi^2 (rad^2)"),
-                ("CDRF_TILT_QUARTIC", _float_literal(float(falloff["b4"])), "tilt term, phi^4 (rad^4)")]
+        out += [(f"CDRF_TILT_QUADRATIC{suffix}", _float_literal(get("b2")), f"{tag}tilt term, phi^2 (rad^2)"),
+                (f"CDRF_TILT_QUARTIC{suffix}", _float_literal(get("b4")), f"{tag}tilt term, phi^4 (rad^4)")]
     return out
 
 
@@ -138,15 +177,20 @@ def _snippet(lut_meta, lang: str) -> str:
     """The whole snippet in GLSL or HLSL: one sequence of functions, the language's types swapped in."""
     meta = _meta_dict(lut_meta)
     consts = shader_constants(meta)
-    names = {n for n, _, _ in consts}
     glsl = lang == "glsl"
     const = "const float" if glsl else "static const float"
     vec3 = "vec3" if glsl else "float3"
+    # per channel, each falloff parameter is the vec3 of its R, G, B constants, and so is V
+    per_channel = "per_channel" in meta["view_falloff"]
+    vectors = [n[:-2] for n, _, _ in consts if per_channel and n.startswith(FALLOFF_PREFIXES) and n.endswith("_R")]
+    names = {n for n, _, _ in consts} | set(vectors)
+    ftype = vec3 if per_channel else "float"
     tex, tex_args, fetch = (("sampler2D lut", "lut", "textureLod(lut, ") if glsl else
                             ("Texture2D lut, SamplerState lut_sampler", "lut, lut_sampler",
                              "lut.SampleLevel(lut_sampler, "))
     lines = [_header(meta, lang), ""]
     lines += [f"{const} {n} = {v};  // {c}" for n, v, c in consts]
+    lines += [f"{const.replace('float', vec3)} {n} = {vec3}({n}_R, {n}_G, {n}_B);  // R, G, B" for n in vectors]
     lines.append("")
     lines += _angle_and_uv_lines(names, lang)
     lines += [f"{vec3} cdrf_lut_value({tex}, float kappa_per_mm, float cos_theta) {{",
@@ -154,8 +198,8 @@ def _snippet(lut_meta, lang: str) -> str:
               "}",
               ""]
     if "CDRF_FRESNEL_ETA" in names:
-        lines += _fresnel_lines(vec3)
-    lines += _falloff_lines(names, vec3)
+        lines += _fresnel_lines(ftype)
+    lines += _falloff_lines(names, vec3, ftype)
     lines += [f"{vec3} cdrf_shade({tex}, {vec3} n, {vec3} l, {vec3} v, float kappa_per_unit) {{",
               "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
               f"    return cdrf_lut_value({tex_args}, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
@@ -191,9 +235,12 @@ def _angle_and_uv_lines(names: set, lang: str) -> list[str]:
     ]
 
 
-def _falloff_lines(names: set, vec: str) -> list[str]:
-    """``cdrf_view_falloff(n, l, v)`` in GLSL (vec = "vec3") or HLSL ("float3"): the same text but the type."""
-    out = [f"float cdrf_view_falloff({vec} n, {vec} l, {vec} v) {{",
+def _falloff_lines(names: set, vec: str, ftype: str = "float") -> list[str]:
+    """``cdrf_view_falloff(n, l, v)`` in GLSL (vec = "vec3") or HLSL ("float3"): the same text but the type.
+
+    ``ftype``: what it returns, "float", or ``vec`` with per-channel constants (V of R, G, B).
+    """
+    out = [f"{ftype} cdrf_view_falloff({vec} n, {vec} l, {vec} v) {{",
            "    float cos_phi = dot(n, v);"]
     if "CDRF_FALLOFF_C_RAD" in names:
         out += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
@@ -214,15 +261,16 @@ def _falloff_lines(names: set, vec: str) -> list[str]:
     return out + ["}", ""]
 
 
-def _fresnel_lines(vec: str) -> list[str]:
-    """The exit Fresnel transmittance in GLSL or HLSL (the same text in both)."""
+def _fresnel_lines(ftype: str = "float") -> list[str]:
+    """The exit Fresnel transmittance in GLSL or HLSL (the same text in both); ``ftype`` the type of
+    ``CDRF_FRESNEL_ETA`` and of the result ("float", or "vec3" / "float3" per channel)."""
     return [
         "// 1 - unpolarised Fresnel reflectance at exit cosine c (reciprocal: the same law as entry from air)",
-        "float cdrf_fresnel_t(float c) {",
+        f"{ftype} cdrf_fresnel_t(float c) {{",
         "    c = clamp(c, 0.0, 1.0);",
-        "    float ct = sqrt(max(1.0 - (1.0 - c * c) / (CDRF_FRESNEL_ETA * CDRF_FRESNEL_ETA), 0.0));",
-        "    float rs = (c - CDRF_FRESNEL_ETA * ct) / max(c + CDRF_FRESNEL_ETA * ct, 1e-30);",
-        "    float rp = (CDRF_FRESNEL_ETA * c - ct) / max(CDRF_FRESNEL_ETA * c + ct, 1e-30);",
+        f"    {ftype} ct = sqrt(max(1.0 - (1.0 - c * c) / (CDRF_FRESNEL_ETA * CDRF_FRESNEL_ETA), 0.0));",
+        f"    {ftype} rs = (c - CDRF_FRESNEL_ETA * ct) / max(c + CDRF_FRESNEL_ETA * ct, 1e-30);",
+        f"    {ftype} rp = (CDRF_FRESNEL_ETA * c - ct) / max(CDRF_FRESNEL_ETA * c + ct, 1e-30);",
         "    return 1.0 - 0.5 * (rs * rs + rp * rp);",
         "}",
         "",
@@ -231,15 +279,13 @@ def _fresnel_lines(vec: str) -> list[str]:
 
 def _header(meta: dict, lang: str) -> str:
     fall = meta["view_falloff"]
-    if fall.get("model") == "none":
+    if "per_channel" in fall:
+        fall_text = f"{fall['model']} per channel (R, G, B): " + "; ".join(
+            f"{ch} {_falloff_params_text(f)}" for ch, f in zip(CHANNELS, _channel_falloffs(fall)))
+    elif fall.get("model") == "none":
         fall_text = "none (V = 1)"
-    elif fall.get("model") == "fresnel":
-        fall_text = f"fresnel, eta = {float(fall['eta']):g}"
-    elif fall.get("model") == "fresnel-tilt":
-        fall_text = (f"fresnel-tilt, eta = {float(fall['eta']):g}, b2 = {float(fall['b2']):g}, "
-                     f"b4 = {float(fall['b4']):g}")
     else:
-        fall_text = f"gaussian, c = {float(fall['c_deg']):g} deg, a = {float(fall.get('a', 0.0)):g}"
+        fall_text = f"{fall['model']}, {_falloff_params_text(fall)}"
     u_text = ("theta = acos(N.L), " f"{float(meta['theta_min_deg']):g}..{float(meta['theta_max_deg']):g} deg"
               if meta["u_axis"] == "theta" else "N.L, u = 0.5 * N.L + 0.5")
     source = meta.get("source", {}) or {}
@@ -261,6 +307,16 @@ def _header(meta: dict, lang: str) -> str:
         "//   kappa_per_unit: per-vertex mean curvature in 1/scene unit, interpolated (its sign is ignored).",
         "//   Shade in linear light; encode to sRGB once, at display.",
     ])
+
+
+def _falloff_params_text(fall: dict) -> str:
+    """``eta = 1.44`` or ``c = 93.3 deg, a = 0``: a falloff model's parameters for the header."""
+    if fall.get("model") == "gaussian":
+        return f"c = {float(fall['c_deg']):g} deg, a = {float(fall.get('a', 0.0)):g}"
+    text = f"eta = {float(fall['eta']):g}"
+    if fall.get("model") == "fresnel-tilt":
+        text += f", b2 = {float(fall['b2']):g}, b4 = {float(fall['b4']):g}"
+    return text
 
 
 def glsl_snippet(lut_meta) -> str:
@@ -308,13 +364,19 @@ def hlsl_snippet(lut_meta) -> str:
 def view_falloff_reference(view_falloff: dict, cos_phi, tilt=None) -> np.ndarray:
     """The view falloff V(phi) of ``cdrf_view_falloff``, in numpy (float64).
 
-    ``exp(-phi^2 / c^2) + a`` with ``phi = arccos(clip(cos_phi, 0, 1))`` (paper section 3.3), or 1.
+    ``exp(-phi^2 / c^2) + a`` with ``phi = arccos(clip(cos_phi, 0, 1))`` (paper section 3.3), the
+    Fresnel laws, or 1; shape of ``cos_phi``, or that + (3,) (R, G, B) with ``per_channel``.
 
     Examples
     --------
     >>> float(view_falloff_reference({"model": "gaussian", "c_deg": 90.0, "a": 0.0}, 0.0))
     0.36787944117144233
+    >>> view_falloff_reference({"model": "fresnel", "eta": 1.4, "per_channel": {"R": {"eta": 1.4},
+    ...                         "G": {"eta": 1.5}, "B": {"eta": 1.6}}}, [1.0, 0.5]).shape
+    (2, 3)
     """
+    if "per_channel" in view_falloff:
+        return np.stack([view_falloff_reference(f, cos_phi, tilt) for f in _channel_falloffs(view_falloff)], axis=-1)
     cos_phi = np.asarray(cos_phi, dtype=np.float64)
     model = view_falloff.get("model")
     if model == "none":
@@ -336,6 +398,8 @@ def view_falloff_reference(view_falloff: dict, cos_phi, tilt=None) -> np.ndarray
 
 def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: float | None = None) -> np.ndarray:
     """``cdrf_shade`` in numpy: LUT(|kappa| / scale, acos(N.L)) * V(acos(N.V)), shape S + (3,).
+
+    V is one value per point, or R, G, B values where the LUT's view falloff is per channel.
 
     Parameters
     ----------
@@ -359,4 +423,5 @@ def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: fl
     vt = v - cos_phi[..., None] * n
     d = np.linalg.norm(lt, axis=-1) * np.linalg.norm(vt, axis=-1)
     tilt = np.where(d > 1e-9, np.sum(lt * vt, axis=-1) / np.maximum(d, 1e-300), 0.0)
-    return value * view_falloff_reference(lut.view_falloff, cos_phi, tilt)[..., None]
+    falloff = view_falloff_reference(lut.view_falloff, cos_phi, tilt)
+    return value * (falloff if "per_channel" in lut.view_falloff else falloff[..., None])

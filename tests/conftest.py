@@ -47,6 +47,21 @@ def hires_session(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def chromatic_session(tmp_path_factory) -> Path:
+    """A strongly chromatic wax (diffusion lengths R 30, G 9, B 3 mm) with single scattering: its
+    R, G, B view falloffs differ (blue, the least diffusive, keeps the most single scattering)."""
+    return make_sim_session(tmp_path_factory.mktemp("chromatic") / "s", radii=(50, 30, 15), width_px=640, seed=5,
+                            diffusion_length_mm=(30.0, 9.0, 3.0))
+
+
+@pytest.fixture(scope="session")
+def chromatic_calibration(chromatic_session):
+    """``chromatic_session`` calibrated with ``--channels rgb`` (read-only for tests)."""
+    from calibrate.pipeline import CalibrationOptions, calibrate_session
+    return calibrate_session(chromatic_session, CalibrationOptions(channels="rgb"))
+
+
+@pytest.fixture(scope="session")
 def sample_calibration(tmp_path_factory):
     """The sample session calibrated once with default options (read-only for tests)."""
     from calibrate.pipeline import calibrate_session

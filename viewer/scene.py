@@ -170,7 +170,7 @@ def load_scene(source: str, *, up: str | None = None, curvature_method: str = "r
 
 
 def check_view_falloff(lut, where: str) -> None:
-    """UserError unless the LUT's view falloff is one the shader knows."""
+    """UserError unless the LUT's view falloff is one the shader knows (per channel too)."""
     from lut.shaders import FALLOFF_MODELS
 
     fall = lut.view_falloff
@@ -183,6 +183,9 @@ def check_view_falloff(lut, where: str) -> None:
             raise UserError(where, f"key 'view_falloff.c_deg': expected a number > 0, got {c!r}")
         if not isinstance(fall.get("a", 0.0), (int, float)):
             raise UserError(where, f"key 'view_falloff.a': expected a number, got {fall.get('a')!r}")
+    if "per_channel" in fall:                    # R, G, B parameters: the shader's V is a vec3
+        from lut.calibration import read_view_falloff
+        read_view_falloff(fall, where)
 
 
 def baselines_available() -> bool:

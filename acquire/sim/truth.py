@@ -24,7 +24,9 @@ def row_errors(truth: dict, result, *, region: str = "measured", channel: str = 
     region : {"measured", "significant"}
         ``measured``: each row's measured theta range; ``significant``: every theta where the
         truth is at least 5 % of the row's maximum (filled ends included).
-    channel : "gray", "R", "G" or "B" (the result's first channel is compared).
+    channel : "gray", "R", "G" or "B"
+        The truth's channel; compared with the result's matching column where the result holds
+        R, G, B, else with its first (only) channel.
 
     Returns
     -------
@@ -34,6 +36,7 @@ def row_errors(truth: dict, result, *, region: str = "measured", channel: str = 
     tt = np.asarray(truth["theta_deg"], dtype=np.float64)
     rows = []
     for s in result.spheres:
+        col = "RGB".index(channel) if channel in ("R", "G", "B") and s.profile.corrected.shape[1] == 3 else 0
         t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
         true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"][channel])
         if region == "measured":
@@ -43,6 +46,6 @@ def row_errors(truth: dict, result, *, region: str = "measured", channel: str = 
             m = true >= 0.05 * true.max()
         else:
             raise ValueError(f"region: expected 'measured' or 'significant', got {region!r}")
-        rows.append((s.spec.id, true[m], s.profile.corrected[m, 0]))
+        rows.append((s.spec.id, true[m], s.profile.corrected[m, col]))
     k = sum(np.dot(t, e) for _, t, e in rows) / sum(np.dot(e, e) for _, _, e in rows)
     return {sid: float(np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))) for sid, t, e in rows}

@@ -167,6 +167,8 @@ def test_one_sphere_session_rgb_and_no_warnings(sample_calibration, sample, tmp_
     page = _parse(write_report(rgb, build_products(rgb).built, tmp_path / "rgb.html"))
     assert len(_assert_self_contained(page)) == len(rgb.spheres) + 6
     assert "channels rgb" in " ".join(" ".join(page.text).split())
+    # one falloff for all channels in this simulator: fitted per channel, shown, not used
+    assert "not used : the channels differ by up to 1.9 standard errors" in " ".join(" ".join(page.text).split())
 
 
 def test_figures_are_small_and_decodable(sample):
@@ -187,3 +189,26 @@ def test_write_report_leaves_an_old_report_when_it_fails(sample, tmp_path):
         write_report(broken, built, path)
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["report.html"]
+
+
+def test_per_channel_falloff_is_reported(chromatic_calibration, sample_calibration, tmp_path):
+    """Where the view falloff went per channel, the report shows R, G and B with their errors and
+    residuals (where it did not, the same table says so: test_one_sphere_session_rgb_and_no_warnings);
+    a gray calibration has none."""
+    result = chromatic_calibration
+    page = _parse(write_report(result, build_products(result).built, tmp_path / "rgb.html"))
+    assert len(_assert_self_contained(page)) == len(result.spheres) + 6
+    text = " ".join(" ".join(page.text).split())
+    assert "fresnel (eta = " in text and ") per channel, rms log" in text
+    assert "used : the channels differ by up to 7.9 standard errors" in text
+    table = next(t for t in page.tables if t and t[0][:1] == ["channel"])
+    assert [r[0] for r in table[1:]] == ["R, G, B averaged", "R", "G", "B"]
+    for r, fit in zip(table[2:], result.falloff.channels):
+        assert r[1] == f"eta = {fit.params['eta']:.3f} ± {fit.stderr['eta_stderr']:.3f}"
+        assert float(r[2]) == pytest.approx(fit.rms_log, abs=1e-4)
+    views = next(t for t in page.tables if t and t[0][:1] == ["view model"])
+    assert any(r[0] == "fresnel ✓ chosen" for r in views)
+
+    _, gray = sample_calibration
+    page = _parse(write_report(gray, build_products(gray).built, tmp_path / "gray.html"))
+    assert not any(t and t[0][:1] == ["channel"] for t in page.tables)

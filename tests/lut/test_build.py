@@ -268,8 +268,8 @@ def test_max_error_size_meets_its_limit_through_sample_lut(sim):
     print("2-step LUT of the simulated wax:", c.describe())
 
 
-@pytest.mark.parametrize("name", ["calibrate.splines", "lut.build", "lut.resolution", "lut.fits", "lut.scene",
-                                  "lut.export"])
+@pytest.mark.parametrize("name", ["calibrate.splines", "calibrate.profiles", "lut.build", "lut.resolution",
+                                  "lut.fits", "lut.scene", "lut.export", "lut.shaders"])
 def test_docstring_examples(name):
     import doctest
     import importlib

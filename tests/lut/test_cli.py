@@ -141,3 +141,57 @@ def test_baseline_and_compare_are_wired(tmp_path, capsys):
     assert main(["compare", str(a), str(b)]) == 0
     assert "max |diff|" in capsys.readouterr().out
     assert isinstance(read_lut(a), Lut)
+
+
+PER_CHANNEL = {"R": {"eta": 1.44, "eta_stderr": 0.01}, "G": {"eta": 1.38}, "B": {"eta": 1.29, "rms_log": 0.03}}
+
+
+def _with_per_channel(calib, tmp_path, edit=None):
+    """A copy of ``calib`` whose summary's view falloff is fresnel per channel, then ``edit``-ed."""
+    folder = _copy(calib, tmp_path)
+    summary = json.loads((folder / "summary.json").read_text())
+    summary["view_falloff"].update(model="fresnel", eta=1.41, per_channel=json.loads(json.dumps(PER_CHANNEL)))
+    if edit:
+        edit(summary["view_falloff"])
+    (folder / "summary.json").write_text(json.dumps(summary))
+    return folder
+
+
+def test_build_keeps_the_per_channel_falloff(chromatic_calibration, tmp_path, capsys):
+    """summary.json -> lut build -> lut.json: the per-channel parameters, their statistics dropped."""
+    from lut.calibration import read_calibration
+    from lut.products import build_products, write_products
+
+    write_products(chromatic_calibration, build_products(chromatic_calibration), tmp_path / "calib")
+    summary = json.loads((tmp_path / "calib" / "summary.json").read_text())["view_falloff"]
+    fits = chromatic_calibration.falloff.channels
+    assert summary["per_channel"] == {ch: {"eta": f.params["eta"], "eta_stderr": f.stderr["eta_stderr"],
+                                           "rms_log": round(f.rms_log, 5)} for ch, f in zip("RGB", fits)}
+    assert summary["channel_spread_sigma"]["eta"] > 3
+    cal = read_calibration(tmp_path / "calib")
+    assert cal.view_falloff == chromatic_calibration.falloff.params
+    assert set(cal.view_falloff["per_channel"]["B"]) == {"eta"}
+    assert main(["build", str(tmp_path / "calib"), "--out", str(tmp_path / "o")]) == 0
+    assert "per channel R eta=" in capsys.readouterr().out
+    assert read_lut(tmp_path / "o" / "lut.exr").view_falloff == cal.view_falloff
+    assert read_lut(tmp_path / "calib" / "lut.exr").view_falloff == cal.view_falloff
+    gray = read_calibration(tmp_path / "calib", channels="gray")        # a gray LUT: the averaged falloff
+    assert gray.view_falloff == {k: v for k, v in cal.view_falloff.items() if k != "per_channel"}
+    assert any("channel-averaged" in w for w in gray.warnings)
+
+
+@pytest.mark.parametrize("edit, expected", [
+    (lambda f: f["per_channel"].pop("B"), ("view_falloff.per_channel'", "R, G and B", "['G', 'R']")),
+    (lambda f: f.update(per_channel=[1.44, 1.38, 1.29]), ("view_falloff.per_channel'", "R, G and B")),
+    (lambda f: f["per_channel"].update(G=1.38), ("view_falloff.per_channel.G'", "expected an object")),
+    (lambda f: f["per_channel"]["G"].update(eta="1.38"), ("view_falloff.per_channel.G.eta'", "finite number")),
+    (lambda f: f["per_channel"]["G"].update(eta=None), ("view_falloff.per_channel.G.eta'", "finite number")),
+    (lambda f: f["per_channel"]["B"].pop("eta"), ("view_falloff.per_channel.B.eta'", "missing", "fresnel")),
+    (lambda f: f["per_channel"]["R"].update(eta=5.0), ("view_falloff'", "per_channel.R.eta must be in (1, 4)")),
+    (lambda f: f["per_channel"]["R"].update(model="gaussian"), ("view_falloff.per_channel.R.model'", "one model")),
+    (lambda f: f.update(model="none"), ("view_falloff.per_channel'", "none model")),
+])
+def test_build_bad_per_channel_falloff(calib, tmp_path, capsys, edit, expected):
+    folder = _with_per_channel(calib, tmp_path, edit)
+    _fails(capsys, ["build", folder, "--out", tmp_path / "o"], "summary.json", *expected)
+    assert not (tmp_path / "o").exists()

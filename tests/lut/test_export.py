@@ -262,3 +262,24 @@ def test_export_bad_input(source, tmp_path, capsys):
     (bad / "lut.json").write_text(json.dumps(meta))
     fails(["export", bad / "lut.exr", "--out", tmp_path / "o"], "lut.json", "key 'format'", "cdrf-lut/1")
     assert not (tmp_path / "o").exists()
+
+
+def test_per_channel_falloff_is_exported_and_described(source, tmp_path):
+    import shutil
+    from dataclasses import replace
+
+    from lut.io import write_lut
+
+    per = {**FALLOFF, "per_channel": {"R": {"eta": 1.46}, "G": {"eta": 1.4}, "B": {"eta": 1.3}}}
+    src = tmp_path / "src"
+    shutil.copytree(source.parent, src)
+    write_lut(replace(read_lut(source), view_falloff=per), src / "lut.exr")
+    for preset in ("raw", "unity"):
+        export_lut(src / "lut.exr", tmp_path / preset, preset=preset)
+        hlsl = (tmp_path / preset / "lut.hlsl").read_text()
+        assert "float3 cdrf_view_falloff(float3 n" in hlsl and "vec3" not in hlsl
+        md = (tmp_path / preset / "IMPORT.md").read_text()
+        assert "View falloff: fresnel per channel, R: eta = 1.46; G: eta = 1.4; B: eta = 1.3: one V per channel" in md
+        assert "channel-averaged fit, eta = 1.44" in md
+        assert read_lut(tmp_path / preset / "lut.exr").view_falloff == per
+    assert "vec3 cdrf_view_falloff(vec3 n" in (tmp_path / "raw" / "lut.glsl").read_text()

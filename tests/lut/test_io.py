@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import OpenEXR
@@ -284,3 +285,25 @@ def test_half_refuses_values_beyond_half_range(tmp_path):
 def test_degenerate_theta_range(tmp_path):
     exr, _ = _edit_json(tmp_path, lambda m: m.update(theta_min_deg=90.0, theta_max_deg=90.0))
     _raises(exr, "theta_max_deg")
+
+
+PER_CHANNEL = {"model": "fresnel", "eta": 1.41, "per_channel": {"R": {"eta": 1.44}, "G": {"eta": 1.38},
+                                                               "B": {"eta": 1.29}}}
+
+
+def test_per_channel_falloff_round_trip(tmp_path):
+    lut = replace(_example("theta"), view_falloff=PER_CHANNEL)
+    write_lut(lut, tmp_path / "pc.exr")
+    assert read_lut(tmp_path / "pc.exr").view_falloff == PER_CHANNEL
+
+
+@pytest.mark.parametrize("per, fragments", [
+    ({"R": {"eta": 1.44}, "G": {"eta": 1.38}}, ("key 'view_falloff.per_channel'", "R, G and B")),
+    ({"R": {"eta": 1.44}, "G": {"eta": "high"}, "B": {"eta": 1.29}}, ("key 'view_falloff.per_channel.G.eta'",)),
+    ({"R": {"eta": 1.44}, "G": {"eta": 1.38}, "B": {}}, ("key 'view_falloff.per_channel.B.eta'", "missing")),
+    ({"R": {"eta": 0.9}, "G": {"eta": 1.38}, "B": {"eta": 1.29}}, ("per_channel.R.eta must be in (1, 4)",)),
+])
+def test_bad_per_channel_falloff_in_lut_json(tmp_path, per, fragments):
+    exr, _ = _edit_json(tmp_path, lambda m: m.update(view_falloff={**PER_CHANNEL, "per_channel": per}))
+    err = _raises(exr, "lut.json", *fragments)
+    assert "\n" not in err.message().split("\n  hint")[0]

@@ -125,9 +125,19 @@ CASES = [("theta", {"model": "gaussian", "c_deg": 93.32, "a": 0.0}),
          ("ndotl", {"model": "gaussian", "c_deg": 60.0, "a": 0.05}),
          ("theta", {"model": "fresnel", "eta": 1.44}),
          ("ndotl", {"model": "fresnel-tilt", "eta": 1.44, "b2": -0.12, "b4": 0.05})]
+# per channel (calibrate --channels rgb where R, G, B differ): V is a vec3, the shared keys unused
+PER_CHANNEL = [("theta", {"model": "fresnel", "eta": 1.4, "per_channel": {"R": {"eta": 1.44}, "G": {"eta": 1.38},
+                                                                         "B": {"eta": 1.29}}}),
+               ("ndotl", {"model": "gaussian", "c_deg": 80.0, "a": 0.0,
+                          "per_channel": {"R": {"c_deg": 93.32, "a": 0.0}, "G": {"c_deg": 75.0, "a": 0.02},
+                                          "B": {"c_deg": 60.0, "a": 0.05}}}),
+               ("theta", {"model": "fresnel-tilt", "eta": 1.44, "b2": -0.12, "b4": 0.05,
+                          "per_channel": {"R": {"eta": 1.46, "b2": -0.05, "b4": 0.02},
+                                          "G": {"eta": 1.44, "b2": -0.12, "b4": 0.05},
+                                          "B": {"eta": 1.35, "b2": -0.3, "b4": 0.1}}})]
 
 
-@pytest.mark.parametrize("u_axis,falloff", CASES)
+@pytest.mark.parametrize("u_axis,falloff", CASES + PER_CHANNEL)
 def test_glsl_matches_sample_lut(ctx, u_axis, falloff):
     rng = np.random.default_rng(7)
     lut = random_lut(rng, u_axis=u_axis, falloff=falloff)
@@ -140,7 +150,8 @@ def test_glsl_matches_sample_lut(ctx, u_axis, falloff):
     lt, vt = l - cos_t[:, None] * n, v - cos_p[:, None] * n
     d = np.linalg.norm(lt, axis=-1) * np.linalg.norm(vt, axis=-1)
     tilt = np.where(d > 1e-9, np.sum(lt * vt, axis=-1) / np.maximum(d, 1e-300), 0.0)
-    falloff_cpu = view_falloff_reference(falloff, cos_p, tilt)[:, None]
+    falloff_cpu = view_falloff_reference(falloff, cos_p, tilt)
+    falloff_cpu = falloff_cpu if "per_channel" in falloff else falloff_cpu[:, None]
     cpu = sample_lut(lut, kappa_per_mm, theta) * falloff_cpu
     np.testing.assert_allclose(shade_reference(lut, n, l, v, kappa_per_unit), cpu, rtol=0, atol=1e-12)
 
@@ -149,6 +160,10 @@ def test_glsl_matches_sample_lut(ctx, u_axis, falloff):
     worst = float((err / limit).max())
     print(f"{u_axis}/{falloff['model']}: max |GPU - CPU| = {err.max():.2e}, worst err/limit = {worst:.2f}")
     assert np.all(err <= limit), f"max error {err.max():.3e}, worst err/limit {worst:.2f}"
+    if "per_channel" in falloff:            # each channel its own V, not the shared one
+        shared = {k: v for k, v in falloff.items() if k != "per_channel"}
+        shared_cpu = sample_lut(lut, kappa_per_mm, theta) * view_falloff_reference(shared, cos_p, tilt)[:, None]
+        assert np.mean(np.any(np.abs(gpu - shared_cpu) > 100 * limit, axis=1)) > 0.1
 
 
 def test_edges_clamp_even_with_a_repeating_sampler(ctx):
@@ -166,7 +181,7 @@ def test_edges_clamp_even_with_a_repeating_sampler(ctx):
 CONST = re.compile(r"const float (CDRF_[A-Z_]+) = ([-+0-9.e]+);")
 
 
-@pytest.mark.parametrize("u_axis,falloff", CASES)
+@pytest.mark.parametrize("u_axis,falloff", CASES + PER_CHANNEL)
 def test_hlsl_mirrors_glsl(u_axis, falloff):
     lut = random_lut(np.random.default_rng(1), u_axis=u_axis, falloff=falloff)
     glsl, hlsl = glsl_snippet(lut), hlsl_snippet(lut)
@@ -182,7 +197,9 @@ def test_hlsl_mirrors_glsl(u_axis, falloff):
         assert "cdrf_angle(cos_theta)" in glsl and "cdrf_angle(cos_theta)" in hlsl
     else:
         assert "CDRF_THETA_MIN_RAD" not in g and "0.5 * cos_theta + 0.5" in hlsl
-    if falloff["model"] == "gaussian":
+    if "per_channel" in falloff:
+        _check_per_channel(falloff, g, glsl, hlsl)
+    elif falloff["model"] == "gaussian":
         assert float(g["CDRF_FALLOFF_C_RAD"]) == pytest.approx(math.radians(falloff["c_deg"]))
     elif falloff["model"] in ("fresnel", "fresnel-tilt"):
         assert float(g["CDRF_FRESNEL_ETA"]) == pytest.approx(falloff["eta"])
@@ -200,6 +217,39 @@ def test_hlsl_mirrors_glsl(u_axis, falloff):
     for name in ("cdrf_lut_uv", "cdrf_lut_value", "cdrf_view_falloff", "cdrf_shade"):
         assert name + "(" in hlsl
     assert "Usage" in glsl and "Usage" in hlsl
+
+
+def _check_per_channel(falloff, g, glsl, hlsl):
+    """Per channel: R, G, B float constants, vec3 / float3 of them, V returned as vec3 / float3."""
+    per = falloff["per_channel"]
+    key = {"gaussian": ("CDRF_FALLOFF_C_RAD", lambda f: math.radians(f["c_deg"])),
+           "fresnel": ("CDRF_FRESNEL_ETA", lambda f: f["eta"]),
+           "fresnel-tilt": ("CDRF_TILT_QUADRATIC", lambda f: f["b2"])}[falloff["model"]]
+    for ch in "RGB":
+        assert float(g[f"{key[0]}_{ch}"]) == pytest.approx(key[1](per[ch]))
+    assert key[0] not in g                                    # the shared value is not baked in
+    vec = f"{key[0]} = %s({key[0]}_R, {key[0]}_G, {key[0]}_B);"
+    assert f"const vec3 {vec % 'vec3'}" in glsl and f"static const float3 {vec % 'float3'}" in hlsl
+    assert "vec3 cdrf_view_falloff(vec3 n" in glsl and "float3 cdrf_view_falloff(float3 n" in hlsl
+    assert "* cdrf_view_falloff(n, l, v);" in glsl and "* cdrf_view_falloff(n, l, v);" in hlsl
+    assert "per channel" in glsl.splitlines()[1] and "per channel" in hlsl.splitlines()[1]
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda f: f["per_channel"].pop("B"), "per_channel must map R, G and B"),
+    (lambda f: f["per_channel"].update(A={"eta": 1.4}), "per_channel must map R, G and B"),
+    (lambda f: f["per_channel"].update(G=1.4), "per_channel must map R, G and B"),
+    (lambda f: f["per_channel"]["G"].update(eta=5.0), "view_falloff.per_channel.G.eta must be in"),
+    (lambda f: f.update(model="none"), "none model"),
+])
+def test_bad_per_channel_falloff_is_a_value_error(edit, match):
+    falloff = {"model": "fresnel", "eta": 1.4, "per_channel": {c: {"eta": 1.4} for c in "RGB"}}
+    edit(falloff)
+    with pytest.raises(ValueError, match=match):
+        glsl_snippet(random_lut(np.random.default_rng(1), u_axis="theta", falloff=falloff).metadata())
+    falloff = {"model": "fresnel", "eta": 1.4, "per_channel": {"R": {"eta": 1.4}, "G": {}, "B": {"eta": 1.4}}}
+    with pytest.raises(KeyError, match="per_channel.G.eta"):
+        shader_constants(random_lut(np.random.default_rng(1), u_axis="theta", falloff=falloff).metadata())
 
 
 def test_bad_metadata_is_a_value_error():

@@ -157,7 +157,11 @@ def test_unknown_builtin(tmp_path, capsys):
 @pytest.mark.parametrize("edit,expected", [(lambda m: m.update(format="cdrf-lut/2"), "format"),
                                            (lambda m: m.pop("view_falloff"), "view_falloff"),
                                            (lambda m: m.pop("kappa_max_per_mm"), "kappa_max_per_mm"),
-                                           (lambda m: m.update(view_falloff={"model": "cauchy"}), "cauchy")])
+                                           (lambda m: m.update(view_falloff={"model": "cauchy"}), "cauchy"),
+                                           (lambda m: m.update(view_falloff={
+                                               "model": "fresnel", "eta": 1.4,
+                                               "per_channel": {"R": {"eta": 1.4}, "G": {"eta": 1.3}}}),
+                                            "view_falloff.per_channel")])
 def test_bad_lut_metadata(lut_file, tmp_path, capsys, edit, expected):
     meta_path = lut_file.with_suffix(".json")
     meta = json.loads(meta_path.read_text())

@@ -79,6 +79,22 @@ def test_torus_pixels_match_numpy_varying_curvature(gl):
     assert cpu.std() > 0.05  # the comparison covered lit and unlit parts
 
 
+def test_per_channel_falloff_shades_each_channel_with_its_own(gl):
+    """A LUT whose view falloff differs per channel: the viewer's V is a vec3, matched by numpy."""
+    per = {"model": "fresnel", "eta": 1.41, "per_channel": {"R": {"eta": 1.46}, "G": {"eta": 1.38},
+                                                          "B": {"eta": 1.25}}}
+    lut = measured_like_lut(falloff=per)                      # gray values: any colour comes from V
+    view = View(width=SIZE, height=SIZE, ssaa=1, light_azimuth_rad=math.radians(60), orbit_elevation_rad=0.3)
+    rgba, cpu = compare(gl, sphere_scene(), "measured", lut, view=view)
+    rows, cols = np.nonzero(rgba[..., 3] >= 1.0)
+    lit = rgba[rows, cols, :3]
+    lit = lit[lit.min(axis=1) > 0.02]
+    assert np.mean(lit[:, 2] > lit[:, 0] + 1e-4) > 0.5      # blue (lowest eta) falls off slowest to the limb
+    shared = measured_like_lut(falloff={"model": "fresnel", "eta": 1.41})
+    rgba_shared, _ = compare(gl, sphere_scene(), "measured", shared, view=view)
+    assert np.abs(rgba_shared[..., 0] - rgba_shared[..., 2]).max() == 0.0
+
+
 @pytest.mark.skipif(not baselines_available(), reason="lut.baselines not in this tree yet")
 @pytest.mark.parametrize("mode", ["wrap", "cdrf", "preintegrated"])
 def test_baseline_modes_match_numpy(gl, mode):
