@@ -39,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "about 300k per sphere, a stride beyond; see README for the error)")
     p.add_argument("--workers", type=count_type(lo=0, hi=64), default=0, metavar="N",
                    help="spheres calibrated at once (default 0: one per CPU core, at most 4)")
+    p.add_argument("--per-channel-falloff", action="store_true",
+                   help="with --channels rgb: correct each channel with its own view-model fit where the "
+                        "channels differ by more than 3 standard errors (always reported; off by default)")
     p.add_argument("--allow-srgb", action="store_true",
                    help="accept 8-bit sRGB images (decoded with the sRGB curve; RAW is better)")
     p.add_argument("--view-model", choices=("auto", "gaussian", "fresnel"), default="auto",
@@ -78,7 +81,8 @@ def _run(args) -> int:
 
     opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
                               check_polarization=args.check_polarization, fast=args.fast,
-                              allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers)
+                              allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers,
+                              per_channel_falloff=args.per_channel_falloff)
     result = calibrate_session(args.session, opts, progress=progress)
     products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
                               method=args.interpolation)

@@ -45,6 +45,9 @@ class CalibrationOptions:
         0: auto, every quad up to about AUTO_STRIDE_QUADS quads in the sphere's box, a stride beyond).
     workers : spheres calibrated at once, in threads (0: one per CPU core, at most 4; 1: one at a time).
         The results do not depend on it.
+    per_channel_falloff : with channels "rgb", correct each channel with its own fit of the view model
+        where the channels differ by more than 3 standard errors (the per-channel fits are reported
+        either way; see calibrate.profiles.adopt_per_channel for why this is off by default).
     """
     channels: str = "gray"
     view_model: str = "auto"
@@ -65,6 +68,7 @@ class CalibrationOptions:
     fast: bool = False
     pixel_stride: int = 0
     workers: int = 0
+    per_channel_falloff: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.pixel_stride, int) and 0 <= self.pixel_stride <= 16):
@@ -466,7 +470,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         # everything after the fit works on the sphere's box of quads
         k = opts.pixel_stride or auto_stride(box)
         strides.append(k)
-        quads = [superpixels(_linear(session, shot, mos, corr, win)) for shot, _, mos in frames]
+        quads = [superpixels(_linear(session, shot, mos, corr, win), centre_rb=opts.channels == "rgb")
+                 for shot, _, mos in frames]
         ip = [f[2].path for f in frames].index(pick.path)
         green = quads[ip][0][..., 1]
         sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
@@ -531,11 +536,26 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     per_group = [bin_samples(theta[gid == g], phi[gid == g], vals[gid == g], theta_bin_deg=opts.theta_bin_deg,
                              phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] \
         if len(groups) > 1 and same_light else []
+    if opts.channels == "rgb":         # R and B were resampled at the quad centres: neighbours correlate
+        binned, binned_tilt = _centred_stderr(binned), _centred_stderr(binned_tilt)
+        per_group = [_centred_stderr(b) for b in per_group]
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
                         camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
                         light_directions=len({s.light_direction for s in shots}), pixel_stride=max(strides))
+
+
+def _centred_stderr(b: BinnedSamples) -> BinnedSamples:
+    """R and B standard errors of bins of centred quads (``superpixels(centre_rb=True)``): the
+    scatter of resampled values understates the variance of their mean by ``CENTRED_VARIANCE``
+    (measured on a session with 200 DN read noise: RMS of error / stderr 0.88-1.04 with it, 1.44-1.71
+    without)."""
+    from dataclasses import replace
+    from calibrate.rawio import CENTRED_VARIANCE
+    se = b.stderr.copy()
+    se[..., [0, 2]] /= np.sqrt(CENTRED_VARIANCE)
+    return replace(b, stderr=se)
 
 
 def _occlusion(vals: np.ndarray, theta: np.ndarray, xy: np.ndarray, *, where: str, warnings: list,
@@ -716,10 +736,11 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         chosen = "paper"
     falloff = fits[chosen]
     if options.channels == "rgb" and chosen != "paper":
-        # the chosen model per channel too, used where the channels differ beyond their errors
+        # the chosen model per channel too: always reported, used only on request (see adopt_per_channel)
         from calibrate.profiles import adopt_per_channel
-        falloff = adopt_per_channel(fit_view_falloff(bins, model=chosen, phi_max_deg=options.phi_max_deg,
-                                                     min_count=options.min_count_fit, per_channel=True))
+        per = fit_view_falloff(bins, model=chosen, phi_max_deg=options.phi_max_deg,
+                               min_count=options.min_count_fit, per_channel=True)
+        falloff = adopt_per_channel(per) if options.per_channel_falloff else per
     warnings += [w for w in falloff.warnings]
     checks = [s.polarization for s in spheres if s.polarization is not None]
     if checks:

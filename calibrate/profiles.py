@@ -446,11 +446,15 @@ def adopt_per_channel(fit: FalloffFit, *, min_sigma: float = PER_CHANNEL_MIN_SIG
     (:func:`channel_spread_sigma`) and every channel's fit is clean (no warning, no parameter at
     its bound). Otherwise ``fit`` unchanged: the shared model, its ``channels`` kept for the report.
 
-    On the simulator (640 px, three spheres, single scattering), a strongly chromatic wax (diffusion
-    lengths 30, 9, 3 mm) gives 6.5-8.2 standard errors, and the per-channel correction lowers the
-    mean phi = 0 row error of R, G, B together by 13-20 % (blue: 1.7-1.9 -> 1.1-1.4 %); the default wax
-    (12, 9, 7 mm) gives 1.2-4 and gains or loses a few tenths of a percent per channel, within the
-    noise (tests/calibrate/test_falloff.py).
+    Off by default (``CalibrationOptions.per_channel_falloff``). On the simulator (640 px, three
+    spheres, single scattering), a strongly chromatic wax (diffusion lengths 30, 9, 3 mm) gives
+    6.4-8.3 standard errors between channels (eta R 1.43-1.46, B 1.32-1.33), yet correcting each
+    channel with its own fit makes blue's phi = 0 rows worse, mean 0.89-0.96 % -> 1.04-1.14 %, and R
+    and G no better (seeds 1, 2, 3, 5). A noise-free fit of the same model to the simulator's own
+    radiance gives eta R 1.434, G 1.426, B 1.400: most of the fitted spread is the fit's bias, which
+    differs between channels (their P(theta) differ in shape), not a difference in V. Before R and B
+    were resampled to the quad centre (``calibrate.rawio.superpixels``) their half-pixel offset
+    made the per-channel fits look worth it.
     """
     if len(fit.channels) != 3 or any(f.warnings or f.at_bounds for f in fit.channels):
         return fit

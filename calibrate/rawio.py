@@ -207,14 +207,29 @@ def load_raw(path: str | Path) -> RawFrame:
     return open_raw(path).frame()
 
 
-def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Half-size linear RGB from 2x2 CFA quads (no interpolation), white balanced.
+#: variance of an R or B value resampled at the quad centre (``superpixels(centre_rb=True)``) over
+#: its photosite's: 3/4, 1/4 bilinear weights along each axis, (9^2 + 3^2 + 3^2 + 1) / 16^2. The mean
+#: over a region holds each photosite with total weight 1, so its variance is the photosites' / n:
+#: the resampled values' scatter understates it by this factor.
+CENTRED_VARIANCE = 100.0 / 256.0
+
+
+def superpixels(frame: RawFrame, *, centre_rb: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Half-size linear RGB of the 2x2 CFA quads, white balanced.
+
+    The greens of a quad average to its centre. Its R and B photosites sit half a pixel off it
+    in each direction (R up-left, B down-right for RGGB). With ``centre_rb`` each is resampled at
+    the centre, bilinearly with the next quad's on the far side (weights 3/4, 1/4 along each axis):
+    taken as they are, they put the R and B profiles half a pixel out along the sphere's radius (on
+    the sample session, per-channel rows 1.4-1.8 % off against G's 0.3-0.7 %; centred, 0.4-0.9 %).
+    The gray mean does not need it (the two offsets cancel; centred, its rows were no better), and
+    the resampling correlates neighbouring quads (see ``CENTRED_VARIANCE``).
 
     Returns
     -------
     rgb : ndarray (rows // 2, cols // 2, 3) float32
-        R, mean of the greens, B of each quad, times the white-balance multipliers. NaN where any
-        photosite of the quad is saturated.
+        R, mean of the greens, B of each quad (at its centre with ``centre_rb``), times the
+        white-balance multipliers. NaN where any photosite used is saturated.
     saturated : ndarray (rows // 2, cols // 2) bool
     """
     h, w = (frame.shape[0] // 2) * 2, (frame.shape[1] // 2) * 2
@@ -223,16 +238,39 @@ def superpixels(frame: RawFrame) -> tuple[np.ndarray, np.ndarray]:
     sites = {c: [(dy, dx) for dy in range(2) for dx in range(2) if frame.pattern[dy, dx] == c] for c in range(3)}
     if any(not v for v in sites.values()):
         raise UserError(str(frame.path), f"the CFA pattern {frame.pattern.tolist()} lacks a colour")
+    sat = frame.saturated[:h, :w]
     for c, where in sites.items():          # one pass per channel: scale (white balance / count) folded in
         scale = np.float32(frame.wb[c] / len(where))
+        plane = out[..., c]
         dy, dx = where[0]
-        np.multiply(s[dy::2, dx::2], scale, out=out[..., c])
+        np.multiply(s[dy::2, dx::2], scale, out=plane)
         for dy, dx in where[1:]:
-            out[..., c] += s[dy::2, dx::2] * scale
-    sat = frame.saturated[:h, :w]
+            plane += s[dy::2, dx::2] * scale
+        if centre_rb and len(where) == 1:
+            plane[sat[dy::2, dx::2]] = np.nan       # before resampling, so a clipped photosite spreads
+            _to_quad_centre(plane, dy, dx)
     sat_q = sat[0::2, 0::2] | sat[0::2, 1::2] | sat[1::2, 0::2] | sat[1::2, 1::2]
+    if centre_rb:
+        sat_q |= np.isnan(out[..., 0]) | np.isnan(out[..., 2])
     out[sat_q] = np.nan
     return out, sat_q
+
+
+def _to_quad_centre(plane: np.ndarray, dy: int, dx: int) -> None:
+    """Resample, in place, a plane of one photosite per quad at quad position (dy, dx) to the quad centres.
+
+    The photosite sits a quarter quad from the centre along each axis, so the centre value is
+    3/4 of it plus 1/4 of the next quad's towards the centre (the edge quads use their own).
+    """
+    for axis, d in ((0, dy), (1, dx)):
+        p = np.moveaxis(plane, axis, 0)
+        if p.shape[0] < 2:
+            continue
+        # (the right-hand side is evaluated whole before the assignment)
+        if d == 0:                                   # the centre lies towards +axis
+            p[:-1] = np.float32(0.75) * p[:-1] + np.float32(0.25) * p[1:]
+        else:
+            p[1:] = np.float32(0.75) * p[1:] + np.float32(0.25) * p[:-1]
 
 
 def full_green(frame: RawFrame) -> np.ndarray:

@@ -935,9 +935,12 @@ def _channel_falloff_table(result) -> str:
     verdict = (f"<b>used</b>: the channels differ by up to {worst:.1f} standard errors (more than "
                f"{PER_CHANNEL_MIN_SIGMA:g}), so each channel is divided by its own V(φ), and the LUT's shader "
                "snippets carry one V per channel" if used else
-               f"<b>not used</b>: the channels differ by up to {worst:.1f} standard errors (limit "
-               f"{PER_CHANNEL_MIN_SIGMA:g}, and every channel's fit clean), so the channel-averaged fit "
-               "corrects all three")
+               (f"<b>not used</b>: the channels differ by up to {worst:.1f} standard errors (limit "
+                f"{PER_CHANNEL_MIN_SIGMA:g}, and every channel's fit clean), so the channel-averaged fit "
+                "corrects all three" if result.options.per_channel_falloff else
+                f"<b>not used</b> (the default; --per-channel-falloff uses them beyond {PER_CHANNEL_MIN_SIGMA:g} "
+                "standard errors): on simulated waxes the per-channel fits differ mostly by the fit's own bias, "
+                "and correcting with them made the rows no closer to the truth"))
     rows, cls = [], []
     for name, fit in [("R, G, B averaged", chosen)] + list(zip(RGB, chosen.channels)):
         rb = fit.residual_by_phi or []

@@ -56,9 +56,9 @@ def chromatic_session(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def chromatic_calibration(chromatic_session):
-    """``chromatic_session`` calibrated with ``--channels rgb`` (read-only for tests)."""
+    """``chromatic_session`` calibrated with ``--channels rgb --per-channel-falloff`` (read-only for tests)."""
     from calibrate.pipeline import CalibrationOptions, calibrate_session
-    return calibrate_session(chromatic_session, CalibrationOptions(channels="rgb"))
+    return calibrate_session(chromatic_session, CalibrationOptions(channels="rgb", per_channel_falloff=True))
 
 
 @pytest.fixture(scope="session")

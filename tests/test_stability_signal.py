@@ -18,7 +18,7 @@ import pytest
 
 from acquire.errors import UserError
 from acquire.sim.truth import row_errors
-from calibrate.pipeline import CalibrationResult, calibrate_session
+from calibrate.pipeline import CalibrationOptions, CalibrationResult, calibrate_session
 from lut.build import MASK_EXTRAPOLATED, ProfileRow, build_lut, lut_function
 from lut.products import build_products
 from tests.conftest import load_truth, make_sim_session
@@ -184,6 +184,31 @@ def test_strong_read_noise_is_carried_into_the_uncertainty(tmp_path):
     for sid, t, e, se in _scaled_rows(folder, res):
         z = np.sqrt(np.mean(((e - t) / se) ** 2))
         assert 0.5 < z < 2.0, (sid, z)
+
+
+def test_strong_read_noise_per_channel_uncertainty(tmp_path):
+    """The same in R, G, B: R and B are resampled at the quad centres, which correlates neighbouring
+    quads; their standard errors account for it: RMS of (error / stderr) within 0.5-1.5 (measured
+    0.88-1.04; 1.44-1.71 before the correction), rows within 3 % (measured 1.5-2.6 %)."""
+    folder = make_sim_session(tmp_path / "s", radii=(50, 30), width_px=640, darks=1,
+                              sensor={"read_noise_dn": 200.0})
+    res = calibrate_session(folder, CalibrationOptions(channels="rgb"))
+    _assert_finite(res)
+    truth = load_truth(folder)
+    tt = np.array(truth["theta_deg"])
+    for ci, ch in ((0, "R"), (2, "B")):
+        rows = []
+        for s in res.spheres:
+            t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+            true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"][ch])
+            lo, hi = s.theta_measured_deg
+            m = (s.profile.theta_deg >= lo) & (s.profile.theta_deg <= hi)
+            rows.append((s.spec.id, true[m], s.profile.corrected[m, ci], s.profile.stderr[m, ci]))
+        k = sum(np.dot(t, e) for _, t, e, _ in rows) / sum(np.dot(e, e) for _, _, e, _ in rows)
+        for sid, t, e, se in rows:
+            z = np.sqrt(np.mean(((k * e - t) / (k * se)) ** 2))
+            err = np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))
+            assert 0.5 < z < 1.5 and err < 0.03, (ch, sid, z, err)
 
 
 def test_noise_that_drowns_the_sphere_is_a_clear_error(tmp_path):

@@ -52,18 +52,19 @@ def _mean(errors: dict[str, float]) -> float:
 
 
 def test_per_channel_falloff_where_the_channels_differ(chromatic_session, chromatic_calibration):
-    """R, G, B of a strongly chromatic wax: the per-channel fits differ by many standard errors, are
-    used, and bring the channels' phi = 0 rows closer to the truth than the shared fit."""
+    """R, G, B of a strongly chromatic wax: the per-channel fits differ by many standard errors and,
+    with --per-channel-falloff, are used; every channel's rows stay within tolerance either way, and
+    the shared fit (the default) is no worse."""
     from calibrate.profiles import channel_spread_sigma
 
     fit = chromatic_calibration.falloff
     assert fit.params["model"] == "fresnel" and len(fit.channels) == 3
     eta = [c.params["eta"] for c in fit.channels]
     se = [c.stderr["eta_stderr"] for c in fit.channels]
-    # measured: eta R 1.441 +- 0.013, G 1.375 +- 0.013, B 1.291 +- 0.014 (shared 1.414 +- 0.011):
-    # 7.9 standard errors between R and B. Blue, the least diffusive, keeps the most single scattering,
-    # whose 1 / (mu_i + mu_o) brightens grazing views: its falloff is the flattest, the lowest effective
-    # eta (a noise-free fit of the same model to the simulator's radiance gives R > G > B too)
+    # measured: eta R 1.463 +- 0.011, G 1.375 +- 0.013, B 1.333 +- 0.012: 8.1 standard errors between
+    # R and B. A noise-free fit to the simulator's radiance gives R 1.434 > G 1.426 > B 1.400 (blue,
+    # the least diffusive, keeps the most single scattering, which brightens grazing views): the
+    # order is real, most of the spread is the fit's bias
     assert eta[0] > eta[1] > eta[2]
     assert channel_spread_sigma(fit)["eta"] > 5.0
     assert max(se) < 0.02
@@ -72,16 +73,18 @@ def test_per_channel_falloff_where_the_channels_differ(chromatic_session, chroma
     per = _row_errors_by_channel(chromatic_session, chromatic_calibration)
     shared = _row_errors_by_channel(chromatic_session, chromatic_calibration,
                                     {k: v for k, v in fit.params.items() if k != "per_channel"})
-    # measured mean row error, shared -> per channel: R 1.64 -> 1.50 %, G 0.61 -> 0.73 %, B 1.94 -> 1.15 %
-    # (worst rows: shared B 2.19 %, per channel 1.53 %); G's own fit suits it slightly less than the
-    # average does, by less than the gain in R and B
+    # measured mean / worst row, per channel -> shared: R 0.55 / 0.72 -> 0.56 / 0.72 %,
+    # G 0.73 / 0.76 -> 0.59 / 0.73 %, B 1.12 / 1.26 -> 0.89 / 0.98 % (seeds 1-3 alike, 6.4-8.3 standard
+    # errors apart): why the per-channel correction is off by default
     for ch in "RGB":
         assert max(per[ch].values()) < 0.02, (ch, per[ch])
-    assert max(shared["B"].values()) > 0.02
-    assert _mean(per["B"]) < 0.75 * _mean(shared["B"])
-    assert _mean(per["R"]) < _mean(shared["R"])
-    assert _mean(per["G"]) < 0.01
-    assert sum(_mean(per[c]) for c in "RGB") < 0.9 * sum(_mean(shared[c]) for c in "RGB")
+        assert max(shared[ch].values()) < 0.015, (ch, shared[ch])
+    assert sum(_mean(shared[c]) for c in "RGB") <= sum(_mean(per[c]) for c in "RGB")
+
+
+def test_per_channel_falloff_is_off_by_default(chromatic_session):
+    fit = calibrate_session(chromatic_session, CalibrationOptions(channels="rgb")).falloff
+    assert "per_channel" not in fit.params and len(fit.channels) == 3     # fitted and reported, not used
 
 
 def test_shared_falloff_where_the_channels_agree(sample_session):
@@ -91,7 +94,7 @@ def test_shared_falloff_where_the_channels_agree(sample_session):
 
     fit = calibrate_session(sample_session, CalibrationOptions(channels="rgb")).falloff
     assert "per_channel" not in fit.params and len(fit.channels) == 3
-    # measured: eta R 1.458 +- 0.017, G 1.418 +- 0.012, B 1.419 +- 0.015; 1.9 standard errors apart
+    # measured: eta R 1.431 +- 0.014, G 1.418 +- 0.012, B 1.448 +- 0.018; 1.4 standard errors apart
     for c in fit.channels:
         assert abs(c.params["eta"] - 1.44) < 3 * c.stderr["eta_stderr"]
     assert channel_spread_sigma(fit)["eta"] < 3.0

@@ -58,11 +58,34 @@ def test_window_is_the_same_as_the_whole_frame_cut(tmp_path):
     assert np.array_equal(win.saturated, whole.saturated[6:20, 8:31]) and win.saturated[1, 1]
     assert np.array_equal(win.channel, whole.channel[6:20, 8:31])
     sub = whole.crop(6, 20, 8, 30)
+    # centred, the window's edge quads resample R and B with their own photosites (the pipeline's
+    # windows end in background); inside, the same values as the whole frame's
     assert np.array_equal(superpixels(sub)[0], superpixels(whole)[0][3:10, 4:15], equal_nan=True)
+    centred = superpixels(sub, centre_rb=True)[0][1:-1, 1:-1]
+    assert np.array_equal(centred, superpixels(whole, centre_rb=True)[0][4:9, 5:14], equal_nan=True)
     with pytest.raises(ValueError, match="even top-left"):
         mos.frame((5, 20, 8, 30))                              # an odd corner would shift the CFA pattern
     with pytest.raises(ValueError, match="inside"):
         whole.crop(0, 42, 0, 10)
+
+
+def test_superpixels_put_r_and_b_at_the_quad_centre():
+    """A ramp along x and y: R (up-left photosite) and B (down-right) are read at the quad centre,
+    where the greens' mean is, not half a pixel off it."""
+    from calibrate.rawio import RawFrame
+    from pathlib import Path
+    yy, xx = np.mgrid[0:12, 0:16].astype(np.float32)
+    ramp = 100 + 3 * xx + 5 * yy                             # the same scene in every channel
+    channel = np.ones((12, 16), np.int8)
+    channel[0::2, 0::2], channel[1::2, 1::2] = 0, 2
+    f = RawFrame(signal_dn=ramp, channel=channel, saturated=np.zeros((12, 16), bool), wb=np.ones(3),
+                 pattern=channel[:2, :2].copy(), white_dn=16000.0, color_matrix=np.zeros((3, 3)), path=Path("x"))
+    rgb, sat = superpixels(f, centre_rb=True)
+    centre = 100 + 3 * (2 * np.arange(8) + 0.5)[None, :] + 5 * (2 * np.arange(6) + 0.5)[:, None]
+    inner = (slice(1, -1), slice(1, -1))
+    for c in range(3):
+        assert np.allclose(rgb[..., c][inner], centre[inner], atol=1e-4), c
+    assert not sat.any()
 
 
 def test_simulated_values_and_clipping(tmp_path):

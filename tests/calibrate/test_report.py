@@ -167,8 +167,9 @@ def test_one_sphere_session_rgb_and_no_warnings(sample_calibration, sample, tmp_
     page = _parse(write_report(rgb, build_products(rgb).built, tmp_path / "rgb.html"))
     assert len(_assert_self_contained(page)) == len(rgb.spheres) + 6
     assert "channels rgb" in " ".join(" ".join(page.text).split())
-    # one falloff for all channels in this simulator: fitted per channel, shown, not used
-    assert "not used : the channels differ by up to 1.9 standard errors" in " ".join(" ".join(page.text).split())
+    # one falloff for all channels in this simulator: fitted per channel, shown, not used (the default)
+    assert "not used (the default; --per-channel-falloff uses them beyond 3 standard errors)" in \
+        " ".join(" ".join(page.text).split())
 
 
 def test_figures_are_small_and_decodable(sample):
@@ -200,7 +201,9 @@ def test_per_channel_falloff_is_reported(chromatic_calibration, sample_calibrati
     assert len(_assert_self_contained(page)) == len(result.spheres) + 6
     text = " ".join(" ".join(page.text).split())
     assert "fresnel (eta = " in text and ") per channel, rms log" in text
-    assert "used : the channels differ by up to 7.9 standard errors" in text
+    from calibrate.profiles import channel_spread_sigma
+    worst = max(channel_spread_sigma(result.falloff).values())        # 8.1 here
+    assert f"used : the channels differ by up to {worst:.1f} standard errors" in text
     table = next(t for t in page.tables if t and t[0][:1] == ["channel"])
     assert [r[0] for r in table[1:]] == ["R, G, B averaged", "R", "G", "B"]
     for r, fit in zip(table[2:], result.falloff.channels):
