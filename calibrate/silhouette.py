@@ -151,20 +151,35 @@ def _bright_where_invalid(img: np.ndarray) -> np.ndarray:
     return np.where(ok, img, np.float32(top))
 
 
-def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, n_angles=None, half_window=6.0, step=0.05,
-                  keep=None):
-    """Edge points along radial profiles; ``keep`` (per angle, bool) forces which angles are used.
+def _n_angles(radius: float) -> int:
+    """Radial profiles about an outline of ``radius`` px: about one per pixel of its length, 180..2000."""
+    return int(max(180, min(2000, 2 * np.pi * radius)))
+
+
+def _profile_points(centre, radius, *, half_window=6.0, step=0.05, angles=None):
+    """(psi, rho, xs, ys) of the radial profiles: angles psi (all ``_n_angles(radius)`` of them, or
+    those of the indices ``angles``), radii rho, and the sample points (len(psi), len(rho))."""
+    n = _n_angles(radius)
+    psi = np.arange(n) * (2 * np.pi / n)
+    if angles is not None:
+        psi = psi[angles]
+    rho = np.arange(radius - half_window, radius + half_window + step / 2, step)
+    xs = centre[0] + np.cos(psi)[:, None] * rho[None, :]
+    ys = centre[1] + np.sin(psi)[:, None] * rho[None, :]
+    return psi, rho, xs, ys
+
+
+def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window=6.0, step=0.05,
+                  keep=None, angles=None):
+    """Edge points along radial profiles; ``keep`` (per angle, bool) forces which angles are used;
+    ``angles`` (indices) restricts the profiles to those angles (``keep`` then has their length).
     ``img`` must be finite (see ``_bright_where_invalid``).
 
     Returns (points (N, 2), fraction of angles used, the per-angle mask).
     """
     from scipy.ndimage import map_coordinates
 
-    n_angles = n_angles or int(max(180, min(2000, 2 * np.pi * radius)))
-    psi = np.arange(n_angles) * (2 * np.pi / n_angles)
-    rho = np.arange(radius - half_window, radius + half_window + step / 2, step)
-    xs = centre[0] + np.cos(psi)[:, None] * rho[None, :]
-    ys = centre[1] + np.sin(psi)[:, None] * rho[None, :]
+    psi, rho, xs, ys = _profile_points(centre, radius, half_window=half_window, step=step, angles=angles)
     prof = map_coordinates(img, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
     prof = prof.astype(np.float64)                     # the profiles are small: do their arithmetic in float64
     grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
@@ -214,6 +229,10 @@ def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float
     return c, float(beta), resid(sol.x)
 
 
+#: radial profiles the limb-bias model is measured on (at most; a sphere of under 60 px radius has fewer)
+LIMB_PROFILES = 400
+
+
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
                centre_px, radius_px, keep):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
@@ -226,16 +245,29 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     shift, which is then removed (a forward-model correction).
     Returns (delta_direction (3,), delta_beta_rad).
     """
-    from acquire.sim.render import render_band
+    from acquire.sim.render import render_pixels
     from acquire.sim.scatter import SphereRadiance
 
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
-    # the estimator samples +-6 px about the edge (plus 2.5 px beyond): shade a 10 px band only
-    img = render_band(camera, centre_mm=centre_mm, radius_mm=radius_mm, light_dir=light_dir, model=model,
-                      band_px=10.0, supersample=4)
-    pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep)
+    # the bias varies smoothly along the outline: a few hundred of the fit's profiles measure it
+    # (against all of them, up to 2000: the fitted centres move 0.01 px, 0.001-0.008 mm, where they
+    # are 0.003-0.11 mm from the truth; 0.6 s saved on the 24 MP session), and only the pixels those
+    # profiles read (bilinearly: the four about each sample) are shaded
+    used = np.nonzero(keep)[0]
+    sub = used[::max(1, len(used) // LIMB_PROFILES)]
+    _, _, xs, ys = _profile_points(centre_px, radius_px, angles=sub)
+    h, w = camera.height_px, camera.width_px
+    x0, y0 = np.floor(xs).astype(np.int64).ravel(), np.floor(ys).astype(np.int64).ravel()
+    px = np.concatenate([x0, x0 + 1, x0, x0 + 1]).clip(0, w - 1)
+    py = np.concatenate([y0, y0, y0 + 1, y0 + 1]).clip(0, h - 1)
+    flat = np.unique(py * w + px)
+    img = np.zeros((h, w), dtype=np.float32)             # allocated lazily: only the profiles' pixels are set
+    img.flat[flat] = render_pixels(camera, flat % w, flat // w, centre_mm=centre_mm, radius_mm=radius_mm,
+                                   light_dir=light_dir, model=model, supersample=4)
+    pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep[sub],
+                              angles=sub)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
     c_dir, b_fit, _ = _fit_cone(camera, pts)
     return c_dir - centre_mm / np.linalg.norm(centre_mm), b_fit - beta

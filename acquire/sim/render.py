@@ -97,48 +97,21 @@ def render_sphere(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_d
     return img + ambient
 
 
-def render_band(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir, model: SphereRadiance,
-                band_px: float, supersample: int = 4, channel: int = 1) -> np.ndarray:
-    """One channel (rows, cols) float32 of :func:`render_sphere` (no specular, no ambient), shaded only
-    within ``band_px`` pixels of the silhouette; 0 elsewhere.
+def render_pixels(camera: PinholeCamera, xs, ys, *, centre_mm, radius_mm: float, light_dir,
+                  model: SphereRadiance, supersample: int = 4, channel: int = 1) -> np.ndarray:
+    """One channel (N,) float32 of :func:`render_sphere` (no specular, no ambient) at integer pixels
+    (xs, ys): pixels the silhouette crosses are supersampled, the others shaded at their centre.
 
-    For callers that look at the edge alone (the silhouette's limb-bias model): the work and the
-    memory touched follow the band, not the frame (the zero image is allocated lazily).
+    For callers that look at a few pixels only (the silhouette's limb-bias model reads the edge
+    along a few hundred radial lines): the work follows the pixels asked for, not the frame.
     """
     light_dir = np.asarray(light_dir, dtype=np.float64)
     light_dir = light_dir / np.linalg.norm(light_dir)
     c = np.asarray(centre_mm, dtype=np.float64)
-    img = np.zeros((camera.height_px, camera.width_px), dtype=np.float32)
-    x0, x1, y0, y1 = _box(camera, c, radius_mm)
-    if x1 < x0 or y1 < y0:
-        return img
+    xs, ys = np.asarray(xs, dtype=np.float64).ravel(), np.asarray(ys, dtype=np.float64).ravel()
     beta = np.arcsin(radius_mm / np.linalg.norm(c))
-    axis = c / np.linalg.norm(c)
-    # candidates: the annulus about the image ellipse, row by row (cheap), then picked by angle
-    (ecx, ecy), (ea, eb), _ = conic_to_ellipse(sphere_conic(camera, c, radius_mm))
-    slack = 3.0 + (0.2 * ea if camera.distortion is not None else 0.0)
-    r_out, r_in = ea + band_px + slack, max(eb - band_px - slack, 0.0)
-    rows = np.arange(y0, y1 + 1)
-    dy2 = (rows - ecy) ** 2
-    h_out = np.sqrt(np.maximum(r_out ** 2 - dy2, 0.0))
-    h_in = np.where(dy2 < r_in ** 2, np.sqrt(np.maximum(r_in ** 2 - dy2, 0.0)), -1.0)
-    spans = []
-    for y, ho, hi in zip(rows, h_out, h_in):
-        if ho <= 0:
-            continue
-        lo, hi_x = int(max(np.floor(ecx - ho), x0)), int(min(np.ceil(ecx + ho), x1))
-        xs_row = np.arange(lo, hi_x + 1)
-        if hi > 0:
-            xs_row = xs_row[np.abs(xs_row - ecx) >= hi - 1]
-        spans.append((np.full(xs_row.size, y), xs_row))
-    if not spans:
-        return img
-    ys = np.concatenate([s[0] for s in spans]).astype(np.float64)
-    xs = np.concatenate([s[1] for s in spans]).astype(np.float64)
     rays = camera.rays(xs, ys)
-    ang = np.arccos(np.clip(rays @ axis, -1.0, 1.0))
-    band = np.abs(ang - beta) < band_px / camera.focal_px
-    xs, ys, rays, ang = xs[band], ys[band], rays[band], ang[band]
+    ang = np.arccos(np.clip(rays @ (c / np.linalg.norm(c)), -1.0, 1.0))
 
     def shade(r):
         return _shade(r, c, radius_mm, light_dir, model, Specular(), "cross")[0][..., channel]
@@ -147,8 +120,7 @@ def render_band(camera: PinholeCamera, *, centre_mm, radius_mm: float, light_dir
     edge = np.abs(ang - beta) < 1.5 / camera.focal_px
     if supersample > 1 and np.any(edge):
         val[edge] = _supersampled(camera, xs[edge], ys[edge], supersample, lambda r: shade(r)[..., None])[:, 0]
-    img[ys.astype(np.intp), xs.astype(np.intp)] = val
-    return img
+    return val.astype(np.float32)
 
 
 @dataclass(frozen=True)
