@@ -103,8 +103,8 @@ PRESETS = {
             "(no `source_color`: the values are linear).",
         ),
         shader=(
-            "Godot's shading language is GLSL-like: paste the functions of lut.glsl (const floats, clamp, atan, "
-            "sqrt, exp, textureLod only) below `shader_type spatial;`; in `light()`, "
+            "Godot's shading language is GLSL-like: paste the functions of lut.glsl (const floats, clamp, max, "
+            "abs, dot, sqrt, exp, textureLod only) below `shader_type spatial;`; in `light()`, "
             "`DIFFUSE_LIGHT += LIGHT_COLOR / PI * ATTENUATION * cdrf_shade(cdrf_lut, NORMAL, LIGHT, VIEW, kappa);` "
             "(Godot 4's LIGHT_COLOR carries a factor pi; ALBEDO is applied after light()), with kappa passed "
             "from `vertex()` in a varying (e.g. from CUSTOM0 or COLOR). Not compiled here: check it in your "

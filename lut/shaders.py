@@ -25,8 +25,13 @@ The lookup (FORMATS.md section 3, METHOD.md "Filling and the LUT"):
   constants (``CDRF_FRESNEL_ETA_R`` ...), ``cdrf_view_falloff`` returns a vec3 / float3 and the
   LUT's RGB is multiplied channel by channel. The shared parameters beside it are not used.
 
-Angles: ``acos(x)`` is computed as ``atan(sqrt((1 - x)(1 + x)), x)``, exact to float32 (Mesa's ``acos``
-is off by up to 1.6e-4 rad).
+Angles: ``acos(x)`` is ``sqrt(1 - |x|) P(|x|)`` (``pi`` minus that for ``x < 0``), ``P`` the degree-7
+polynomial of Abramowitz & Stegun 4.4.46 (error <= 2e-8 rad in exact arithmetic); ``phi^2`` for the
+falloff is ``(1 - x) P(x)^2``, with no square root. In float32 on llvmpipe the angle is within 3.8e-7
+rad of the exact one (2e-5 of a 1-degree texel) and its square within 2.7e-7 of the value
+(``tests/lut/test_shaders.py`` measures both). Mesa's ``acos`` is off by 1.6e-4 rad; the
+``atan(sqrt((1 - x)(1 + x)), x)`` this replaced by 3.2e-6 rad, at twice the cost on llvmpipe.
+:func:`shade_reference` and :func:`view_falloff_reference` use the exact ``arccos``.
 """
 from __future__ import annotations
 
@@ -209,13 +214,27 @@ def _snippet(lut_meta, lang: str) -> str:
 
 
 def _angle_and_uv_lines(names: set, lang: str) -> list[str]:
-    """``cdrf_angle`` and ``cdrf_lut_uv`` in GLSL or HLSL: one text, the language's names swapped in."""
-    atan, vec2, note = (("atan", "vec2", "acos via atan, accurate to float32 (Mesa's acos is off by 1.6e-4 rad)")
-                        if lang == "glsl" else ("atan2", "float2", "acos via atan2, accurate to float32"))
+    """``cdrf_angle``, ``cdrf_angle_squared`` and ``cdrf_lut_uv`` in GLSL or HLSL: one text, the
+    language's names swapped in."""
+    vec2, note = ("vec2", " (Mesa's acos: 1.6e-4 rad)") if lang == "glsl" else ("float2", "")
     clamp_note = "GL_CLAMP_TO_EDGE" if lang == "glsl" else "CLAMP addressing"
-    out = [f"// the angle of a cosine, 0..pi: {note}",
+    out = ["// acos(x) / sqrt(1 - x) on 0..1: Abramowitz & Stegun 4.4.46 (acos error <= 2e-8 rad)",
+           "float cdrf_acos_p(float x) {",
+           "    return ((((((-0.0012624911 * x + 0.0066700901) * x - 0.0170881256) * x + 0.0308918810) * x",
+           "             - 0.0501743046) * x + 0.0889789874) * x - 0.2145988016) * x + 1.5707963050;",
+           "}",
+           "",
+           f"// the angle of a cosine c in -1..1, 0..pi, within 4e-7 rad in float32{note}",
            "float cdrf_angle(float c) {",
-           f"    return {atan}(sqrt(max((1.0 - c) * (1.0 + c), 0.0)), c);",
+           "    float a = abs(c);",
+           "    float r = sqrt(max(1.0 - a, 0.0)) * cdrf_acos_p(a);",
+           "    return c < 0.0 ? 3.14159265 - r : r;",
+           "}",
+           "",
+           "// the squared angle of a cosine c in 0..1 (rad^2), with no square root; within 3e-7 of it in float32",
+           "float cdrf_angle_squared(float c) {",
+           "    float p = cdrf_acos_p(c);",
+           "    return (1.0 - c) * p * p;",
            "}",
            "",
            f"{vec2} cdrf_lut_uv(float kappa_per_mm, float cos_theta) {{",
@@ -243,15 +262,14 @@ def _falloff_lines(names: set, vec: str, ftype: str = "float") -> list[str]:
     out = [f"{ftype} cdrf_view_falloff({vec} n, {vec} l, {vec} v) {{",
            "    float cos_phi = dot(n, v);"]
     if "CDRF_FALLOFF_C_RAD" in names:
-        out += ["    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
-                "    return exp(-(phi * phi) / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
+        out += ["    float phi2 = cdrf_angle_squared(clamp(cos_phi, 0.0, 1.0));  // phi^2, rad^2",
+                "    return exp(-phi2 / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
     elif "CDRF_TILT_QUADRATIC" in names:
         out += [f"    {vec} lt = l - dot(n, l) * n;",
                 f"    {vec} vt = v - cos_phi * n;",
-                "    float d = length(lt) * length(vt);",
+                "    float d = sqrt(dot(lt, lt) * dot(vt, vt));",
                 "    float tilt = d > 1e-9 ? dot(lt, vt) / d : 0.0;  // +1: the view tilts towards the light",
-                "    float phi = cdrf_angle(clamp(cos_phi, 0.0, 1.0));",
-                "    float p2 = phi * phi;",
+                "    float p2 = cdrf_angle_squared(clamp(cos_phi, 0.0, 1.0));  // phi^2, rad^2",
                 "    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL"
                 " * exp(tilt * (CDRF_TILT_QUADRATIC * p2 + CDRF_TILT_QUARTIC * p2 * p2));"]
     elif "CDRF_FRESNEL_ETA" in names:

@@ -17,14 +17,15 @@ from viewer.modes import GRID_DEFAULT, MODES  # noqa: F401 - re-exported
 VERTEX_SHADER = """
 #version 330
 uniform mat4 view_proj;
+uniform vec3 eye;          // world camera position
 in vec3 in_position;
 in vec3 in_normal;
 in float in_kappa;
-out vec3 w_position;
+out vec3 to_eye;           // eye - position: linear, so interpolating it is interpolating the position
 out vec3 w_normal;
 out float kappa_per_unit;
 void main() {
-    w_position = in_position;
+    to_eye = eye - in_position;
     w_normal = in_normal;
     kappa_per_unit = in_kappa;
     gl_Position = view_proj * vec4(in_position, 1.0);
@@ -33,10 +34,9 @@ void main() {
 
 _FRAGMENT_HEAD = """
 uniform vec3 light_dir;    // world, unit, towards the light
-uniform vec3 eye;          // world camera position
 uniform vec3 gain;         // albedo * light * 2^EV, linear
 uniform float kappa_display_max_per_unit;
-in vec3 w_position;
+in vec3 to_eye;
 in vec3 w_normal;
 in float kappa_per_unit;
 out vec4 colour;
@@ -47,7 +47,7 @@ _FRAGMENT_BODY = {
 uniform sampler2D cdrf_lut;
 void main() {
     vec3 n = normalize(w_normal);
-    vec3 v = normalize(eye - w_position);
+    vec3 v = normalize(to_eye);
     colour = vec4(gain * cdrf_shade(cdrf_lut, n, light_dir, v, kappa_per_unit), 1.0);
 }
 """,

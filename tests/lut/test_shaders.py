@@ -4,7 +4,8 @@ Each sample point is one GL_POINT on its own pixel of a float32 framebuffer; its
 ``cdrf_shade`` with a normal, light and view vector built from (theta, phi) and a curvature in scene
 units. Tolerance: |GPU - CPU| <= 1e-5 |value| + 1e-4 * (largest step between the 4 blended texels,
 times the falloff) + 1e-6, i.e. float32 angles (about 3e-6 rad) and filter weights; on llvmpipe the
-worst case is about 2e-5 absolute on a random [0, 1) LUT (``pytest -s`` prints it).
+worst case is about 5e-6 absolute on a random [0, 1) LUT, 7 % of the limit (``pytest -s`` prints it;
+2e-5 and 28 % with the atan-based acos the polynomial replaced).
 """
 from __future__ import annotations
 
@@ -78,11 +79,11 @@ def random_points(rng, count, lut):
     return n, l, v, kappa_per_mm * lut.scene_scale_mm_per_unit
 
 
-def gpu_shade(ctx, lut, n, l, v, kappa_per_unit, *, repeat=False):
+def gpu_shade(ctx, lut, n, l, v, kappa_per_unit, *, repeat=False, main=FRAGMENT_MAIN):
     count = len(kappa_per_unit)
     assert count <= SIDE * SIDE
     prog = ctx.program(vertex_shader=VERTEX,
-                       fragment_shader="#version 330\n" + glsl_snippet(lut.metadata()) + FRAGMENT_MAIN)
+                       fragment_shader="#version 330\n" + glsl_snippet(lut.metadata()) + main)
     tex = ctx.texture((lut.width, lut.height), 3, np.ascontiguousarray(lut.values).tobytes(), dtype="f4")
     tex.filter = (ctx.LINEAR, ctx.LINEAR)
     tex.repeat_x = tex.repeat_y = repeat
@@ -97,7 +98,8 @@ def gpu_shade(ctx, lut, n, l, v, kappa_per_unit, *, repeat=False):
         fbo.use()
         fbo.clear(-1.0, -1.0, -1.0, -1.0)
         tex.use(0)
-        prog["lut"].value = 0
+        if "lut" in prog:                   # not there when main samples nothing
+            prog["lut"].value = 0
         prog["size"].value = (SIDE, SIDE)
         vao.render(mode=ctx.POINTS, vertices=count)
         out = np.frombuffer(fbo.read(components=4, dtype="f4"), dtype=np.float32).reshape(SIDE, SIDE, 4)
@@ -176,6 +178,35 @@ def test_edges_clamp_even_with_a_repeating_sampler(ctx):
     l = np.stack([np.sin(theta), 0 * theta, np.cos(theta)], -1)
     gpu = gpu_shade(ctx, lut, n, l, n, kappa, repeat=True)
     np.testing.assert_allclose(gpu[:, 0], [0, 7, 0, 7], atol=1e-5)
+
+
+ANGLE_MAIN = FRAGMENT_MAIN.replace("cdrf_shade(lut, n, l, v, kappa)",
+                                   "cdrf_angle(kappa), cdrf_angle_squared(clamp(kappa, 0.0, 1.0)), 0.0")
+
+
+def test_angle_polynomial_is_within_5e7_of_acos(ctx):
+    """``cdrf_angle`` (acos) and ``cdrf_angle_squared`` (acos^2 on 0..1) against float64 arccos.
+
+    Abramowitz & Stegun 4.4.46 is within 2e-8 rad in exact arithmetic; float32 adds rounding. On
+    llvmpipe the measured worst case is 3.8e-7 rad for the angle (2e-5 of a 1-degree texel) and
+    2.7e-7 of the value for its square (5.9e-7 rad^2 at phi = 90 deg); the limits are 5e-7. The
+    ``atan(sqrt((1 - c)(1 + c)), c)`` form this replaced measured 3.2e-6 rad. ``pytest -s`` prints them.
+    """
+    lut = random_lut(np.random.default_rng(0), u_axis="theta", falloff={"model": "gaussian", "c_deg": 90.0})
+    count = SIDE * SIDE
+    ends = 2.0 ** -np.arange(1, 33)
+    c = np.concatenate([np.linspace(-1.0, 1.0, count - 64), 1.0 - ends, -1.0 + ends])
+    c = c.astype(np.float32).astype(np.float64)   # the float32 cosine the shader sees
+    zeros = np.zeros((count, 3))
+    gpu = gpu_shade(ctx, lut, zeros, zeros, zeros, c, main=ANGLE_MAIN)
+    exact = np.arccos(c)
+    err_angle = np.abs(gpu[:, 0] - exact)
+    inside = c >= 0.0
+    err_square = np.abs(gpu[inside, 1] - exact[inside] ** 2) / np.maximum(exact[inside] ** 2, 1e-12)
+    print(f"cdrf_angle: max |GPU - arccos| = {err_angle.max():.2e} rad; "
+          f"cdrf_angle_squared: max relative error {err_square.max():.2e}")
+    assert err_angle.max() <= 5e-7 and err_square.max() <= 5e-7
+    assert gpu[c == 1.0, 0].max() == 0.0 and gpu[c == -1.0, 0].min() == pytest.approx(math.pi, abs=3e-7)
 
 
 CONST = re.compile(r"const float (CDRF_[A-Z_]+) = ([-+0-9.e]+);")
