@@ -11,7 +11,8 @@
    a copy of ``raw_image_visible``), in a child process, before and after the settings (best kept);
    one file after another (the issue's floor, the one the target is judged on), and also in as many
    threads as calibrate's default uses (calibrate works on spheres in parallel; so can a decode).
-3. Each speed setting runs ``calibrate_session`` + ``build_products`` in its own child process:
+3. Each speed setting runs ``calibrate_session`` + ``build_products`` in its own child process
+   (with the allocator setting of the ``calibrate`` command, ``calibrate.cli.keep_freed_memory``):
    wall time (inside the child, imports excluded), its peak RSS (``ru_maxrss`` of that child via
    ``os.wait4``), a stage breakdown from the progress callback, and the error against the
    simulator's truth (``truth.json``):
@@ -183,6 +184,9 @@ def child_calibrate(folder: Path, setting: str, out_json: Path, *, profile: bool
     from lut.build import MASK_MEASURED, build_lut
     from lut.products import build_products
 
+    from calibrate.cli import keep_freed_memory
+
+    keep_freed_memory()                 # as the calibrate command does
     kwargs, _ = SETTINGS[setting]
     opts = CalibrationOptions(**kwargs)
     events: list[tuple[float, str]] = []

@@ -65,7 +65,27 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    keep_freed_memory()
     return run_cli(lambda: _run(args))
+
+
+def keep_freed_memory() -> bool:
+    """Ask glibc's allocator to keep freed large blocks for reuse instead of unmapping them.
+
+    A calibration allocates and frees arrays of tens of MB per shot; by default glibc maps each
+    afresh and the kernel zero-fills every page on first touch (on the 24 MP benchmark 4.1 s of
+    system time against 0.8 s with this, about 10 % of the wall time). The process is short-lived,
+    so memory not returned to the system until exit costs nothing. A no-op (False) off glibc.
+    """
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(mallopt(m_mmap_threshold, 1 << 30)) and bool(mallopt(m_trim_threshold, 1 << 30))
 
 
 def _run(args) -> int:

@@ -192,23 +192,31 @@ def _subtract_dark(frame: RawFrame, exposure_s: float, corr: Corrections, where:
 
     Scaling a per-pixel dark frame to another exposure would scale its read noise with it (20x
     for a 1 s shot with 50 ms darks), so only the mean dark current is carried across exposure times.
-    ``frame`` may be a window of its shot: the dark's same window is subtracted.
+    ``frame`` may be a window of its shot: the dark's same window is subtracted. In place: pass a
+    frame of its own (as :meth:`RawMosaic.frame` makes).
     """
     if not corr.darks:
         return frame
-    from dataclasses import replace
     t = min(corr.darks, key=lambda k: abs(k - exposure_s))
     d = corr.darks[t]
     rows, cols = frame.frame_shape
     if d.shape != (rows, cols):
         raise UserError(where, f"dark frame is {d.shape[1]}x{d.shape[0]} px but this shot is "
                         f"{cols}x{rows} px", hint="take darks with the same camera settings")
+    sig = frame.signal_dn
     if abs(t - exposure_s) <= 0.01 * exposure_s:
         (y0, x0), (h, w) = frame.origin, frame.shape
-        window = d.frame((y0, y0 + h, x0, x0 + w)).signal_dn if isinstance(d, RawMosaic) else d[y0:y0 + h, x0:x0 + w]
-        return replace(frame, signal_dn=frame.signal_dn - window)
+        if isinstance(d, RawMosaic):         # its photosites, then its black level back (origin is even)
+            sig -= d.mosaic[y0:y0 + h, x0:x0 + w]
+            for dy in range(2):
+                for dx in range(2):
+                    sig[dy::2, dx::2] += d.black_dn[dy, dx]
+        else:
+            sig -= d[y0:y0 + h, x0:x0 + w]
+        return frame
     rate = corr.dark_means[t] / t if t > 0 else 0.0
-    return replace(frame, signal_dn=frame.signal_dn - np.float32(rate * exposure_s))
+    sig -= np.float32(rate * exposure_s)
+    return frame
 
 
 def _exposure(shot: Shot, where: str) -> float:
@@ -470,9 +478,10 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         # everything after the fit works on the sphere's box of quads
         k = opts.pixel_stride or auto_stride(box)
         strides.append(k)
-        quads = [superpixels(_linear(session, shot, mos, corr, win), centre_rb=opts.channels == "rgb")
-                 for shot, _, mos in frames]
         ip = [f[2].path for f in frames].index(pick.path)
+        # the picked shot is linear already; the others are linearised over the box alone
+        quads = [superpixels(pick.crop(*win) if i == ip else _linear(session, shot, mos, corr, win),
+                             centre_rb=opts.channels == "rgb") for i, (shot, _, mos) in enumerate(frames)]
         green = quads[ip][0][..., 1]
         sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
         if preview is None and k > 1:     # the silhouette shot's own quads (the merge is strided)

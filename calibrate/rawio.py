@@ -285,10 +285,30 @@ def full_green(frame: RawFrame) -> np.ndarray:
     import cv2
 
     k = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], dtype=np.float32)
-    m = (frame.channel == 1).astype(np.float32)
-    num = cv2.filter2D(frame.signal_dn * m, -1, k, borderType=cv2.BORDER_REFLECT)
-    den = cv2.filter2D(m, -1, k, borderType=cv2.BORDER_REFLECT)
-    green = num / np.maximum(den, np.float32(1e-6))
+    is_green = frame.channel == 1
+    sm = np.multiply(frame.signal_dn, is_green, dtype=np.float32)
+    greens = frame.pattern == 1
+    h, w = frame.shape
+    if greens[0, 0] == greens[1, 1] and greens.sum() == 2 and h >= 3 and w >= 3:
+        # Bayer: every site has weight 4 (its own green, or four green neighbours) except in the
+        # outermost rows and columns, where the mirrored neighbour is the site itself; those are
+        # redone from 3-pixel strips (whose outer edge mirrors as the whole image's does)
+        green = cv2.filter2D(sm, -1, k, borderType=cv2.BORDER_REFLECT)
+        green *= np.float32(0.25)
+        for rows, cols, edge in (((0, 3), None, (0, None)), ((h - 3, h), None, (-1, None)),
+                                 (None, (0, 3), (None, 0)), (None, (w - 3, w), (None, -1))):
+            sl = (slice(*rows) if rows else slice(None), slice(*cols) if cols else slice(None))
+            num = cv2.filter2D(np.ascontiguousarray(sm[sl]), -1, k, borderType=cv2.BORDER_REFLECT)
+            den = cv2.filter2D(is_green[sl].astype(np.float32), -1, k, borderType=cv2.BORDER_REFLECT)
+            part = num / np.maximum(den, np.float32(1e-6))
+            if edge[0] is not None:
+                green[edge[0]] = part[edge[0]]
+            else:
+                green[:, edge[1]] = part[:, edge[1]]
+    else:
+        num = cv2.filter2D(sm, -1, k, borderType=cv2.BORDER_REFLECT)
+        den = cv2.filter2D(is_green.astype(np.float32), -1, k, borderType=cv2.BORDER_REFLECT)
+        green = num / np.maximum(den, np.float32(1e-6))
     if frame.saturated.any():
         sat = cv2.dilate(frame.saturated.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         green[sat] = np.nan

@@ -88,6 +88,27 @@ def test_superpixels_put_r_and_b_at_the_quad_centre():
     assert not sat.any()
 
 
+@pytest.mark.parametrize("pattern", [[[0, 1], [1, 2]], [[1, 0], [2, 1]], [[2, 1], [1, 0]], [[1, 1], [0, 2]]])
+@pytest.mark.parametrize("shape", [(3, 3), (7, 9), (8, 8), (31, 17)])
+def test_full_green_is_the_normalised_convolution(pattern, shape):
+    """The Bayer shortcut (weight 4 inside, the border redone) gives exactly what the normalised
+    convolution gives, borders included; a CFA with both greens in one row takes the general path."""
+    import cv2
+    from pathlib import Path
+    from calibrate.rawio import RawFrame
+    pat = np.array(pattern, np.int8)
+    h, w = shape
+    ch = np.tile(pat, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
+    sig = np.random.default_rng(1).normal(100, 10, shape).astype(np.float32)
+    f = RawFrame(signal_dn=sig, channel=ch, saturated=np.zeros(shape, bool), wb=np.ones(3), pattern=pat,
+                 white_dn=16000.0, color_matrix=np.zeros((3, 3)), path=Path("x"))
+    k = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], dtype=np.float32)
+    m = (ch == 1).astype(np.float32)
+    ref = cv2.filter2D(sig * m, -1, k, borderType=cv2.BORDER_REFLECT) / \
+        np.maximum(cv2.filter2D(m, -1, k, borderType=cv2.BORDER_REFLECT), np.float32(1e-6))
+    assert np.array_equal(full_green(f), ref)
+
+
 def test_simulated_values_and_clipping(tmp_path):
     m = np.full((32, 32), 1000, np.uint16)
     m[0, 0] = 16383                                      # a clipped red photosite
