@@ -11,7 +11,9 @@
    a copy of ``raw_image_visible``), in a child process, before and after the settings (best kept);
    one file after another (the issue's floor, the one the target is judged on), and also in as many
    threads as calibrate's default uses (calibrate works on spheres in parallel; so can a decode).
-3. Each speed setting runs ``calibrate_session`` + ``build_products`` in its own child process
+3. Each speed setting runs ``calibrate_session`` + ``build_products`` in its own child process,
+   ``--repeat`` times (default 3, interleaved with the other settings; the median run is reported
+   with the range)
    (with the allocator setting of the ``calibrate`` command, ``calibrate.cli.keep_freed_memory``):
    wall time (inside the child, imports excluded), its peak RSS (``ru_maxrss`` of that child via
    ``os.wait4``), a stage breakdown from the progress callback, and the error against the
@@ -266,6 +268,18 @@ def run_setting(folder: Path, setting: str, *, profile: bool = False) -> dict:
     return data
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run of median calibrate time, with every run's time and peak beside it (a failure wins)."""
+    failed = [r for r in runs if "failed" in r]
+    if failed:
+        return failed[0]
+    ordered = sorted(runs, key=lambda r: r["calibrate_s"])
+    out = dict(ordered[(len(ordered) - 1) // 2])
+    out["calibrate_s_runs"] = [r["calibrate_s"] for r in runs]
+    out["peak_bytes_runs"] = [r["peak_bytes"] for r in runs]
+    return out
+
+
 def measure_floor(folder: Path, threads: int = 1) -> dict:
     out_json = bc.out_dir() / ".child_floor.json"
     run = bc.run_child(bc.python_argv(__file__, "--child-floor", folder, out_json, threads))
@@ -283,14 +297,16 @@ def report(data: dict) -> Path | None:
     par, threads = data["floor"].get("parallel_best_s", floor), data["floor"].get("threads", 1)
     size, info = data["session"]["image_size_px"], data["machine"]
     n_files = data["floor"]["before"]["files"]
-    headers = ["setting", "calib s", "x floor", f"x {threads}-thr floor", "LUT s", "peak MB", "prof rms % mean", "worst",
+    headers = ["setting", "calib s", "range s", "x floor", f"x {threads}-thr floor", "LUT s", "peak MB", "prof rms % mean", "worst",
                "LUT rms % all", "LUT max % all", "LUT rel rms % measured", "warnings"]
     rows = []
     for r in results:
         if "failed" in r:
-            rows.append([r["setting"], "FAILED", "", "", "", f"{r['peak_bytes'] / bc.MB:.0f}", "", "", "", "", "", ""])
+            rows.append([r["setting"], "FAILED", "", "", "", "", f"{r['peak_bytes'] / bc.MB:.0f}", "", "", "", "", "", ""])
             continue
-        rows.append([r["setting"], f"{r['calibrate_s']:.2f}", f"{r['calibrate_s'] / floor:.1f}", f"{r['calibrate_s'] / par:.1f}",
+        ts = r.get("calibrate_s_runs", [r["calibrate_s"]])
+        rows.append([r["setting"], f"{r['calibrate_s']:.2f}", f"{min(ts):.2f}-{max(ts):.2f}",
+                     f"{r['calibrate_s'] / floor:.1f}", f"{r['calibrate_s'] / par:.1f}",
                      f"{r['lut_s']:.3f}", f"{r['peak_bytes'] / bc.MB:.0f}",
                      f"{100 * r['profile_rms_mean']:.2f}", f"{100 * r['profile_rms_worst']:.2f}",
                      f"{100 * r['lut_rms']:.2f}", f"{100 * r['lut_max']:.2f}",
@@ -325,8 +341,10 @@ def report(data: dict) -> Path | None:
     print("targets (issue 7):")
     for r in ok:
         ratio = r["calibrate_s"] / floor
-        gb = r["peak_bytes"] / 1024 ** 3
-        print(f"  {r['setting']:12s} time {ratio:5.1f}x the floor ({bc.verdict(ratio, TARGET_RATIO, unit='x')}; "
+        gb = max(r.get("peak_bytes_runs", [r["peak_bytes"]])) / 1024 ** 3        # the worst run
+        ts = r.get("calibrate_s_runs", [r["calibrate_s"]])
+        print(f"  {r['setting']:12s} time {ratio:5.1f}x the floor, median of {len(ts)} (runs "
+              f"{min(ts) / floor:.1f}-{max(ts) / floor:.1f}x; {bc.verdict(ratio, TARGET_RATIO, unit='x')}; "
               f"{r['calibrate_s'] / par:.1f}x the {threads}-thread floor); "
               f"peak {gb:.2f} GB ({bc.verdict(gb, TARGET_PEAK_BYTES / 1024 ** 3, unit='GB')})")
     best = min(ok, key=lambda r: r["calibrate_s"])
@@ -362,6 +380,8 @@ def main(argv=None) -> int:
     p.add_argument("--settings", help=f"comma-separated subset of: {', '.join(SETTINGS)}")
     p.add_argument("--regenerate", action="store_true", help="generate the session again even if one matches")
     p.add_argument("--profile", action="store_true", help="also print a cProfile of the default setting")
+    p.add_argument("--repeat", type=int, default=3, metavar="N",
+                   help="runs of each setting, interleaved; the table shows the median run and the range (default 3)")
     p.add_argument("--report-only", type=Path, metavar="JSON",
                    help="print the table and redraw the plot of an earlier run's bench/out/bench_calibrate_*.json")
     p.add_argument("--child-generate", nargs=2, metavar=("FOLDER", "WIDTH"), help=argparse.SUPPRESS)
@@ -410,13 +430,15 @@ def main(argv=None) -> int:
     par_a = measure_floor(folder, threads) if threads > 1 else floor_a
     if threads > 1:
         print(f"          the same in {threads} threads (as calibrate's default): {par_a['floor_s']:.3f} s", flush=True)
-    results = []
-    for n in names:
-        t0 = time.perf_counter()
-        r = run_setting(folder, n, profile=args.profile and n == "default")
-        results.append(r)
-        state = r.get("failed") or f"calibrate {r['calibrate_s']:.2f} s, peak {r['peak_bytes'] / bc.MB:.0f} MB"
-        print(f"  {n:12s} {state}  ({time.perf_counter() - t0:.1f} s with start-up)", flush=True)
+    runs: dict[str, list[dict]] = {n: [] for n in names}
+    for rep in range(args.repeat):          # interleaved, so a noisy minute does not fall on one setting
+        for n in names:
+            t0 = time.perf_counter()
+            r = run_setting(folder, n, profile=args.profile and n == "default" and rep == 0)
+            runs[n].append(r)
+            state = r.get("failed") or f"calibrate {r['calibrate_s']:.2f} s, peak {r['peak_bytes'] / bc.MB:.0f} MB"
+            print(f"  {n:12s} {state}  ({time.perf_counter() - t0:.1f} s with start-up)", flush=True)
+    results = [median_run(runs[n]) for n in names]
     floor_b = measure_floor(folder)
     par_b = measure_floor(folder, threads) if threads > 1 else floor_b
     floor = min(floor_a["floor_s"], floor_b["floor_s"])
