@@ -70,7 +70,7 @@ SETTINGS: dict[str, tuple[dict, str]] = {
     "fast+stride4": ({"fast": True, "pixel_stride": 4}, "--fast and every 4th quad"),
 }
 TARGET_RATIO = 2.0
-TARGET_PEAK_BYTES = 2 * 1024 ** 3
+TARGET_PEAK_BYTES = 2e9                     # 2 GB, decimal (the stricter reading)
 
 
 # --------------------------------------------------------------------------- child: generate
@@ -130,8 +130,8 @@ def ensure_session(width: int, *, regenerate: bool) -> tuple[Path, dict]:
 # --------------------------------------------------------------------------- child: floor
 def default_workers() -> int:
     """The threads calibrate's default (workers 0) uses here."""
-    import os
-    return min(os.cpu_count() or 1, 4)
+    from calibrate.pipeline import default_workers as workers
+    return workers()
 
 
 def child_floor(folder: Path, out_json: Path, threads: int = 1) -> int:
@@ -341,12 +341,12 @@ def report(data: dict) -> Path | None:
     print("targets (issue 7):")
     for r in ok:
         ratio = r["calibrate_s"] / floor
-        gb = max(r.get("peak_bytes_runs", [r["peak_bytes"]])) / 1024 ** 3        # the worst run
+        gb = max(r.get("peak_bytes_runs", [r["peak_bytes"]])) / 1e9        # the worst run, decimal GB
         ts = r.get("calibrate_s_runs", [r["calibrate_s"]])
         print(f"  {r['setting']:12s} time {ratio:5.1f}x the floor, median of {len(ts)} (runs "
               f"{min(ts) / floor:.1f}-{max(ts) / floor:.1f}x; {bc.verdict(ratio, TARGET_RATIO, unit='x')}; "
               f"{r['calibrate_s'] / par:.1f}x the {threads}-thread floor); "
-              f"peak {gb:.2f} GB ({bc.verdict(gb, TARGET_PEAK_BYTES / 1024 ** 3, unit='GB')})")
+              f"peak {gb:.2f} GB ({bc.verdict(gb, TARGET_PEAK_BYTES / 1e9, unit='GB')})")
     best = min(ok, key=lambda r: r["calibrate_s"])
     print(f"  fastest setting {best['setting']}: {best['calibrate_s']:.2f} s = {best['calibrate_s'] / floor:.1f}x "
           f"the floor; 2x the floor would be {TARGET_RATIO * floor:.2f} s")

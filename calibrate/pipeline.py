@@ -238,13 +238,13 @@ def _to_full_plane(fit: SphereFit, cam: PinholeCamera, radius_mm: float) -> Sphe
 def _pick_silhouette_frame(frames):
     """The longest exposure that is not noticeably clipped (else the shortest): the best edge contrast.
 
-    "Noticeably": 2 % of the whole frame's photosites (a shot may be held as a window about the
-    sphere; nothing outside it is bright enough to clip).
+    "Noticeably": 2 % of the photosites held, the window about the sphere (or the whole frame of a
+    small shot: a small sphere in a large frame could be wholly clipped within 2 % of the frame).
     """
     frames = sorted(frames, key=lambda f: f[1])
     pick = frames[0]
     for f in frames:
-        if f[2].saturated_count() < 0.02 * math.prod(f[2].frame_shape):
+        if f[2].saturated_count() < 0.02 * math.prod(f[2].shape):
             pick = f
     return pick
 
@@ -252,6 +252,10 @@ def _pick_silhouette_frame(frames):
 #: ``pixel_stride`` 0 (auto) samples every quad of a sphere's box up to about this many quads, and
 #: every n-th along each axis beyond (see bench/bench_calibrate.py for its error and time)
 AUTO_STRIDE_QUADS = 300_000
+
+
+#: a strided sphere with fewer sampled pixels than this is warned about (auto never gets near it)
+MIN_STRIDED_PIXELS = 5000
 
 
 def auto_stride(box: tuple[int, int, int, int]) -> int:
@@ -383,7 +387,7 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
         mos, _ = _read_window(session, shot, opts, warnings, _quad_window(box))
         if mos.frame_shape != frame0.frame_shape:
             raise UserError(where, "parallel shot differs in size from the cross shots of its sphere")
-        rgb, sat = superpixels(_linear(session, shot, mos, corr))
+        rgb, sat = superpixels(_linear(session, shot, mos, corr), centre_rb=opts.channels == "rgb")
         k = stride
         exps.append(Exposure(rgb[::k, ::k], sat[::k, ::k], _exposure(shot, where)))
     merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
@@ -503,7 +507,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         del exps
         rad = merged.radiance
         if corr.flat is not None:
-            if corr.flat.shape != (half.height_px, half.width_px):
+            if corr.flat.shape != (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
                 raise UserError(str(pick.path), "flat field and shot differ in size")
             rad = rad / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][..., None]
         if preview is None:
@@ -545,11 +549,17 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     per_group = [bin_samples(theta[gid == g], phi[gid == g], vals[gid == g], theta_bin_deg=opts.theta_bin_deg,
                              phi_bin_deg=opts.phi_bin_deg) for g in range(len(groups))] \
         if len(groups) > 1 and same_light else []
-    if opts.channels == "rgb":         # R and B were resampled at the quad centres: neighbours correlate
+    # R and B were resampled at the quad centres: neighbouring quads correlate (not quads a stride apart;
+    # with groups of both, the errors are widened: overstated rather than understated)
+    if opts.channels == "rgb" and min(strides) == 1:
         binned, binned_tilt = _centred_stderr(binned), _centred_stderr(binned_tilt)
         per_group = [_centred_stderr(b) for b in per_group]
+    used_px = int(np.isfinite(vals).all(axis=1).sum())
+    if max(strides) > 1 and used_px < MIN_STRIDED_PIXELS:
+        warnings.append(f"sphere {spec.id}: pixel stride {max(strides)} leaves {used_px} pixels (fewer than "
+                        f"{MIN_STRIDED_PIXELS}): its profile and its errors rest on too few; use --pixel-stride 1")
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
-                        pixels_used=int(np.isfinite(vals).all(axis=1).sum()), shots=used, warnings=warnings,
+                        pixels_used=used_px, shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
                         camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
                         light_directions=len({s.light_direction for s in shots}), pixel_stride=max(strides))
@@ -558,8 +568,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
 def _centred_stderr(b: BinnedSamples) -> BinnedSamples:
     """R and B standard errors of bins of centred quads (``superpixels(centre_rb=True)``): the
     scatter of resampled values understates the variance of their mean by ``CENTRED_VARIANCE``
-    (measured on a session with 200 DN read noise: RMS of error / stderr 0.88-1.04 with it, 1.44-1.71
-    without)."""
+    (measured on sessions with 200 DN read noise: RMS of error / stderr 0.74-1.05 with it, 1.19-1.71
+    without). Only for every quad: quads a stride apart share no photosite."""
     from dataclasses import replace
     from calibrate.rawio import CENTRED_VARIANCE
     se = b.stderr.copy()
@@ -647,11 +657,20 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
             res.spread_rel = float(np.sqrt(np.mean(profs[:, both].std(axis=0) ** 2)) / np.sqrt(np.mean(mean ** 2)))
 
 
+def default_workers() -> int:
+    """Threads of ``workers`` 0: one per CPU core this process may run on (its affinity), at most 4."""
+    import os
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 4))
+
+
 def _map_spheres(fn, jobs: list, workers: int) -> list:
     """``[fn(j) for j in jobs]``, in threads (decoding and numpy release the GIL); the first error is raised
     after the others are cancelled."""
-    import os
-    n = min(workers or min(os.cpu_count() or 1, 4), len(jobs))
+    n = min(workers or default_workers(), len(jobs))
     if n <= 1:
         return [fn(j) for j in jobs]
     from concurrent.futures import ThreadPoolExecutor

@@ -894,7 +894,8 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
         ws = per[s.spec.id]
         qa.append([_e(s.spec.id), _num(f.rms_px, ".3f"), _num(getattr(f, "arc_fraction", None), ".2f"),
                    _e(len(np.asarray(f.edge_points_px).reshape(-1, 2))),
-                   _e(s.pixels_used if getattr(s, "pixel_stride", 1) == 1 else f"{s.pixels_used} (every {s.pixel_stride}th)"),
+                   _e(s.pixels_used if getattr(s, "pixel_stride", 1) == 1
+                      else f"{s.pixels_used} (1 in {s.pixel_stride}x{s.pixel_stride})"),
                    _num(min_n, ".0f"), _e(len(s.shots)),
                    f'<span class="bad">{len(ws)}</span>' if ws else '<span class="ok">0</span>'])
     out.append(_table(["sphere", "silhouette rms (px)", "arc fraction", "edge points", "quads used",

@@ -237,8 +237,8 @@ def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float
     return c, float(beta), resid(sol.x)
 
 
-#: radial profiles the limb-bias model is measured on (at most; a sphere of under 60 px radius has fewer)
-LIMB_PROFILES = 400
+#: radial profiles the limb-bias model is measured on, at most (a sphere with fewer lit profiles uses all)
+LIMB_PROFILES = 800
 
 
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
@@ -259,12 +259,12 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
-    # the bias varies smoothly along the outline: a few hundred of the fit's profiles measure it
-    # (against all of them, up to 2000: the fitted centres move 0.01 px, 0.001-0.008 mm, where they
-    # are 0.003-0.11 mm from the truth; 0.6 s saved on the 24 MP session), and only the pixels those
-    # profiles read (bilinearly: the four about each sample) are shaded
+    # the bias varies smoothly along the outline: up to 800 of the fit's profiles, evenly spread,
+    # measure it (against all of them, up to 2000: 400 moved the fitted centres by up to 0.011 px,
+    # which showed between a window and the whole frame; 800 by under 0.003 px at 1280 px), and
+    # only the pixels those profiles read (bilinearly: the four about each sample) are shaded
     used = np.nonzero(keep)[0]
-    sub = used[::max(1, len(used) // LIMB_PROFILES)]
+    sub = used[np.unique(np.linspace(0, len(used) - 1, min(len(used), LIMB_PROFILES)).round().astype(int))]
     _, _, xs, ys = _profile_points(centre_px, radius_px, angles=sub)
     h, w = camera.height_px, camera.width_px
     x0, y0 = np.floor(xs).astype(np.int64).ravel(), np.floor(ys).astype(np.int64).ravel()
@@ -375,16 +375,20 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
             or ey + a > fh - 1 - edge_margin_px:
         raise SilhouetteError("frame-edge", f"the silhouette (centre {ex:.1f}, {ey:.1f} px, radius {a:.1f} px) "
                               f"touches the frame edge")
-    # the window handed in must hold the radial profiles (+-6 px, and 2.5 px beyond the edge)
-    reach = a + 10.0
+    # the window handed in must hold the radial profiles (+-6 px, and 2.5 px beyond the edge): the
+    # outline's extent from the conic and, where lens distortion bends it, from the edge points too
+    ext = np.array([ex - a, ey - a, ex + a, ey + a])
+    full_pts = pts + (ox, oy)
+    if len(full_pts):
+        ext = np.concatenate([np.minimum(ext[:2], full_pts.min(axis=0)), np.maximum(ext[2:], full_pts.max(axis=0))])
     x0, y0 = int(origin_px[0]), int(origin_px[1])
-    if (inner[0] and ex - reach < x0) or (inner[1] and ey - reach < y0) or (inner[2] and ex + reach > x0 + w0 - 1) \
-            or (inner[3] and ey + reach > y0 + h0 - 1):
+    if (inner[0] and ext[0] - 10 < x0) or (inner[1] and ext[1] - 10 < y0) or (inner[2] and ext[2] + 10 > x0 + w0 - 1) \
+            or (inner[3] and ext[3] + 10 > y0 + h0 - 1):
         raise SilhouetteError("window-edge", f"the silhouette (centre {ex:.1f}, {ey:.1f} px, radius {a:.1f} px) "
                               f"comes within 10 px of the inner side of the {w0}x{h0} px window at ({x0}, {y0})")
     return SphereFit(centre_mm=centre_mm, distance_mm=float(distance), beta_rad=beta,
                      ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
-                     rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=pts + (ox, oy),
+                     rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=full_pts,
                      arc_fraction=float(frac), background=bg, noise=noise)
 
 

@@ -186,16 +186,25 @@ def test_strong_read_noise_is_carried_into_the_uncertainty(tmp_path):
         assert 0.5 < z < 2.0, (sid, z)
 
 
-def test_strong_read_noise_per_channel_uncertainty(tmp_path):
-    """The same in R, G, B: R and B are resampled at the quad centres, which correlates neighbouring
-    quads; their standard errors account for it: RMS of (error / stderr) within 0.5-1.5 (measured
-    0.88-1.04; 1.44-1.71 before the correction), rows within 3 % (measured 1.5-2.6 %)."""
-    folder = make_sim_session(tmp_path / "s", radii=(50, 30), width_px=640, darks=1,
-                              sensor={"read_noise_dn": 200.0})
-    res = calibrate_session(folder, CalibrationOptions(channels="rgb"))
+@pytest.fixture(scope="module")
+def read_noise_session(tmp_path_factory):
+    return make_sim_session(tmp_path_factory.mktemp("rn") / "s", radii=(50, 30), width_px=1280, darks=1,
+                            sensor={"read_noise_dn": 200.0})
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_strong_read_noise_per_channel_uncertainty(read_noise_session, stride):
+    """The same in R and B at 1280 px: R and B are resampled at the quad centres, which correlates
+    neighbouring quads (not quads a stride apart); their standard errors account for it only where
+    it applies. RMS of (error / stderr) within 0.7-1.3 for spheres of 10k pixels or more (measured
+    0.74-1.05 with every quad, 1.02-1.12 with every 2nd; widened at stride 2 too it would be
+    0.64-0.70 by the factor; without the widening at stride 1, 1.19-1.68), rows within 3 % (measured
+    0.8-1.6 %)."""
+    res = calibrate_session(read_noise_session, CalibrationOptions(channels="rgb", pixel_stride=stride))
     _assert_finite(res)
-    truth = load_truth(folder)
+    truth = load_truth(read_noise_session)
     tt = np.array(truth["theta_deg"])
+    checked = 0
     for ci, ch in ((0, "R"), (2, "B")):
         rows = []
         for s in res.spheres:
@@ -203,12 +212,26 @@ def test_strong_read_noise_per_channel_uncertainty(tmp_path):
             true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"][ch])
             lo, hi = s.theta_measured_deg
             m = (s.profile.theta_deg >= lo) & (s.profile.theta_deg <= hi)
-            rows.append((s.spec.id, true[m], s.profile.corrected[m, ci], s.profile.stderr[m, ci]))
+            rows.append((s, true[m], s.profile.corrected[m, ci], s.profile.stderr[m, ci]))
         k = sum(np.dot(t, e) for _, t, e, _ in rows) / sum(np.dot(e, e) for _, _, e, _ in rows)
-        for sid, t, e, se in rows:
-            z = np.sqrt(np.mean(((k * e - t) / (k * se)) ** 2))
+        for s, t, e, se in rows:
             err = np.sqrt(np.mean((k * e - t) ** 2) / np.mean(t ** 2))
-            assert 0.5 < z < 1.5 and err < 0.03, (ch, sid, z, err)
+            assert err < 0.03, (ch, s.spec.id, err)
+            if s.pixels_used >= 10_000:
+                z = np.sqrt(np.mean(((k * e - t) / (k * se)) ** 2))
+                assert 0.7 < z < 1.3, (ch, s.spec.id, stride, z)
+                checked += 1
+    assert checked >= 2
+
+
+def test_a_stride_that_leaves_too_few_pixels_is_named(tmp_path):
+    """An explicit --pixel-stride on small spheres: below 5000 pixels a sphere's rows and errors rest
+    on too little (at 640 px, every 2nd quad of a 30 mm sphere leaves 1.4k and its errors were 40x
+    understated): a warning says so."""
+    folder = make_sim_session(tmp_path / "s", radii=(30,), width_px=640, darks=0)
+    res = calibrate_session(folder, CalibrationOptions(pixel_stride=2))
+    assert any("--pixel-stride" in w and "fewer than 5000" in w for w in res.warnings), res.warnings
+    assert not any("--pixel-stride" in w for w in calibrate_session(folder).warnings)
 
 
 def test_noise_that_drowns_the_sphere_is_a_clear_error(tmp_path):

@@ -104,3 +104,10 @@ def test_pixel_angles_match_the_robust_angle_formula(x, y, z, r, la, lb, stride)
     assert np.allclose(phi, angle_between(n, geo["views"]), atol=1e-7, rtol=0)
     assert np.all(np.abs(geo["tilt"]) <= 1.0) and np.all(np.isfinite(geo["tilt"]))
     assert np.all(phi <= np.pi / 2 + 1e-9)                     # every sampled quad faces the camera
+    # a stride samples exactly the every-quad grid's every k-th quad, masks and positions alike
+    inside1, theta1, _, geo1 = _pixel_angles(half, fit, box, r, ld, 1.0 / half.focal_px, stride=1)
+    assert np.array_equal(inside, inside1[::stride, ::stride])
+    keep = np.zeros(inside1.shape, bool)
+    keep[::stride, ::stride] = True
+    sel = keep[inside1]
+    assert np.array_equal(geo["xy"], geo1["xy"][sel]) and np.array_equal(theta, theta1[sel])

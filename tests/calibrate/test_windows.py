@@ -26,7 +26,7 @@ def test_windowed_shots_give_the_whole_frame_result(hires_session, monkeypatch):
     monkeypatch.setattr(pipeline, "WINDOW_ABOVE_PX", 0)          # 1280 px frames are windowed too
     win = calibrate_session(hires_session, CalibrationOptions(workers=1))
     assert all(s.fit.edge_points_px.min() > 0 for s in win.spheres)    # reported in whole-frame pixels
-    # measured: the centres 0.001-0.003 mm apart (the window's border gives a slightly different
+    # measured: the centres 0.001-0.004 mm apart (the window's border gives a slightly different
     # background level and noise), each 0.04-0.11 mm from the truth; rows 0.51-0.79 % off either way
     for a, b in zip(whole.spheres, win.spheres):
         assert np.linalg.norm(a.fit.centre_mm - b.fit.centre_mm) < 0.01
@@ -70,7 +70,7 @@ def test_fit_on_a_window_rejects_an_outline_at_its_inner_side(hires_session):
     win = frame.crop(y0, y1, x0, x1)
     with pytest.raises(SilhouetteError) as e:
         fit_sphere_silhouette(full_green(win), cam, spec.radius_mm, origin_px=(x0, y0), frame_shape=frame.shape)
-    assert e.value.reason in ("window-edge", "too-few-edges")
+    assert e.value.reason == "window-edge"
     # a window with room all round gives the whole frame's fit
     y1, x1 = min(int(ey + a + 40), frame.shape[0]) // 2 * 2, min(int(ex + a + 40), frame.shape[1]) // 2 * 2
     win = frame.crop(y0, y1, x0, x1)
@@ -143,3 +143,14 @@ def test_cli_rejects_bad_speed_settings(sample_session, capsys, flag, value, exp
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert flag in err and expected in err
+
+
+def test_rgb_rows_with_r_and_b_at_the_quad_centre(sample_calibration, sample_session):
+    """--channels rgb on the sample session: with R and B resampled at the quad centre their rows are
+    as close to the truth as G's (measured R 0.44-0.83 %, G 0.27-0.73 %, B 0.55-0.93 %; taken at their
+    photosites, half a pixel off, R was 1.44-1.75 % and B 1.04-1.55 %)."""
+    truth = load_truth(sample_session)
+    res = calibrate_session(sample_session, CalibrationOptions(channels="rgb", view_model="fresnel"))
+    for ch in "RGB":
+        errs = row_errors(truth, res, channel=ch)
+        assert max(errs.values()) < 0.01, (ch, errs)
