@@ -27,7 +27,7 @@ def main() -> int:
     from lut.build import ProfileRow, build_lut
     from lut.shaders import shade_reference
 
-    info = print_header("LUT shading against the simulator's radiance")
+    print_header("LUT shading against the simulator's radiance")
     m = Medium.from_lengths()
     rows, models = [], {}
     for r in (50.0, 45.0, 40.0, 35.0, 30.0, 25.0, 20.0, 15.0, 27.5, 17.5):

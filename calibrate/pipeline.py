@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from acquire.errors import UserError
-from acquire.optics import PinholeCamera, angle_between, intersect_sphere
+from acquire.optics import PinholeCamera, intersect_sphere
 from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
@@ -272,7 +272,7 @@ def _sphere_window(mos: RawMosaic) -> tuple[int, int, int, int] | None:
     """(y0, y1, x0, x1) photosites about the sphere in a large frame, from its green photosites
     subsampled to about 1 M; None (the whole frame) for small frames or when nothing is found.
 
-    The window reaches 25 % of the radius plus 8 subsampled pixels beyond the rough outline: the
+    The window reaches 25 % of the radius plus 16 subsampled pixels and 24 px beyond the rough outline: the
     fit checks that the outline stays clear of its inner sides and the caller retries on the whole
     frame when it does not.
     """
@@ -502,8 +502,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where)
         exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
         del quads
-        frame0 = pick
-        merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
+        merged = merge_exposures(exps, white_dn=pick.white_dn * pick.wb, read_noise_dn=corr.read_noise_dn)
         del exps
         rad = merged.radiance
         if corr.flat is not None:
@@ -518,7 +517,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         vals = rad[inside]
         par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
         if par and pol_check is None:
-            pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld, frame0, warnings, opts,
+            pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld, pick, warnings, opts,
                                       k)
         del frames
         clipped = merged.all_clipped[inside]

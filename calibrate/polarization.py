@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from acquire.optics import angle_between
-from acquire.sim.scatter import fresnel_reflectance
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,23 @@ import numpy as np
 from acquire.errors import UserError
 
 
+class _Windowed:
+    """What a whole frame and a window of it share: ``origin`` and ``full_shape`` fields, a ``shape``."""
+
+    @property
+    def frame_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the whole frame this window was cut from."""
+        return self.full_shape or self.shape
+
+    def _slices(self, y0: int, y1: int, x0: int, x1: int) -> tuple[slice, slice]:
+        """The array slices of rows y0..y1-1, columns x0..x1-1 given in whole-frame coordinates."""
+        oy, ox = self.origin
+        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
+        return slice(y0 - oy, y1 - oy), slice(x0 - ox, x1 - ox)
+
+
 @dataclass(frozen=True)
-class RawFrame:
+class RawFrame(_Windowed):
     """One decoded RAW exposure, or a window of one.
 
     Attributes
@@ -55,16 +70,9 @@ class RawFrame:
     def shape(self) -> tuple[int, int]:
         return self.signal_dn.shape
 
-    @property
-    def frame_shape(self) -> tuple[int, int]:
-        """(rows, cols) of the whole frame this window was cut from."""
-        return self.full_shape or self.shape
-
     def crop(self, y0: int, y1: int, x0: int, x1: int) -> "RawFrame":
         """The window rows y0..y1-1, columns x0..x1-1 (whole-frame coordinates) of this frame, as views."""
-        oy, ox = self.origin
-        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
-        sl = (slice(y0 - oy, y1 - oy), slice(x0 - ox, x1 - ox))
+        sl = self._slices(y0, y1, x0, x1)
         return replace(self, signal_dn=self.signal_dn[sl], channel=self.channel[sl], saturated=self.saturated[sl],
                        origin=(y0, x0), full_shape=self.frame_shape)
 
@@ -76,7 +84,7 @@ def _check_window(y0: int, y1: int, x0: int, x1: int, shape) -> None:
 
 
 @dataclass(frozen=True)
-class RawMosaic:
+class RawMosaic(_Windowed):
     """A decoded shot as its file holds it, before linearisation (uint16 photosites for a RAW).
 
     Two bytes a photosite where a :class:`RawFrame` takes six (float32 signal, channel, saturation):
@@ -106,20 +114,13 @@ class RawMosaic:
     def shape(self) -> tuple[int, int]:
         return self.mosaic.shape
 
-    @property
-    def frame_shape(self) -> tuple[int, int]:
-        """(rows, cols) of the whole frame."""
-        return self.full_shape or self.shape
-
     def saturated_count(self) -> int:
         """Photosites at or above the white level."""
         return int(np.count_nonzero(self.mosaic >= self.white_level))
 
     def window(self, y0: int, y1: int, x0: int, x1: int) -> "RawMosaic":
         """A copy of rows y0..y1-1, columns x0..x1-1 (whole-frame coordinates), so the rest can be freed."""
-        oy, ox = self.origin
-        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
-        return replace(self, mosaic=self.mosaic[y0 - oy:y1 - oy, x0 - ox:x1 - ox].copy(), origin=(y0, x0),
+        return replace(self, mosaic=self.mosaic[self._slices(y0, y1, x0, x1)].copy(), origin=(y0, x0),
                        full_shape=self.frame_shape)
 
     def frame(self, window: tuple[int, int, int, int] | None = None) -> RawFrame:
@@ -128,8 +129,7 @@ class RawMosaic:
         oy, ox = self.origin
         rows, cols = self.shape
         y0, y1, x0, x1 = window if window is not None else (oy, oy + rows, ox, ox + cols)
-        _check_window(y0 - oy, y1 - oy, x0 - ox, x1 - ox, self.shape)
-        m = self.mosaic[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
+        m = self.mosaic[self._slices(y0, y1, x0, x1)]
         signal = m.astype(np.float32)
         for dy in range(2):
             for dx in range(2):

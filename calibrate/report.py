@@ -166,7 +166,6 @@ def _sphere_figure(result, s):
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Ellipse
 
-    cam = result.camera
     fit = s.fit
     (ex, ey), (ea, eb), eang = fit.ellipse_centre_px, fit.ellipse_axes_px, fit.ellipse_angle_deg
     fig = _figure(3.3, 3.62)
@@ -800,7 +799,6 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     out.append(_img(figs["profiles_spheres"], "theta profiles per sphere"))
 
     # 3. falloff
-    alts = result.falloff_alternatives
     out.append('<h2 id="falloff">View falloff V(φ)</h2><p class="note">Left: brightness against φ, each (sphere, θ) '
                'row divided by its own fitted amplitude; dots are the paper\'s ring at θ = 90° (Fig. 7), the '
                'grey band all rows the fit used; lines are the fitted models and the paper\'s Gaussian (Fig. 8). '

@@ -32,6 +32,18 @@ def make_sim_session(folder: Path, *, radii=(50, 30, 15), width_px=640, seed=5, 
 from acquire.sim.truth import load_truth, row_errors  # noqa: E402,F401  (shared with bench/)
 
 
+def user_error_line(rc: int, capsys, *expected: str) -> str:
+    """A command's exit ``rc`` was a user error: status 1, no traceback, and a first stderr line
+    that holds every ``expected`` text; returns that line."""
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert "Traceback" not in err
+    first = err.strip().splitlines()[0]
+    for e in expected:
+        assert e in first, first
+    return first
+
+
 @pytest.fixture
 def sample_session(tmp_path) -> Path:
     """A private copy of the bundled sample session (tests may write calib/ into it)."""

@@ -23,7 +23,7 @@ from acquire.plan import light_direction_from_angle
 from acquire.sim.truth import row_errors
 from calibrate.cli import main as calibrate_main
 from calibrate.pipeline import CalibrationResult, calibrate_session
-from tests.conftest import load_truth, make_sim_session
+from tests.conftest import load_truth, make_sim_session, user_error_line
 
 PHI_MAX_DEG = 80.0        # CalibrationOptions' default: bins seen more obliquely are not used
 BIN_DEG = 1.0             # CalibrationOptions' default theta bin
@@ -71,14 +71,7 @@ def _geometric_theta_range(folder: Path, sphere_id: str, light_dir, *, phi_max_d
 
 def _fails_cleanly(folder: Path, capsys, *expected: str) -> str:
     """The CLI exits 1 with one message containing ``expected``, no traceback."""
-    rc = calibrate_main([str(folder), "-q", "--no-report"])
-    err = capsys.readouterr().err
-    assert rc == 1, err
-    assert "Traceback" not in err
-    first = err.strip().splitlines()[0]
-    for e in expected:
-        assert e in first, first
-    return first
+    return user_error_line(calibrate_main([str(folder), "-q", "--no-report"]), capsys, *expected)
 
 
 # --------------------------------------------------------------------------- strong perspective

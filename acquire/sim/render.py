@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
+from acquire.optics import PinholeCamera, angle_between, intersect_sphere
 from acquire.sim.scatter import SphereRadiance, fresnel_reflectance
 
 

@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 
 import numpy as np
 import pytest
 
 from calibrate.cli import main as calibrate_main
 from lut.io import read_lut, sample_lut
-from tests.conftest import load_truth, row_errors
+from tests.conftest import load_truth, row_errors, user_error_line
 
 
 def test_profiles_recover_truth(sample_calibration):
@@ -76,13 +75,7 @@ def _snapshot(folder):
 
 def _fail(folder, capsys, *expected):
     before = _snapshot(folder)
-    rc = calibrate_main([str(folder), "-q"])
-    err = capsys.readouterr().err
-    assert rc == 1, err
-    assert "Traceback" not in err
-    first = err.strip().splitlines()[0]
-    for e in expected:
-        assert e in first, first
+    first = user_error_line(calibrate_main([str(folder), "-q"]), capsys, *expected)
     assert _snapshot(folder) == before                      # nothing written, nothing changed
     return first
 

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from calibrate import qa
 from calibrate.cli import main as calibrate_main

@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from acquire.optics import PinholeCamera, angle_between, intersect_sphere
+from acquire.optics import PinholeCamera, angle_between
 from calibrate.rawio import RawFrame, RawMosaic, superpixels
 from calibrate.silhouette import SphereFit, _ransac_circle
 
@@ -67,7 +68,9 @@ def test_centred_quads_read_a_linear_scene_at_their_centre(rows, cols, pattern, 
        outliers=st.floats(0, 0.4), seed=st.integers(0, 10_000))
 def test_ransac_finds_the_circle_among_outliers(cx, cy, r, arc, outliers, seed):
     """Points on an arc of a circle (a pixel's jitter) and up to 40 % scattered outliers: the circle
-    comes back within a pixel."""
+    comes back within 3 px, what the radial edge search that follows needs (it reaches 6 px). A third
+    of a circle jittered by half a pixel does not fix its centre to one pixel (measured: 1.0 px on a
+    486 px radius, 1.0 px on a 5 px one); a whole one does."""
     rng = np.random.default_rng(seed)
     n = 400
     t = rng.uniform(0, 2 * np.pi * arc, n)
@@ -75,7 +78,19 @@ def test_ransac_finds_the_circle_among_outliers(cx, cy, r, arc, outliers, seed):
     k = int(outliers * n)
     pts[:k] = np.column_stack([cx, cy]) + rng.uniform(-r, r, (k, 2))
     (ex, ey), er = _ransac_circle(pts, np.random.default_rng(0))
-    assert abs(er - r) < 1.0 and np.hypot(ex - cx, ey - cy) < 1.0
+    assert abs(er - r) < 3.0 and np.hypot(ex - cx, ey - cy) < 3.0
+
+
+@pytest.mark.parametrize("r", [5.0, 50.0, 500.0, 2000.0])
+def test_ransac_on_a_whole_jittered_circle(r):
+    """A whole circle, 400 points jittered by half a pixel: centre and radius within 0.1 px (measured
+    0.057-0.059 px worst over 20 draws)."""
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        t = rng.uniform(0, 2 * np.pi, 400)
+        pts = np.column_stack([10 + r * np.cos(t), -7 + r * np.sin(t)]) + rng.uniform(-0.5, 0.5, (400, 2))
+        (ex, ey), er = _ransac_circle(pts, np.random.default_rng(0))
+        assert abs(er - r) < 0.1 and np.hypot(ex - 10, ey + 7) < 0.1
 
 
 @settings(max_examples=40, deadline=None)

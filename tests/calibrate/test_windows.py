@@ -62,7 +62,7 @@ def test_fit_on_a_window_rejects_an_outline_at_its_inner_side(hires_session):
     cam = _camera_for(s, frame)
     spec = s.sphere(shot.sphere)
     fit = fit_sphere_silhouette(full_green(frame), cam, spec.radius_mm)
-    (ex, ey), (a, _), _ = fit.ellipse_centre_px, fit.ellipse_axes_px, 0
+    (ex, ey), a = fit.ellipse_centre_px, fit.ellipse_axes_px[0]
     # a window ending 5 px inside the outline's right side
     x1 = int(ex + a - 5) // 2 * 2
     y0, x0 = max(int(ey - a - 40), 0) // 2 * 2, max(int(ex - a - 40), 0) // 2 * 2
@@ -105,6 +105,15 @@ def test_memory_follows_the_sphere_not_the_frames(tmp_path, monkeypatch):
             peaks[n] = tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()
+    # what is held per shot is a window about the sphere, not the frame (a 40 mm sphere at 1280 px:
+    # measured 662x664 photosites, 0.38 of the frame)
+    from acquire.session import read_session
+    s = read_session(folders[6])
+    held = pipeline._group_frames(s, [x for x in s.shots if x.kind == "light"], CalibrationOptions(), [],
+                                  lambda msg: None)
+    assert len(held) == 6
+    for _, _, mos in held:
+        assert mos.frame_shape == (914, 1280) and mos.mosaic.size < 0.45 * 914 * 1280, mos.shape
     frame_bytes = 1280 * 914 * 6             # one whole frame linearised: float32 signal, channel, mask
     # measured: 29.1 MB with 2 shots, 38.2 MB with 6: 2.3 MB a shot (the window's mosaic and quads),
     # a third of a whole frame

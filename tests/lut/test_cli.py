@@ -11,6 +11,7 @@ import pytest
 
 from lut.cli import main
 from lut.io import Lut, read_lut, sample_lut
+from tests.conftest import user_error_line
 
 
 @pytest.fixture(scope="module")
@@ -31,14 +32,7 @@ def _copy(calib, tmp_path):
 
 
 def _fails(capsys, argv, *expected):
-    rc = main([str(a) for a in argv])
-    err = capsys.readouterr().err
-    assert rc == 1, err
-    assert "Traceback" not in err
-    first = err.strip().splitlines()[0]
-    for e in expected:
-        assert e in first, first
-    return first
+    return user_error_line(main([str(a) for a in argv]), capsys, *expected)
 
 
 # --------------------------------------------------------------------------- help
