@@ -148,11 +148,21 @@ def unity_hlsl(hlsl: str) -> str:
     ValueError
         The snippet no longer samples the way this edit expects (then this function needs updating).
     """
-    if hlsl.count(_UNITY_SAMPLE) != 1 or "float3 cdrf_lut_value(" not in hlsl:
+    from lut.shaders import ROW_ORDER_NOTE
+
+    if hlsl.count(_UNITY_SAMPLE) != 1 or "float3 cdrf_lut_value(" not in hlsl or ROW_ORDER_NOTE not in hlsl:
         raise ValueError("hlsl: the snippet's texture read changed; update lut.export.unity_hlsl")
+    from lut.shaders import ROW_ORDER_NOTE
+
     hlsl = hlsl.replace(_UNITY_SAMPLE, _UNITY_SAMPLE.replace("cdrf_lut_uv(kappa_per_mm, cos_theta)",
                                                              "cdrf_unity_uv(cdrf_lut_uv(kappa_per_mm, cos_theta))"))
+    hlsl = hlsl.replace(ROW_ORDER_NOTE, _UNITY_ROW_ORDER_NOTE, 1)
     return hlsl.replace("float3 cdrf_lut_value(", _UNITY_UV + "float3 cdrf_lut_value(", 1)
+
+
+#: What Unity's copy of the header says about rows (the generic header's line would contradict its code).
+_UNITY_ROW_ORDER_NOTE = ("//     // no sRGB decode, imported as it is (no flip): Unity's v = 0 is the image's bottom row, so EXR\n"
+                         "//     // row 0 (kappa_min) lies at v = 1, and this copy flips v where it samples (cdrf_unity_uv).")
 
 
 @dataclass(frozen=True)
@@ -189,8 +199,13 @@ def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=N
              f"{lut.kappa_min_per_mm:g}) per mm; row 0 (top of the image) is kappa_min.",
              "- Texel centres: column i holds u = (i + 0.5) / W, row j holds v = (j + 0.5) / H.",
              "- Scale: kappa = 0, N.L = 1 reads 1; multiply by albedo and light colour.",
-             f"- Curvature: per-vertex mean curvature in 1/scene unit; the snippets divide by "
-             f"{lut.scene_scale_mm_per_unit:g} mm per scene unit (`CDRF_SCALE_MM_PER_UNIT`).",
+             f"- Curvature: per-vertex mean curvature in 1/scene unit, "
+             + (f"the engine's unit, {preset.unit_name}: " if lut.scene_scale_mm_per_unit == preset.scene_scale_mm_per_unit
+                else f"a unit of {lut.scene_scale_mm_per_unit:g} mm (set by --scene-scale-mm-per-unit; {preset.title}'s "
+                     f"own is {preset.scene_scale_mm_per_unit:g} mm): ")
+             + f"the snippets divide it by {lut.scene_scale_mm_per_unit:g} mm per scene unit once "
+             "(`cdrf_kappa_per_mm`, `CDRF_SCALE_MM_PER_UNIT`); pass it as the mesh gives it. "
+             f"A 20 mm sphere has kappa = {1.0 / 20.0 * lut.scene_scale_mm_per_unit:g} per unit.",
              (f"- Measured spheres: kappa {min(lut.measured_kappa_per_mm):.4g}..{max(lut.measured_kappa_per_mm):.4g} "
               "/mm; above, the LUT holds the most curved sphere's row (extrapolated)."
               if lut.measured_kappa_per_mm else "- Measured spheres: none (a formula LUT)."),
@@ -287,21 +302,24 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
         raise UserError("--preset", str(exc).removeprefix("preset: ")) from None
     u_axis = u_axis or p.u_axis or src.u_axis
     warnings = []
-    scale = float(scene_scale_mm_per_unit) if scene_scale_mm_per_unit is not None else src.scene_scale_mm_per_unit
+    scale = float(scene_scale_mm_per_unit) if scene_scale_mm_per_unit is not None else p.scene_scale_mm_per_unit
     scene_range = None
     if scene:
         if kappa_range is not None:
             raise UserError("--scene", "choose the kappa range from the scene or give --kappa-range, not both")
-        if scene_scale_mm_per_unit is None:
-            raise UserError("--scene", "needs --scene-scale-mm-per-unit (millimetres per mesh unit: 1000 for metres, "
-                            "10 for centimetres, 1 for millimetres)")
+        if scene_scale_mm_per_unit is None and p.name == "raw":
+            raise UserError("--scene", "needs --scene-scale-mm-per-unit with --preset raw (millimetres per mesh "
+                            "unit: 1000 for metres, 10 for centimetres, 1 for millimetres)",
+                            hint="or name the engine: --preset unreal (cm), unity or godot (m)")
         from lut.scene import load_scene_curvature, scene_kappa_range
         meshes = load_scene_curvature(scene, scale_mm_per_unit=scale)
         for m in meshes:
             warnings += [f"{m.name}: {w}" for w in m.warnings]
         measured_top = max(src.measured_kappa_per_mm) if src.measured_kappa_per_mm else src.kappa_max_per_mm
+        measured_bottom = min(src.measured_kappa_per_mm) if src.measured_kappa_per_mm else src.kappa_min_per_mm
         scene_range = scene_kappa_range(meshes, lut_kappa_min_per_mm=src.kappa_min_per_mm,
-                                        lut_kappa_max_per_mm=src.kappa_max_per_mm, measured_max_per_mm=measured_top)
+                                        lut_kappa_max_per_mm=src.kappa_max_per_mm, measured_max_per_mm=measured_top,
+                                        measured_min_per_mm=measured_bottom)
         warnings += scene_range.warnings
         kappa_range = (scene_range.kappa_min_per_mm, scene_range.kappa_max_per_mm)
         if max_error is None and size is None:
@@ -368,7 +386,15 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
         export_meta["scene"] = {"meshes": [m["name"] for m in scene_range.per_mesh],
                                 "scene_scale_mm_per_unit": scale,
                                 "area_below_fraction": scene_range.below_fraction,
-                                "area_above_fraction": scene_range.above_fraction}
+                                "area_above_fraction": scene_range.above_fraction,
+                                "measured_kappa_range_per_mm": [scene_range.measured_min_per_mm,
+                                                                scene_range.measured_max_per_mm],
+                                "area_above_measured_fraction": scene_range.above_measured_fraction,
+                                "area_below_measured_fraction": scene_range.below_measured_fraction,
+                                "per_mesh": [{"name": Path(m["name"]).name, "area_mm2": m["area_mm2"],
+                                              "above_measured_fraction": m["beyond_measured"],
+                                              "below_measured_fraction": m["below_measured"]}
+                                             for m in scene_range.per_mesh]}
     out = replace(out, extra={**out.extra, "companions": companions, "export": export_meta})
     try:
         from acquire.fileio import write_json_atomic, write_text_atomic
@@ -388,9 +414,11 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
         if csv:
             write_text_atomic(out_dir / "lut.csv", lut_csv_text(out))
             files.append(out_dir / "lut.csv")
-        glsl = shaders.glsl_snippet(out) + "\n" + analytic.shader("glsl")
-        hlsl = shaders.hlsl_snippet(out)
-        hlsl = (unity_hlsl(hlsl) if p.v_origin == "bottom" else hlsl) + "\n" + analytic.shader("hlsl")
+        unit = p.unit_name if scale == p.scene_scale_mm_per_unit else None
+        glsl = shaders.glsl_snippet(out, unit=unit) + "\n" + analytic.shader("glsl") + shaders.fit_shade_lines("glsl")
+        hlsl = shaders.hlsl_snippet(out, unit=unit)
+        hlsl = ((unity_hlsl(hlsl) if p.v_origin == "bottom" else hlsl) + "\n" + analytic.shader("hlsl")
+                + shaders.fit_shade_lines("hlsl"))
         write_text_atomic(out_dir / "lut.glsl", glsl)
         write_text_atomic(out_dir / "lut.hlsl", hlsl)
         files += [out_dir / "lut.glsl", out_dir / "lut.hlsl"]
@@ -461,7 +489,8 @@ def add_export_command(subparsers):
     p.add_argument("--kappa-range", nargs=2, type=_nonnegative, metavar=("A", "B"), help="export kappa A..B per mm only")
     p.add_argument("--scene", nargs="+", metavar="MESH", help="export the kappa range these meshes use")
     p.add_argument("--scene-scale-mm-per-unit", type=_positive, metavar="S",
-                   help="millimetres per scene unit (written into lut.json; required with --scene)")
+                   help="millimetres per scene unit, written into lut.json and the snippets (default: the preset's "
+                        "engine unit, unreal 10, unity and godot 1000, raw 1; required with --scene for raw)")
     size = p.add_mutually_exclusive_group()
     size.add_argument("--max-error", type=_positive, metavar="E", help="choose the size by error (see below)")
     size.add_argument("--size", type=_size, metavar="WxH", help="columns x rows (default: the input's)")

@@ -1,6 +1,6 @@
 """Engine presets for ``lut export --preset``: the import settings each engine needs, as data.
 
-Every engine reads the LUT the same way (FORMATS.md section 3): linear values (no sRGB decode),
+Every engine reads the LUT the same way (docs/FORMATS.md, the LUT): linear values (no sRGB decode),
 clamp to edge (no repeat), bilinear filtering, no mipmaps, a float format. What differs is where
 those switches are, which float format the importer keeps, and where texture coordinate v = 0 is:
 
@@ -12,6 +12,11 @@ those switches are, which float format the importer keeps, and where texture coo
 The presets default to the N.L axis (u = 0.5 N.L + 0.5), the convention of the pre-integrated
 skin LUTs engines already ship (Penner & Borshukov 2011); ``raw`` keeps the LUT's own axis.
 Setting names are those of Unreal Engine 5, Unity 2022 / 6 (HDRP 14+) and Godot 4.
+
+Each preset knows its engine's length unit (``scene_scale_mm_per_unit``: Unreal 10 mm, its unit is
+the centimetre; Unity and Godot 1000 mm, the metre; ``raw`` 1 mm), which ``lut export`` writes into
+lut.json and the snippets (``CDRF_SCALE_MM_PER_UNIT``) unless ``--scene-scale-mm-per-unit`` says
+otherwise: the snippets take curvature in 1/engine unit, as the engine's meshes give it.
 """
 from __future__ import annotations
 
@@ -37,6 +42,10 @@ class Preset:
         How to call the snippet in this engine.
     fit_use : str
         Where the analytic fit (no texture) is the way in.
+    scene_scale_mm_per_unit : float
+        Millimetres per scene unit of the engine (Unreal 10, Unity and Godot 1000, raw 1).
+    unit_name : str
+        That unit in words, for the notes and the snippet's header.
     """
     name: str
     title: str
@@ -46,6 +55,8 @@ class Preset:
     steps: tuple
     shader: tuple
     fit_use: str
+    scene_scale_mm_per_unit: float = 1.0
+    unit_name: str = "mm"
 
 
 PRESETS = {
@@ -63,7 +74,8 @@ PRESETS = {
         shader=(
             "In the material, add a Texture Object parameter `CdrfLut` (lut.exr) and a Custom node with inputs "
             "Tex (the texture object), N, L, V (world-space unit vectors) and Kappa (per-vertex curvature, "
-            "1/scene unit, e.g. from a vertex colour or UV channel).",
+            "1/cm, Unreal's unit, as the mesh gives it, e.g. from a vertex colour or UV channel; the snippet divides by "
+            "10 mm per unit itself).",
             "Paste lut.hlsl into a .ush file under your project's Shaders folder and include it from the Custom "
             "node, then: `return cdrf_shade(Tex, TexSampler, N, L, V, Kappa);` (Unreal names the sampler "
             "`<input>Sampler`).",
@@ -71,6 +83,7 @@ PRESETS = {
             "(Unlit or Default Lit + Custom) material to read this one.",
         ),
         fit_use="Substrate / Subsurface Profile materials, or where no texture sampler is free: the analytic fit below.",
+        scene_scale_mm_per_unit=10.0, unit_name="cm (Unreal unit)",
     ),
     "unity": Preset(
         name="unity", title="Unity (URP / HDRP)", u_axis="ndotl", v_origin="bottom",
@@ -91,6 +104,7 @@ PRESETS = {
         ),
         fit_use="HDRP's Subsurface Scattering material takes a Diffusion Profile, not a LUT: use the Burley "
                 "parameters below; without a texture slot, the analytic fit.",
+        scene_scale_mm_per_unit=1000.0, unit_name="m (Unity unit)",
     ),
     "godot": Preset(
         name="godot", title="Godot 4", u_axis="ndotl", v_origin="top",
@@ -111,6 +125,7 @@ PRESETS = {
             "Godot version.",
         ),
         fit_use="StandardMaterial3D has no slot for this LUT: use a ShaderMaterial as above, or the analytic fit.",
+        scene_scale_mm_per_unit=1000.0, unit_name="m (Godot unit)",
     ),
     "raw": Preset(
         name="raw", title="any engine (raw files)", u_axis=None, v_origin="top",
@@ -126,6 +141,7 @@ PRESETS = {
             "view falloff; multiply by albedo and light colour.",
         ),
         fit_use="Where no texture can be sampled: the analytic fit below.",
+        scene_scale_mm_per_unit=1.0, unit_name="mm",
     ),
 }
 

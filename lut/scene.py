@@ -112,6 +112,11 @@ class SceneRange:
         The input LUT's range.
     measured_max_per_mm : float
         Above it the LUT is extrapolated (clamped to the most curved sphere).
+    measured_min_per_mm : float
+        Below it (the least curved sphere) the LUT is interpolated towards the flat limit, kappa = 0.
+    above_measured_fraction, below_measured_fraction : float
+        Fraction of the scene's area above ``measured_max_per_mm`` (held at the last measured row)
+        and below ``measured_min_per_mm``.
     below_fraction, above_fraction : float
         Fraction of the scene's area below and above the exported range (reading the edge rows).
     per_mesh : list of dict
@@ -128,6 +133,9 @@ class SceneRange:
     above_fraction: float
     per_mesh: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    measured_min_per_mm: float = 0.0
+    above_measured_fraction: float = 0.0
+    below_measured_fraction: float = 0.0
 
     def describe(self) -> list[str]:
         """Lines for a person: the range, what was left out, per mesh."""
@@ -145,16 +153,21 @@ class SceneRange:
         lines.append(f"left out: {'kappa ' + ' and '.join(left) if left else 'nothing of the LUT'}; "
                      f"{self.below_fraction:.2%} of the scene's area lies below and {self.above_fraction:.2%} above "
                      "the exported range (they read its edge rows)")
+        lines.append(f"measured range {self.measured_min_per_mm:.4g}..{self.measured_max_per_mm:.4g} /mm (the spheres): "
+                     f"{self.above_measured_fraction:.2%} of the scene's area lies above it (held at the last measured "
+                     f"row), {self.below_measured_fraction:.2%} below it (between the flat limit and the least curved "
+                     "sphere)")
         for m in self.per_mesh:
             lines.append(f"  {m['name']}: {m['area_mm2']:.4g} mm^2, kappa {m['kappa_q_per_mm'][0]:.4g}..{m['kappa_q_per_mm'][1]:.4g}"
                          f" /mm (median {m['kappa_median_per_mm']:.4g}), {m['below']:.2%} below / {m['above']:.2%} above "
-                         f"the export")
+                         f"the export; {m['beyond_measured']:.2%} above / {m['below_measured']:.2%} below the measured "
+                         "range")
         return lines
 
 
 def scene_kappa_range(meshes: list[MeshCurvature], *, lut_kappa_min_per_mm: float, lut_kappa_max_per_mm: float,
-                      measured_max_per_mm: float | None = None, quantiles=QUANTILES,
-                      margin_fraction: float = MARGIN_FRACTION) -> SceneRange:
+                      measured_max_per_mm: float | None = None, measured_min_per_mm: float | None = None,
+                      quantiles=QUANTILES, margin_fraction: float = MARGIN_FRACTION) -> SceneRange:
     """The kappa range a scene needs, with what it leaves out and warnings past the measured range.
 
     Parameters
@@ -164,6 +177,8 @@ def scene_kappa_range(meshes: list[MeshCurvature], *, lut_kappa_min_per_mm: floa
         The input LUT's range; the result lies inside it.
     measured_max_per_mm : float, optional
         The most curved measured sphere (default ``lut_kappa_max_per_mm``).
+    measured_min_per_mm : float, optional
+        The least curved measured sphere (default ``lut_kappa_min_per_mm``).
 
     Examples
     --------
@@ -178,6 +193,7 @@ def scene_kappa_range(meshes: list[MeshCurvature], *, lut_kappa_min_per_mm: floa
     if not lut_kappa_max_per_mm > lut_kappa_min_per_mm >= 0:
         raise ValueError("lut_kappa_min_per_mm, lut_kappa_max_per_mm: expected 0 <= min < max")
     top = lut_kappa_max_per_mm if measured_max_per_mm is None else float(measured_max_per_mm)
+    bottom = lut_kappa_min_per_mm if measured_min_per_mm is None else float(measured_min_per_mm)
     k = np.concatenate([m.kappa_per_mm for m in meshes])
     w = np.concatenate([m.area_mm2 for m in meshes])
     if not w.sum() > 0:
@@ -200,7 +216,8 @@ def scene_kappa_range(meshes: list[MeshCurvature], *, lut_kappa_min_per_mm: floa
         per_mesh.append({"name": m.name, "area_mm2": m.total_area_mm2,
                          "kappa_q_per_mm": [float(q[0]), float(q[2])], "kappa_median_per_mm": float(q[1]),
                          "below": m.area_fraction(m.kappa_per_mm < a), "above": m.area_fraction(m.kappa_per_mm > b),
-                         "beyond_measured": frac, "kappa_max_per_mm": float(m.kappa_per_mm[m.area_mm2 > 0].max()),
+                         "beyond_measured": frac, "below_measured": m.area_fraction(m.kappa_per_mm < bottom),
+                         "kappa_max_per_mm": float(m.kappa_per_mm[m.area_mm2 > 0].max()),
                          "concave": m.concave_fraction})
         if frac >= WARN_AREA_FRACTION:
             warnings.append(f"{m.name}: {frac:.1%} of its area has kappa above the measured range "
@@ -210,4 +227,6 @@ def scene_kappa_range(meshes: list[MeshCurvature], *, lut_kappa_min_per_mm: floa
     return SceneRange(kappa_min_per_mm=float(a), kappa_max_per_mm=float(b), quantile_per_mm=(q_lo, q_hi),
                       lut_range_per_mm=(float(lut_kappa_min_per_mm), float(lut_kappa_max_per_mm)),
                       measured_max_per_mm=top, below_fraction=float(w[k < a].sum() / total),
-                      above_fraction=float(w[k > b].sum() / total), per_mesh=per_mesh, warnings=warnings)
+                      above_fraction=float(w[k > b].sum() / total), per_mesh=per_mesh, warnings=warnings,
+                      measured_min_per_mm=bottom, above_measured_fraction=float(w[k > top].sum() / total),
+                      below_measured_fraction=float(w[k < bottom].sum() / total))

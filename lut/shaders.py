@@ -40,6 +40,8 @@ import math
 import numpy as np
 
 FALLOFF_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "none")
+#: The header's line on the image's row order (``lut.export.unity_hlsl`` replaces it for Unity).
+ROW_ORDER_NOTE = "//     // no sRGB decode, loaded without a vertical flip (EXR row 0 = kappa_min must be at v = 0)."
 CHANNELS = ("R", "G", "B")
 FALLOFF_PREFIXES = ("CDRF_FALLOFF_", "CDRF_FRESNEL_", "CDRF_TILT_")
 
@@ -178,9 +180,11 @@ def _falloff_constants(falloff: dict, key: str, suffix: str) -> list[tuple[str, 
     return out
 
 
-def _snippet(lut_meta, lang: str) -> str:
+def _snippet(lut_meta, lang: str, unit: str | None = None) -> str:
     """The whole snippet in GLSL or HLSL: one sequence of functions, the language's types swapped in."""
     meta = _meta_dict(lut_meta)
+    if unit is not None:
+        meta = {**meta, "_unit": unit}
     consts = shader_constants(meta)
     glsl = lang == "glsl"
     const = "const float" if glsl else "static const float"
@@ -205,9 +209,14 @@ def _snippet(lut_meta, lang: str) -> str:
     if "CDRF_FRESNEL_ETA" in names:
         lines += _fresnel_lines(ftype)
     lines += _falloff_lines(names, vec3, ftype)
-    lines += [f"{vec3} cdrf_shade({tex}, {vec3} n, {vec3} l, {vec3} v, float kappa_per_unit) {{",
-              "    float kappa_per_mm = abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
-              f"    return cdrf_lut_value({tex_args}, kappa_per_mm, dot(n, l)) * cdrf_view_falloff(n, l, v);",
+    lines += ["// the one place the scene's unit enters: 1/scene unit -> 1/mm (sign ignored)",
+              "float cdrf_kappa_per_mm(float kappa_per_unit) {",
+              "    return abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
+              "}",
+              "",
+              f"{vec3} cdrf_shade({tex}, {vec3} n, {vec3} l, {vec3} v, float kappa_per_unit) {{",
+              f"    return cdrf_lut_value({tex_args}, cdrf_kappa_per_mm(kappa_per_unit), dot(n, l))"
+              " * cdrf_view_falloff(n, l, v);",
               "}",
               ""]
     return "\n".join(lines)
@@ -307,6 +316,8 @@ def _header(meta: dict, lang: str) -> str:
     u_text = ("theta = acos(N.L), " f"{float(meta['theta_min_deg']):g}..{float(meta['theta_max_deg']):g} deg"
               if meta["u_axis"] == "theta" else "N.L, u = 0.5 * N.L + 0.5")
     source = meta.get("source", {}) or {}
+    scale = float(meta.get("scene_scale_mm_per_unit", 1.0))
+    unit_text = f"1 unit = {scale:g} mm" + (f", {meta['_unit']}" if meta.get("_unit") else "")
     tex = ("uniform sampler2D cdrf_lut;" if lang == "glsl"
            else "Texture2D cdrf_lut; SamplerState cdrf_lut_sampler;")
     call = ("vec3 radiance = albedo * light_rgb * cdrf_shade(cdrf_lut, N, L, V, kappa_per_unit);" if lang == "glsl"
@@ -319,10 +330,11 @@ def _header(meta: dict, lang: str) -> str:
         f"{float(meta['kappa_min_per_mm']):g}..{float(meta['kappa_max_per_mm']):g} /mm; view falloff: {fall_text}.",
         "// Usage:",
         f"//   {tex}   // lut.exr: RGB float or half, linear filtering, no mipmaps,",
-        "//     // no sRGB decode, loaded without a vertical flip (EXR row 0 = kappa_min must be at v = 0).",
+        ROW_ORDER_NOTE,
         f"//   {call}",
         "//   N, L, V: unit normal, unit vector to the light, unit vector to the camera (same space);",
-        "//   kappa_per_unit: per-vertex mean curvature in 1/scene unit, interpolated (its sign is ignored).",
+        f"//   kappa_per_unit: per-vertex mean curvature in 1/scene unit ({unit_text}), interpolated (sign ignored);",
+        "//     cdrf_kappa_per_mm divides it by CDRF_SCALE_MM_PER_UNIT, once: do not convert it before.",
         "//   Shade in linear light; encode to sRGB once, at display.",
     ])
 
@@ -337,7 +349,7 @@ def _falloff_params_text(fall: dict) -> str:
     return text
 
 
-def glsl_snippet(lut_meta) -> str:
+def glsl_snippet(lut_meta, *, unit: str | None = None) -> str:
     """GLSL (3.30 core / ES 3.00 and later) functions that shade with a ``cdrf-lut/1`` texture.
 
     Defines ``cdrf_lut_uv``, ``cdrf_lut_value``, ``cdrf_view_falloff`` and
@@ -349,6 +361,9 @@ def glsl_snippet(lut_meta) -> str:
     ----------
     lut_meta : dict or Lut
         ``lut.json`` content; see :func:`shader_constants`.
+    unit : str, optional
+        The scene unit in words for the header (``"m (Unity unit)"``); the number is
+        ``scene_scale_mm_per_unit``.
 
     Examples
     --------
@@ -358,10 +373,10 @@ def glsl_snippet(lut_meta) -> str:
     >>> "vec3 cdrf_shade(sampler2D lut" in glsl_snippet(meta)
     True
     """
-    return _snippet(lut_meta, "glsl")
+    return _snippet(lut_meta, "glsl", unit)
 
 
-def hlsl_snippet(lut_meta) -> str:
+def hlsl_snippet(lut_meta, *, unit: str | None = None) -> str:
     """HLSL (Shader Model 4+) mirror of :func:`glsl_snippet`: same constants, same functions.
 
     ``cdrf_shade(Texture2D lut, SamplerState s, float3 n, float3 l, float3 v, float kappa_per_unit)``.
@@ -374,8 +389,21 @@ def hlsl_snippet(lut_meta) -> str:
     >>> "static const float CDRF_LUT_WIDTH = 181.0;" in hlsl_snippet(meta)
     True
     """
-    return _snippet(lut_meta, "hlsl")
+    return _snippet(lut_meta, "hlsl", unit)
 
+
+
+def fit_shade_lines(lang: str) -> str:
+    """``cdrf_fit_shade(n, l, v, kappa_per_unit)``: the analytic fit (``cdrf_fit_rgb``, appended after the
+    snippet by ``lut export``) called like ``cdrf_shade``, the scene unit applied by ``cdrf_kappa_per_mm``."""
+    vec3 = "vec3" if lang == "glsl" else "float3"
+    return "\n".join([
+        "// the analytic fit, called like cdrf_shade (curvature in 1/scene unit), no texture",
+        f"{vec3} cdrf_fit_shade({vec3} n, {vec3} l, {vec3} v, float kappa_per_unit) {{",
+        "    return cdrf_fit_rgb(dot(n, l), cdrf_kappa_per_mm(kappa_per_unit)) * cdrf_view_falloff(n, l, v);",
+        "}",
+        "",
+    ])
 
 
 # --------------------------------------------------------------------------- numpy mirror

@@ -117,7 +117,7 @@ def run(args) -> int:
 
         return run_window(source, **common)
     written = render_preview(source, out=args.out, grid=grid, grid_cols=args.grid_cols, turntable=args.turntable,
-                             progress=print, warn=_warn, **common)
+                             progress=print, warn=_warn, report=print, **common)
     what = ", ".join(modes) if grid else mode
     print(f"{source}: {len(written)} frame(s), {args.size[0]}x{args.size[1]}, {what}")
     return 0

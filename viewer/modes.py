@@ -21,6 +21,9 @@ MODES = {m.name: m for m in (
     Mode("cdrf", "Kubo CDRF", True, False),
     Mode("preintegrated", "pre-integrated", True, False),
     Mode("curvature", "curvature", False, False),
+    Mode("range", "measured range", False, True),
 )}
+#: Colours of the ``range`` mode (linear RGB): below the least curved sphere, inside, above the most curved.
+RANGE_COLOURS = {"below": (0.1, 0.3, 1.0), "inside": (0.55, 0.55, 0.55), "above": (1.0, 0.2, 0.05)}
 #: The comparison figure: the paper's curvature map, Lambert, CDRF and measured, with the other baselines between.
 GRID_DEFAULT = ("curvature", "lambert", "wrap", "cdrf", "preintegrated", "measured-nofalloff", "measured")

@@ -106,6 +106,17 @@ def write_png(path: Path, image: np.ndarray) -> Path:
     return path
 
 
+def range_fractions(scene, scale_mm_per_unit: float, measured_range_per_mm) -> tuple[float, float]:
+    """Fractions of the scene's area (vertex areas) below and above the measured curvature range."""
+    from lut.curvature import vertex_areas
+
+    area = vertex_areas(scene.vertices.astype(np.float64), scene.faces)
+    k = np.abs(scene.kappa_per_unit) / scale_mm_per_unit
+    total = float(area.sum())
+    lo, hi = measured_range_per_mm
+    return float(area[k < lo].sum() / total), float(area[k > hi].sum() / total)
+
+
 def frame_paths(out: Path, count: int) -> list[Path]:
     """``out`` itself for one frame, else ``stem_000.png``, ``stem_001.png``... beside it."""
     out = Path(out)
@@ -118,7 +129,7 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
                    grid: bool = False, grid_cols: int | None = None, view: View = View(), turntable: int = 1,
                    scene_scale_mm_per_unit: float | None = None, up: str | None = None,
                    curvature_method: str = "rusinkiewicz", baseline_params=None, libegl: str | None = None,
-                   progress=None, warn=None) -> list[Path]:
+                   progress=None, warn=None, report=None) -> list[Path]:
     """Render ``source`` offscreen and write PNG(s); returns the paths written.
 
     Parameters
@@ -137,6 +148,8 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
         Told about each file written.
     warn : callable(str), optional
         Told what the mesh clean-up changed (``Mesh.warnings``).
+    report : callable(str), optional
+        Told results: with the ``range`` mode, the area fractions below and above the measured range.
     """
     from lut.io import read_lut
     from viewer.color import encode_srgb8
@@ -155,16 +168,27 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
     if not (math.isfinite(scale) and scale > 0):
         raise UserError("--scale-mm-per-unit", f"expected a number > 0, got {scale}")
     kappa_max = measured.kappa_max_per_mm if measured is not None else 0.07
+    measured_range = (0.0, math.inf)
+    if "range" in modes:
+        if measured is None or not measured.measured_kappa_per_mm:
+            raise UserError("--mode range", "needs a measured LUT whose lut.json lists measured_kappa_per_mm",
+                            hint="pass --lut calib/lut.exr (a formula LUT has no measured range)")
+        measured_range = (min(measured.measured_kappa_per_mm), max(measured.measured_kappa_per_mm))
     luts = mode_luts(modes, measured=measured, scene_scale_mm_per_unit=scale, kappa_max_per_mm=kappa_max,
                      baseline_params=baseline_params)
     scene = load_scene(str(source), up=up, curvature_method=curvature_method)
+    if "range" in modes and report:
+        below, above = range_fractions(scene, scale, measured_range)
+        report(f"{scene.name}: {above:.2%} of the area above the measured range {measured_range[0]:.4g}.."
+                 f"{measured_range[1]:.4g} /mm (red: the LUT holds the last measured row), {below:.2%} below (blue)")
     for note in scene.warnings:
         if warn:
             warn(f"{scene.name}: {note}")
     ctx = create_offscreen_context(libegl=libegl)
     renderer = None
     try:
-        renderer = Renderer(ctx, scene, luts, kappa_display_max_per_mm=kappa_max, scene_scale_mm_per_unit=scale)
+        renderer = Renderer(ctx, scene, luts, kappa_display_max_per_mm=kappa_max, scene_scale_mm_per_unit=scale,
+                            measured_range_per_mm=measured_range)
         written = []
         for i, path in enumerate(frame_paths(Path(out), turntable)):
             azimuth = view.orbit_azimuth_rad + 2.0 * math.pi * i / turntable

@@ -49,14 +49,18 @@ class Renderer:
     kappa_display_max_per_mm : float
         Curvature shown white in the curvature view.
     scene_scale_mm_per_unit : float
+    measured_range_per_mm : (float, float)
+        The least and most curved measured sphere, for the ``range`` view.
     """
 
     def __init__(self, ctx, scene, luts: dict, *, kappa_display_max_per_mm: float = 0.07,
-                 scene_scale_mm_per_unit: float = 1.0):
+                 scene_scale_mm_per_unit: float = 1.0, measured_range_per_mm=(0.0, 3.0e38)):
         self.ctx = ctx
         self.scene = scene
         self.luts = dict(luts)
         self.kappa_display_max_per_unit = float(kappa_display_max_per_mm) * float(scene_scale_mm_per_unit)
+        self.measured_range_per_unit = tuple(min(float(k) * float(scene_scale_mm_per_unit), 3.0e38)
+                                             for k in measured_range_per_mm)
         data = np.concatenate([scene.vertices, scene.normals, scene.kappa_per_unit[:, None]], axis=1)
         self._vbo = ctx.buffer(np.ascontiguousarray(data, dtype=np.float32).tobytes())
         self._ibo = ctx.buffer(np.ascontiguousarray(scene.faces, dtype=np.uint32).tobytes())
@@ -106,7 +110,8 @@ class Renderer:
                   "light_dir": tuple(float(x) for x in light_world),
                   "eye": tuple(float(x) for x in camera.eye),
                   "gain": tuple(float(x) for x in np.broadcast_to(np.asarray(gain, dtype=np.float64), 3)),
-                  "kappa_display_max_per_unit": self.kappa_display_max_per_unit, "cdrf_lut": 0}
+                  "kappa_display_max_per_unit": self.kappa_display_max_per_unit,
+                  "measured_range_per_unit": self.measured_range_per_unit, "cdrf_lut": 0}
         for name, value in values.items():
             if name not in prog:
                 continue  # optimised out by the compiler

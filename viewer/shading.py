@@ -5,14 +5,17 @@ Every LUT mode compiles :func:`lut.shaders.glsl_snippet` of its LUT, the very te
 :func:`lut.shaders.shade_reference`. Radiance is linear: ``gain * shade`` with
 ``gain = albedo * 2^exposure_ev`` (light of unit intensity). The curvature view is a colour map, not
 radiance: its *displayed* gray is ``|kappa_per_mm| / kappa_max_per_mm`` (clamped to 0..1), so it writes
-the sRGB decoding of that value and the one display encode shows it as is.
+the sRGB decoding of that value and the one display encode shows it as is. The ``range`` view paints
+where the mesh's curvature lies against the measured spheres: blue below the least curved one (the
+LUT interpolates towards the flat limit there), gray inside, red above the most curved (the LUT holds
+its last measured row), times ``0.35 + 0.65 max(N.L, 0)`` for shape.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from viewer.color import SRGB_DECODE_GLSL, srgb_to_linear
-from viewer.modes import GRID_DEFAULT, MODES  # noqa: F401 - re-exported
+from viewer.modes import GRID_DEFAULT, MODES, RANGE_COLOURS  # noqa: F401 - re-exported
 
 VERTEX_SHADER = """
 #version 330
@@ -36,6 +39,7 @@ _FRAGMENT_HEAD = """
 uniform vec3 light_dir;    // world, unit, towards the light
 uniform vec3 gain;         // albedo * light * 2^EV, linear
 uniform float kappa_display_max_per_unit;
+uniform vec2 measured_range_per_unit;  // least and most curved measured sphere, 1/scene unit
 in vec3 to_eye;
 in vec3 w_normal;
 in float kappa_per_unit;
@@ -62,6 +66,14 @@ void main() {
     colour = vec4(srgb_decode(vec3(clamp(abs(kappa_per_unit) / kappa_display_max_per_unit, 0.0, 1.0))), 1.0);
 }
 """,
+    "range": """
+void main() {
+    float k = abs(kappa_per_unit);
+    vec3 c = k < measured_range_per_unit.x ? vec3%(below)s
+           : (k > measured_range_per_unit.y ? vec3%(above)s : vec3%(inside)s);
+    colour = vec4(c * (0.35 + 0.65 * max(dot(normalize(w_normal), light_dir), 0.0)), 1.0);
+}
+""" % {k: str(tuple(float(x) for x in v)) for k, v in RANGE_COLOURS.items()},
 }
 
 
@@ -79,7 +91,7 @@ def fragment_shader(mode: str, lut_meta: dict | None = None) -> str:
 
 
 def shade_cpu(mode: str, n, l, v, kappa_per_unit, *, lut=None, gain=1.0, scene_scale_mm_per_unit=1.0,
-              kappa_display_max_per_mm=0.07) -> np.ndarray:
+              kappa_display_max_per_mm=0.07, measured_range_per_mm=(0.0, np.inf)) -> np.ndarray:
     """The fragment shader of ``mode`` in numpy: linear RGB, shape S + (3,), float64.
 
     Parameters
@@ -95,6 +107,8 @@ def shade_cpu(mode: str, n, l, v, kappa_per_unit, *, lut=None, gain=1.0, scene_s
     lut : Lut
         The mode's LUT, its ``scene_scale_mm_per_unit`` set (LUT modes only).
     gain : float or (3,)
+    measured_range_per_mm : (float, float)
+        ``range`` mode: the least and most curved measured sphere (1/mm).
 
     Examples
     --------
@@ -113,6 +127,12 @@ def shade_cpu(mode: str, n, l, v, kappa_per_unit, *, lut=None, gain=1.0, scene_s
         return np.repeat(srgb_to_linear(g)[..., None], 3, axis=-1)
     if mode == "lambert":
         return gain * np.maximum(np.sum(n * l, axis=-1), 0.0)[..., None] * np.ones(3)
+    if mode == "range":
+        k = np.abs(kappa) / scene_scale_mm_per_unit
+        lo, hi = measured_range_per_mm
+        c = np.where((k < lo)[..., None], RANGE_COLOURS["below"],
+                     np.where((k > hi)[..., None], RANGE_COLOURS["above"], RANGE_COLOURS["inside"]))
+        return c * (0.35 + 0.65 * np.maximum(np.sum(n * l, axis=-1), 0.0))[..., None]
     if mode not in MODES:
         raise ValueError(f"mode: unknown {mode!r}; choose one of {', '.join(MODES)}")
     if lut is None:

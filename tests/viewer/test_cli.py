@@ -221,3 +221,23 @@ def test_other_mesh_formats_render(tmp_path, suffix):
                                                                                               ssaa=1))
     centre = int(np.asarray(Image.open(out))[12, 12, 0])
     assert abs(centre - 255 * 0.07 / 0.07) <= 2  # kappa 0.1 /mm: clamped white, whatever the format
+
+
+def test_range_mode_reports_area_outside_the_measured_range(tmp_path, capsys):
+    """builtin:sphere is r = 20 mm (kappa 0.05 /mm): inside 0.02..0.0667, so 0 % above and below; at
+    0.5 mm per unit it reads 0.1 /mm: 100 % above. A formula LUT (no measured spheres) is refused."""
+    from dataclasses import replace
+
+    lut = replace(measured_like_lut(width=37, height=8), measured_kappa_per_mm=(0.02, 0.04, 1 / 15))
+    path = write_lut(lut, tmp_path / "lut.exr")
+    assert main(["builtin:sphere", "--lut", str(path), "--mode", "range", "--out", str(tmp_path / "a.png"), *SMALL]) == 0
+    assert "0.00% of the area above the measured range 0.02..0.06667 /mm" in capsys.readouterr().out
+    assert main(["builtin:sphere", "--lut", str(path), "--mode", "range", "--scale-mm-per-unit", "0.5",
+                 "--out", str(tmp_path / "b.png"), *SMALL]) == 0
+    assert "100.00% of the area above" in capsys.readouterr().out
+    img = np.asarray(Image.open(tmp_path / "b.png"))[..., :3].reshape(-1, 3).astype(int)
+    lit = img[img.sum(axis=1) > 100]                                    # background: 25, 25, 25
+    assert len(lit) > 100 and (lit[:, 0] > lit[:, 2] + 40).all()       # red wherever the sphere is
+    formula = write_lut(measured_like_lut(width=37, height=8), tmp_path / "f.exr")
+    fails(capsys, ["builtin:sphere", "--lut", str(formula), "--mode", "range", "--out", str(tmp_path / "c.png"),
+                   *SMALL], "--mode range", "measured_kappa_per_mm")

@@ -219,3 +219,32 @@ def test_viewer_compiles_the_exported_snippet_verbatim():
                        ("measured-nofalloff", replace(lut, view_falloff={"model": "none"}).metadata())):
         assert glsl_snippet(meta) in fragment_shader(mode, meta)
         assert "cdrf_shade(cdrf_lut, n, light_dir, v, kappa_per_unit)" in fragment_shader(mode, meta)
+
+
+def test_range_view_paints_curvature_against_the_measured_spheres(gl):
+    """Two spheres, 1/8 and 1/25 per unit, against a measured range 0.02..0.0667 /mm. At 1 mm per unit
+    the small one is above it (red) and the big one inside (gray); at 3.125 mm per unit they read 0.04
+    (inside) and 0.0128 /mm (below: blue). Pixels match numpy within the render tolerance."""
+    from viewer.shading import RANGE_COLOURS
+
+    scene = two_spheres_scene()
+    view = View(width=SIZE, height=SIZE, ssaa=1)
+    for scale, small_colour, big_colour in ((1.0, "above", "inside"), (3.125, "inside", "below")):
+        r = Renderer(gl, scene, {}, scene_scale_mm_per_unit=scale, measured_range_per_mm=(0.02, 1 / 15))
+        try:
+            cam, light = camera_and_light(scene, view)
+            rgba = r.render("range", cam, light, background=view.background)
+        finally:
+            r.release()
+        rows, cols = interior_pixels(rgba[..., 3], np.random.default_rng(4), 400)
+        keep = continuous_pixels(scene, cam, rows, cols)
+        rows, cols = rows[keep], cols[keep]
+        hit, n, kappa, v = cpu_inputs(scene, cam, rows, cols)
+        cpu = shade_cpu("range", n, light, v, kappa, scene_scale_mm_per_unit=scale,
+                        measured_range_per_mm=(0.02, 1 / 15))
+        assert np.abs(rgba[rows, cols, :3] - cpu).max() <= TOLERANCE
+        hue = rgba[rows, cols, :3] / rgba[rows, cols, :3].max(axis=1, keepdims=True)
+        small = np.abs(kappa) > 0.08                                   # per unit: 1/8 against 1/25
+        for mask, name in ((small, small_colour), (~small, big_colour)):
+            want = np.asarray(RANGE_COLOURS[name]) / max(RANGE_COLOURS[name])
+            assert mask.sum() > 30 and np.abs(hue[mask] - want).max() < 1e-4, (scale, name)
