@@ -1,6 +1,6 @@
 """One capture engine for every rig: executes a plan, journals each shot, resumes where it stopped.
 
-Guarantees (FORMATS.md, section 1):
+Guarantees (docs/FORMATS.md, section 1):
 
 - a shot is journaled (one line, fsynced) before the next step starts, and only once its file is
   whole at its planned name and LibRaw reads it: nothing is recorded as done that is not on disk;

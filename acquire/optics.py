@@ -126,7 +126,7 @@ def angle_between(a, b) -> np.ndarray:
 
 
 def sphere_half_angle_rad(radius_mm: float, distance_mm: float) -> float:
-    """beta = asin(r / d), the half-angle a sphere subtends at the camera (METHOD.md)."""
+    """beta = asin(r / d), the half-angle a sphere subtends at the camera (docs/METHOD.md)."""
     if not distance_mm > radius_mm > 0:
         raise ValueError(f"distance_mm: expected distance > radius > 0, got d={distance_mm}, r={radius_mm}")
     return float(np.arcsin(radius_mm / distance_mm))

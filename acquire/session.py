@@ -1,4 +1,4 @@
-"""The capture session file, ``SESSION/session.toml`` (format ``cdrf-session/1``, FORMATS.md section 1).
+"""The capture session file, ``SESSION/session.toml`` (format ``cdrf-session/1``, docs/FORMATS.md section 1).
 
 Reading validates everything that comes from disk and raises :class:`UserError` naming the file,
 the key and what was expected; keys this version does not know are warnings, not errors.
@@ -137,7 +137,7 @@ class _Reader:
     def table(self, doc: dict, key: str, *, required: bool = True) -> dict:
         if key not in doc:
             if required:
-                self.fail(key, "missing table", f"add a [{key}] table (see FORMATS.md)")
+                self.fail(key, "missing table", f"add a [{key}] table (see docs/FORMATS.md)")
             return {}
         val = doc[key]
         if not isinstance(val, dict):
@@ -209,7 +209,7 @@ def read_session(folder: str | Path) -> Session:
         raise UserError(str(folder), "not a session folder (no such directory)",
                         hint="pass the folder that holds session.toml")
     if not path.is_file():
-        raise UserError(str(path), "missing", hint="create it with 'acquire plan' or write it as FORMATS.md says")
+        raise UserError(str(path), "missing", hint="create it with 'acquire plan' or write it as docs/FORMATS.md says")
     try:
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError as exc:

@@ -1,6 +1,6 @@
 """What ``calibrate`` writes beside the session: ``calib/summary.json`` and ``calib/profiles.csv`` (IO).
 
-Formats: FORMATS.md section 2 (``cdrf-calibration/1``). Every file is written whole or not at all.
+Formats: docs/FORMATS.md section 5 (``cdrf-calibration/1``). Every file is written whole or not at all.
 """
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
 
 
 def profiles_csv(result: CalibrationResult) -> str:
-    """One row per sphere, theta bin and channel (FORMATS.md columns, plus ``channel``)."""
+    """One row per sphere, theta bin and channel (docs/FORMATS.md columns, plus ``channel``)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["sphere_id", "radius_mm", "theta_deg", "radiance", "radiance_corrected", "stderr", "n_pixels",

@@ -1,7 +1,7 @@
 """From per-pixel samples to theta profiles: binning, the view-falloff fit, correction to phi = 0,
 and the Catmull-Rom fill of the unmeasured ends (core: pure numbers).
 
-Paper sections 3.2-3.4 (METHOD.md). Angles are radians in and out; bins are in degrees because the
+Paper sections 3.2-3.4 (docs/METHOD.md). Angles are radians in and out; bins are in degrees because the
 files people read are.
 """
 from __future__ import annotations
@@ -428,7 +428,7 @@ def channel_spread_sigma(fit: FalloffFit) -> dict[str, float]:
 def with_channels(fit: FalloffFit) -> dict:
     """The shared model dict with its per-channel parameters added under ``"per_channel"``
     (``{"R": {...}, "G": {...}, "B": {...}}``, each the model's parameters without ``model``):
-    what ``summary.json`` and ``lut.json`` store (FORMATS.md allows the extra key)."""
+    what ``summary.json`` and ``lut.json`` store (docs/FORMATS.md allows the extra key)."""
     if len(fit.channels) != 3:
         raise ValueError(f"fit.channels: expected the R, G, B fits, got {len(fit.channels)}")
     return {**fit.params, "per_channel": {ch: {k: v for k, v in f.params.items() if k != "model"}
@@ -592,7 +592,7 @@ def fill_theta(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, me
                method: str = "knot-aware") -> tuple[np.ndarray, np.ndarray]:
     """Fill unmeasured theta bins by a spline through the measured ones with mirrored ghost knots.
 
-    The profile is even about theta = 0 and theta = 180 deg (METHOD.md), so the knots are
+    The profile is even about theta = 0 and theta = 180 deg (docs/METHOD.md), so the knots are
     reflected to -theta and 360 - theta; the spline then has zero slope at both ends. Values are
     clamped at zero (radiance is never negative). Returns (filled values, filled stderr).
     """

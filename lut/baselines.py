@@ -1,6 +1,6 @@
 """Baseline LUTs: Lambert, wrap lighting, Kubo et al.'s CDRF and Penner's pre-integrated skin.
 
-Every baseline is a :class:`lut.io.Lut` of the same format as a measured LUT (FORMATS.md section 3),
+Every baseline is a :class:`lut.io.Lut` of the same format as a measured LUT (docs/FORMATS.md section 7),
 so the viewer, ``lut compare`` and the engines treat them alike: rows along kappa (row 0 =
 kappa_min = 0 at the top), columns along theta or N.L, texel-centre sampling, RGB, no view falloff
 (``{"model": "none"}``). Each formula is 1 at kappa = 0, theta = 0. Note that with texel-centre
@@ -91,7 +91,7 @@ def lambert(theta_rad):
     -------
     ndarray, same shape, float64.
 
-    Source: Lambert, *Photometria* (1760); the LUT the paper compares against (METHOD.md).
+    Source: Lambert, *Photometria* (1760); the LUT the paper compares against (docs/METHOD.md).
 
     Examples
     --------
@@ -216,7 +216,7 @@ def blur_clamped_cosine(theta_rad, sigma_rad):
 
 
 def cdrf(theta_rad, kappa_per_mm, *, l_d_mm: float):
-    """Kubo et al.'s curvature-dependent reflectance function, as METHOD.md reads paper eq. 1.
+    """Kubo et al.'s curvature-dependent reflectance function, as docs/METHOD.md reads paper eq. 1.
 
     f(theta, kappa) = (max(cos, 0) * g_sigma)(theta), a Gaussian blur in theta of width
     sigma(kappa) = l_d * kappa radians (light diffuses a distance l_d inside the material, an
@@ -446,7 +446,7 @@ BASELINES: dict[str, tuple[Any, tuple[str, ...], tuple[str, ...], str]] = {
 
 def baseline_lut(name: str, *, width: int, height: int, kappa_max_per_mm: float = 0.07,
                  u_axis: str = "theta", **params) -> Lut:
-    """Tabulate a baseline on a LUT grid (texel centres, FORMATS.md section 3).
+    """Tabulate a baseline on a LUT grid (texel centres, docs/FORMATS.md section 7).
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Build the curvature x angle LUT from calibrated theta profiles (core: pure numbers).
 
-Paper sections 3.5-3.6 with METHOD.md's decisions:
+Paper sections 3.5-3.6 with docs/METHOD.md's decisions:
 
 - along theta, each profile is resampled to the LUT columns by the same mirrored-ghost spline
   that filled its unmeasured ends (``knot-aware`` Catmull-Rom, zero slope at 0 and 180 deg);
@@ -179,7 +179,7 @@ class LutFunction:
     def anchor_shape(self, theta_deg) -> np.ndarray:
         """The flat limit's shape, 1 at theta = 0: max(cos, 0), times the entry Fresnel transmittance
         T(theta) / T(0) when ``anchor_eta`` is given (a flat slab's exitance is proportional to the
-        light it lets in, E cos(theta) T(theta); METHOD.md's max(cos, 0) leaves T out)."""
+        light it lets in, E cos(theta) T(theta); docs/METHOD.md's max(cos, 0) leaves T out)."""
         c = np.cos(np.radians(np.asarray(theta_deg, dtype=np.float64)))
         shape = np.maximum(c, 0.0)
         if self.anchor_eta is not None:
@@ -271,7 +271,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
         At least one; values with C = 1 (gray) or 3 (R, G, B) channels. Rows of equal kappa
         are merged (inverse-variance mean).
     width, height : int
-        Columns along theta (>= 2) and rows along kappa (>= 1), texel centres (FORMATS.md 3).
+        Columns along theta (>= 2) and rows along kappa (>= 1), texel centres (docs/FORMATS.md section 7).
     method : one of ``calibrate.splines.METHODS`` (or ``"paper-literal"``)
     gray : bool
         True for one gray channel (stored in R, G and B alike); three-channel rows are averaged

@@ -1,6 +1,6 @@
 """Read a calibration folder back (IO): ``summary.json`` + ``profiles.csv`` -> builder rows.
 
-FORMATS.md section 2 (``cdrf-calibration/1``): ``summary.json`` gives each sphere's radius and
+docs/FORMATS.md section 5 (``cdrf-calibration/1``): ``summary.json`` gives each sphere's radius and
 measured theta span and the view falloff; ``profiles.csv`` one row per sphere, theta bin and
 channel (columns sphere_id, radius_mm, theta_deg, radiance, radiance_corrected, stderr,
 n_pixels, state, and ``channel``: gray, or R, G, B; absent means gray). This is how ``lut build``

@@ -1,4 +1,4 @@
-"""``lut``: rebuild, export, tabulate and compare curvature x angle LUTs (FORMATS.md section 3).
+"""``lut``: rebuild, export, tabulate and compare curvature x angle LUTs (docs/FORMATS.md section 7).
 
 Commands: ``build`` (calib folder -> LUT), ``export`` (LUT -> engine files), ``baseline``
 (formula LUTs), ``compare`` (two LUTs). Heavy libraries load inside the handlers, so ``--help``
@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     from lut.export import add_export_command
 
     p = argparse.ArgumentParser(prog="lut", description="Rebuild, export, tabulate and compare curvature x angle "
-                                "LUTs (cdrf-lut/1, FORMATS.md section 3).",
+                                "LUTs (cdrf-lut/1, docs/FORMATS.md section 7).",
                                 epilog="commands: build (calib folder -> LUT), export (LUT -> engine files), baseline "
                                        "(formula LUTs), compare (two LUTs); 'lut COMMAND --help' for each.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)

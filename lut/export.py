@@ -2,7 +2,7 @@
 
 Writes into one folder, each file whole or not at all (:func:`acquire.fileio.atomic_path`):
 
-- ``lut.exr`` + ``lut.json`` exactly as FORMATS.md section 3 (FLOAT, or HALF with ``half``);
+- ``lut.exr`` + ``lut.json`` exactly as docs/FORMATS.md section 7 (FLOAT, or HALF with ``half``);
 - ``lut_sigma.exr`` (+ json) and ``lut_mask.png`` when they lie beside the input;
 - ``lut.png`` (16-bit, linear, ``png16``) and ``lut.csv`` (one line per texel, ``csv``);
 - ``lut.glsl`` and ``lut.hlsl`` from :mod:`lut.shaders` (the one source of shader code);
@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from acquire import SOFTWARE
 from acquire.errors import UserError, run_cli
 from lut.io import Lut
 
@@ -98,16 +99,54 @@ def png16_full_scale(values: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------------- writers (IO)
+#: PNG chunks that tag an image linear: gAMA = 1.0 (PNG 1.2: 100000 / 100000) and cICP (PNG third
+#: edition: BT.709 primaries 1, linear transfer 8, identity matrix 0, full range 1).
+PNG_LINEAR_CHUNKS = ((b"gAMA", (100000).to_bytes(4, "big")), (b"cICP", bytes([1, 8, 0, 1])))
+
+
+def png_chunk(kind: bytes, data: bytes) -> bytes:
+    """One PNG chunk: length, type, data, CRC-32 of type + data."""
+    import zlib
+
+    return len(data).to_bytes(4, "big") + kind + data + (zlib.crc32(kind + data) & 0xFFFFFFFF).to_bytes(4, "big")
+
+
+def tag_png_linear(png: bytes) -> bytes:
+    """``png`` with :data:`PNG_LINEAR_CHUNKS` right after IHDR (before any PLTE or IDAT, as both must be),
+    and any sRGB, iCCP, gAMA or cICP chunk it had dropped.
+
+    Raises
+    ------
+    ValueError
+        Not a PNG beginning with IHDR.
+    """
+    sig = b"\x89PNG\r\n\x1a\n"
+    if not png.startswith(sig) or png[12:16] != b"IHDR":
+        raise ValueError("png: expected a PNG stream starting with IHDR")
+    pos, chunks = len(sig), []
+    while pos < len(png):
+        n = int.from_bytes(png[pos:pos + 4], "big")
+        chunks.append((png[pos + 4:pos + 8], png[pos:pos + 12 + n]))
+        pos += 12 + n
+    drop = {b"sRGB", b"iCCP", b"gAMA", b"cICP"}
+    out = [sig, chunks[0][1]] + [png_chunk(k, d) for k, d in PNG_LINEAR_CHUNKS]
+    out += [raw for kind, raw in chunks[1:] if kind not in drop]
+    return b"".join(out)
+
+
 def write_png16(lut: Lut, path, *, full_scale: float) -> Path:
-    """``lut.png``: 16-bit RGB, linear, value * 65535 / full_scale, row 0 = kappa_min at the top."""
+    """``lut.png``: 16-bit RGB, linear, value * 65535 / full_scale, row 0 = kappa_min at the top,
+    tagged linear (:func:`tag_png_linear`)."""
     import cv2
+
+    from acquire.fileio import write_bytes_atomic
 
     q = np.clip(np.rint(lut.values.astype(np.float64) / full_scale * 65535.0), 0, 65535).astype(np.uint16)
     bgr = np.ascontiguousarray(q[:, :, ::-1])          # OpenCV's channel order, swapped here only
-    from acquire.fileio import atomic_path
-    with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), bgr):
-            raise OSError(f"{path}: cannot write PNG")
+    ok, data = cv2.imencode(".png", bgr)
+    if not ok:
+        raise OSError(f"{path}: cannot encode PNG")
+    write_bytes_atomic(path, tag_png_linear(data.tobytes()))
     return Path(path)
 
 
@@ -175,6 +214,8 @@ class ExportResult:
     analytic: object | None = None
     burley: object | None = None
     warnings: list = field(default_factory=list)
+    removed: list = field(default_factory=list)
+    ndotl_error: tuple | None = None
 
 
 def _steps(x: float) -> str:
@@ -182,7 +223,7 @@ def _steps(x: float) -> str:
 
 
 def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=None, size_choice=None,
-                 png16_scale=None, half=False) -> str:
+                 png16_scale=None, half=False, ndotl_error=None, docs=()) -> str:
     """``IMPORT.md``: one screen on getting the files into ``preset``'s engine."""
     u_text = ("u = 0.5 * N.L + 0.5 (N.L = -1 at u = 0, +1 at u = 1), the pre-integrated skin convention"
               if lut.u_axis == "ndotl" else
@@ -190,7 +231,9 @@ def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=N
               "theta = acos(N.L)")
     lines = [f"# cdrf LUT for {preset.title}", "",
              f"Curvature-dependent reflectance measured on translucent spheres "
-             f"(session {lut.source.get('session', '-')}), format `cdrf-lut/1` (lut.json says it all).", "",
+             f"(session {lut.source.get('session', '-')}), format `cdrf-lut/1` (lut.json says it all"
+             + ("; the spec: [FORMATS.md](FORMATS.md), section 7 the LUT, section 10 this folder, a copy of the one "
+                f"{SOFTWARE} follows; the method: [METHOD.md](METHOD.md))." if "FORMATS.md" in docs else ")."), "",
              "## The texture", "",
              f"- `lut.exr`: {lut.width} x {lut.height} texels, RGB, linear, {'HALF' if half else 'FLOAT'} "
              "(no transfer function).",
@@ -218,6 +261,9 @@ def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=N
     if preset.v_origin == "bottom":
         lines += ["- v origin: this engine's v = 0 is the image's bottom row; this lut.hlsl flips v where it samples "
                   "(`cdrf_unity_uv`). Do not also flip the image on import."]
+    if ndotl_error is not None:
+        lines += ["", "## Precision of the N.L axis", "", f"- {ndotl_error_text(ndotl_error)}.",
+                  "- `--u-axis theta` keeps the theta axis (the snippet then takes acos of N.L)."]
     if size_choice is not None:
         lines += ["", "## Size", "", f"Chosen by error: {size_choice.describe()}."]
     if scene is not None:
@@ -251,7 +297,10 @@ def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=N
         lines += ["", f"kappa_top_per_mm = {analytic.kappa_top_per_mm:.6g}. GLSL and HLSL: `cdrf_fit_rgb` at the end "
                   "of lut.glsl / lut.hlsl; coefficients in lut_fit.json. Multiply by the view falloff as for the LUT."]
     if png16_scale is not None:
-        lines += ["", f"`lut.png`: 16-bit linear copy, value = pixel / 65535 * {png16_scale:g} (not sRGB)."]
+        lines += ["", f"`lut.png`: 16-bit linear copy, value = pixel / 65535 * {png16_scale:g} (not sRGB). It is "
+                  "tagged linear (a gAMA chunk of 1.0 and a cICP chunk: BT.709 primaries, linear transfer) and has no "
+                  "sRGB chunk; engines go by their import setting, so turn sRGB off there too"
+                  + (". Godot keeps 8 bits of a PNG: use lut.exr." if preset.name == "godot" else ".")]
     lines += ["", "## Files", ""] + [f"- `{Path(f).name}`" for f in files] + [""]
     return "\n".join(lines)
 
@@ -272,6 +321,97 @@ def _falloff_text(vf: dict) -> str:
 def _formula_text() -> str:
     from lut.fits import ANALYTIC_FORMULA
     return ANALYTIC_FORMULA
+
+
+#: The export's manifest (written last) and its format.
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "cdrf-export/1"
+#: The N.L axis' loss is a warning from this many 8-bit steps (it is always in IMPORT.md).
+NDOTL_NOTE_STEPS = 0.5
+
+
+def ndotl_axis_error(src: Lut, out: Lut) -> tuple[float, float]:
+    """How far ``out`` (an N.L axis) read by the shader strays from ``src`` (a theta axis) read the same way.
+
+    Both are read at ``out``'s row centres (so only the u axis differs) and at theta every 0.1 deg;
+    returns (the largest difference over channels, the N.L where it is).
+    """
+    from lut.io import sample_lut
+
+    theta = np.radians(np.linspace(0.0, 180.0, 1801))[None, :]
+    kappa = out.kappa_centres_per_mm()[:, None]
+    err = np.abs(sample_lut(out, kappa, theta) - sample_lut(src, kappa, theta)).max(axis=-1)
+    j, i = np.unravel_index(int(np.argmax(err)), err.shape)
+    return float(err[j, i]), float(np.cos(theta[0, i]))
+
+
+def ndotl_error_text(error: tuple[float, float]) -> str:
+    return (f"the N.L axis loses up to {error[0] * 255:.2f} 8-bit steps against the theta-axis input "
+            f"(at N.L = {error[1]:.3f}: a bilinear reading of N.L is coarse in theta where N.L nears 1)")
+
+
+def project_docs() -> tuple[dict, list]:
+    """``{"FORMATS.md": text, "METHOD.md": text}`` from the project's docs/ (copied into every export so
+    it explains itself), and the names not found."""
+    root = Path(__file__).resolve().parents[1] / "docs"
+    found, missing = {}, []
+    for name in ("FORMATS.md", "METHOD.md"):
+        path = root / name
+        if path.is_file():
+            found[name] = path.read_text(encoding="utf-8")
+        else:
+            missing.append(f"docs/{name}")
+    return found, missing
+
+
+def _plain_name(name) -> bool:
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name \
+        and name == Path(name).name
+
+
+def read_manifest_names(out_dir: Path, warnings: list) -> set:
+    """The file names a previous export's manifest lists (empty without one; unreadable: a warning)."""
+    import json
+
+    path = Path(out_dir) / MANIFEST
+    if not path.is_file():
+        return set()
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        if doc.get("format") != MANIFEST_FORMAT:
+            raise ValueError(f"format {doc.get('format')!r}, expected {MANIFEST_FORMAT!r}")
+        names = {f["name"] for f in doc["files"]}
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as exc:
+        warnings.append(f"{path}: not an export manifest ({exc}); files of the previous export are left as they are")
+        return set()
+    return {n for n in names if _plain_name(n)}
+
+
+def remove_stale(out_dir: Path, previous: set, current: set) -> list:
+    """Remove the files ``previous`` (a manifest's names) lists that ``current`` does not: regular files
+    directly in ``out_dir`` only; nothing the old manifest does not name is touched."""
+    removed = []
+    for name in sorted(previous - current - {MANIFEST}):
+        path = Path(out_dir) / name
+        if path.is_file() and not path.is_symlink():
+            path.unlink()
+            removed.append(path)
+    return removed
+
+
+def write_manifest(out_dir: Path, files, *, preset: str) -> Path:
+    """``manifest.json``: name, bytes and sha256 of every file written (read back from disk), written last."""
+    import hashlib
+
+    from acquire.fileio import write_json_atomic
+
+    entries = []
+    for f in files:
+        data = Path(f).read_bytes()
+        entries.append({"name": Path(f).name, "bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()})
+    path = Path(out_dir) / MANIFEST
+    write_json_atomic(path, {"format": MANIFEST_FORMAT, "software": SOFTWARE, "preset": preset, "files": entries})
+    return path
 
 
 # --------------------------------------------------------------------------- orchestration
@@ -365,7 +505,7 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
     png_scale = png16_full_scale(out.values) if png16 else None
     names = ["lut.exr", "lut.json"]
     if sigma_path.is_file():
-        names.append("lut_sigma.exr")
+        names += ["lut_sigma.exr", "lut_sigma.json"]
         companions["sigma"] = "lut_sigma.exr"
     if mask_path.is_file():
         names.append("lut_mask.png")
@@ -376,14 +516,24 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
     if csv:
         names.append("lut.csv")
         companions["csv"] = "lut.csv"
-    names += ["lut.glsl", "lut.hlsl", "lut_fit.json", "IMPORT.md"]
-    companions.update({"glsl": "lut.glsl", "hlsl": "lut.hlsl", "fit": "lut_fit.json", "notes": "IMPORT.md"})
-    export_meta = {"preset": p.name, "from": str(lut_path)}
+    docs, missing = project_docs()
+    if missing:
+        warnings.append(f"{', '.join(missing)} not found beside the package (an installed copy without docs/): "
+                        "the export's IMPORT.md names the format but cannot carry its spec")
+    names += ["lut.glsl", "lut.hlsl", "lut_fit.json", *docs, "IMPORT.md", MANIFEST]
+    companions.update({"glsl": "lut.glsl", "hlsl": "lut.hlsl", "fit": "lut_fit.json", "notes": "IMPORT.md",
+                       "manifest": MANIFEST})
+    companions.update({k: n for k, n in (("format_spec", "FORMATS.md"), ("method", "METHOD.md")) if n in docs})
+    previous = read_manifest_names(out_dir, warnings)
+    axis_error = ndotl_axis_error(src, out) if out.u_axis == "ndotl" and src.u_axis == "theta" else None
+    if axis_error is not None and axis_error[0] * 255.0 >= NDOTL_NOTE_STEPS:
+        warnings.append(ndotl_error_text(axis_error))
+    export_meta = {"preset": p.name, "from": lut_path.name}
     if choice is not None:
         export_meta["max_error"] = choice.limit
         export_meta["reconstruction_error"] = choice.max_error
     if scene_range is not None:
-        export_meta["scene"] = {"meshes": [m["name"] for m in scene_range.per_mesh],
+        export_meta["scene"] = {"meshes": [Path(m["name"]).name for m in scene_range.per_mesh],
                                 "scene_scale_mm_per_unit": scale,
                                 "area_below_fraction": scene_range.below_fraction,
                                 "area_above_fraction": scene_range.above_fraction,
@@ -406,9 +556,10 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
             sig = replace(out, values=resample_values(sig_src.values, sig_src, out),
                           extra={"content": "standard error of lut.exr"})
             files.append(write_lut(sig, out_dir / "lut_sigma.exr", half=half))
+            files.append(out_dir / "lut_sigma.json")
         if mask_path.is_file():
             from lut.products import write_mask_png
-            files.append(write_mask_png(np.digitize(mask, [64, 192]).astype(np.uint8), out_dir / "lut_mask.png"))
+            files.append(write_mask_png(_mask_states(mask), out_dir / "lut_mask.png"))
         if png16:
             files.append(write_png16(out, out_dir / "lut.png", full_scale=png_scale))
         if csv:
@@ -432,15 +583,32 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
                                  "rms_error": list(burley.rms_error), "kappa_top_per_mm": burley.kappa_top_per_mm}
         write_json_atomic(out_dir / "lut_fit.json", fit_doc)
         files.append(out_dir / "lut_fit.json")
+        for name, text in docs.items():
+            write_text_atomic(out_dir / name, text)
+            files.append(out_dir / name)
         text = import_notes(out, p, files=[out_dir / n for n in names], analytic=analytic, burley=burley,
-                            scene=scene_range, size_choice=choice, png16_scale=png_scale, half=half)
+                            scene=scene_range, size_choice=choice, png16_scale=png_scale, half=half,
+                            ndotl_error=axis_error, docs=tuple(docs))
         write_text_atomic(out_dir / "IMPORT.md", text)
         files.append(out_dir / "IMPORT.md")
+        removed = remove_stale(out_dir, previous, {f.name for f in files})
+        files.append(write_manifest(out_dir, files, preset=p.name))
     except OSError as exc:
         raise UserError(str(out_dir), f"cannot write ({exc.strerror or exc})",
                         hint="check that the folder is writable and has space") from None
     return ExportResult(lut=out, files=files, size_choice=choice, scene=scene_range, analytic=analytic,
-                        burley=burley, warnings=warnings)
+                        burley=burley, warnings=warnings, removed=removed, ndotl_error=axis_error)
+
+
+def _mask_states(gray: np.ndarray) -> np.ndarray:
+    """lut_mask.png's gray levels back to the states of :func:`lut.products.write_mask_png`: 0 measured,
+    1 filled (128), 2 extrapolated (255), 3 measured only obliquely (64)."""
+    from lut.build import MASK_EXTRAPOLATED, MASK_FILLED, MASK_MEASURED, MASK_VIEW_MODEL
+
+    levels = np.array([0, 64, 128, 255])
+    states = np.array([MASK_MEASURED, MASK_VIEW_MODEL, MASK_FILLED, MASK_EXTRAPOLATED], dtype=np.uint8)
+    nearest = np.abs(np.asarray(gray, dtype=np.int32)[..., None] - levels).argmin(axis=-1)
+    return states[nearest]
 
 
 def _read_mask(path: Path, src: Lut) -> np.ndarray:
@@ -526,11 +694,15 @@ def run_export_command(args) -> int:
             b = res.burley
             print(f"HDRP Burley fit: d = {', '.join(f'{v:.3g}' for v in b.d_mm)} mm (R, G, B), max error "
                   f"{max(b.max_error) * 255:.2f} 8-bit steps{measured(b)}, RMS {max(b.rms_error) * 255:.2f}")
+        if res.ndotl_error is not None and res.ndotl_error[0] * 255.0 < NDOTL_NOTE_STEPS:
+            print(f"N.L axis: {ndotl_error_text(res.ndotl_error)}")
         for w in res.warnings:
             print(f"warning: {w}", file=sys.stderr)
         print("written:")
         for f in res.files:
             print(f"  {f}")
+        for f in res.removed:
+            print(f"removed (listed by the previous export's manifest, not written by this one): {f}")
         return 0
 
     return run_cli(body)

@@ -1,4 +1,4 @@
-"""The LUT for engines: ``lut.exr`` + ``lut.json`` (format ``cdrf-lut/1``, FORMATS.md section 3).
+"""The LUT for engines: ``lut.exr`` + ``lut.json`` (format ``cdrf-lut/1``, docs/FORMATS.md section 7).
 
 Layout: ``values[j, i, c]`` with row ``j`` along v (kappa, row 0 = ``kappa_min`` = top of the EXR
 image) and column ``i`` along u (theta, or N.L), channels R, G, B. Texel-centre sampling:
@@ -195,11 +195,11 @@ def write_lut(lut: Lut, exr_path: str | Path, *, half: bool = False, json_path: 
 
 
 def _meta_error(where: Path, key: str, what: str) -> UserError:
-    return UserError(str(where), f"key '{key}': {what}", hint="write the LUT with 'lut export' or see FORMATS.md")
+    return UserError(str(where), f"key '{key}': {what}", hint="write the LUT with 'lut export' or see docs/FORMATS.md")
 
 
 def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
-    """Check ``lut.json`` keys (FORMATS.md); raise UserError on a wrong format or missing key.
+    """Check ``lut.json`` keys (docs/FORMATS.md); raise UserError on a wrong format or missing key.
 
     Returns warnings for keys this version does not know.
     """

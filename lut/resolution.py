@@ -1,7 +1,7 @@
 """Choose a LUT's resolution by error (core: pure numbers).
 
 A LUT of W x H texels is read by a GPU with bilinear filtering at texel centres and clamp to edge
-(FORMATS.md section 3, :func:`lut.io.sample_uv`). Its *reconstruction error* is how far that
+(docs/FORMATS.md section 7, :func:`lut.io.sample_uv`). Its *reconstruction error* is how far that
 reading departs from the full-resolution table, measured at the full table's texel centres:
 
     err(W, H) = max over cells and channels of |bilinear(T_WxH)(u_i, v_j) - T_full(u_i, v_j)|,

@@ -1,11 +1,11 @@
-"""Shader snippets that sample a ``cdrf-lut/1`` texture exactly as FORMATS.md section 3 says.
+"""Shader snippets that sample a ``cdrf-lut/1`` texture exactly as docs/FORMATS.md section 7 says.
 
 One GLSL source (:func:`glsl_snippet`) serves both the exported ``lut_sampler.glsl`` and the
 preview viewer; :func:`hlsl_snippet` is its line-by-line HLSL mirror, built from the same
 constants (:func:`shader_constants`). :func:`shade_reference` is the same formula in numpy, the
 reference the GPU is tested against.
 
-The lookup (FORMATS.md section 3, METHOD.md "Filling and the LUT"):
+The lookup (docs/FORMATS.md section 7, docs/METHOD.md "Filling and the LUT"):
 
 - ``kappa_per_mm = |kappa_per_unit| / scene_scale_mm_per_unit``, ``v = (kappa_per_mm - kappa_min)
   / (kappa_max - kappa_min)``;
@@ -80,7 +80,7 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
     Parameters
     ----------
     lut_meta : dict or Lut
-        ``lut.json`` content (FORMATS.md section 3): ``width``, ``height``, ``u_axis``,
+        ``lut.json`` content (docs/FORMATS.md section 7): ``width``, ``height``, ``u_axis``,
         ``theta_min_deg``/``theta_max_deg`` (theta axis), ``kappa_min_per_mm``, ``kappa_max_per_mm``,
         ``view_falloff``, ``scene_scale_mm_per_unit`` (default 1).
 

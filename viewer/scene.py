@@ -197,7 +197,7 @@ def baselines_available() -> bool:
 
 
 #: Baseline parameters when none are given: wrap w (Fernando 2004 uses 0..1), a wax-like CDRF diffusion
-#: length (METHOD.md: 7-12 mm for the rig's wax), and the skin profile engines use for pre-integration.
+#: length (docs/METHOD.md: 7-12 mm for the rig's wax), and the skin profile engines use for pre-integration.
 BASELINE_DEFAULTS = {"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, "preintegrated": {}}
 
 

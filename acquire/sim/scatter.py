@@ -9,7 +9,7 @@ applied on the sphere with the chord distance between entry and exit points:
 
 with Ft the Fresnel transmittance (unpolarised), theta' the light's incidence angle at x' and phi
 the exit (view) angle at x. This is *not* the calibration's separable Gaussian model: the view
-falloff is the Fresnel transmittance, flat to about 50 deg and steep near grazing (METHOD.md).
+falloff is the Fresnel transmittance, flat to about 50 deg and steep near grazing (docs/METHOD.md).
 
 Because the sphere is symmetric about the light axis, M depends on theta (the angle between the
 normal at x and the light) alone, so it is tabulated once per radius and channel by a 2-D integral
@@ -50,7 +50,7 @@ class Medium:
         """A medium from the transport mean free path 1/sigma_t' and diffusion lengths 1/sigma_tr per channel.
 
         sigma_tr = sqrt(3 sigma_a sigma_t') (Jensen et al. 2001), solved for sigma_a.
-        The defaults are METHOD.md's wax-like figures (2 mm; 7-12 mm, red the longest).
+        The defaults are docs/METHOD.md's wax-like figures (2 mm; 7-12 mm, red the longest).
         """
         st = 1.0 / transport_mfp_mm
         sa = tuple((1.0 / ld) ** 2 / (3.0 * st) for ld in diffusion_length_mm)
@@ -210,7 +210,7 @@ def single_scatter(n, l, v, medium: "Medium", g: float = 0.8) -> np.ndarray:
     s the scattering angle between them and p the Henyey-Greenstein phase function (g: the
     anisotropy; sigma_s = sigma_s' / (1 - g)). It is zero where the point is unlit. Unlike the
     diffusion term it depends on the view's azimuth relative to the light, so the sphere's
-    radiance is no longer P(theta) V(phi) (METHOD.md, last section).
+    radiance is no longer P(theta) V(phi) (docs/METHOD.md, last section).
     """
     n = np.asarray(n, dtype=np.float64)
     l = np.broadcast_to(np.asarray(l, dtype=np.float64), n.shape)

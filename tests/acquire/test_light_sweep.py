@@ -27,7 +27,7 @@ def test_the_convention_is_documented_and_doctested():
 
 @pytest.mark.parametrize("angle, direction", [
     (0.0, (0.0, 0.0, -1.0)),                        # beside the camera: towards the camera is [0, 0, -1]
-    (30.0, (-0.5, 0.0, -math.sqrt(3) / 2)),         # FORMATS.md's example
+    (30.0, (-0.5, 0.0, -math.sqrt(3) / 2)),         # docs/FORMATS.md's example
     (90.0, (-1.0, 0.0, 0.0)),                       # the paper's rig, the default [light] direction
     (150.0, (-0.5, 0.0, math.sqrt(3) / 2)),         # behind the sphere, still on the camera's left
     (180.0, (0.0, 0.0, 1.0)),

@@ -18,7 +18,7 @@ def test_fresnel_textbook_values():
     cos_t = np.sqrt(1 - (st / 1.5) ** 2)
     rs = ((ct - 1.5 * cos_t) / (ct + 1.5 * cos_t)) ** 2
     assert fresnel_reflectance(ct, 1.5) == pytest.approx(rs / 2, rel=1e-9)
-    # METHOD.md's Monte Carlo falloff figures for eta 1.44 follow the exit transmittance
+    # docs/METHOD.md's Monte Carlo falloff figures for eta 1.44 follow the exit transmittance
     v = fresnel_transmittance(np.cos(np.radians([60, 80, 88])), 1.44) / fresnel_transmittance(1.0, 1.44)
     assert v == pytest.approx([0.9, 0.6, 0.2], abs=0.06)
 

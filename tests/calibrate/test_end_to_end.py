@@ -54,7 +54,7 @@ def test_cli_writes_every_output(sample_session, capsys):
             assert key in s
     lut = read_lut(calib / "lut.exr")
     assert (lut.width, lut.height) == (181, 64)
-    # FORMATS.md scale: kappa = 0, theta = 0 is 1 on the continuous table; the first texel sits half a
+    # docs/FORMATS.md scale: kappa = 0, theta = 0 is 1 on the continuous table; the first texel sits half a
     # texel in (kappa 0.00055 /mm, theta 0.5 deg), where the rows' slope moves it (measured -0.86 %)
     from lut.build import anchor_eta_from, lut_function
     from lut.calibration import read_calibration

@@ -29,7 +29,7 @@ def test_fresnel_anchor_matches_the_flat_limit():
     err_plain = np.max(np.abs(plain / plain[0] - flat))
     err_fres = np.max(np.abs(fres / fres[0] - flat))
     assert err_plain > 0.03 and err_fres < 1e-6
-    assert abs(fres[0] - 1.0) < 1e-4            # the scale FORMATS.md fixes: kappa = 0, theta = 0 is 1
+    assert abs(fres[0] - 1.0) < 1e-4            # the scale docs/FORMATS.md fixes: kappa = 0, theta = 0 is 1
 
 
 def test_anchor_eta_from_view_models():

@@ -70,7 +70,8 @@ def test_every_file_read_back_by_a_second_reader(source, tmp_path):
     res = export_lut(source, out, png16=True, csv=True, preset="raw")
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted(["IMPORT.md", "lut.csv", "lut.exr", "lut.glsl", "lut.hlsl", "lut.json", "lut.png",
-                            "lut_fit.json", "lut_mask.png", "lut_sigma.exr", "lut_sigma.json"])
+                            "lut_fit.json", "lut_mask.png", "lut_sigma.exr", "lut_sigma.json", "FORMATS.md",
+                            "METHOD.md", "manifest.json"])
     lut = read_lut(out / "lut.exr")
     src = read_lut(source)
     np.testing.assert_array_equal(lut.values, src.values)                 # same grid: copied exactly
@@ -85,7 +86,7 @@ def test_every_file_read_back_by_a_second_reader(source, tmp_path):
     np.testing.assert_allclose(png / 65535.0 * scale, lut.values, atol=0.5 * scale / 65535 + 1e-7)
     src_mask = opencv_read(tmp_path, [source.with_name("lut_mask.png")])[0]
     np.testing.assert_array_equal(mask, src_mask)
-    assert set(np.unique(mask)) <= {0, 128, 255}
+    assert set(np.unique(mask)) <= {0, 64, 128, 255}
     with open(out / "lut.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
     assert len(table) == lut.width * lut.height
@@ -102,6 +103,41 @@ def test_every_file_read_back_by_a_second_reader(source, tmp_path):
     assert json.loads((out / "lut_fit.json").read_text())["format"] == "cdrf-lut-fit/1"
     assert not list(out.glob(".*part*"))
     assert res.analytic is not None and res.burley is None
+    assert meta["export"]["from"] == "lut.exr" and meta["source"]["exported_from"] == "lut.exr"
+
+
+def _png_chunks(data: bytes) -> list[tuple[bytes, bytes]]:
+    """(type, data) of every chunk, each CRC checked: a reader written here, independent of the writer."""
+    import zlib
+
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, out = 8, []
+    while pos < len(data):
+        n = int.from_bytes(data[pos:pos + 4], "big")
+        kind, body = data[pos + 4:pos + 8], data[pos + 8:pos + 8 + n]
+        assert int.from_bytes(data[pos + 8 + n:pos + 12 + n], "big") == zlib.crc32(kind + body) & 0xFFFFFFFF, kind
+        out.append((kind, body))
+        pos += 12 + n
+    return out
+
+
+def test_png16_is_tagged_linear(source, tmp_path):
+    """gAMA 1.0 read back by Pillow (a second PNG reader), cICP (1, 8, 0, 1) before IDAT, no sRGB or iCCP;
+    libpng (through OpenCV, in the reader test above) still decodes every pixel."""
+    from PIL import Image
+
+    export_lut(source, tmp_path / "o", png16=True, size=(31, 8))
+    path = tmp_path / "o" / "lut.png"
+    with Image.open(path) as im:
+        assert im.info["gamma"] == pytest.approx(1.0)
+        assert "srgb" not in im.info and "icc_profile" not in im.info
+    chunks = _png_chunks(path.read_bytes())
+    kinds = [k for k, _ in chunks]
+    assert kinds[0] == b"IHDR" and b"sRGB" not in kinds and b"iCCP" not in kinds
+    assert dict(chunks)[b"cICP"] == bytes([1, 8, 0, 1]) and kinds.index(b"cICP") < kinds.index(b"IDAT")
+    assert int.from_bytes(dict(chunks)[b"gAMA"], "big") == 100000
+    png = opencv_read(tmp_path, [path])[0]
+    assert png.dtype == np.uint16 and png.shape == (8, 31, 3)
 
 
 def test_half_and_ndotl_and_kappa_range_resample_through_the_shader_lookup(source, tmp_path):
@@ -283,3 +319,57 @@ def test_per_channel_falloff_is_exported_and_described(source, tmp_path):
         assert "channel-averaged fit, eta = 1.44" in md
         assert read_lut(tmp_path / preset / "lut.exr").view_falloff == per
     assert "vec3 cdrf_view_falloff(vec3 n" in (tmp_path / "raw" / "lut.glsl").read_text()
+
+
+def test_reexport_removes_only_the_previous_exports_stale_files(source, tmp_path, capsys):
+    """181x64 with PNG and CSV copies, then 91x32 without them into the same folder: lut.png and lut.csv
+    (listed by the first manifest) are gone, a file of the user's is kept, and the new manifest lists
+    exactly what is there, each size and sha256 right."""
+    import hashlib
+
+    out = tmp_path / "game"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    outside = tmp_path / "outside.txt"
+    outside.write_text("not the export's")
+    assert main(["export", str(source), "--out", str(out), "--size", "181x64", "--png16", "--csv"]) == 0
+    first = json.loads((out / "manifest.json").read_text())
+    assert {"lut.png", "lut.csv"} <= {f["name"] for f in first["files"]}
+    # a manifest edited to name the user's file through a path, or a folder, is not followed
+    first["files"] += [{"name": "../outside.txt", "bytes": 0, "sha256": ""}, {"name": "sub", "bytes": 0, "sha256": ""}]
+    (out / "sub").mkdir()
+    (out / "manifest.json").write_text(json.dumps(first))
+    capsys.readouterr()
+    assert main(["export", str(source), "--out", str(out), "--size", "91x32"]) == 0
+    printed = capsys.readouterr().out
+    assert f"removed (listed by the previous export's manifest, not written by this one): {out / 'lut.png'}" in printed
+    names = {p.name for p in out.iterdir()}
+    assert "lut.png" not in names and "lut.csv" not in names
+    assert (out / "notes.txt").read_text() == "mine" and outside.read_text() == "not the export's" and (out / "sub").is_dir()
+    assert read_lut(out / "lut.exr").width == 91
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["format"] == "cdrf-export/1" and manifest["preset"] == "raw"
+    listed = {f["name"]: f for f in manifest["files"]}
+    assert set(listed) == names - {"notes.txt", "sub", "manifest.json"}
+    for name, f in listed.items():
+        data = (out / name).read_bytes()
+        assert f["bytes"] == len(data) and f["sha256"] == hashlib.sha256(data).hexdigest(), name
+
+
+def test_export_carries_its_spec_and_every_link_resolves(source, tmp_path):
+    """IMPORT.md links to its copy of docs/FORMATS.md, which lies in the folder, byte for byte;
+    every relative link of the folder's .md files resolves inside it."""
+    from pathlib import Path
+
+    from tests.test_docs import heading_slugs, relative_links
+
+    out = tmp_path / "o"
+    export_lut(source, out, preset="unity", size=(31, 8))
+    docs = Path(__file__).resolve().parents[2] / "docs"
+    assert (out / "FORMATS.md").read_text() == (docs / "FORMATS.md").read_text()
+    assert "[FORMATS.md](FORMATS.md)" in (out / "IMPORT.md").read_text()
+    for md in out.glob("*.md"):
+        for target in relative_links(md.read_text()):
+            name, _, fragment = target.partition("#")
+            assert (out / name).is_file(), (md.name, target)
+            assert not fragment or fragment in heading_slugs((out / name).read_text()), (md.name, target)

@@ -67,7 +67,7 @@ def test_constant_curvature_gets_a_very_small_lut(source, tmp_path, capsys):
     assert "left out: kappa 0..0.049 /mm and 0.051..0.07 /mm" in text.out
     assert "sphere.obj" in text.out and "warning" not in text.err
     meta = json.loads((out / "lut.json").read_text())
-    assert meta["export"]["scene"]["meshes"] == [str(mesh)]
+    assert meta["export"]["scene"]["meshes"] == ["sphere.obj"]                # a file name, not a local path
     # the small LUT reads what the full one reads on the sphere, within half an 8-bit step
     src = read_lut(source)
     theta = np.radians(np.linspace(0, 180, 361))
