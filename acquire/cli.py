@@ -5,6 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from acquire.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag
 from acquire.errors import UserError, run_cli
 
 EPILOG = """\
@@ -53,6 +54,7 @@ def _floats(name):
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="acquire", description=__doc__, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version_flag(p)
     sub = p.add_subparsers(dest="command", required=True)
     pl = sub.add_parser("plan", help="write SESSION/session.toml from a few arguments",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -78,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "e.g. 30 60 90 120 150")
     pl.add_argument("--name", help="session name (default: the folder name)")
     pl.add_argument("--force", action="store_true", help="replace an existing session.toml with no shots taken")
+    add_quiet_flag(pl)
 
     rn = sub.add_parser("run", help="take every shot of the plan that is not recorded yet",
                         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=RUN_EPILOG)
@@ -100,9 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("--seed", type=int, default=None, help="sim: random seed (default 1, or as before)")
     rn.add_argument("--view-model", choices=("fresnel", "gaussian", "none"), default=None,
                     help="sim: view falloff of the simulated material (default fresnel: physical)")
+    add_quiet_flag(rn)
 
     st = sub.add_parser("status", help="what is recorded and what is left")
     st.add_argument("session", type=Path)
+    add_quiet_flag(st)
+    add_json_flag(st, "what is recorded and left (session, recorded, total, to_take, spheres, warnings)")
     return p
 
 
@@ -158,7 +164,7 @@ def _rig_options(args):
     if last is None:
         return RigOptions(**given)
     options = replace(last, **given)
-    print(f"rig as in the last run ({args.session / RIG_FILE}): {options.describe()}")
+    Progress(quiet=args.quiet).line(f"rig as in the last run ({args.session / RIG_FILE}): {options.describe()}")
     return options
 
 
@@ -169,9 +175,10 @@ def _run(args) -> int:
     from acquire.rigs import build_rig, check_rig_options, write_rig_options
     from acquire.session import read_session
 
+    console = Progress(quiet=args.quiet)
     session = read_session(args.session)
     for w in session.warnings:
-        print(f"warning: {w}", file=sys.stderr)
+        console.warn(w)
     options = check_rig_options(_rig_options(args))
     before = session_progress(session)
     counter = {"done": len(before.done), "total": len(session.shots)}
@@ -182,7 +189,7 @@ def _run(args) -> int:
     if not before.missing:
         print(f"{session.name}: all {counter['total']} shots are recorded; nothing to do")
         for w in before.warnings:
-            print(f"warning: {w}", file=sys.stderr)
+            console.warn(w)
         return 0
     try:
         rig = build_rig(session, options, prefix=prefix, say=lambda text: print(text, flush=True))
@@ -193,21 +200,26 @@ def _run(args) -> int:
             write_rig_options(session.folder, replace(options, width_px=None, seed=None, view_model=None))
         except OSError as exc:
             raise _write_error(exc, session.folder) from None
-        print(f"{session.name}: {counter['total']} shots planned, {len(before.done)} recorded, "
-              f"{len(before.missing)} to take; rig: {options.describe()}", flush=True)
+        console.line(f"{session.name}: {counter['total']} shots planned, {len(before.done)} recorded, "
+                     f"{len(before.missing)} to take; rig: {options.describe()}")
 
-        def progress(ev):
-            counter["done"] = ev.done
-            if ev.kind in ("shot", "adopted"):
-                print(f"[{ev.done:>3}/{ev.total}] {ev.kind:<7} {ev.step.shot.file}", flush=True)
-            elif ev.kind == "step" and ev.detail:
-                print(f"          {ev.detail}", flush=True)
-            elif ev.kind == "tidied":
-                print(f"removed a leftover temporary: {ev.detail}", flush=True)
-            elif ev.kind == "warning":
-                print(f"warning: {ev.detail}", file=sys.stderr, flush=True)
+        # the bar only where no one is prompted (the simulated camera): prompts own the terminal
+        show_bar = options.rig == "sim" and (options.camera in (None, "sim"))
+        with console.bar(len(before.missing) if show_bar else 0, "shots", unit="shot") as update:
+            def progress(ev):
+                counter["done"] = ev.done
+                if ev.kind in ("shot", "adopted"):
+                    console.line(f"[{ev.done:>3}/{ev.total}] {ev.kind:<7} {ev.step.shot.file}")
+                    if show_bar:
+                        update(1)
+                elif ev.kind == "step" and ev.detail:
+                    console.line(f"          {ev.detail}")
+                elif ev.kind == "tidied":
+                    console.line(f"removed a leftover temporary: {ev.detail}")
+                elif ev.kind == "warning":
+                    console.warn(ev.detail)
 
-        result = run_capture(rig, session, progress=progress)
+            result = run_capture(rig, session, progress=progress)
     finally:
         rig.close()
     summary = f"{result.shots_done} of {result.shots_total} shots recorded"
@@ -234,7 +246,6 @@ def _status(args) -> int:
     session = read_session(args.session)
     prog = session_progress(session)
     total = len(session.shots)
-    print(f"{session.name}: {len(prog.done)} of {total} shots recorded, {len(prog.missing)} to take")
     done = set(prog.done)
     groups: dict[str, list[int]] = {}
     for shot in session.shots:
@@ -242,13 +253,23 @@ def _status(args) -> int:
         g = groups.setdefault(key or "other", [0, 0])
         g[0] += shot.file in done
         g[1] += 1
+    warnings = [*session.warnings, *prog.warnings]
+    if args.json:
+        import json
+
+        print(json.dumps({"session": session.name, "recorded": len(prog.done),
+                          "total": total, "complete": not prog.missing, "to_take": list(prog.missing),
+                          "groups": {k: {"recorded": d, "planned": n} for k, (d, n) in groups.items()},
+                          "warnings": warnings}, indent=2))
+        return 0
+    print(f"{session.name}: {len(prog.done)} of {total} shots recorded, {len(prog.missing)} to take")
     print("  " + "  ".join(f"{k} {d}/{n}" for k, (d, n) in groups.items()))
     for f in prog.missing[:10]:
         print(f"  to take: {f}")
     if len(prog.missing) > 10:
         print(f"  ... and {len(prog.missing) - 10} more")
-    for w in (*session.warnings, *prog.warnings):
-        print(f"warning: {w}")
+    for w in warnings:
+        Progress().warn(w)
     return 0
 
 

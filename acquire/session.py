@@ -310,63 +310,61 @@ def read_session(folder: str | Path) -> Session:
 
 
 # --------------------------------------------------------------------------- writing
-def _toml_value(v: Any) -> str:
+def _plain(v: Any) -> Any:
+    """``v`` as the types tomli-w writes: numpy scalars to Python, tuples to lists, None dropped from
+    tables (TOML has no null); non-finite floats refused (a session never holds one)."""
     if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
+        return bool(v)
     if isinstance(v, (int, np.integer)):
-        return str(int(v))
+        return int(v)
     if isinstance(v, (float, np.floating)):
         if not math.isfinite(v):
             raise ValueError(f"cannot write non-finite number {v!r} to TOML")
-        return repr(float(v))          # numpy 2 scalars repr as 'np.float64(...)', which is not TOML
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, (_dt.datetime, _dt.date)):
-        return v.isoformat()
+        return float(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items() if x is not None}
+    if isinstance(v, (str, _dt.datetime, _dt.date)):
+        return v
     raise ValueError(f"cannot write {type(v).__name__} to TOML")
 
 
-def _toml_table(header: str, items: dict) -> list[str]:
-    lines = [header]
-    for k, v in items.items():
-        if v is None:
-            continue
-        if isinstance(v, dict):
-            continue
-        lines.append(f"{k} = {_toml_value(v)}")
-    return lines
+def _created(text: str | None):
+    """``session.created`` back to a TOML datetime where it was one (it is kept as text)."""
+    if text is None:
+        return None
+    try:
+        return _dt.datetime.fromisoformat(text)
+    except ValueError:
+        return text
 
 
 def session_to_toml(session: Session) -> str:
-    """The TOML text of ``session`` (format ``cdrf-session/1``)."""
-    out = [f'format = "{FORMAT}"', ""]
-    out += _toml_table("[session]", {"name": session.name, "material": session.material,
-                                     "created": session.created}) + [""]
+    """The TOML text of ``session`` (format ``cdrf-session/1``), written by tomli-w: every string,
+    control characters included, reads back as it was."""
+    import tomli_w
+
     c = session.camera
-    out += _toml_table("[camera]", {"sensor_width_mm": c.sensor_width_mm, "sensor_height_mm": c.sensor_height_mm,
-                                    "focal_length_mm": c.focal_length_mm,
-                                    "principal_point_px": c.principal_point_px,
-                                    "distortion": c.distortion}) + [""]
-    out += _toml_table("[light]", {"kind": session.light.kind, "direction": session.light.direction,
-                                   "distance_mm": session.light.distance_mm}) + [""]
-    out += _toml_table("[polarization]", {"lens": session.lens_polarizer, "light": session.light_polarizer}) + [""]
+    doc = {
+        "format": FORMAT,
+        "session": {"name": session.name, "material": session.material, "created": _created(session.created)},
+        "camera": {"sensor_width_mm": c.sensor_width_mm, "sensor_height_mm": c.sensor_height_mm,
+                   "focal_length_mm": c.focal_length_mm, "principal_point_px": c.principal_point_px,
+                   "distortion": c.distortion},
+        "light": {"kind": session.light.kind, "direction": session.light.direction,
+                  "distance_mm": session.light.distance_mm},
+        "polarization": {"lens": session.lens_polarizer, "light": session.light_polarizer},
+    }
     if session.simulation:
-        out += _toml_table("[simulation]", session.simulation)
-        for k, v in session.simulation.items():
-            if isinstance(v, dict):
-                out += ["", *_toml_table(f"[simulation.{k}]", v)]
-        out.append("")
-    for s in session.spheres:
-        out += _toml_table("[[spheres]]", {"id": s.id, "radius_mm": s.radius_mm,
-                                           "nominal_distance_mm": s.nominal_distance_mm}) + [""]
-    for s in session.shots:
-        out += _toml_table("[[shots]]", {"sphere": s.sphere, "file": s.file, "kind": s.kind,
-                                         "polarization": s.polarization, "exposure_s": s.exposure_s,
-                                         "turntable_deg": s.turntable_deg,
-                                         "light_direction": s.light_direction}) + [""]
-    return "\n".join(out)
+        doc["simulation"] = session.simulation
+    doc["spheres"] = [{"id": s.id, "radius_mm": s.radius_mm, "nominal_distance_mm": s.nominal_distance_mm}
+                      for s in session.spheres]
+    if session.shots:
+        doc["shots"] = [{"sphere": s.sphere, "file": s.file, "kind": s.kind, "polarization": s.polarization,
+                         "exposure_s": s.exposure_s, "turntable_deg": s.turntable_deg,
+                         "light_direction": s.light_direction} for s in session.shots]
+    return tomli_w.dumps(_plain(doc))
 
 
 def write_session(session: Session) -> Path:

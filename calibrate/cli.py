@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from acquire.cliargs import count_type, size_type
+from acquire.cliargs import add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
 from acquire.errors import UserError, run_cli
 
 EPILOG = """\
@@ -59,7 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="require the cross-polarization check (a parallel shot beside a cross one for some sphere)")
     p.add_argument("--no-report", action="store_true", help="skip report.html (saves about 2 s)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    add_quiet_flag(p)
+    add_json_flag(p, "the calibration summary (summary.json's content)")
+    add_version_flag(p)
     return p
 
 
@@ -89,21 +91,28 @@ def keep_freed_memory() -> bool:
 
 
 def _run(args) -> int:
+    from acquire.cliargs import Progress
     from calibrate.pipeline import CalibrationOptions, calibrate_session
     from lut.products import build_products, write_products   # the CLI composes calibrate -> lut
 
     width, height = args.lut_size
     t0 = time.perf_counter()
+    console = Progress(quiet=args.quiet)
 
     def progress(msg: str) -> None:
-        if not args.quiet:
-            print(f"[{time.perf_counter() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+        console.line(f"[{time.perf_counter() - t0:6.1f} s] {msg}")
 
     opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
                               check_polarization=args.check_polarization, fast=args.fast,
                               allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers,
                               per_channel_falloff=args.per_channel_falloff)
-    result = calibrate_session(args.session, opts, progress=progress)
+    from acquire.session import read_session
+
+    session = read_session(args.session)              # cheap; to size the bar before the threads start
+    total = sum(1 for sp in session.spheres if any(s.polarization == "cross" for s in session.shots_of(sp.id)))
+    with console.bar(total, "spheres", unit="sphere") as update:
+        result = calibrate_session(args.session, opts, progress=progress,
+                                   sphere_done=lambda sphere_id, n: update(1))
     products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
                               method=args.interpolation)
     if args.strict and result.warnings:
@@ -113,8 +122,15 @@ def _run(args) -> int:
     if not args.no_report:
         from calibrate.report import write_report
         progress("writing the report")
-        files.append(write_report(result, products.built, out / "report.html"))
-    print(format_summary(result, products, files))
+        with console.bar(None, "writing report.html", unit="s"):
+            files.append(write_report(result, products.built, out / "report.html"))
+    for w in result.warnings:
+        console.warn(w)
+    if args.json:
+        import json
+        print(json.dumps(json.loads((out / "summary.json").read_text(encoding="utf-8")), indent=2))
+    else:
+        print(format_summary(result, products, files))
     return 0
 
 
@@ -132,8 +148,8 @@ def format_summary(result, products, files) -> str:
     rep = products.built.report
     lines.append(f"LUT: {products.built.lut.width}x{products.built.lut.height}, {rep['method']} across kappa, "
                  f"{rep['clamped_negative_cells']} cells clamped at 0, {rep['extrapolated_rows']} rows extrapolated")
-    for w in result.warnings:
-        lines.append(f"warning: {w}")
+    if result.warnings:
+        lines.append(f"{len(result.warnings)} warning(s) (on stderr and in summary.json)")
     lines.append("written:")
     lines += [f"  {f}" for f in files]
     return "\n".join(lines)

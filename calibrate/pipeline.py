@@ -682,8 +682,13 @@ def _map_spheres(fn, jobs: list, workers: int) -> list:
 
 
 def calibrate_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions(), *,
-                      progress: Callable[[str], None] | None = None) -> CalibrationResult:
-    """Calibrate a session folder: every sphere's geometry and phi = 0 theta profile, and the view falloff."""
+                      progress: Callable[[str], None] | None = None,
+                      sphere_done: Callable[[str, int], None] | None = None) -> CalibrationResult:
+    """Calibrate a session folder: every sphere's geometry and phi = 0 theta profile, and the view falloff.
+
+    ``progress(message)`` is told each step; ``sphere_done(sphere_id, spheres_to_fit)`` each fitted
+    sphere (both may be called from the sphere threads at once).
+    """
     progress = progress or (lambda msg: None)
     session = read_session(folder)
     warnings = list(session.warnings)
@@ -706,6 +711,8 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         spec, shots, parallel = job
         res = _sphere_samples(session, spec, shots, corr, options, progress, parallel)
         progress(f"sphere {spec.id}: fitted, {res.pixels_used} pixels")
+        if sphere_done is not None:
+            sphere_done(spec.id, len(jobs))
         return res
 
     spheres = _map_spheres(one, jobs, options.workers)

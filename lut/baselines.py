@@ -512,6 +512,11 @@ def _parse_param(text: str) -> tuple[str, Any]:
     return key, nums[0] if len(nums) == 1 else tuple(nums)
 
 
+#: Parameters a baseline takes when none are given (the viewer's too): w = 0.5 (Fernando's example),
+#: l_d = 8 mm (inside the 7-12 mm diffusion lengths of the rig's wax, docs/METHOD.md).
+DEFAULT_PARAMS = {"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, "preintegrated": {}}
+
+
 def add_baseline_command(subparsers):
     """Register ``lut baseline NAME --out lut.exr [--width --height --kappa-max --param k=v ...]``.
 
@@ -529,7 +534,8 @@ def add_baseline_command(subparsers):
     p.add_argument("--u-axis", choices=("theta", "ndotl"), default="theta", help="column axis (default theta)")
     p.add_argument("--half", action="store_true", help="store HALF floats instead of FLOAT")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="formula parameter, repeatable: w=0.5, l_d_mm=10, profile=gaussian, sigma_mm=1,0.5,0.25")
+                   help="formula parameter, repeatable: w=0.5, l_d_mm=10, profile=gaussian, sigma_mm=1,0.5,0.25 "
+                        "(defaults: wrap w=0.5, cdrf l_d_mm=8, as the viewer)")
     p.set_defaults(func=run_baseline_command)
     return p
 
@@ -542,7 +548,7 @@ def run_baseline_command(args) -> int:
         if args.name not in BASELINES:
             raise UserError("lut baseline", f"unknown baseline {args.name!r}, expected one of "
                             f"{', '.join(BASELINES)}", hint=did_you_mean(args.name, BASELINES))
-        params = dict(_parse_param(t) for t in args.param)
+        params = {**DEFAULT_PARAMS.get(args.name, {}), **dict(_parse_param(t) for t in args.param)}
         try:
             lut = baseline_lut(args.name, width=args.width, height=args.height,
                                kappa_max_per_mm=args.kappa_max, u_axis=args.u_axis, **params)

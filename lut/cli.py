@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from acquire.cliargs import nonnegative, positive, size_type
+from acquire.cliargs import add_quiet_flag, add_version_flag, nonnegative, positive, size_type
 from acquire.errors import UserError, did_you_mean, run_cli
 
 STEP = 1.0 / 255.0
@@ -90,10 +90,14 @@ def run_build_command(args) -> int:
     def body() -> int:
         from lut.products import rebuild_from_calibration
 
+        from acquire.cliargs import Progress
+
+        console = Progress(quiet=args.quiet)
         try:
-            res = rebuild_from_calibration(args.calib_dir, args.out, size=args.size, max_error=args.max_error,
-                                           method=args.method, kappa_max_per_mm=args.kappa_max,
-                                           channels=args.channels, half=args.half)
+            with console.bar(None, "size search and LUT" if args.max_error else "building the LUT", unit="s"):
+                res = rebuild_from_calibration(args.calib_dir, args.out, size=args.size, max_error=args.max_error,
+                                               method=args.method, kappa_max_per_mm=args.kappa_max,
+                                               channels=args.channels, half=args.half)
         except OSError as exc:
             raise UserError(args.out, f"cannot write ({exc.strerror or exc})",
                             hint="check that the folder is writable") from None
@@ -104,7 +108,7 @@ def run_build_command(args) -> int:
         print(f"read {args.calib_dir}: {len(cal.rows)} spheres (kappa {min(ks):.4g}..{max(ks):.4g} /mm), "
               f"{cal.channels}, view falloff {cal.view_falloff['model']}{' (' + vf + ')' if vf else ''}")
         for w in cal.warnings:
-            print(f"warning: {w}", file=sys.stderr)
+            console.warn(w)
         if res.size_choice is not None:
             print(f"size: chose {res.size_choice.describe()}")
         print(f"LUT: {b.lut.width}x{b.lut.height}, {rep['method']} across kappa, {rep['clamped_negative_cells']} "
@@ -129,11 +133,14 @@ def build_parser() -> argparse.ArgumentParser:
                                 "LUTs (cdrf-lut/1, docs/FORMATS.md section 7).",
                                 epilog="commands: build (calib folder -> LUT), export (LUT -> engine files), baseline "
                                        "(formula LUTs), compare (two LUTs); 'lut COMMAND --help' for each.")
+    add_version_flag(p)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     add_build_command(sub)
     add_export_command(sub)
     add_baseline_command(sub)
     add_compare_command(sub)
+    for command in sub.choices.values():           # one -q for every command (acquire.cliargs)
+        add_quiet_flag(command)
     return p
 
 

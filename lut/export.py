@@ -418,11 +418,12 @@ def write_manifest(out_dir: Path, files, *, preset: str) -> Path:
 def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = None, png16: bool = False,
                csv: bool = False, preset: str = "raw", kappa_range=None, scene=(),
                scene_scale_mm_per_unit: float | None = None, max_error: float | None = None,
-               size: tuple[int, int] | None = None) -> ExportResult:
+               size: tuple[int, int] | None = None, on_size_tried=None) -> ExportResult:
     """Read ``lut_path`` (and its sigma and mask beside it), resample, and write every file into ``out_dir``.
 
     Size: ``size``; else the smallest within ``max_error`` of the input as read by a shader (for
     ``scene``, ``max_error`` defaults to half an 8-bit step); else the input's size.
+    ``on_size_tried()`` is called for every size the search tries (a progress hook).
 
     Raises
     ------
@@ -435,6 +436,7 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
     from lut.resolution import choose_size
 
     lut_path, out_dir = Path(lut_path), Path(out_dir)
+    on_size_tried = on_size_tried or (lambda: None)
     src = read_lut(lut_path)
     try:
         p = get_preset(preset)
@@ -476,6 +478,7 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
     choice = None
     if size is None and max_error is not None:
         def table(w, h):
+            on_size_tried()
             g = target_lut(src, width=w, height=h, **grid_kw)
             return resample_values(src.values, src, g)
         full = (max(720, 4 * src.width), max(280, 4 * src.height))
@@ -668,13 +671,16 @@ def add_export_command(subparsers):
 
 def run_export_command(args) -> int:
     """Handler of ``lut export``."""
-    import sys
-
     def body() -> int:
-        res = export_lut(args.lut, args.out, half=args.half, u_axis=args.u_axis, png16=args.png16, csv=args.csv,
-                         preset=args.preset, kappa_range=args.kappa_range, scene=args.scene or (),
-                         scene_scale_mm_per_unit=args.scene_scale_mm_per_unit, max_error=args.max_error,
-                         size=args.size)
+        from acquire.cliargs import Progress
+
+        console = Progress(quiet=getattr(args, "quiet", False))
+        searching = args.size is None and (args.max_error is not None or bool(args.scene))
+        with console.bar(None if searching else 0, "size search", unit="size") as tried:
+            res = export_lut(args.lut, args.out, half=args.half, u_axis=args.u_axis, png16=args.png16, csv=args.csv,
+                             preset=args.preset, kappa_range=args.kappa_range, scene=args.scene or (),
+                             scene_scale_mm_per_unit=args.scene_scale_mm_per_unit, max_error=args.max_error,
+                             size=args.size, on_size_tried=tried)
         lut = res.lut
         print(f"exported {args.lut} for {args.preset}: {lut.width}x{lut.height}, u axis {lut.u_axis}, kappa "
               f"{lut.kappa_min_per_mm:.4g}..{lut.kappa_max_per_mm:.4g} /mm, {lut.scene_scale_mm_per_unit:g} mm per "
@@ -697,7 +703,7 @@ def run_export_command(args) -> int:
         if res.ndotl_error is not None and res.ndotl_error[0] * 255.0 < NDOTL_NOTE_STEPS:
             print(f"N.L axis: {ndotl_error_text(res.ndotl_error)}")
         for w in res.warnings:
-            print(f"warning: {w}", file=sys.stderr)
+            console.warn(w)
         print("written:")
         for f in res.files:
             print(f"  {f}")

@@ -11,7 +11,7 @@ import argparse
 import math
 import sys
 
-from acquire.cliargs import positive, size_type
+from acquire.cliargs import Progress, add_quiet_flag, add_version_flag, positive, size_type
 from acquire.errors import UserError, did_you_mean, run_cli
 from viewer.modes import GRID_DEFAULT, MODES
 
@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preint-sigma-mm", type=_positive, default=None, metavar="MM",
                    help="pre-integrated: one Gaussian profile of this width instead of the skin profile")
     p.add_argument("--curvature-method", choices=("rusinkiewicz", "cotangent"), default="rusinkiewicz")
+    add_quiet_flag(p)
+    add_version_flag(p)
     return p
 
 
@@ -83,10 +85,6 @@ def _grid_modes(args, have_lut: bool) -> tuple[str, ...]:
     have_baselines = baselines_available()
     return tuple(m for m in GRID_DEFAULT if (have_lut or not MODES[m].needs_measured)
                  and (have_baselines or not MODES[m].uses_lut or MODES[m].needs_measured))
-
-
-def _warn(text: str) -> None:
-    print(f"warning: {text}", file=sys.stderr)
 
 
 def run(args) -> int:
@@ -116,8 +114,11 @@ def run(args) -> int:
         from viewer.window import run_window
 
         return run_window(source, **common)
-    written = render_preview(source, out=args.out, grid=grid, grid_cols=args.grid_cols, turntable=args.turntable,
-                             progress=print, warn=_warn, report=print, **common)
+    console = Progress(quiet=args.quiet)
+    with console.bar(len(modes) * args.turntable, "rendering", unit="tile") as tile_done:
+        written = render_preview(source, out=args.out, grid=grid, grid_cols=args.grid_cols, turntable=args.turntable,
+                                 progress=print, warn=console.warn, report=print, tile_done=tile_done,
+                                 **common)
     what = ", ".join(modes) if grid else mode
     print(f"{source}: {len(written)} frame(s), {args.size[0]}x{args.size[1]}, {what}")
     return 0

@@ -129,7 +129,7 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
                    grid: bool = False, grid_cols: int | None = None, view: View = View(), turntable: int = 1,
                    scene_scale_mm_per_unit: float | None = None, up: str | None = None,
                    curvature_method: str = "rusinkiewicz", baseline_params=None, libegl: str | None = None,
-                   progress=None, warn=None, report=None) -> list[Path]:
+                   progress=None, warn=None, report=None, tile_done=None) -> list[Path]:
     """Render ``source`` offscreen and write PNG(s); returns the paths written.
 
     Parameters
@@ -150,6 +150,8 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
         Told what the mesh clean-up changed (``Mesh.warnings``).
     report : callable(str), optional
         Told results: with the ``range`` mode, the area fractions below and above the measured range.
+    tile_done : callable(), optional
+        Called after each mode of each frame is rendered (a progress hook).
     """
     from lut.io import read_lut
     from viewer.color import encode_srgb8
@@ -192,8 +194,12 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
         written = []
         for i, path in enumerate(frame_paths(Path(out), turntable)):
             azimuth = view.orbit_azimuth_rad + 2.0 * math.pi * i / turntable
-            images = [(MODES[m].label, encode_srgb8(render_mode(renderer, scene, m, view, orbit_azimuth_rad=azimuth)))
-                      for m in modes]
+            images = []
+            for m in modes:
+                images.append((MODES[m].label,
+                               encode_srgb8(render_mode(renderer, scene, m, view, orbit_azimuth_rad=azimuth))))
+                if tile_done:
+                    tile_done()
             bg8 = encode_srgb8(np.array([[view.background]], dtype=np.float64))[0, 0]
             image = compose_grid(images, cols=grid_cols, background=bg8) if grid else images[0][1]
             written.append(write_png(path, image))

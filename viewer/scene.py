@@ -198,7 +198,7 @@ def baselines_available() -> bool:
 
 #: Baseline parameters when none are given: wrap w (Fernando 2004 uses 0..1), a wax-like CDRF diffusion
 #: length (docs/METHOD.md: 7-12 mm for the rig's wax), and the skin profile engines use for pre-integration.
-BASELINE_DEFAULTS = {"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, "preintegrated": {}}
+BASELINE_DEFAULTS = {"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, "preintegrated": {}}  # = lut.baselines.DEFAULT_PARAMS
 
 
 def mode_luts(modes, *, measured=None, scene_scale_mm_per_unit: float, kappa_max_per_mm: float = 0.07,

@@ -43,9 +43,9 @@ def test_plan_run_status_on_the_simulated_rig(tmp_path, capsys):
     folder = plan(tmp_path)
     assert "2 spheres, 3 shots planned" in capsys.readouterr().out
     assert main(["run", str(folder), "--rig", "sim", "--width", "160"]) == 0
-    out = capsys.readouterr().out
-    assert "s: 3 shots planned, 0 recorded, 3 to take; rig: --rig sim --camera sim" in out
-    assert "[  1/3] shot    raw/r15_cross_100ms.dng" in out and "complete: 3 of 3 shots recorded" in out
+    out, err = capsys.readouterr()                  # progress on stderr, the result on stdout
+    assert "s: 3 shots planned, 0 recorded, 3 to take; rig: --rig sim --camera sim" in err
+    assert "[  1/3] shot    raw/r15_cross_100ms.dng" in err and out == "complete: 3 of 3 shots recorded\n"
     assert main(["status", str(folder)]) == 0
     out = capsys.readouterr().out
     assert "s: 3 of 3 shots recorded, 0 to take" in out and "r15 1/1  r10 1/1  darks 1/1" in out
@@ -62,15 +62,22 @@ def test_status_says_what_is_left_and_shows_the_journals_warnings(tmp_path, caps
     (folder / "raw" / "dark_100ms_00.dng").unlink()
     capsys.readouterr()
     assert main(["status", str(folder)]) == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()                  # warnings on stderr
     assert "s: 1 of 3 shots recorded, 2 to take" in out
     assert "  to take: raw/r10_cross_100ms.dng\n  to take: raw/dark_100ms_00.dng" in out
-    assert "warning: " in out and "journal.jsonl: line 2 is incomplete (interrupted write); ignored" in out
+    assert "warning: " in err and "journal.jsonl: line 2 is incomplete (interrupted write); ignored" in err
     assert ("warning: raw/r10_cross_100ms.dng: on disk but not in the journal; the next 'acquire run' checks it "
-            "and adopts it") in out
+            "and adopts it") in err and "warning" not in out
+    assert main(["status", str(folder), "--json"]) == 0
+    out, err = capsys.readouterr()
+    status = json.loads(out)
+    assert status["recorded"] == 1 and status["total"] == 3 and status["complete"] is False
+    assert status["to_take"] == ["raw/r10_cross_100ms.dng", "raw/dark_100ms_00.dng"]
+    assert status["groups"]["r15"] == {"recorded": 1, "planned": 1}
+    assert any("line 2 is incomplete" in w for w in status["warnings"])
     assert main(["run", str(folder), "--rig", "sim", "--width", "160"]) == 0
-    out = capsys.readouterr().out
-    assert "[  2/3] adopted raw/r10_cross_100ms.dng" in out and "[  3/3] shot    raw/dark_100ms_00.dng" in out
+    err = capsys.readouterr().err
+    assert "[  2/3] adopted raw/r10_cross_100ms.dng" in err and "[  3/3] shot    raw/dark_100ms_00.dng" in err
 
 
 def test_a_port_that_does_not_exist_is_one_line_and_exit_1(tmp_path, capsys):
@@ -139,8 +146,9 @@ def test_the_last_runs_rig_is_reused_and_its_ports_can_be_replaced(tmp_path, cap
     capsys.readouterr()
     assert main(["run", str(folder)]) == 1
     out, err = capsys.readouterr()
-    assert f"rig as in the last run ({folder / 'rig.json'}): --rig sim --camera sim --turntable /dev/ttyGONE0" in out
-    assert one_line(err).startswith("turntable on /dev/ttyGONE0: cannot open the port: no such port")
+    note, error = err.strip().splitlines()          # the progress line, then the one-line error
+    assert f"rig as in the last run ({folder / 'rig.json'}): --rig sim --camera sim --turntable /dev/ttyGONE0" in note
+    assert one_line(error).startswith("turntable on /dev/ttyGONE0: cannot open the port: no such port")
 
     with FakeGrbl() as table, FakeLightController() as light:
         assert main(["run", str(folder), "--turntable", table, "--light", light]) == 0

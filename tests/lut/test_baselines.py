@@ -420,7 +420,6 @@ def test_cli_baseline_per_channel_param(tmp_path):
 
 @pytest.mark.parametrize("argv, message", [
     (["baseline", "lamberd", "--out", "x.exr"], "did you mean 'lambert'"),
-    (["baseline", "cdrf", "--out", "x.exr"], "cdrf needs l_d_mm"),
     (["baseline", "wrap", "--out", "x.exr", "--param", "w"], "expected KEY=VALUE"),
     (["baseline", "wrap", "--out", "x.exr", "--param", "w=-2"], "w: expected"),
 ])
@@ -431,6 +430,21 @@ def test_cli_baseline_user_errors(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "x.exr").exists()
+
+
+@pytest.mark.parametrize("name, param", [("wrap", "w=0.5"), ("cdrf", "l_d_mm=8")])
+def test_cli_baseline_without_param_uses_the_viewers_defaults(tmp_path, capsys, name, param):
+    """``lut baseline wrap`` / ``cdrf`` with no --param write the LUT the viewer draws (w = 0.5, l_d = 8 mm):
+    the same texels as with the parameter given."""
+    from lut.baselines import DEFAULT_PARAMS
+    from viewer.scene import BASELINE_DEFAULTS
+
+    assert BASELINE_DEFAULTS == DEFAULT_PARAMS
+    for argv, out in (([], tmp_path / "default.exr"), (["--param", param], tmp_path / "given.exr")):
+        args = _parser().parse_args(["baseline", name, "--out", str(out), "--width", "31", "--height", "8", *argv])
+        assert args.func(args) == 0
+    assert param in capsys.readouterr().out
+    np.testing.assert_array_equal(read_lut(tmp_path / "default.exr").values, read_lut(tmp_path / "given.exr").values)
 
 
 def test_cli_baseline_unwritable_output(tmp_path, capsys):
