@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
     p.add_argument("--check-polarization", action="store_true",
                    help="require the cross-polarization check (a parallel shot beside a cross one for some sphere)")
-    p.add_argument("--no-report", action="store_true", help="skip report.html (saves about 2 s)")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip report.html (its figures take 9-11 s for the 8-sphere sample on a 2-core VM)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
     add_quiet_flag(p)
     add_json_flag(p, "the calibration summary (summary.json's content)")

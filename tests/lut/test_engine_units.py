@@ -149,3 +149,34 @@ def test_raw_scene_without_a_scale_is_refused(source, tmp_path, capsys):
     rc = main(["export", str(source), "--out", str(tmp_path / "o"), "--scene", str(tmp_path / "s.obj")])
     err = capsys.readouterr().err
     assert rc == 1 and "--scene-scale-mm-per-unit with --preset raw" in err and "Traceback" not in err
+
+
+def _bilinear_u(values, u):
+    """Rows of ``values`` (H, W, C) read at u (texel centres, clamp to edge): an independent numpy reading."""
+    w = values.shape[1]
+    x = np.clip(np.asarray(u) * w - 0.5, 0.0, w - 1.0)
+    i0 = np.floor(x).astype(int)
+    i1 = np.minimum(i0 + 1, w - 1)
+    f = (x - i0)[None, :, None]
+    return values[:, i0] * (1 - f) + values[:, i1] * f
+
+
+def test_ndotl_precision_is_measured_and_printed(source, tmp_path, capsys):
+    """An engine preset stores u = 0.5 N.L + 0.5. Read the exported table along that axis and the input along
+    theta (same rows: same kappa range and height) at theta every 0.1 deg: the largest difference is the
+    figure the export prints and writes into IMPORT.md."""
+    out = tmp_path / "u"
+    assert main(["export", str(source), "--out", str(out), "--preset", "unity"]) == 0
+    cap = capsys.readouterr()
+    src, exp = read_lut(source), read_lut(out / "lut.exr")
+    assert exp.u_axis == "ndotl" and exp.height == src.height and src.u_axis == "theta"
+    theta = np.radians(np.linspace(0.0, 180.0, 1801))
+    a = _bilinear_u(exp.values.astype(np.float64), 0.5 * np.cos(theta) + 0.5)
+    b = _bilinear_u(src.values.astype(np.float64), theta / np.pi)
+    err = np.abs(a - b).max(axis=(0, 2))
+    steps = err.max() * 255
+    where = np.cos(theta[err.argmax()])
+    text = f"the N.L axis loses up to {steps:.2f} 8-bit steps against the theta-axis input (at N.L = {where:.3f}"
+    assert text in cap.err or text in cap.out
+    assert text in (out / "IMPORT.md").read_text()
+    assert steps > 0.1 and where > 0.9                  # the loss is real, and it sits near N.L = 1
