@@ -193,7 +193,8 @@ flat in vec3 n; flat in vec3 l; flat in vec3 v; flat in float kappa;
 out vec4 colour;
 void main() {
     colour = which == 0 ? vec4(cdrf_shade(lut, n, l, v, kappa), 1.0)
-                        : vec4(cdrf_fit_rgb(dot(n, l), kappa / CDRF_SCALE_MM_PER_UNIT), 1.0);
+           : (which == 1 ? vec4(cdrf_fit_rgb(dot(n, l), kappa / CDRF_SCALE_MM_PER_UNIT), 1.0)
+                         : vec4(cdrf_fit_shade(n, l, v, kappa), 1.0));
 }
 """
 
@@ -201,8 +202,9 @@ void main() {
 def test_exported_glsl_compiles_and_matches_the_python_sampler(source, tmp_path):
     import moderngl
 
-    res = export_lut(source, tmp_path / "o", u_axis="ndotl", scene_scale_mm_per_unit=None)
+    res = export_lut(source, tmp_path / "o", preset="godot")       # N.L axis, 1000 mm per unit (metres)
     lut = read_lut(tmp_path / "o" / "lut.exr")
+    assert lut.u_axis == "ndotl" and lut.scene_scale_mm_per_unit == 1000.0
     glsl = (tmp_path / "o" / "lut.glsl").read_text()
     rng = np.random.default_rng(11)
     count = SIDE * SIDE
@@ -230,7 +232,7 @@ def test_exported_glsl_compiles_and_matches_the_python_sampler(source, tmp_path)
         prog["lut"].value = 0
         prog["size"].value = (SIDE, SIDE)
         outs = []
-        for which in (0, 1):
+        for which in (0, 1, 2):
             fbo.clear(-1.0, -1.0, -1.0, -1.0)
             prog["which"].value = which
             vao.render(mode=ctx.POINTS, vertices=count)
@@ -241,6 +243,10 @@ def test_exported_glsl_compiles_and_matches_the_python_sampler(source, tmp_path)
     assert np.abs(outs[0] - cpu).max() < 2e-4
     fit = res.analytic(np.cos(theta), kappa / lut.scene_scale_mm_per_unit)
     assert np.abs(outs[1] - fit).max() < 1e-4
+    # cdrf_fit_shade: the fit called like cdrf_shade (1/scene unit, the unit applied once), times V
+    from lut.shaders import view_falloff_reference
+    falloff = view_falloff_reference(lut.view_falloff, np.cos(phi))
+    assert np.abs(outs[2] - fit * falloff[:, None]).max() < 1e-4
 
 
 def test_unity_hlsl_flips_v_where_it_samples(source, tmp_path):
