@@ -326,6 +326,9 @@ def _formula_text() -> str:
 #: The export's manifest (written last) and its format.
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "cdrf-export/1"
+#: Every file name an export may write (to flag leftovers in a folder that has no manifest).
+EXPORT_FILE_NAMES = ("lut.exr", "lut.json", "lut_sigma.exr", "lut_sigma.json", "lut_mask.png", "lut.png", "lut.csv",
+                     "lut.glsl", "lut.hlsl", "lut_fit.json", "IMPORT.md", "FORMATS.md", "METHOD.md")
 #: The N.L axis' loss is a warning from this many 8-bit steps (it is always in IMPORT.md).
 NDOTL_NOTE_STEPS = 0.5
 
@@ -527,6 +530,7 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
     companions.update({"glsl": "lut.glsl", "hlsl": "lut.hlsl", "fit": "lut_fit.json", "notes": "IMPORT.md",
                        "manifest": MANIFEST})
     companions.update({k: n for k, n in (("format_spec", "FORMATS.md"), ("method", "METHOD.md")) if n in docs})
+    had_manifest = (out_dir / MANIFEST).is_file()
     previous = read_manifest_names(out_dir, warnings)
     axis_error = ndotl_axis_error(src, out) if out.u_axis == "ndotl" and src.u_axis == "theta" else None
     if axis_error is not None and axis_error[0] * 255.0 >= NDOTL_NOTE_STEPS:
@@ -595,6 +599,11 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
         write_text_atomic(out_dir / "IMPORT.md", text)
         files.append(out_dir / "IMPORT.md")
         removed = remove_stale(out_dir, previous, {f.name for f in files})
+        if not had_manifest:
+            left = [n for n in EXPORT_FILE_NAMES if n not in {f.name for f in files} and (out_dir / n).is_file()]
+            if left:
+                warnings.append(f"{out_dir}: {', '.join(left)} left as they are: no manifest.json says an export "
+                                "wrote them (an export of an older version?); delete them if they are stale")
         files.append(write_manifest(out_dir, files, preset=p.name))
     except OSError as exc:
         raise UserError(str(out_dir), f"cannot write ({exc.strerror or exc})",

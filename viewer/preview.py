@@ -106,6 +106,16 @@ def write_png(path: Path, image: np.ndarray) -> Path:
     return path
 
 
+def measured_range_of(measured, *, required: bool):
+    """(least, most curved measured sphere) of a LUT in 1/mm; without one, a UserError (``required``) or None."""
+    if measured is None or not measured.measured_kappa_per_mm:
+        if not required:
+            return None
+        raise UserError("--mode range", "needs a measured LUT whose lut.json lists measured_kappa_per_mm",
+                        hint="pass --lut calib/lut.exr (a formula LUT has no measured range)")
+    return (min(measured.measured_kappa_per_mm), max(measured.measured_kappa_per_mm))
+
+
 def range_fractions(scene, scale_mm_per_unit: float, measured_range_per_mm) -> tuple[float, float]:
     """Fractions of the scene's area (vertex areas) below and above the measured curvature range."""
     from lut.curvature import vertex_areas
@@ -172,10 +182,7 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
     kappa_max = measured.kappa_max_per_mm if measured is not None else 0.07
     measured_range = (0.0, math.inf)
     if "range" in modes:
-        if measured is None or not measured.measured_kappa_per_mm:
-            raise UserError("--mode range", "needs a measured LUT whose lut.json lists measured_kappa_per_mm",
-                            hint="pass --lut calib/lut.exr (a formula LUT has no measured range)")
-        measured_range = (min(measured.measured_kappa_per_mm), max(measured.measured_kappa_per_mm))
+        measured_range = measured_range_of(measured, required=True)
     luts = mode_luts(modes, measured=measured, scene_scale_mm_per_unit=scale, kappa_max_per_mm=kappa_max,
                      baseline_params=baseline_params)
     scene = load_scene(str(source), up=up, curvature_method=curvature_method)

@@ -78,6 +78,11 @@ def run_window(source, *, lut_path=None, modes=("measured",), view=None, scene_s
         if m.name not in all_modes and (measured is not None or not m.needs_measured) and \
                 (have_base or not m.uses_lut or m.needs_measured):
             all_modes.append(m.name)
+    from viewer.preview import measured_range_of
+
+    measured_range = measured_range_of(measured, required="range" in modes)
+    if measured_range is None and "range" in all_modes:           # offered only where the LUT has spheres
+        all_modes.remove("range")
     scale = scene_scale_mm_per_unit or (measured.scene_scale_mm_per_unit if measured is not None else 1.0)
     kappa_max = measured.kappa_max_per_mm if measured is not None else 0.07
     luts = mode_luts(all_modes, measured=measured, scene_scale_mm_per_unit=scale, kappa_max_per_mm=kappa_max,
@@ -97,7 +102,7 @@ def run_window(source, *, lut_path=None, modes=("measured",), view=None, scene_s
             raise UserError("viewer", "could not open an OpenGL 3.3 window", hint="render offscreen with --out")
         glfw.make_context_current(window)
         glfw.swap_interval(1)
-        _loop(glfw, window, scene, luts, all_modes, view, kappa_max, scale, title)
+        _loop(glfw, window, scene, luts, all_modes, view, kappa_max, scale, title, measured_range or (0.0, 3.0e38))
     finally:
         if window is not None:
             glfw.destroy_window(window)
@@ -105,7 +110,8 @@ def run_window(source, *, lut_path=None, modes=("measured",), view=None, scene_s
     return 0
 
 
-def _loop(glfw, window, scene, luts, modes, view, kappa_max, scale, title):  # pragma: no cover - needs a display
+def _loop(glfw, window, scene, luts, modes, view, kappa_max, scale, title,
+          measured_range=(0.0, 3.0e38)):  # pragma: no cover - needs a display
     import moderngl
 
     from viewer.camera import direction_from_angles, orbit_camera
@@ -113,7 +119,8 @@ def _loop(glfw, window, scene, luts, modes, view, kappa_max, scale, title):  # p
     from viewer.render import Renderer
 
     ctx = moderngl.create_context(require=330)
-    renderer = Renderer(ctx, scene, luts, kappa_display_max_per_mm=kappa_max, scene_scale_mm_per_unit=scale)
+    renderer = Renderer(ctx, scene, luts, kappa_display_max_per_mm=kappa_max, scene_scale_mm_per_unit=scale,
+                        measured_range_per_mm=measured_range)
     display = ctx.program(vertex_shader=_DISPLAY_VERTEX,
                           fragment_shader=_DISPLAY_FRAGMENT.replace("{SRGB}", SRGB_ENCODE_GLSL))
     empty = ctx.vertex_array(display, [])

@@ -360,6 +360,13 @@ def test_reexport_removes_only_the_previous_exports_stale_files(source, tmp_path
     for name, f in listed.items():
         data = (out / name).read_bytes()
         assert f["bytes"] == len(data) and f["sha256"] == hashlib.sha256(data).hexdigest(), name
+    # a folder exported before manifests existed: its leftovers are named, not deleted
+    assert main(["export", str(source), "--out", str(out), "--size", "91x32", "--png16"]) == 0
+    (out / "manifest.json").unlink()
+    capsys.readouterr()
+    assert main(["export", str(source), "--out", str(out), "--size", "91x32"]) == 0
+    err = capsys.readouterr().err
+    assert (out / "lut.png").is_file() and "lut.png left as they are: no manifest.json says an export wrote them" in err
 
 
 def test_export_carries_its_spec_and_every_link_resolves(source, tmp_path):
