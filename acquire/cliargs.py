@@ -124,6 +124,18 @@ class Progress:
                 self.stream.write(text + "\n")
             self.stream.flush()
 
+    def result(self, text: str) -> None:
+        """A result line on stdout; while a bar is shown, written above it (not into its line)."""
+        import sys
+
+        with self._lock:
+            if self._bars:
+                from tqdm import tqdm
+                tqdm.write(text, file=sys.stdout)
+            else:
+                sys.stdout.write(text + "\n")
+            sys.stdout.flush()
+
     def line(self, text: str) -> None:
         """A progress line (dropped with ``quiet``)."""
         if not self.quiet:

@@ -117,7 +117,8 @@ def run(args) -> int:
     console = Progress(quiet=args.quiet)
     with console.bar(len(modes) * args.turntable, "rendering", unit="tile") as tile_done:
         written = render_preview(source, out=args.out, grid=grid, grid_cols=args.grid_cols, turntable=args.turntable,
-                                 progress=print, warn=console.warn, report=print, tile_done=tile_done,
+                                 progress=console.result, warn=console.warn, report=console.result,
+                                 tile_done=tile_done,
                                  **common)
     what = ", ".join(modes) if grid else mode
     print(f"{source}: {len(written)} frame(s), {args.size[0]}x{args.size[1]}, {what}")
