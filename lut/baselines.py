@@ -1,6 +1,6 @@
 """Baseline LUTs: Lambert, wrap lighting, Kubo et al.'s CDRF and Penner's pre-integrated skin.
 
-Every baseline is a :class:`lut.io.Lut` of the same format as a measured LUT (FORMATS.md section 3),
+Every baseline is a :class:`lut.io.Lut` of the same format as a measured LUT (docs/FORMATS.md section 7),
 so the viewer, ``lut compare`` and the engines treat them alike: rows along kappa (row 0 =
 kappa_min = 0 at the top), columns along theta or N.L, texel-centre sampling, RGB, no view falloff
 (``{"model": "none"}``). Each formula is 1 at kappa = 0, theta = 0. Note that with texel-centre
@@ -91,7 +91,7 @@ def lambert(theta_rad):
     -------
     ndarray, same shape, float64.
 
-    Source: Lambert, *Photometria* (1760); the LUT the paper compares against (METHOD.md).
+    Source: Lambert, *Photometria* (1760); the LUT the paper compares against (docs/METHOD.md).
 
     Examples
     --------
@@ -216,7 +216,7 @@ def blur_clamped_cosine(theta_rad, sigma_rad):
 
 
 def cdrf(theta_rad, kappa_per_mm, *, l_d_mm: float):
-    """Kubo et al.'s curvature-dependent reflectance function, as METHOD.md reads paper eq. 1.
+    """Kubo et al.'s curvature-dependent reflectance function, as docs/METHOD.md reads paper eq. 1.
 
     f(theta, kappa) = (max(cos, 0) * g_sigma)(theta), a Gaussian blur in theta of width
     sigma(kappa) = l_d * kappa radians (light diffuses a distance l_d inside the material, an
@@ -446,7 +446,7 @@ BASELINES: dict[str, tuple[Any, tuple[str, ...], tuple[str, ...], str]] = {
 
 def baseline_lut(name: str, *, width: int, height: int, kappa_max_per_mm: float = 0.07,
                  u_axis: str = "theta", **params) -> Lut:
-    """Tabulate a baseline on a LUT grid (texel centres, FORMATS.md section 3).
+    """Tabulate a baseline on a LUT grid (texel centres, docs/FORMATS.md section 7).
 
     Parameters
     ----------
@@ -512,6 +512,11 @@ def _parse_param(text: str) -> tuple[str, Any]:
     return key, nums[0] if len(nums) == 1 else tuple(nums)
 
 
+#: Parameters a baseline takes when none are given (the viewer's too): w = 0.5 (Fernando's example),
+#: l_d = 8 mm (inside the 7-12 mm diffusion lengths of the rig's wax, docs/METHOD.md).
+DEFAULT_PARAMS = {"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, "preintegrated": {}}
+
+
 def add_baseline_command(subparsers):
     """Register ``lut baseline NAME --out lut.exr [--width --height --kappa-max --param k=v ...]``.
 
@@ -529,7 +534,8 @@ def add_baseline_command(subparsers):
     p.add_argument("--u-axis", choices=("theta", "ndotl"), default="theta", help="column axis (default theta)")
     p.add_argument("--half", action="store_true", help="store HALF floats instead of FLOAT")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="formula parameter, repeatable: w=0.5, l_d_mm=10, profile=gaussian, sigma_mm=1,0.5,0.25")
+                   help="formula parameter, repeatable: w=0.5, l_d_mm=10, profile=gaussian, sigma_mm=1,0.5,0.25 "
+                        "(defaults: wrap w=0.5, cdrf l_d_mm=8, as the viewer)")
     p.set_defaults(func=run_baseline_command)
     return p
 
@@ -542,7 +548,7 @@ def run_baseline_command(args) -> int:
         if args.name not in BASELINES:
             raise UserError("lut baseline", f"unknown baseline {args.name!r}, expected one of "
                             f"{', '.join(BASELINES)}", hint=did_you_mean(args.name, BASELINES))
-        params = dict(_parse_param(t) for t in args.param)
+        params = {**DEFAULT_PARAMS.get(args.name, {}), **dict(_parse_param(t) for t in args.param)}
         try:
             lut = baseline_lut(args.name, width=args.width, height=args.height,
                                kappa_max_per_mm=args.kappa_max, u_axis=args.u_axis, **params)
