@@ -263,9 +263,9 @@ def test_leftover_temporaries_are_reported_and_tidied_by_the_next_run(tmp_path, 
         f.write_text("not ours")
     assert set(leftover_temporaries(session)) == {stale, stale_toml}
     assert main(["status", str(folder)]) == 0
-    assert f"{stale}: leftover temporary of an interrupted write" in capsys.readouterr().out
+    assert f"{stale}: leftover temporary of an interrupted write" in capsys.readouterr().err    # a warning: stderr
     assert main(["run", str(folder), "--rig", "sim", *SIM]) == 0
-    assert f"removed a leftover temporary: {stale}" in capsys.readouterr().out
+    assert f"removed a leftover temporary: {stale}" in capsys.readouterr().err                 # progress: stderr
     assert not stale.exists() and not stale_toml.exists()
     assert all(f.read_text() == "not ours" for f in foreign)               # never touch what is not ours
 
