@@ -340,31 +340,51 @@ def _created(text: str | None):
         return text
 
 
-def session_to_toml(session: Session) -> str:
-    """The TOML text of ``session`` (format ``cdrf-session/1``), written by tomli-w: every string,
-    control characters included, reads back as it was."""
+def _toml_value(v: Any) -> str:
+    """One value's TOML text: scalars (strings with every control character escaped) by tomli-w,
+    arrays of them inline on one line."""
     import tomli_w
 
+    v = _plain(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return tomli_w.dumps({"v": v})[len("v = "):].rstrip("\n")
+
+
+def _toml_table(header: str, items: dict) -> list[str]:
+    return [header] + [f"{k} = {_toml_value(v)}" for k, v in items.items()
+                       if v is not None and not isinstance(v, dict)]
+
+
+def session_to_toml(session: Session) -> str:
+    """The TOML text of ``session`` (format ``cdrf-session/1``), laid out for a person to read and edit
+    (one table per sphere and shot, vectors on one line); every value is encoded by tomli-w, so every
+    string, control characters included, reads back as it was."""
     c = session.camera
-    doc = {
-        "format": FORMAT,
-        "session": {"name": session.name, "material": session.material, "created": _created(session.created)},
-        "camera": {"sensor_width_mm": c.sensor_width_mm, "sensor_height_mm": c.sensor_height_mm,
-                   "focal_length_mm": c.focal_length_mm, "principal_point_px": c.principal_point_px,
-                   "distortion": c.distortion},
-        "light": {"kind": session.light.kind, "direction": session.light.direction,
-                  "distance_mm": session.light.distance_mm},
-        "polarization": {"lens": session.lens_polarizer, "light": session.light_polarizer},
-    }
+    out = [f"format = {_toml_value(FORMAT)}", ""]
+    out += _toml_table("[session]", {"name": session.name, "material": session.material,
+                                     "created": _created(session.created)}) + [""]
+    out += _toml_table("[camera]", {"sensor_width_mm": c.sensor_width_mm, "sensor_height_mm": c.sensor_height_mm,
+                                    "focal_length_mm": c.focal_length_mm, "principal_point_px": c.principal_point_px,
+                                    "distortion": c.distortion}) + [""]
+    out += _toml_table("[light]", {"kind": session.light.kind, "direction": session.light.direction,
+                                   "distance_mm": session.light.distance_mm}) + [""]
+    out += _toml_table("[polarization]", {"lens": session.lens_polarizer, "light": session.light_polarizer}) + [""]
     if session.simulation:
-        doc["simulation"] = session.simulation
-    doc["spheres"] = [{"id": s.id, "radius_mm": s.radius_mm, "nominal_distance_mm": s.nominal_distance_mm}
-                      for s in session.spheres]
-    if session.shots:
-        doc["shots"] = [{"sphere": s.sphere, "file": s.file, "kind": s.kind, "polarization": s.polarization,
-                         "exposure_s": s.exposure_s, "turntable_deg": s.turntable_deg,
-                         "light_direction": s.light_direction} for s in session.shots]
-    return tomli_w.dumps(_plain(doc))
+        out += _toml_table("[simulation]", session.simulation)
+        for k, v in session.simulation.items():
+            if isinstance(v, dict):
+                out += ["", *_toml_table(f"[simulation.{k}]", v)]
+        out.append("")
+    for s in session.spheres:
+        out += _toml_table("[[spheres]]", {"id": s.id, "radius_mm": s.radius_mm,
+                                           "nominal_distance_mm": s.nominal_distance_mm}) + [""]
+    for s in session.shots:
+        out += _toml_table("[[shots]]", {"sphere": s.sphere, "file": s.file, "kind": s.kind,
+                                         "polarization": s.polarization, "exposure_s": s.exposure_s,
+                                         "turntable_deg": s.turntable_deg,
+                                         "light_direction": s.light_direction}) + [""]
+    return "\n".join(out)
 
 
 def write_session(session: Session) -> Path:

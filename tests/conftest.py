@@ -80,3 +80,14 @@ def sample_calibration(tmp_path_factory):
     dst = tmp_path_factory.mktemp("samplecal") / "sample_session"
     shutil.copytree(SAMPLE, dst)
     return dst, calibrate_session(dst)
+
+
+@pytest.fixture(scope="session")
+def sample_calib_folder(sample_calibration, tmp_path_factory):
+    """The sample session's calib folder, as ``calibrate`` writes it (read-only for tests)."""
+    from lut.products import build_products, write_products
+
+    _, result = sample_calibration
+    out = tmp_path_factory.mktemp("calib") / "calib"
+    write_products(result, build_products(result), out)
+    return out

@@ -27,14 +27,9 @@ def named(text: str) -> set[str]:
     return words
 
 
-@pytest.fixture(scope="module")
-def calib(sample_calibration, tmp_path_factory):
-    from lut.products import build_products, write_products
-
-    _, result = sample_calibration
-    out = tmp_path_factory.mktemp("spec") / "calib"
-    write_products(result, build_products(result), out)
-    return out
+@pytest.fixture
+def calib(sample_calib_folder):
+    return sample_calib_folder
 
 
 def test_summary_json_keys_are_in_the_spec(calib):

@@ -14,15 +14,9 @@ from lut.io import Lut, read_lut, sample_lut
 from tests.conftest import user_error_line
 
 
-@pytest.fixture(scope="module")
-def calib(sample_calibration, tmp_path_factory):
-    """The sample session's calib folder, as ``calibrate`` writes it (read-only for tests)."""
-    from lut.products import build_products, write_products
-
-    _, result = sample_calibration
-    out = tmp_path_factory.mktemp("calib") / "calib"
-    write_products(result, build_products(result), out)
-    return out
+@pytest.fixture
+def calib(sample_calib_folder):
+    return sample_calib_folder
 
 
 def _copy(calib, tmp_path):
