@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -123,10 +124,13 @@ def _plan(args) -> int:
         if read_journal(folder).records:
             raise UserError(str(folder / SESSION_FILE), "shots are already recorded; a plan with data is kept",
                             hint="plan into a new folder")
-    if any(r <= 0 for r in args.radii):
-        raise UserError("--radii", "expected positive radii in mm")
-    if any(e <= 0 for e in args.exposures):
-        raise UserError("--exposures", "expected positive exposure times in seconds")
+    _check_numbers("--radii", args.radii, 0.1, 10000.0, "radii in mm")
+    _check_numbers("--exposures", args.exposures, 1e-7, 86400.0, "exposure times in seconds")
+    _check_numbers("--turntable", args.turntable or (), -3600.0, 3600.0, "turntable angles in degrees")
+    _check_numbers("--light-direction", args.light_direction or (), -1e6, 1e6, "direction components")
+    _check_numbers("--light-angles", args.light_angles or (), -180.0, 180.0, "light angles in degrees")
+    if not 0 <= args.darks <= 1000:
+        raise UserError("--darks", f"expected a number of dark frames 0..1000, got {args.darks}")
     try:
         session = plan_session(folder, name=args.name, radii_mm=args.radii, exposures_s=args.exposures,
                                turntable_deg=args.turntable or (None,), polarizations=args.polarizations,
@@ -140,6 +144,13 @@ def _plan(args) -> int:
         sweep = f", {len(args.light_angles)} light angles ({' '.join(f'{a:g}' for a in args.light_angles)} deg)"
     print(f"{path}: {len(session.spheres)} spheres, {len(session.shots)} shots planned{sweep}")
     return 0
+
+
+def _check_numbers(option: str, values, lo: float, hi: float, what: str) -> None:
+    """Refuse NaN, Inf and values outside lo..hi (inclusive) among ``values`` of ``option``."""
+    for v in values:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise UserError(option, f"expected {what} in {lo:g}..{hi:g}, got {v:g}")
 
 
 def _rig_options(args):

@@ -142,9 +142,18 @@ def check_rig_options(options: RigOptions) -> RigOptions:
         for key, flag in _SIM_OPTIONS:
             if getattr(options, key) is not None:
                 raise UserError(flag, "applies to the simulated camera only (--camera sim)")
-    for key in ("serial_timeout_s", "camera_timeout_s"):
-        if not getattr(options, key) > 0:
-            raise UserError(f"--{key[:-2].replace('_', '-')}", f"expected a positive time, got {getattr(options, key)}")
+    import math
+    for key, lo, hi in (("serial_timeout_s", 1e-3, 3600.0), ("camera_timeout_s", 1e-3, 86400.0),
+                        ("camera_settle_s", 0.0, 3600.0), ("light_arm_zero_deg", -360.0, 360.0)):
+        v = getattr(options, key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
+            flag = "--" + key.removesuffix("_s").removesuffix("_deg").replace("_", "-")
+            raise UserError(flag, f"expected a time in {lo:g}..{hi:g} s, got {v}" if key.endswith("_s")
+                            else f"expected an angle in {lo:g}..{hi:g} deg, got {v}")
+    for key, flag, lo, hi in (("width_px", "--width", 16, 20000), ("seed", "--seed", 0, 2**63 - 1)):
+        v = getattr(options, key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi):
+            raise UserError(flag, f"expected an integer {lo}..{hi}, got {v}")
     return replace(options, camera=camera)
 
 

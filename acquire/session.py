@@ -145,17 +145,21 @@ class _Reader:
         return val
 
     def number(self, t: dict, key: str, prefix: str, *, required: bool = True, positive: bool = False,
-               default: float | None = None) -> float | None:
+               default: float | None = None, bounds: tuple[float, float] | None = None) -> float | None:
         if key not in t:
             if required:
                 self.fail(prefix + key, "missing, expected a number")
             return default
-        v = t[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            self.fail(prefix + key, f"expected a finite number, got {v!r}")
+        v = _finite(t[key])
+        if v is None:
+            self.fail(prefix + key, f"expected a finite number, got {_shown(t[key])}")
         if positive and v <= 0:
-            self.fail(prefix + key, f"expected a positive number, got {v!r}")
-        return float(v)
+            self.fail(prefix + key, f"expected a positive number, got {_shown(t[key])}")
+        lo, hi = bounds or _BOUNDS.get(key, (-_LARGEST, _LARGEST))
+        if not lo <= v <= hi:
+            self.fail(prefix + key, f"{_shown(t[key])} is outside the physical range {lo:g}..{hi:g}"
+                      + (f" {_UNITS[key]}" if key in _UNITS else ""))
+        return v
 
     def string(self, t: dict, key: str, prefix: str, *, required: bool = True, default: str | None = None,
                choices: tuple[str, ...] | None = None) -> str | None:
@@ -179,19 +183,54 @@ class _Reader:
             return None
         v = t[key]
         sizes = (n,) if isinstance(n, int) else n
-        if (not isinstance(v, list) or len(v) not in sizes
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                           for x in v)):
-            self.fail(prefix + key, f"expected a list of {' or '.join(map(str, sizes))} finite numbers, got {v!r}")
-        v = tuple(float(x) for x in v)
+        values = [_finite(x) for x in v] if isinstance(v, list) else None
+        if values is None or len(v) not in sizes or any(x is None for x in values):
+            self.fail(prefix + key, f"expected a list of {' or '.join(map(str, sizes))} finite numbers, "
+                      f"got {_shown(v)}")
+        lo, hi = _BOUNDS.get(key, (-_LARGEST, _LARGEST))
         if unit:
-            norm = math.sqrt(sum(x * x for x in v))
+            norm = math.hypot(*values)
             if norm < 1e-9:
                 self.fail(prefix + key, "expected a direction, got the zero vector")
+            if not 1e-6 <= norm <= 1e6:
+                self.fail(prefix + key, f"expected a unit vector, got one of length {norm:.3g}")
             if abs(norm - 1.0) > 1e-3:
                 self.warnings.append(f"{self.path}: '{prefix}{key}' has length {norm:.4f}; normalised")
-            v = tuple(x / norm for x in v)
-        return v
+            return tuple(x / norm for x in values)
+        bad = [x for x in values if not lo <= x <= hi]
+        if bad:
+            self.fail(prefix + key, f"{bad[0]:g} is outside the physical range {lo:g}..{hi:g}")
+        return tuple(values)
+
+
+#: Physical range of each number session.toml holds (inclusive), refused outside with the key named:
+#: beyond these a number is a typo, and far beyond them the arithmetic overflows.
+_BOUNDS = {
+    "sensor_width_mm": (0.1, 1000.0), "sensor_height_mm": (0.1, 1000.0), "focal_length_mm": (0.1, 100000.0),
+    "distance_mm": (1.0, 1e7), "radius_mm": (0.1, 10000.0), "nominal_distance_mm": (1.0, 1e7),
+    "exposure_s": (1e-7, 86400.0), "turntable_deg": (-3600.0, 3600.0),
+    "principal_point_px": (-1e6, 1e6), "distortion": (-1e3, 1e3),
+}
+_UNITS = {"sensor_width_mm": "mm", "sensor_height_mm": "mm", "focal_length_mm": "mm", "distance_mm": "mm",
+          "radius_mm": "mm", "nominal_distance_mm": "mm", "exposure_s": "s", "turntable_deg": "deg"}
+_LARGEST = 1e12
+
+
+def _finite(v) -> float | None:
+    """``v`` as a finite float, or None: not a number, a bool, NaN, Inf, or an integer beyond a float."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _shown(v, limit: int = 40) -> str:
+    """``repr(v)`` cut to ``limit`` characters (a 400-digit integer is no message)."""
+    text = repr(v)
+    return text if len(text) <= limit else f"{text[:limit - 12]}... ({len(text)} characters)"
 
 
 def read_session(folder: str | Path) -> Session:

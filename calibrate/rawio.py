@@ -336,6 +336,42 @@ def _remosaic(rgb: np.ndarray, *, white: float, path: Path, wb=(1.0, 1.0, 1.0)) 
                      color_matrix=np.zeros((3, 3)), path=path)
 
 
+#: The most pixels a shot may claim (200 MP, above any camera's single frame): checked from the file's
+#: header before any pixel is read, so a corrupt or hostile header cannot ask for tens of GB.
+MAX_SHOT_PIXELS = 200_000_000
+
+
+def image_header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) that a TIFF or EXR file's header claims, read without its pixels; None for
+    other formats (OpenCV has its own limit, LibRaw too)."""
+    ext = path.suffix.lower()
+    try:
+        if ext == ".exr":
+            import OpenEXR
+            with OpenEXR.File(str(path), header_only=True) as f:
+                (x0, y0), (x1, y1) = (tuple(int(v) for v in c) for c in f.header()["dataWindow"])
+            return x1 - x0 + 1, y1 - y0 + 1
+        if ext in (".tif", ".tiff"):
+            import tifffile
+            with tifffile.TiffFile(str(path)) as tif:
+                page = tif.pages.first
+                return int(page.imagewidth), int(page.imagelength)
+    except (KeyError, ValueError, OSError, RuntimeError, IndexError, TypeError) as exc:
+        raise UserError(str(path), f"not a readable image header ({exc})") from None
+    return None
+
+
+def check_image_size(path: Path, max_pixels: int = MAX_SHOT_PIXELS) -> None:
+    """Refuse an image whose header claims more than ``max_pixels`` (before anything is allocated)."""
+    size = image_header_size(path)
+    if size is None:
+        return
+    w, h = size
+    if w < 1 or h < 1 or w * h > max_pixels:
+        raise UserError(str(path), f"the header claims {w} x {h} px ({w * h / 1e6:.0f} MP; at most "
+                        f"{max_pixels / 1e6:.0f} MP are read)", hint="the file is corrupt or not a shot of this rig")
+
+
 def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame, list[str]]:
     """Decode a shot: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB with ``allow_srgb``.
 
@@ -361,6 +397,7 @@ def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic
         return open_raw(path), []
     if not path.is_file():
         raise UserError(str(path), "shot file is missing", hint="check the 'file' of this shot in session.toml")
+    check_image_size(path)
     try:
         if ext == ".exr":
             import OpenEXR

@@ -543,6 +543,9 @@ def run_baseline_command(args) -> int:
             raise UserError("lut baseline", f"unknown baseline {args.name!r}, expected one of "
                             f"{', '.join(BASELINES)}", hint=did_you_mean(args.name, BASELINES))
         params = dict(_parse_param(t) for t in args.param)
+        for flag, value, lo in (("--width", args.width, 2), ("--height", args.height, 1)):
+            if not lo <= value <= 16384:
+                raise UserError(flag, f"expected {lo}..16384 texels, got {value}")
         try:
             lut = baseline_lut(args.name, width=args.width, height=args.height,
                                kappa_max_per_mm=args.kappa_max, u_axis=args.u_axis, **params)

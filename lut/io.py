@@ -179,7 +179,8 @@ def write_lut(lut: Lut, exr_path: str | Path, *, half: bool = False, json_path: 
     meta = lut.metadata()
     meta["pixel_type"] = "half" if half else "float"
     if half and float(np.abs(lut.values).max()) > 65504.0:
-        raise ValueError("values exceed the half-float range (65504)")
+        raise UserError(str(exr_path), f"values up to {float(np.abs(lut.values).max()):.6g} exceed the half-float "
+                        "range (65504)", hint="write FLOAT (drop --half / --half-float)")
     vals = lut.values.astype(np.float16 if half else np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "cdrf.json": json.dumps(meta, sort_keys=True)}
@@ -229,9 +230,8 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
                               f"got {lo} and {hi}")
     if not isinstance(meta["view_falloff"], dict) or "model" not in meta["view_falloff"]:
         raise _meta_error(where, "view_falloff", f"expected an object with a 'model', got {meta['view_falloff']!r}")
-    if "per_channel" in meta["view_falloff"]:          # R, G, B parameters of the model (lut.calibration)
-        from lut.calibration import read_view_falloff
-        read_view_falloff(meta["view_falloff"], str(where))
+    from lut.calibration import read_view_falloff        # the model, its numbers and per_channel, checked
+    read_view_falloff(meta["view_falloff"], str(where))
     mk = meta.get("measured_kappa_per_mm", [])
     if not isinstance(mk, list) or not all(isinstance(k, (int, float)) and not isinstance(k, bool) for k in mk):
         raise _meta_error(where, "measured_kappa_per_mm", f"expected a list of numbers, got {mk!r}")

@@ -100,6 +100,8 @@ def run(args) -> int:
     mode = args.mode or ("measured" if args.lut else "grid")
     grid = mode == "grid"
     modes = _grid_modes(args, bool(args.lut)) if grid else (mode,)
+    if not (math.isfinite(args.exposure_ev) and -64.0 <= args.exposure_ev <= 64.0):
+        raise UserError("--exposure-ev", f"expected stops in -64..64, got {args.exposure_ev:g}")
     if args.turntable < 1:
         raise UserError("--turntable", f"expected a frame count >= 1, got {args.turntable}")
     orbit = args.orbit_deg or ((180.0, 10.0) if source == "builtin:blobby" and not args.up else (0.0, 10.0))

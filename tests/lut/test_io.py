@@ -277,7 +277,7 @@ def test_wrongly_typed_optional_keys(tmp_path, key, value):
 
 
 def test_half_refuses_values_beyond_half_range(tmp_path):
-    with pytest.raises(ValueError, match="half"):
+    with pytest.raises(UserError, match="half-float range"):
         write_lut(Lut(values=np.full((2, 2, 3), 1e5)), tmp_path / "big.exr", half=True)
     assert not (tmp_path / "big.exr").exists()
 
