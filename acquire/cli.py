@@ -128,7 +128,6 @@ def _plan(args) -> int:
     _check_numbers("--exposures", args.exposures, 1e-7, 86400.0, "exposure times in seconds")
     _check_numbers("--turntable", args.turntable or (), -3600.0, 3600.0, "turntable angles in degrees")
     _check_numbers("--light-direction", args.light_direction or (), -1e6, 1e6, "direction components")
-    _check_numbers("--light-angles", args.light_angles or (), -180.0, 180.0, "light angles in degrees")
     if not 0 <= args.darks <= 1000:
         raise UserError("--darks", f"expected a number of dark frames 0..1000, got {args.darks}")
     try:
@@ -174,16 +173,24 @@ def _rig_options(args):
 
 
 def _run(args) -> int:
-    from dataclasses import replace
-
-    from acquire.engine import run_capture, session_progress
-    from acquire.rigs import build_rig, check_rig_options, write_rig_options
+    from acquire.engine import session_lock
+    from acquire.rigs import check_rig_options
     from acquire.session import read_session
 
     session = read_session(args.session)
     for w in session.warnings:
         print(f"warning: {w}", file=sys.stderr)
     options = check_rig_options(_rig_options(args))
+    with session_lock(session.folder):          # before the first write: a refused run changes nothing
+        return _run_locked(args, session, options)
+
+
+def _run_locked(args, session, options) -> int:
+    from dataclasses import replace
+
+    from acquire.engine import run_capture, session_progress
+    from acquire.rigs import build_rig, write_rig_options
+
     before = session_progress(session)
     counter = {"done": len(before.done), "total": len(session.shots)}
 
@@ -191,10 +198,9 @@ def _run(args) -> int:
         return f"[{min(counter['done'] + 1, counter['total']):>3}/{counter['total']}] "
 
     if not before.missing:
-        print(f"{session.name}: all {counter['total']} shots are recorded; nothing to do")
         for w in before.warnings:
             print(f"warning: {w}", file=sys.stderr)
-        return 0
+        return _final(args, session, "complete", "", nothing_to_do=True)
     try:
         rig = build_rig(session, options, prefix=prefix, say=lambda text: print(text, flush=True))
     except OSError as exc:  # the simulator's files on a full or read-only disk
@@ -218,17 +224,35 @@ def _run(args) -> int:
             elif ev.kind == "warning":
                 print(f"warning: {ev.detail}", file=sys.stderr, flush=True)
 
-        result = run_capture(rig, session, progress=progress)
+        result = run_capture(rig, session, progress=progress, lock_held=True)
     finally:
         rig.close()
-    summary = f"{result.shots_done} of {result.shots_total} shots recorded"
-    if result.status == "complete":
+    return _final(args, session, result.status, result.reason)
+
+
+def _final(args, session, status: str, reason: str, *, nothing_to_do: bool = False) -> int:
+    """The run's last message: the shots on disk and whole (size and sha256 against the journal)."""
+    from acquire.engine import verify_recorded
+
+    valid, problems = verify_recorded(session)
+    total = len(session.shots)
+    summary = f"{len(valid)} of {total} shots recorded"
+    if nothing_to_do and not problems:
+        print(f"{session.name}: all {total} shots are recorded; nothing to do")
+        return 0
+    for p in problems:
+        print(f"warning: {p}", file=sys.stderr)
+    if status == "complete" and not problems:
         print(f"complete: {summary}")
         return 0
-    if result.status == "stopped":
-        print(f"stopped: {result.reason}; {summary}. Run 'acquire run {args.session}' to go on.")
+    if status == "complete":
+        print(f"failed: {len(problems)} recorded shot(s) missing or damaged on disk; {summary} and whole",
+              file=sys.stderr)
+        return 1
+    if status == "stopped":
+        print(f"stopped: {reason}; {summary}. Run 'acquire run {args.session}' to go on.")
         return 130
-    print(f"failed: {result.reason}", file=sys.stderr)
+    print(f"failed: {reason}", file=sys.stderr)
     print(f"{summary}; fix the cause, then run 'acquire run {args.session}' again to resume.", file=sys.stderr)
     return 1
 

@@ -146,19 +146,46 @@ def session_progress(session: Session) -> SessionProgress:
                            missing=tuple(f for f in files if f not in done_files), warnings=tuple(warnings))
 
 
+def verify_recorded(session: Session) -> tuple[list[str], list[str]]:
+    """The recorded shots that are on disk and whole (size and sha256 as the journal recorded them),
+    and a line for each that is not: what a run's final message counts, not what was journaled."""
+    journal = read_journal(session.folder)
+    valid, problems = [], []
+    for shot in session.shots:
+        rec = journal.record(shot.file)
+        if rec is None:
+            continue
+        path = session.shot_path(shot)
+        if not path.is_file():
+            problems.append(f"{shot.file}: recorded but missing on disk; restore it from backup "
+                            "(acquire never retakes a recorded shot)")
+            continue
+        size = path.stat().st_size
+        if isinstance(rec.get("bytes"), int) and size != rec["bytes"]:
+            problems.append(f"{shot.file}: {size} bytes on disk, {rec['bytes']} when recorded; restore it from backup")
+            continue
+        if isinstance(rec.get("sha256"), str) and file_sha256(path) != rec["sha256"]:
+            problems.append(f"{shot.file}: its sha256 differs from the one recorded at capture (the file was changed); "
+                            "restore it from backup")
+            continue
+        valid.append(shot.file)
+    return valid, problems
+
+
 @contextlib.contextmanager
-def session_lock(folder: Path):
+def session_lock(folder: Path, *, what: str = "acquire run"):
     """Hold an exclusive flock on the session folder itself for one run (no lock file; the kernel
     releases it when the process ends, SIGKILL included).
 
     Two runs on one session would both take the missing shots, and the second rename would replace
-    a file the first had recorded. Where the filesystem cannot lock (some network shares) the run
-    goes on unlocked.
+    a file the first had recorded. ``acquire run`` takes it before its first write (simulation.json,
+    truth.json, rig.json) and hands the run to :func:`run_capture` with ``lock_held=True``. Where
+    the filesystem cannot lock (some network shares) the run goes on unlocked.
 
     Raises
     ------
     UserError
-        When another process holds the lock.
+        When another process (or another holder in this one) holds the lock.
     """
     try:
         import fcntl
@@ -171,7 +198,7 @@ def session_lock(folder: Path):
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             if exc.errno in (_errno.EWOULDBLOCK, _errno.EAGAIN):
-                raise UserError(str(folder), "another 'acquire run' is using this session",
+                raise UserError(str(folder), f"another '{what}' is using this session",
                                 "wait for it to finish, or stop it (Ctrl-C) first") from None
         yield
     finally:
@@ -384,7 +411,7 @@ def _preflight(rig: Rig, session: Session, steps: list[Step], done: set[str]) ->
 
 
 def run_capture(rig: Rig, session: Session, *, progress: Callable[[CaptureEvent], None] | None = None,
-                stop: threading.Event | None = None) -> CaptureResult:
+                stop: threading.Event | None = None, lock_held: bool = False) -> CaptureResult:
     """Execute every missing shot of ``session`` on ``rig`` (module docstring for the guarantees).
 
     Parameters
@@ -393,6 +420,8 @@ def run_capture(rig: Rig, session: Session, *, progress: Callable[[CaptureEvent]
         Called with a :class:`CaptureEvent` after every step.
     stop : threading.Event, optional
         Set it to stop between steps (Ctrl-C sets it too when run in the main thread).
+    lock_held : bool
+        The caller holds :func:`session_lock` already (taken before its own first write).
 
     Returns
     -------
@@ -415,7 +444,8 @@ def run_capture(rig: Rig, session: Session, *, progress: Callable[[CaptureEvent]
     folder = session.folder
     with _Stopper(stop) as stopper, contextlib.ExitStack() as held:
         try:
-            held.enter_context(session_lock(folder))
+            if not lock_held:
+                held.enter_context(session_lock(folder))
             if repair_torn_tail(folder):
                 warn(f"{folder / JOURNAL_FILE}: cut an incomplete last line (interrupted write)")
             journal = read_journal(folder)

@@ -175,7 +175,7 @@ class SimCamera:
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
         return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
                          white_level=self.world.sensor.white_level_dn,
-                         as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s)
+                         as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s, iso=100)
 
 
 class SimOperator:
@@ -195,10 +195,28 @@ def load_sim_config(folder: Path, **overrides) -> SimConfig:
             cfg = SimConfig.from_json(json.loads(path.read_text(encoding="utf-8")))
         except (ValueError, TypeError) as exc:
             raise UserError(str(path), f"not a simulation settings file ({exc})") from None
-        if overrides:
-            cfg = replace(cfg, **overrides)
+        changed = {k: v for k, v in overrides.items() if getattr(cfg, k) != v}
+        if changed:
+            _refuse_change_after_shots(folder, cfg, changed)
+            cfg = replace(cfg, **changed)
         return cfg
     return SimConfig(**overrides)
+
+
+_FLAGS = {"width_px": "--width", "seed": "--seed", "view_model": "--view-model"}
+
+
+def _refuse_change_after_shots(folder: Path, cfg: SimConfig, changed: dict) -> None:
+    """Options that shape the simulated images are fixed once a shot is recorded: a resumed session
+    with another width or seed would mix images of two worlds and call itself complete."""
+    from acquire.journal import read_journal
+
+    if not read_journal(folder).records:
+        return
+    key, value = next(iter(changed.items()))
+    raise UserError(_FLAGS.get(key, key), f"{value} differs from {getattr(cfg, key)} that the recorded shots of "
+                    f"{folder} were simulated with ({SIM_FILE})",
+                    hint=f"drop {_FLAGS.get(key, key)} to resume as before, or plan a new session")
 
 
 def make_sim_rig(session: Session, config: SimConfig) -> Rig:
