@@ -23,12 +23,13 @@ preview's pixel ``j`` covers full-resolution pixels ``2j, 2j + 1`` (x_full = 2 x
 from __future__ import annotations
 
 import base64
-import html
+import functools
 import io
 import math
 from pathlib import Path
 
 import numpy as np
+from markupsafe import Markup, escape
 
 from acquire.fileio import write_text_atomic
 from acquire.optics import angle_between, intersect_sphere
@@ -239,7 +240,7 @@ def _sphere_figure(result, s):
                 transform=ax.transAxes)
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
-    fig.text(0.5, 0.995, f"{s.spec.id}: r = {s.spec.radius_mm:g} mm, d = {fit.distance_mm:.1f} mm, "
+    fig.text(0.5, 0.995, f"{_mpl(s.spec.id)}: r = {s.spec.radius_mm:g} mm, d = {fit.distance_mm:.1f} mm, "
              f"β = {_deg(fit.beta_rad):.2f}°\nsilhouette rms {fit.rms_px:.2f} px · centre ({ex:.1f}, {ey:.1f}) px",
              ha="center", va="top", fontsize=7.5)
     return fig
@@ -347,7 +348,7 @@ def _profiles_grid_figure(result, built):
                     transform=ax.get_xaxis_transform())
         rel = se[meas & (th <= 90)] / np.maximum(np.abs(corr[meas & (th <= 90)]), 1e-30)
         rel_lit = float(np.median(rel)) if rel.size else math.nan
-        ax.set_title(f"{s.spec.id}  (r = {s.spec.radius_mm:g} mm)", fontsize=8.5, pad=3, y=1.0)
+        ax.set_title(f"{_mpl(s.spec.id)}  (r = {s.spec.radius_mm:g} mm)", fontsize=8.5, pad=3, y=1.0)
         ax.text(0.97, 0.96, f"measured {lo:.0f}–{hi:.0f}°, β = {beta:.2f}°\n"
                 f"σ/value at θ ≤ 90°: {100 * rel_lit:.2g} %\n"
                 f"bins filled inside: {int(holes.sum())}/{int(span.sum())}",
@@ -545,7 +546,7 @@ def _coverage_figure(result):
         mp = np.where(np.isfinite(p.min_phi_deg), p.min_phi_deg, np.inf)
         mp = np.minimum(np.minimum(mp, np.roll(mp, 1)), np.roll(mp, -1))
         mp = np.where(np.isfinite(mp), mp, np.nan)
-        ax.plot(p.theta_deg, mp, color=c, lw=1.2, label=f"{s.spec.id} ({s.light_directions} light dir.)")
+        ax.plot(p.theta_deg, mp, color=c, lw=1.2, label=f"{_mpl(s.spec.id)} ({s.light_directions} light dir.)")
         ax2.semilogy(p.theta_deg, np.maximum(p.count, 0.5), color=c, lw=1.0)
     ax.set_xlim(0, 180)
     ax.set_ylim(0, 90)
@@ -609,7 +610,7 @@ def _lut_figure(result, built):
                            for i, (nm, c) in enumerate(zip(MASK_NAMES, MASK_COLOURS))],
                   fontsize=7, loc="lower center", framealpha=0.9)
     axs[2].set_title(f"mask ({total} cells)", fontsize=9, y=1.0)
-    by_k = {round(1.0 / s.spec.radius_mm, 9): s.spec.id for s in result.spheres}
+    by_k = {round(1.0 / s.spec.radius_mm, 9): _mpl(s.spec.id) for s in result.spheres}
     for ax in axs:
         for k in lut.measured_kappa_per_mm:
             ax.axhline(k, color="w" if ax is not axs[2] else "k", lw=0.5, ls=":", alpha=0.7)
@@ -681,13 +682,21 @@ ul.warn li{margin:3px 0;color:#7a3600} code{font-size:.92em}
 """
 
 
-def _e(x) -> str:
-    return html.escape(str(x), quote=True)
+def _e(x) -> Markup:
+    """``x`` as HTML text: escaped (``<``, ``&``, quotes), unless it is already :class:`Markup`."""
+    return escape(x)
+
+
+def _mpl(text) -> str:
+    """A sphere id or other session text for a matplotlib label: ``$`` would start mathtext."""
+    return str(text).replace("$", r"\$")
 
 
 def _img(png: bytes, alt: str, cls: str = "fig") -> str:
-    return (f'<img class="{cls}" alt="{_e(alt)}" '
-            f'src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}">')
+    """An ``<img>`` with the PNG inline, as HTML text (``alt`` escaped). A plain str, so that adding
+    literal HTML to it does not escape that (``Markup + str`` would)."""
+    return str(Markup('<img class="{}" alt="{}" src="data:image/png;base64,{}">').format(
+        cls, alt, base64.b64encode(png).decode("ascii")))
 
 
 def _num(x, fmt: str = ".2f", none: str = "—") -> str:
@@ -701,13 +710,10 @@ def _num(x, fmt: str = ".2f", none: str = "—") -> str:
 
 
 def _table(header: list[str], rows: list[list[str]], *, left: int = 1, row_class=None) -> str:
-    th = "".join(f'<th class="l">{h}</th>' if i < left else f"<th>{h}</th>" for i, h in enumerate(header))
-    body = []
-    for k, r in enumerate(rows):
-        cls = f' class="{row_class[k]}"' if row_class and row_class[k] else ""
-        body.append(f"<tr{cls}>" + "".join(f'<td class="l">{c}</td>' if i < left else f"<td>{c}</td>"
-                                            for i, c in enumerate(r)) + "</tr>")
-    return f"<table><tr>{th}</tr>{''.join(body)}</table>"
+    """A table from the ``table`` macro of the report template: every header and cell is escaped
+    unless it is :class:`Markup` (HTML this module built, its inserted values escaped). Returned as
+    HTML text, a plain str (``str + Markup`` would escape the str)."""
+    return str(_template().module.table(header, rows, left, row_class or [""] * len(rows)))
 
 
 def _all_warnings(result) -> tuple[list[str], dict[str, list[str]]]:
@@ -728,10 +734,10 @@ def _pm(value, stderr) -> str:
     return f"{v:.{dec}f} ± {se:.{dec}f}"
 
 
-def _param_text(fit) -> str:
-    parts = [f"{_e(k)} = {_pm(v, fit.stderr.get(f'{k}_stderr'))}" for k, v in fit.params.items()
+def _param_text(fit) -> Markup:
+    parts = [Markup("{} = {}").format(k, _pm(v, fit.stderr.get(f"{k}_stderr"))) for k, v in fit.params.items()
              if k not in ("model", "per_channel")]
-    return ", ".join(parts) or "—"
+    return Markup(", ").join(parts) or Markup("—")
 
 
 def _is_chosen(fit, chosen) -> bool:
@@ -748,11 +754,7 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     chosen = result.falloff
     chosen_name = chosen.params.get("model", "?")
     sess = result.session
-    out = [f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
-           f"<title>Calibration report: {_e(sess.name)}</title><style>{CSS}</style></head><body>"]
-    out.append(f"<h1>Calibration report: {_e(sess.name)}</h1>"
-               f"<p class=\"note\">{_e(sess.material)} · {len(result.spheres)} spheres · channels "
-               f"<b>{_e(opts.channels)}</b> · {_e(SOFTWARE)}</p>")
+    out = []
     out.append('<div class="strip">'
                + (f'<span class="badge warn">⚠ {n_warn} warning{"s" if n_warn != 1 else ""}</span>' if n_warn
                   else '<span class="badge ok">✓ no warnings</span>')
@@ -876,12 +878,7 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     out.append('<h2 id="qa">QA flags</h2>')
     if n_warn == 0:
         out.append('<p class="ok">✓ No warnings: every check passed.</p>')
-    if session_w:
-        out.append("<p>Session and fits:</p><ul class=\"warn\">" + "".join(f"<li>{_e(w)}</li>" for w in session_w)
-                   + "</ul>")
-    if any(per.values()):
-        out.append("<p>Per sphere:</p><ul class=\"warn\">"
-                   + "".join(f"<li><b>{_e(sid)}</b>: {_e(w)}</li>" for sid, ws in per.items() for w in ws) + "</ul>")
+    out.append(str(_template().module.warnings(session_w, [(sid, w) for sid, ws in per.items() for w in ws])))
     out.append('<p class="note">The numbers the checks look at, per sphere:</p>')
     qa = []
     for s in result.spheres:
@@ -895,7 +892,7 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
                    _e(s.pixels_used if getattr(s, "pixel_stride", 1) == 1
                       else f"{s.pixels_used} (1 in {s.pixel_stride}x{s.pixel_stride})"),
                    _num(min_n, ".0f"), _e(len(s.shots)),
-                   f'<span class="bad">{len(ws)}</span>' if ws else '<span class="ok">0</span>'])
+                   Markup('<span class="bad">{}</span>').format(len(ws)) if ws else Markup('<span class="ok">0</span>')])
     out.append(_table(["sphere", "silhouette rms (px)", "arc fraction", "edge points", "quads used",
                        "fewest pixels in a measured θ bin", "shots", "warnings"], qa))
 
@@ -911,14 +908,24 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
         ["camera image (px)", f"{cam.width_px} × {cam.height_px}"],
         ["focal length (px)", _num(cam.focal_px, ".2f")],
         ["principal point (px)", f"{cam.cx:.2f}, {cam.cy:.2f}"],
-        ["view model chosen", f"{_e(chosen_name)}"
+        ["view model chosen", _e(chosen_name)
          + (" (auto: smaller residual)" if getattr(opts, "view_model", "") == "auto" else " (as asked)")],
         ["warnings", _e(n_warn)],
     ], left=2))
     out.append("</div>")
     out.append(_view_model_table(result, title=False))
-    out.append("</body></html>\n")
-    return "\n".join(out)
+    body = Markup("\n").join(Markup(x) for x in out)      # fragments built here, their values escaped
+    return str(_template().module.page(sess.name, sess.material, len(result.spheres), opts.channels, SOFTWARE,
+                                       Markup(CSS), body)) + "\n"
+
+
+@functools.cache
+def _template():
+    """The report's Jinja2 template (package data ``calibrate/templates/report.html.j2``), autoescaping."""
+    import jinja2
+    env = jinja2.Environment(loader=jinja2.PackageLoader("calibrate", "templates"), autoescape=True,
+                             undefined=jinja2.StrictUndefined, trim_blocks=False)
+    return env.get_template("report.html.j2")
 
 
 def _channel_falloff_table(result) -> str:
