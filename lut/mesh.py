@@ -269,6 +269,30 @@ def _scene_instances(scene) -> list:
     return out
 
 
+def _text_source(p: Path, suffix: str):
+    """(a UTF-8 file object, a note) for an OBJ that is not valid UTF-8, else (None, None).
+
+    OBJ is text whose numbers are ASCII; bytes of another encoding turn up in comments and names
+    (``# café`` in Latin-1). trimesh would guess the encoding with charset-normalizer, a guess and
+    another dependency; here such bytes are replaced by U+FFFD and the mesh says so. A replaced byte
+    inside a vertex or face line makes that line unreadable, and the file is refused as before.
+    """
+    if suffix != ".obj":
+        return None, None
+    import io
+    data = p.read_bytes()
+    try:
+        data.decode("utf-8")
+        return None, None
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        text = data.decode("utf-8", errors="replace")
+        bad = text.count("\ufffd") - data.decode("utf-8", errors="ignore").count("\ufffd")
+        note = (f"{p}: {bad} byte sequence(s) that are not UTF-8 (first on line {line}) read as U+FFFD; "
+                "they can only be in comments or names: the geometry is ASCII")
+        return io.BytesIO(text.encode("utf-8")), note
+
+
 def load_mesh(path) -> Mesh:
     """Read a triangle mesh (OBJ, PLY, STL, glTF, GLB) through trimesh and clean it.
 
@@ -309,14 +333,19 @@ def load_mesh(path) -> Mesh:
         _warnings.simplefilter("always")
         import trimesh
 
+        source, decoded_note = _text_source(p, suffix)
         try:
-            scene = trimesh.load_scene(str(p), file_type=suffix[1:], process=False)
+            if source is None:
+                scene = trimesh.load_scene(str(p), file_type=suffix[1:], process=False)
+            else:
+                scene = trimesh.load_scene(source, file_type=suffix[1:], process=False,
+                                           resolver=trimesh.resolvers.FilePathResolver(str(p)))
             instances = _scene_instances(scene)
         except Exception as exc:  # noqa: BLE001 - trimesh raises many types for bad files
             detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             raise UserError(where, f"not a readable {suffix[1:].upper()} mesh ({detail})",
                             "open it in a mesh editor and export it again") from exc
-    notes = [f"trimesh: {w.message}" for w in caught]
+    notes = [f"trimesh: {w.message}" for w in caught] + ([decoded_note] if decoded_note else [])
     meshes = [(g, t) for g, t in instances if isinstance(g, trimesh.Trimesh) and len(g.faces)]
     if not meshes:
         kinds = sorted({type(g).__name__ for g, _ in instances}) or ["nothing"]
