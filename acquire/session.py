@@ -319,6 +319,7 @@ def read_session(folder: str | Path) -> Session:
     if not isinstance(shots_raw, list):
         r.fail("shots", "expected an array of [[shots]] tables")
     shots = []
+    files: dict[Path, int] = {}
     for i, t in enumerate(shots_raw):
         pre = f"shots[{i}]."
         if not isinstance(t, dict):
@@ -330,7 +331,11 @@ def read_session(folder: str | Path) -> Session:
             r.fail(pre + "sphere", f"names no sphere: {sphere!r} (spheres are {', '.join(ids)})",
                    did_you_mean(sphere, ids))
         file = r.string(t, "file", pre)
-        resolve_shot_path(folder, file, where=f"{path} key '{pre}file'")
+        full = resolve_shot_path(folder, file, where=f"{path} key '{pre}file'")
+        if full in files:
+            r.fail(pre + "file", f"{file!r} is also the file of shots[{files[full]}]: one photograph cannot be "
+                   "two shots", "name each shot's own file")
+        files[full] = i
         shots.append(Shot(
             file=file, sphere=sphere, kind=kind,
             polarization=r.string(t, "polarization", pre, required=False, default="cross",

@@ -69,6 +69,8 @@ class CalibrationOptions:
     pixel_stride: int = 0
     workers: int = 0
     per_channel_falloff: bool = False
+    accept_metadata_mismatch: bool = False
+    accept_changed_files: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.pixel_stride, int) and 0 <= self.pixel_stride <= 16):
@@ -114,6 +116,7 @@ class CalibrationResult:
     falloff_alternatives: dict
     camera: PinholeCamera
     warnings: list[str] = field(default_factory=list)
+    waived_checks: list[dict] = field(default_factory=list)   # shot checks an option accepted (integrity)
 
     @property
     def channel_names(self) -> tuple[str, ...]:
@@ -684,14 +687,29 @@ def _map_spheres(fn, jobs: list, workers: int) -> list:
 def calibrate_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions(), *,
                       progress: Callable[[str], None] | None = None) -> CalibrationResult:
     """Calibrate a session folder: every sphere's geometry and phi = 0 theta profile, and the view falloff."""
+    from calibrate.integrity import start_shot_checks
+
     progress = progress or (lambda msg: None)
     session = read_session(folder)
-    warnings = list(session.warnings)
     for shot in session.shots:                                   # fail early, before any heavy work
         p = session.shot_path(shot)
         if not p.is_file():
             raise UserError(str(p), f"shot file is missing (session.toml shot '{shot.file}')",
                             hint="check the path, or run 'acquire status' to see what was captured")
+    checks = start_shot_checks(session, accept_metadata_mismatch=options.accept_metadata_mismatch,
+                               accept_changed_files=options.accept_changed_files)
+    try:
+        result = _calibrate(session, options, progress, list(session.warnings) + checks.warnings)
+    except UserError:
+        checks.finish()           # a changed file explains a failure better than what it caused
+        raise
+    checks.finish()
+    result.warnings += [w for w in checks.warnings if w not in result.warnings]
+    result.waived_checks = checks.waived
+    return result
+
+
+def _calibrate(session: Session, options: CalibrationOptions, progress, warnings: list) -> CalibrationResult:
     corr = _corrections(session)
     jobs = []
     for spec in session.spheres:

@@ -186,6 +186,7 @@ def open_raw(path: str | Path) -> RawMosaic:
             or np.shape(tile) != (2, 2):
         raise UserError(str(path), f"not a 3-colour 2x2 Bayer RAW (colors {desc!r}, CFA tile "
                         f"{None if tile is None else np.shape(tile)}, shape {mosaic.shape})")
+    check_levels(path, black, white)
     colors = np.roll(np.asarray(tile, dtype=np.int8), (-margins[0], -margins[1]), axis=(0, 1))
     # LibRaw's colour indices point into color_desc (e.g. 'RGBG'); map them to R, G, B.
     lut = np.array(["RGB".index(ch) if ch in "RGB" else 1 for ch in desc[:4].ljust(4, "G")], dtype=np.int8)
@@ -432,8 +433,67 @@ def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic
     elif img.dtype == np.uint16:
         white = 65535.0
     elif np.issubdtype(img.dtype, np.floating):
+        check_finite(path, img)
         finite = img[np.isfinite(img)]
         white = float(finite.max()) * 1.0001 + 1e-30 if finite.size else 1.0
     else:
         raise UserError(str(path), f"unsupported pixel type {img.dtype}, expected uint8, uint16 or float")
     return _remosaic(img.astype(np.float32), white=white, path=path), warnings
+
+
+# --------------------------------------------------------------------------- what a shot says of itself
+@dataclass(frozen=True)
+class ShotMetadata:
+    """What a shot file says of itself, read from its header (no pixels decoded).
+
+    ``exposure_s`` and ``iso`` are None where the file does not say (LibRaw reports 0; RGB images).
+    """
+    path: Path
+    width_px: int
+    height_px: int
+    exposure_s: float | None = None
+    iso: float | None = None
+
+
+def shot_metadata(path: str | Path) -> ShotMetadata:
+    """The size, ExposureTime and ISO a RAW's metadata (via LibRaw) or an RGB image's header hold.
+
+    Raises
+    ------
+    UserError
+        A file LibRaw or the image reader cannot open.
+    """
+    import math
+
+    path = Path(path)
+    size = image_header_size(path) if path.suffix.lower() in RGB_EXTENSIONS else None
+    if path.suffix.lower() in RGB_EXTENSIONS:
+        return ShotMetadata(path, *(size or (0, 0)))
+    import rawpy
+    try:
+        with rawpy.imread(str(path)) as raw:
+            other, sizes = raw.other, raw.sizes
+    except rawpy.LibRawError as exc:
+        raise UserError(str(path), f"not a RAW file LibRaw can read ({type(exc).__name__}: {exc})",
+                        hint="copy the file again from the camera card") from None
+
+    def known(v) -> float | None:
+        v = float(v)
+        return v if math.isfinite(v) and v > 0 else None
+    return ShotMetadata(path, int(sizes.width), int(sizes.height), known(other.shutter_speed), known(other.iso_speed))
+
+
+def check_levels(path: Path, black, white: float) -> None:
+    """Refuse a RAW whose black level reaches its white level: no photosite could hold a signal."""
+    top = float(np.max(black)) if np.size(black) else 0.0
+    if not (np.isfinite(top) and np.isfinite(white)) or top >= white:
+        raise UserError(str(path), f"BlackLevel {top:g} is not below WhiteLevel {white:g}: no signal can be "
+                        "measured", hint="the file's metadata is damaged; copy it again from the camera card")
+
+
+def check_finite(path: Path, img: np.ndarray) -> None:
+    """Refuse a float image holding NaN or Inf (a linear shot has neither; clipping is a finite value)."""
+    bad = int(img.size - np.count_nonzero(np.isfinite(img)))
+    if bad:
+        raise UserError(str(path), f"{bad} NaN or Inf values among {img.size} (expected finite linear values)",
+                        hint="export the image again from the RAW converter")

@@ -115,9 +115,12 @@ def test_bad_input_missing_outside_notraw_truncated(sample_session, capsys):
 
 
 def test_bad_input_sphere_not_found_and_frame_edge(sample_session, capsys):
-    # the dark frame named as a sphere's shot: nothing in it rises above the background
-    _edit_toml(sample_session, "raw/r30_cross_250ms.dng", "raw/dark_250ms_00.dng")
-    first = _fail(sample_session, capsys, "dark_250ms_00.dng", "sphere r30", "no sphere found")
+    # a copy of the dark frame named as a sphere's shot: nothing in it rises above the background (the
+    # dark frame itself would be one file for two shots, refused before: tests/calibrate/test_shot_integrity.py)
+    import shutil
+    shutil.copy(sample_session / "raw" / "dark_250ms_00.dng", sample_session / "raw" / "dark_copy.dng")
+    _edit_toml(sample_session, "raw/r30_cross_250ms.dng", "raw/dark_copy.dng")
+    first = _fail(sample_session, capsys, "dark_copy.dng", "sphere r30", "no sphere found")
     assert first
 
 
