@@ -111,6 +111,17 @@ def leftover_temporaries(session: Session) -> list[Path]:
     return sorted(found)
 
 
+def leftover_calibrations(folder: Path, name: str = "calib") -> list[Path]:
+    """Folders a killed ``calibrate`` left beside ``folder/calib`` (``calib.tmp-*`` while it wrote,
+    ``.calib.old-*`` between its two renames; ``calibrate.outputs.output_set`` names them)."""
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return []
+    return sorted(Path(folder) / e.name for e in entries if e.is_dir(follow_symlinks=False)
+                  and (e.name.startswith(f"{name}.tmp-") or e.name.startswith(f".{name}.old-")))
+
+
 def session_progress(session: Session) -> SessionProgress:
     """Recorded and missing shots, with every warning a person should see before calibrating.
 
@@ -141,6 +152,8 @@ def session_progress(session: Session) -> SessionProgress:
                             "adopts it if LibRaw reads it")
     for tmp in leftover_temporaries(session):
         warnings.append(f"{tmp}: leftover temporary of an interrupted write; the next 'acquire run' removes it")
+    for tmp in leftover_calibrations(session.folder):
+        warnings.append(f"{tmp}: leftover of an interrupted calibrate; the next 'calibrate' removes it")
     files = [s.file for s in session.shots]
     return SessionProgress(done=tuple(f for f in files if f in done_files),
                            missing=tuple(f for f in files if f not in done_files), warnings=tuple(warnings))

@@ -57,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
     p.add_argument("--check-polarization", action="store_true",
                    help="require the cross-polarization check (a parallel shot beside a cross one for some sphere)")
+    p.add_argument("--accept-metadata-mismatch", action="store_true",
+                   help="use session.toml's exposure_s even where the RAW's ExposureTime (or the journal) says "
+                        "otherwise, or the shots' ISO differ (recorded in summary.json as waived_checks)")
+    p.add_argument("--accept-changed-files", action="store_true",
+                   help="use shots whose size or sha256 differs from what journal.jsonl recorded at capture "
+                        "(recorded in summary.json as waived_checks)")
     p.add_argument("--no-report", action="store_true", help="skip report.html (saves about 2 s)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
@@ -102,18 +108,27 @@ def _run(args) -> int:
     opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
                               check_polarization=args.check_polarization, fast=args.fast,
                               allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers,
-                              per_channel_falloff=args.per_channel_falloff)
-    result = calibrate_session(args.session, opts, progress=progress)
-    products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
-                              method=args.interpolation)
-    if args.strict and result.warnings:
-        raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: {result.warnings[0]}")
+                              per_channel_falloff=args.per_channel_falloff,
+                              accept_metadata_mismatch=args.accept_metadata_mismatch,
+                              accept_changed_files=args.accept_changed_files)
+    from calibrate.outputs import output_set
+
     out = args.out or Path(args.session) / "calib"
-    files = write_products(result, products, out, half=args.half_float)
-    if not args.no_report:
-        from calibrate.report import write_report
-        progress("writing the report")
-        files.append(write_report(result, products.built, out / "report.html"))
+    # the whole set is written into a fresh folder beside `out` and swapped in at the end, under a
+    # per-output lock taken first (a second calibrate of the same folder is refused at once)
+    with output_set(out, say=lambda text: print(text, file=sys.stderr, flush=True)) as staging:
+        result = calibrate_session(args.session, opts, progress=progress)
+        products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
+                                  method=args.interpolation)
+        if args.strict and result.warnings:
+            raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: "
+                            f"{result.warnings[0]}")
+        files = write_products(result, products, staging, half=args.half_float)
+        if not args.no_report:
+            from calibrate.report import write_report
+            progress("writing the report")
+            files.append(write_report(result, products.built, staging / "report.html"))
+    files = [out / Path(f).relative_to(staging) for f in files]
     print(format_summary(result, products, files))
     return 0
 

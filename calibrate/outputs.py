@@ -4,14 +4,18 @@ Formats: FORMATS.md section 2 (``cdrf-calibration/1``). Every file is written wh
 """
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
 import io
 import math
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from acquire import SOFTWARE
+from acquire.errors import UserError
 from acquire.fileio import write_json_atomic, write_text_atomic
 from calibrate.pipeline import CalibrationResult
 
@@ -77,6 +81,7 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
         "options": {k: v for k, v in vars(result.options).items()},
         "spheres": spheres,
         "warnings": result.warnings,
+        "waived_checks": list(result.waived_checks),
     }
     if lut_report:
         out["lut"] = lut_report
@@ -110,3 +115,143 @@ def write_summary(result: CalibrationResult, out_dir: Path, *, lut_report: dict 
     write_json_atomic(out_dir / "summary.json", summary)
     write_text_atomic(out_dir / "profiles.csv", text)
     return [out_dir / "summary.json", out_dir / "profiles.csv"]
+
+
+# --------------------------------------------------------------------------- calib/ as one set
+#: What calibrate writes into its output folder; a folder holding anything else is not replaced.
+PRODUCT_FILES = ("summary.json", "profiles.csv", "lut.exr", "lut.json", "lut_sigma.exr", "lut_sigma.json",
+                 "lut_mask.png", "report.html")
+STAGING_MARK = ".tmp-"      # calib.tmp-<pid>-<random>: the new set while it is written
+ASIDE_MARK = ".old-"        # .calib.old-<pid>-<random>: the old set between two renames (no RENAME_EXCHANGE)
+
+
+def leftover_outputs(out: Path) -> list[Path]:
+    """Folders an interrupted calibrate left beside ``out`` (its staging and set-aside folders)."""
+    out = Path(out)
+    try:
+        entries = list(out.parent.iterdir())
+    except OSError:
+        return []
+    return sorted(p for p in entries if p.is_dir() and not p.is_symlink()
+                  and (p.name.startswith(out.name + STAGING_MARK) or p.name.startswith(f".{out.name}{ASIDE_MARK}")))
+
+
+@contextlib.contextmanager
+def output_set(out: Path, *, say=None) -> Iterator[Path]:
+    """Write calibrate's products as one set: yields a fresh folder beside ``out`` to write into,
+    and on success swaps it in whole; on any exception (or a kill) ``out`` is left as it was.
+
+    - a lock: an flock on the folder that holds ``out`` (the session folder for ``calib/``; no lock
+      file, so a refused run leaves nothing behind; the kernel drops it when the process dies, and
+      ``acquire run`` takes the same one, so a session is not calibrated while it is captured). A
+      second calibrate into the same folder is refused at once with one line rather than made to
+      wait: a calibration takes seconds to minutes and its result would replace the first's
+      anyway, so the person is told another one is running instead of seeing a silent pause;
+    - leftovers of killed runs (``NAME.tmp-*``, ``.NAME.old-*``) are removed under that lock and
+      reported through ``say``; ``acquire status`` lists them too;
+    - the swap is one ``renameat2(RENAME_EXCHANGE)`` where the kernel has it (a reader sees the old
+      set or the new, never neither), else two renames (old aside, new in) with a window in which
+      ``out`` is missing, never mixed; the old set is then removed;
+    - ``out`` must be absent, or a folder holding only :data:`PRODUCT_FILES`: a folder with other
+      files (``--out ~/Desktop``) is refused, not replaced.
+
+    Raises
+    ------
+    UserError
+        Another calibrate holds the lock; ``out`` is a file; ``out`` holds other files.
+    """
+    import fcntl
+    import os
+    import secrets
+    import shutil
+
+    out = Path(out)
+    say = say or (lambda text: None)
+    if out.exists() and not out.is_dir():
+        raise UserError(str(out), "exists and is not a folder", hint="choose another --out")
+    if out.is_dir():
+        others = sorted(p.name for p in out.iterdir() if p.name not in PRODUCT_FILES)
+        if others:
+            raise UserError(str(out), f"holds files calibrate did not write ({', '.join(others[:3])}"
+                            f"{', ...' if len(others) > 3 else ''}); the output folder is replaced as a whole",
+                            hint="move them away, or choose an empty or new --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out.parent, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise UserError(str(out), f"another 'calibrate' (or an 'acquire run') is using {out.parent}",
+                                hint="wait for it to finish (a calibrate's results replace this folder), "
+                                     "then run again") from None
+            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):   # no locks here: go on
+                raise
+        for old in leftover_outputs(out):
+            shutil.rmtree(old, ignore_errors=True)
+            say(f"removed a leftover of an interrupted calibrate: {old}")
+        staging = out.parent / f"{out.name}{STAGING_MARK}{os.getpid()}-{secrets.token_hex(4)}"
+        staging.mkdir()
+        try:
+            yield staging
+            _fsync_tree(staging)
+            _swap_in(staging, out)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)     # the new set on failure, the old one after a swap
+    finally:
+        os.close(fd)
+
+
+def _fsync_tree(folder: Path) -> None:
+    import os
+    for p in folder.iterdir():
+        with open(p, "rb") as fh:
+            os.fsync(fh.fileno())
+    _fsync_dir(folder)
+
+
+def _fsync_dir(folder: Path) -> None:
+    import os
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _swap_in(staging: Path, out: Path) -> None:
+    """Put ``staging`` at ``out``; the old ``out`` (if any) ends at ``staging`` (removed by the caller)."""
+    import os
+    import secrets
+
+    if out.exists() and _rename_exchange(staging, out):
+        _fsync_dir(out.parent)
+        return
+    if out.exists():
+        aside = out.parent / f".{out.name}{ASIDE_MARK}{os.getpid()}-{secrets.token_hex(4)}"
+        os.rename(out, aside)
+        os.rename(staging, out)
+        os.rename(aside, staging)
+    else:
+        os.rename(staging, out)
+    _fsync_dir(out.parent)
+
+
+def _rename_exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    import ctypes
+    import os
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange)
+    if rc == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(b))

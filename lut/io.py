@@ -6,8 +6,10 @@ column i holds u_i = (i + 0.5) / W, row j holds v_j = (j + 0.5) / H.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -253,6 +255,41 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
     return [f"{where}: unknown key '{k}' kept" for k in meta if k not in known]
 
 
+#: The largest LUT a reader accepts (texels): checked from the EXR header before its pixels are read.
+MAX_LUT_TEXELS = 1 << 24
+
+
+def _read_pair(exr_path: Path, json_path: Path) -> tuple[bytes, bytes | None]:
+    """The bytes of ``lut.exr`` and of ``lut.json`` (None if absent), both opened relative to one
+    file descriptor of their folder, so both come from the same folder even if it is renamed meanwhile."""
+    folder = os.open(exr_path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        with open(os.open(exr_path.name, os.O_RDONLY, dir_fd=folder), "rb") as fh:
+            exr = fh.read()
+        try:
+            with open(os.open(json_path.name, os.O_RDONLY, dir_fd=folder), "rb") as fh:
+                js = fh.read()
+        except FileNotFoundError:
+            js = None
+    finally:
+        os.close(folder)
+    return exr, js
+
+
+def check_exr_size(data: bytes, where: Path) -> None:
+    """Refuse an EXR whose header claims more than :data:`MAX_LUT_TEXELS` (before decoding it)."""
+    import OpenEXR
+    try:
+        with OpenEXR.File(io.BytesIO(data), header_only=True) as f:
+            (x0, y0), (x1, y1) = (tuple(int(v) for v in c) for c in f.header()["dataWindow"])
+    except Exception as exc:  # noqa: BLE001 - OpenEXR raises plain RuntimeError for corrupt headers
+        raise UserError(str(where), f"not a readable OpenEXR file ({exc})") from None
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    if w < 1 or h < 1 or w * h > MAX_LUT_TEXELS:
+        raise UserError(str(where), f"the header claims {w} x {h} texels (at most {MAX_LUT_TEXELS} are read)",
+                        hint="the file is corrupt or not a LUT")
+
+
 def read_lut(exr_path: str | Path) -> Lut:
     """Read ``lut.exr`` and its metadata (``lut.json`` beside it if present, else the EXR header).
 
@@ -266,17 +303,21 @@ def read_lut(exr_path: str | Path) -> Lut:
     exr_path = Path(exr_path)
     if not exr_path.is_file():
         raise UserError(str(exr_path), "no such LUT file", hint="run 'calibrate SESSION' or 'lut export' first")
+    json_path = exr_path.with_suffix(".json")
+    # both files are opened through one handle on their folder: calibrate swaps calib/ in whole, and a
+    # reader between two opens by path could get the EXR of one set and the JSON of the other
+    exr_bytes, json_text = _read_pair(exr_path, json_path)
+    check_exr_size(exr_bytes, exr_path)
     try:
-        with OpenEXR.File(str(exr_path)) as f:
+        with OpenEXR.File(io.BytesIO(exr_bytes)) as f:
             header = dict(f.header())
             chans = {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
     except Exception as exc:  # OpenEXR raises plain RuntimeError/OSError for corrupt files
         raise UserError(str(exr_path), f"not a readable OpenEXR file ({exc})") from None
-    json_path = exr_path.with_suffix(".json")
-    if json_path.is_file():
+    if json_text is not None:
         where = json_path
         try:
-            meta = json.loads(json_path.read_text(encoding="utf-8"))
+            meta = json.loads(json_text.decode("utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise UserError(str(json_path), f"malformed JSON ({exc})") from None
     elif "cdrf.json" in header:
