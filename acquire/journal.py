@@ -70,6 +70,7 @@ def read_journal(folder: Path) -> JournalState:
             rec = json.loads(line)
             if not isinstance(rec, dict) or not isinstance(rec.get("file"), str):
                 raise ValueError("expected an object with a 'file' key")
+            _check_fields(rec)
         except ValueError as exc:
             raise UserError(str(path), f"line {i}: not a journal record ({exc})",
                             hint="the journal is append-only; restore it from backup or remove the bad line") from None
@@ -81,6 +82,24 @@ def read_journal(folder: Path) -> JournalState:
     if tail.strip("\x00 \t\r"):
         warnings.append(f"{path}: line {len(lines) + 1} is incomplete (interrupted write); ignored")
     return JournalState(tuple(records), tuple(warnings))
+
+
+def _check_fields(rec: dict) -> None:
+    """The fields the integrity checks compare against (size, sha256, exposure), where present."""
+    import math
+    import re
+
+    b = rec.get("bytes")
+    if b is not None and (isinstance(b, bool) or not isinstance(b, int) or b < 0):
+        raise ValueError(f"'bytes': expected a size >= 0, got {str(b)[:40]!r}")
+    sha = rec.get("sha256")
+    if sha is not None and not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
+        raise ValueError(f"'sha256': expected 64 hex digits, got {str(sha)[:40]!r}")
+    for key in ("exposure_s", "exposure_s_raw"):
+        v = rec.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not (math.isfinite(float(v)) if abs(v) < 1e308 else False) or v <= 0):
+            raise ValueError(f"'{key}': expected a positive number of seconds, got {str(v)[:40]!r}")
 
 
 def repair_torn_tail(folder: Path) -> bool:

@@ -106,6 +106,8 @@ class Session:
 
 def resolve_shot_path(folder: Path, rel: str, *, where: str) -> Path:
     """The absolute path of a shot file, refusing anything that resolves outside the session folder."""
+    if "\0" in rel or not rel.strip():
+        raise UserError(where, f"expected a file name, got {rel[:40]!r}", hint="write it as e.g. raw/r50_cross.dng")
     p = Path(rel)
     if p.is_absolute():
         raise UserError(where, "shot file must be relative to the session folder",

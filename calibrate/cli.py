@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -63,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-changed-files", action="store_true",
                    help="use shots whose size or sha256 differs from what journal.jsonl recorded at capture "
                         "(recorded in summary.json as waived_checks)")
+    p.add_argument("--check-only", action="store_true",
+                   help="check the session and every shot (journal sizes and sha256, metadata, decoding) and "
+                        "write nothing")
     p.add_argument("--no-report", action="store_true", help="skip report.html (saves about 2 s)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
@@ -75,6 +79,7 @@ def main(argv=None) -> int:
     return run_cli(lambda: _run(args))
 
 
+@functools.cache          # once per process: find_library starts a subprocess
 def keep_freed_memory() -> bool:
     """Ask glibc's allocator to keep freed large blocks for reuse instead of unmapping them.
 
@@ -113,6 +118,14 @@ def _run(args) -> int:
                               accept_changed_files=args.accept_changed_files)
     from calibrate.outputs import output_set
 
+    if args.check_only:
+        from calibrate.pipeline import check_session
+        session, checks = check_session(args.session, opts)
+        for w in checks.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        print(f"{session.path}: {len(session.shots)} shots checked: each decodes, "
+              "matches its journal record and its own metadata" + (" (some checks waived)" if checks.waived else ""))
+        return 0
     out = args.out or Path(args.session) / "calib"
     # the whole set is written into a fresh folder beside `out` and swapped in at the end, under a
     # per-output lock taken first (a second calibrate of the same folder is refused at once)

@@ -687,17 +687,8 @@ def _map_spheres(fn, jobs: list, workers: int) -> list:
 def calibrate_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions(), *,
                       progress: Callable[[str], None] | None = None) -> CalibrationResult:
     """Calibrate a session folder: every sphere's geometry and phi = 0 theta profile, and the view falloff."""
-    from calibrate.integrity import start_shot_checks
-
     progress = progress or (lambda msg: None)
-    session = read_session(folder)
-    for shot in session.shots:                                   # fail early, before any heavy work
-        p = session.shot_path(shot)
-        if not p.is_file():
-            raise UserError(str(p), f"shot file is missing (session.toml shot '{shot.file}')",
-                            hint="check the path, or run 'acquire status' to see what was captured")
-    checks = start_shot_checks(session, accept_metadata_mismatch=options.accept_metadata_mismatch,
-                               accept_changed_files=options.accept_changed_files)
+    session, checks = _start_checks(folder, options)
     try:
         result = _calibrate(session, options, progress, list(session.warnings) + checks.warnings)
     except UserError:
@@ -707,6 +698,36 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     result.warnings += [w for w in checks.warnings if w not in result.warnings]
     result.waived_checks = checks.waived
     return result
+
+
+def _start_checks(folder, options: CalibrationOptions):
+    """The session read and every shot's file checked (calibrate.integrity); the sha256s run on."""
+    from calibrate.integrity import start_shot_checks
+
+    session = read_session(folder)
+    for shot in session.shots:                                   # fail early, before any heavy work
+        p = session.shot_path(shot)
+        if not p.is_file():
+            raise UserError(str(p), f"shot file is missing (session.toml shot '{shot.file}')",
+                            hint="check the path, or run 'acquire status' to see what was captured")
+    return session, start_shot_checks(session, accept_metadata_mismatch=options.accept_metadata_mismatch,
+                                      accept_changed_files=options.accept_changed_files)
+
+
+def check_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions()):
+    """Everything calibrate checks of a session before measuring (``calibrate --check-only``): the
+    session file, every shot against the journal and its own metadata, and that every shot decodes
+    (whole, levels, finite values). Returns (session, ShotChecks); raises UserError."""
+    session, checks = _start_checks(folder, options)
+    try:
+        for shot in session.shots:
+            _, notes = open_frame(session.shot_path(shot), allow_srgb=options.allow_srgb)
+            checks.warnings += notes
+    except UserError:
+        checks.finish()
+        raise
+    checks.finish()
+    return session, checks
 
 
 def _calibrate(session: Session, options: CalibrationOptions, progress, warnings: list) -> CalibrationResult:
