@@ -180,6 +180,10 @@ def write_lut(lut: Lut, exr_path: str | Path, *, half: bool = False, json_path: 
     json_path = Path(json_path) if json_path else exr_path.with_suffix(".json")
     meta = lut.metadata()
     meta["pixel_type"] = "half" if half else "float"
+    # the same random id in the EXR header and in lut.json: a reader refuses a lut.json beside an EXR it
+    # was not written with (a write killed between the two renames, a file copied from another LUT)
+    import secrets
+    meta["pair_id"] = secrets.token_hex(8)
     if half and float(np.abs(lut.values).max()) > 65504.0:
         raise UserError(str(exr_path), f"values up to {float(np.abs(lut.values).max()):.6g} exceed the half-float "
                         "range (65504)", hint="write FLOAT (drop --half / --half-float)")
@@ -251,7 +255,7 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
     if not meta["kappa_max_per_mm"] > meta["kappa_min_per_mm"] >= 0:
         raise _meta_error(where, "kappa_max_per_mm", "expected 0 <= kappa_min_per_mm < kappa_max_per_mm")
     known = set(REQUIRED_KEYS) | {"theta_min_deg", "theta_max_deg", "measured_kappa_per_mm",
-                                  "scene_scale_mm_per_unit", "source", "pixel_type"}
+                                  "scene_scale_mm_per_unit", "source", "pixel_type", "pair_id"}
     return [f"{where}: unknown key '{k}' kept" for k in meta if k not in known]
 
 
@@ -274,6 +278,19 @@ def _read_pair(exr_path: Path, json_path: Path) -> tuple[bytes, bytes | None]:
     finally:
         os.close(folder)
     return exr, js
+
+
+def _check_pair(meta: dict, header: dict, json_path: Path) -> None:
+    """Refuse a lut.json whose ``pair_id`` is not the one in its EXR's header (both written by write_lut)."""
+    try:
+        theirs = json.loads(header["cdrf.json"]).get("pair_id") if "cdrf.json" in header else None
+    except (ValueError, TypeError, AttributeError):
+        theirs = None
+    ours = meta.get("pair_id")
+    if ours is not None and theirs is not None and ours != theirs:
+        raise UserError(str(json_path), f"key 'pair_id': {str(ours)[:20]!r}, but {json_path.with_suffix('.exr').name} "
+                        f"was written with {str(theirs)[:20]!r}: this lut.json belongs to another LUT (an interrupted "
+                        "write, or a file copied from elsewhere)", hint="write the LUT again (calibrate or lut export)")
 
 
 def check_exr_size(data: bytes, where: Path) -> None:
@@ -330,6 +347,8 @@ def read_lut(exr_path: str | Path) -> Lut:
         raise UserError(str(exr_path), "no cdrf metadata: neither lut.json beside it nor a 'cdrf.json' header",
                         hint="write the LUT with 'lut export'")
     validate_lut_metadata(meta, where)
+    if where == json_path:
+        _check_pair(meta, header, json_path)
     grouped = next((chans[k] for k in ("RGB", "RGBA") if k in chans), None)   # the bindings group these
     if grouped is not None:
         rgb = grouped[..., :3]
@@ -346,7 +365,7 @@ def read_lut(exr_path: str | Path) -> Lut:
         raise UserError(str(exr_path), "NaN or Inf texels in the LUT")
     known = {"format", "width", "height", "channels", "u_axis", "v_axis", "theta_min_deg", "theta_max_deg",
              "kappa_min_per_mm", "kappa_max_per_mm", "sampling", "row0", "view_falloff",
-             "measured_kappa_per_mm", "scene_scale_mm_per_unit", "source", "pixel_type"}
+             "measured_kappa_per_mm", "scene_scale_mm_per_unit", "source", "pixel_type", "pair_id"}
     extra = {k: v for k, v in meta.items() if k not in known}
     lut = Lut(values=rgb, u_axis=meta["u_axis"], theta_min_deg=float(meta.get("theta_min_deg", 0.0)),
               theta_max_deg=float(meta.get("theta_max_deg", 180.0)),

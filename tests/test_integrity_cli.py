@@ -247,3 +247,19 @@ def test_the_console_script_prints_no_traceback(tiny):
                          text=True, timeout=60)
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert re.match(r".*session\.toml: key 'spheres\[0\]\.radius_mm'", res.stderr.splitlines()[0])
+
+
+def test_a_huge_tiff_header_is_refused_before_any_allocation(tiny):
+    """Under a 6 GiB address-space limit (a machine without overcommit), the 60000 x 60000 claim would
+    be a MemoryError in the middle of the decoder; the header is checked first instead."""
+    import resource
+    _huge_tiff(tiny / "raw" / "big.tif", 60000, 60000)
+    _edit_toml(tiny, 'file = "raw/r30_cross_250ms.dng"', 'file = "raw/big.tif"')
+    (tiny / "journal.jsonl").unlink()
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30))
+    res = subprocess.run([sys.executable, "-m", "calibrate.cli", str(tiny), "-q", "--check-only"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=60, preexec_fn=limit)
+    assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.startswith(f"{tiny / 'raw' / 'big.tif'}: the header claims 60000 x 60000 px"), res.stderr

@@ -138,3 +138,19 @@ def test_readers_get_a_consistent_pair_while_the_folder_is_swapped(tmp_path):
         stop.set()
         t.join()
     assert shapes <= {(2, 4), (3, 6)}
+
+
+def test_a_lut_json_of_another_write_is_refused(tmp_path):
+    """Outside calib/ (lut export, lut build write lut.exr then lut.json): a kill between the two renames
+    leaves a new EXR beside the old JSON; the pair id written into both tells the reader."""
+    from acquire.errors import UserError
+    from lut.io import Lut, read_lut, write_lut
+    old, new = tmp_path / "old" / "lut.exr", tmp_path / "new" / "lut.exr"
+    write_lut(Lut(values=np.full((2, 4, 3), 1.0, np.float32)), old)
+    write_lut(Lut(values=np.full((2, 4, 3), 2.0, np.float32)), new)
+    shutil.copy(new, old)                              # the EXR of the new write, its JSON not yet renamed
+    with pytest.raises(UserError) as info:
+        read_lut(old)
+    assert info.value.message().startswith(f"{old.with_suffix('.json')}: key 'pair_id'")
+    shutil.copy(new.with_suffix(".json"), old.with_suffix(".json"))
+    assert float(read_lut(old).values[0, 0, 0]) == 2.0
