@@ -263,3 +263,46 @@ def test_a_huge_tiff_header_is_refused_before_any_allocation(tiny):
                          capture_output=True, text=True, timeout=60, preexec_fn=limit)
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert res.stderr.startswith(f"{tiny / 'raw' / 'big.tif'}: the header claims 60000 x 60000 px"), res.stderr
+
+
+@pytest.fixture
+def immutable(tmp_path):
+    """An immutable folder (chattr +i: not even root writes into it), removed again after the test."""
+    folder = tmp_path / "immutable"
+    folder.mkdir()
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode:
+        pytest.skip("chattr +i is not available here (not root, or not ext2/3/4)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+
+
+@pytest.mark.parametrize("command", ["calibrate", "lut export", "lut baseline", "acquire plan"])
+def test_an_immutable_output_folder_is_one_line(command, immutable, tiny, tiny_lut, capsys):
+    out = immutable / "out"
+    rc = {"calibrate": lambda: _calibrate(str(tiny), "--no-report", "--out", str(out)),
+          "lut export": lambda: _lut("export", str(tiny_lut), "--out", str(out)),
+          "lut baseline": lambda: _lut("baseline", "lambert", "--out", str(out / "b.exr")),
+          "acquire plan": lambda: _acquire("plan", str(out), "--radii", "30")}[command]()
+    err = capsys.readouterr().err
+    assert rc == 1 and "Traceback" not in err, err
+    lines = [ln for ln in err.strip().splitlines() if not ln.startswith(("  hint: ", "warning: "))]
+    assert len(lines) == 1 and str(immutable) in lines[0] and "Operation not permitted" in lines[0], err
+    assert not list(immutable.iterdir())
+
+
+def test_acquire_run_on_an_immutable_session_is_one_line_and_writes_nothing(tmp_path, capsys):
+    folder = tmp_path / "s"
+    assert _acquire("plan", str(folder), "--radii", "30", "--exposures", "0.1", "--darks", "0") == 0
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode:
+        pytest.skip("chattr +i is not available here")
+    try:
+        capsys.readouterr()
+        rc = _acquire("run", str(folder), "--rig", "sim", "--width", "64")
+        err = capsys.readouterr().err
+    finally:
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+    assert rc == 1 and "Traceback" not in err, err
+    assert err.strip().splitlines()[0].startswith(str(folder)) and "Operation not permitted" in err
+    assert sorted(p.name for p in folder.iterdir()) == ["session.toml"]
