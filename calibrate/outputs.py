@@ -166,6 +166,8 @@ def output_set(out: Path, *, say=None) -> Iterator[Path]:
     import shutil
 
     out = Path(out)
+    if out.is_symlink():                 # calib/ linked to another disk: replace the folder it points to
+        out = Path(os.path.realpath(out))
     say = say or (lambda text: None)
     if out.exists() and not out.is_dir():
         raise UserError(str(out), "exists and is not a folder", hint="choose another --out")

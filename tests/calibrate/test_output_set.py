@@ -154,3 +154,13 @@ def test_a_lut_json_of_another_write_is_refused(tmp_path):
     assert info.value.message().startswith(f"{old.with_suffix('.json')}: key 'pair_id'")
     shutil.copy(new.with_suffix(".json"), old.with_suffix(".json"))
     assert float(read_lut(old).values[0, 0, 0]) == 2.0
+
+
+def test_a_calib_symlinked_to_another_disk_stays_a_link(s, tmp_path, capsys):
+    elsewhere = tmp_path / "disk2" / "calib"
+    elsewhere.parent.mkdir()
+    shutil.move(s / "calib", elsewhere)
+    (s / "calib").symlink_to(elsewhere)
+    assert main([str(s), "-q", "--no-report", "--lut-size", "91x32"]) == 0
+    assert (s / "calib").is_symlink() and json.loads((elsewhere / "lut.json").read_text())["width"] == 91
+    assert sorted(p.name for p in elsewhere.parent.iterdir()) == ["calib"]
