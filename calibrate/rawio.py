@@ -469,6 +469,9 @@ def shot_metadata(path: str | Path) -> ShotMetadata:
     size = image_header_size(path) if path.suffix.lower() in RGB_EXTENSIONS else None
     if path.suffix.lower() in RGB_EXTENSIONS:
         return ShotMetadata(path, *(size or (0, 0)))
+    tiff = _tiff_metadata(path)
+    if tiff is not None:
+        return tiff
     import rawpy
     try:
         with rawpy.imread(str(path)) as raw:
@@ -481,6 +484,48 @@ def shot_metadata(path: str | Path) -> ShotMetadata:
         v = float(v)
         return v if math.isfinite(v) and v > 0 else None
     return ShotMetadata(path, int(sizes.width), int(sizes.height), known(other.shutter_speed), known(other.iso_speed))
+
+
+def _tiff_metadata(path: Path) -> ShotMetadata | None:
+    """ExposureTime and ISO from the IFDs of a TIFF-structured RAW (DNG, CR2, NEF, ARW, ...), read
+    with tifffile: about 0.6 ms a file where LibRaw's open reads far more of it (20 ms on a 5.7 MB
+    DNG, growing with the file). None where the file is not a TIFF or tifffile cannot parse it (LibRaw
+    is asked then). Agrees with LibRaw on the sample DNGs and the Canon DNG in shared/realdata."""
+    import math
+    import tifffile
+
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(4) not in (b"II*\0", b"MM\0*"):
+                return None
+        with tifffile.TiffFile(str(path)) as tif:
+            page = tif.pages.first
+            exif = page.tags.get(34665)
+            exif = exif.value if exif is not None and isinstance(exif.value, dict) else {}
+            exposure = exif.get("ExposureTime")
+            if exposure is None and page.tags.get(33434) is not None:
+                exposure = page.tags.get(33434).value
+            iso = exif.get("ISOSpeedRatings", exif.get("PhotographicSensitivity"))
+            width, height = int(page.imagewidth), int(page.imagelength)
+    except Exception:  # noqa: BLE001 - tifffile raises many types for odd maker files: ask LibRaw
+        return None
+
+    def seconds(v) -> float | None:
+        try:
+            t = v[0] / v[1] if isinstance(v, (tuple, list)) else float(v)
+        except (TypeError, ValueError, ZeroDivisionError, IndexError):
+            return None
+        return t if math.isfinite(t) and t > 0 else None
+
+    def number(v) -> float | None:
+        if isinstance(v, (tuple, list)):
+            v = v[0] if v else None
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            return None
+        return f if math.isfinite(f) and f > 0 else None
+    return ShotMetadata(path, width, height, seconds(exposure), number(iso))
 
 
 def check_levels(path: Path, black, white: float) -> None:

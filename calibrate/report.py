@@ -755,15 +755,10 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
     chosen_name = chosen.params.get("model", "?")
     sess = result.session
     out = []
-    out.append('<div class="strip">'
-               + (f'<span class="badge warn">⚠ {n_warn} warning{"s" if n_warn != 1 else ""}</span>' if n_warn
-                  else '<span class="badge ok">✓ no warnings</span>')
-               + f'<span class="badge">view model: <b>{_e(chosen_name)}</b> ({_param_text(chosen)})'
-                 + (" per channel" if "per_channel" in chosen.params else "")
-                 + f', rms log {_num(chosen.rms_log, ".4f")}</span>'
-               + f'<span class="badge">LUT {built.lut.width}×{built.lut.height}, '
-                 f'κ {_num(built.lut.kappa_min_per_mm, "g")}–{_num(built.lut.kappa_max_per_mm, "g")} /mm, '
-                 f'{_e(built.report.get("method", "?"))}</span></div>')
+    out.append(str(_template().module.strip(
+        n_warn, chosen_name, _param_text(chosen), "per_channel" in chosen.params, _num(chosen.rms_log, ".4f"),
+        built.lut.width, built.lut.height, _num(built.lut.kappa_min_per_mm, "g"), _num(built.lut.kappa_max_per_mm, "g"),
+        built.report.get("method", "?"))))
     out.append('<nav><a href="#spheres">Spheres</a><a href="#profiles">θ profiles</a>'
                '<a href="#falloff">View falloff</a><a href="#lut">LUT</a><a href="#beta">β (Table 1)</a>'
                '<a href="#qa">QA flags</a><a href="#settings">Settings</a></nav>')
@@ -779,12 +774,9 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
                f'the view ray, at 20°, 40°, 60° and, dashed, φ max = {phi_max:g}° (pixels beyond it are not '
                'used). The lines come from the fitted 3D sphere and the camera model: where they sit on the '
                'picture is the geometry check.</p><div class="cards">')
-    for s in result.spheres:
-        ws = per[s.spec.id]
-        wtxt = ("".join(f'<div class="w bad">⚠ {_e(w)}</div>' for w in ws) if ws
-                else '<div class="w ok">✓ no warnings</div>')
-        out.append(f'<div class="card" id="sphere-{_e(s.spec.id)}">'
-                   + _img(figs[f"sphere_{s.spec.id}"], f"sphere {s.spec.id}", cls="sphere") + wtxt + "</div>")
+    out.append(str(_template().module.sphere_cards(
+        [(s.spec.id, Markup(_img(figs[f"sphere_{s.spec.id}"], f"sphere {s.spec.id}", cls="sphere")), per[s.spec.id])
+         for s in result.spheres])))
     out.append("</div>")
 
     # 2. profiles
