@@ -64,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-changed-files", action="store_true",
                    help="use shots whose size or sha256 differs from what journal.jsonl recorded at capture "
                         "(recorded in summary.json as waived_checks)")
+    p.add_argument("--accept-nonfinite-pixels", action="store_true",
+                   help="read NaN/Inf values of float TIFF/EXR shots as saturated (left out) instead of refusing "
+                        "the shot (recorded in summary.json as waived_checks)")
     p.add_argument("--check-only", action="store_true",
                    help="check the session and every shot (journal sizes and sha256, metadata, decoding) and "
                         "write nothing")
@@ -115,7 +118,8 @@ def _run(args) -> int:
                               allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers,
                               per_channel_falloff=args.per_channel_falloff,
                               accept_metadata_mismatch=args.accept_metadata_mismatch,
-                              accept_changed_files=args.accept_changed_files)
+                              accept_changed_files=args.accept_changed_files,
+                              accept_nonfinite_pixels=args.accept_nonfinite_pixels)
     from calibrate.outputs import output_set
 
     if args.check_only:

@@ -71,6 +71,7 @@ class CalibrationOptions:
     per_channel_falloff: bool = False
     accept_metadata_mismatch: bool = False
     accept_changed_files: bool = False
+    accept_nonfinite_pixels: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.pixel_stride, int) and 0 <= self.pixel_stride <= 16):
@@ -361,7 +362,8 @@ def _read_window(session: Session, shot: Shot, opts: CalibrationOptions, warning
     The rest of the decoded frame is dropped before the next shot is read. Returns the mosaic
     (or its window) and the window used.
     """
-    mos, notes = open_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
+    mos, notes = open_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb,
+                            allow_nonfinite=opts.accept_nonfinite_pixels)
     warnings += notes
     if window == "locate":
         window = _sphere_window(mos)
@@ -696,7 +698,11 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         raise
     checks.finish()
     result.warnings += [w for w in checks.warnings if w not in result.warnings]
-    result.waived_checks = checks.waived
+    from calibrate.rawio import NONFINITE_FLAG
+    nonfinite = [{"check": "nonfinite_pixels", "where": w.split(": ", 1)[0], "what": w.split(": ", 1)[1],
+                  "accepted_by": NONFINITE_FLAG}
+                 for w in dict.fromkeys(result.warnings) if f"(accepted by {NONFINITE_FLAG})" in w]
+    result.waived_checks = checks.waived + nonfinite
     return result
 
 
@@ -721,7 +727,8 @@ def check_session(folder: str | Path, options: CalibrationOptions = CalibrationO
     session, checks = _start_checks(folder, options)
     try:
         for shot in session.shots:
-            _, notes = open_frame(session.shot_path(shot), allow_srgb=options.allow_srgb)
+            _, notes = open_frame(session.shot_path(shot), allow_srgb=options.allow_srgb,
+                                  allow_nonfinite=options.accept_nonfinite_pixels)
             checks.warnings += notes
     except UserError:
         checks.finish()

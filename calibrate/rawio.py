@@ -373,16 +373,18 @@ def check_image_size(path: Path, max_pixels: int = MAX_SHOT_PIXELS) -> None:
                         f"{max_pixels / 1e6:.0f} MP are read)", hint="the file is corrupt or not a shot of this rig")
 
 
-def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame, list[str]]:
+def load_frame(path: str | Path, *, allow_srgb: bool = False,
+               allow_nonfinite: bool = False) -> tuple[RawFrame, list[str]]:
     """Decode a shot: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB with ``allow_srgb``.
 
     Returns the whole frame, linearised, and warnings; see :func:`open_frame`.
     """
-    mosaic, warnings = open_frame(path, allow_srgb=allow_srgb)
+    mosaic, warnings = open_frame(path, allow_srgb=allow_srgb, allow_nonfinite=allow_nonfinite)
     return mosaic.frame(), warnings
 
 
-def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic, list[str]]:
+def open_frame(path: str | Path, *, allow_srgb: bool = False,
+               allow_nonfinite: bool = False) -> tuple[RawMosaic, list[str]]:
     """Decode a shot, not yet linearised: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB.
 
     Returns the mosaic and warnings. Non-RAW input is taken as already white-balanced linear RGB.
@@ -433,7 +435,10 @@ def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic
     elif img.dtype == np.uint16:
         white = 65535.0
     elif np.issubdtype(img.dtype, np.floating):
-        check_finite(path, img)
+        if allow_nonfinite:
+            warnings += nonfinite_note(path, img)
+        else:
+            check_finite(path, img)
         finite = img[np.isfinite(img)]
         white = float(finite.max()) * 1.0001 + 1e-30 if finite.size else 1.0
     else:
@@ -536,9 +541,20 @@ def check_levels(path: Path, black, white: float) -> None:
                         "measured", hint="the file's metadata is damaged; copy it again from the camera card")
 
 
+NONFINITE_FLAG = "--accept-nonfinite-pixels"
+
+
+def nonfinite_note(path: Path, img: np.ndarray) -> list[str]:
+    """With :data:`NONFINITE_FLAG`: NaN and Inf are read as saturated (left out), and said so."""
+    bad = int(img.size - np.count_nonzero(np.isfinite(img)))
+    return [f"{path}: {bad} NaN or Inf values read as saturated and left out (accepted by {NONFINITE_FLAG})"] \
+        if bad else []
+
+
 def check_finite(path: Path, img: np.ndarray) -> None:
     """Refuse a float image holding NaN or Inf (a linear shot has neither; clipping is a finite value)."""
     bad = int(img.size - np.count_nonzero(np.isfinite(img)))
     if bad:
         raise UserError(str(path), f"{bad} NaN or Inf values among {img.size} (expected finite linear values)",
-                        hint="export the image again from the RAW converter")
+                        hint=f"export the image again from the RAW converter (or pass {NONFINITE_FLAG} to "
+                             "leave them out as saturated)")

@@ -173,7 +173,19 @@ def _occlude(folder: Path, sphere_id: str, *, fraction: float, seed: int = 0) ->
         bg = np.rint(sensor.black_level_dn + 1.0 + np.random.default_rng(seed).normal(0.0, sensor.read_noise_dn,
                                                                                         mosaic.shape))
         write_dng(p, np.where(occ, bg, mosaic).astype(np.uint16), black_level=sensor.black_level_dn,
-                  white_level=sensor.white_level_dn, as_shot_neutral=sensor.as_shot_neutral, exposure_s=0.25)
+                  white_level=sensor.white_level_dn, as_shot_neutral=sensor.as_shot_neutral, exposure_s=0.25,
+                  iso=100)
+    # as if the occluder had been there at capture: the journal records the files as they now are
+    # (calibrate refuses a RAW whose size or sha256 differs from its journal record)
+    import json
+
+    from acquire.journal import file_sha256
+    j = folder / "journal.jsonl"
+    recs = [json.loads(line) for line in j.read_text().splitlines()]
+    for r in recs:
+        f = folder / r["file"]
+        r.update(bytes=f.stat().st_size, sha256=file_sha256(f))
+    j.write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in recs))
 
 
 @pytest.fixture(scope="module")

@@ -180,13 +180,14 @@ def test_half_float_export_keeps_denormals(tmp_path):
 
 
 def test_half_float_export_refuses_values_it_cannot_hold(tmp_path):
-    """Above the float16 range (65504) write_lut refuses with a ValueError naming the range, instead
-    of writing Inf texels."""
+    """Above the float16 range (65504) write_lut refuses with a UserError naming the range (one line at
+    the command line, issue 14), instead of writing Inf texels."""
+    from acquire.errors import UserError
     from lut.io import Lut, write_lut
 
     v = np.ones((2, 4, 3), np.float32)
     v[0, 0, 0] = 70000.0
-    with pytest.raises(ValueError, match="half-float range"):
+    with pytest.raises(UserError, match="half-float range"):
         write_lut(Lut(values=v), tmp_path / "lut.exr", half=True)
     assert not (tmp_path / "lut.exr").exists()
 
@@ -237,10 +238,14 @@ def test_nan_and_inf_pixels_in_float_input_are_left_out(tmp_path):
     from calibrate.pipeline import calibrate_session
     from lut.products import build_products
 
+    from calibrate.pipeline import CalibrationOptions
+
     folder = make_sim_session(tmp_path / "s", radii=(50, 30), width_px=640, darks=0, seed=4)
     clean = calibrate_session(folder)
     _to_float_tiff_session(folder, inject=_scattered_bad_pixels)
-    res = calibrate_session(folder)
+    # refused by default since issue 14 (tests/calibrate/test_shot_integrity.py); accepted on request
+    res = calibrate_session(folder, CalibrationOptions(accept_nonfinite_pixels=True))
+    assert {w["check"] for w in res.waived_checks} == {"nonfinite_pixels"}
     truth = {s["id"]: s for s in load_truth(folder)["spheres"]}
     for s, c in zip(res.spheres, clean.spheres):
         assert np.all(np.isfinite(s.profile.corrected)) and np.all(np.isfinite(s.profile.stderr))
@@ -264,9 +269,11 @@ def test_a_block_of_nan_pixels_is_named(tmp_path):
             (cx, cy) = t["ellipse"]["centre_px"]
             img[int(cy) - 12:int(cy) + 12, int(cx) + 20:int(cx) + 44] = np.nan
 
+    from calibrate.pipeline import CalibrationOptions
+
     folder = make_sim_session(tmp_path / "s", radii=(50, 30), width_px=640, darks=0, seed=4)
     _to_float_tiff_session(folder, inject=block)
-    res = calibrate_session(folder)
+    res = calibrate_session(folder, CalibrationOptions(accept_nonfinite_pixels=True))
     assert any("r50_cross_250ms.tif" in w and "left out" in w for w in res.warnings), res.warnings
     for s in res.spheres:
         assert np.all(np.isfinite(s.profile.corrected))

@@ -157,3 +157,11 @@ def test_nan_in_an_exr_shot_is_refused(s, capsys):
     _edit(s, 'file = "raw/r30_cross_250ms.dng"', 'file = "raw/x.exr"')
     rc = _calibrate(s)
     user_error_line(rc, capsys, "x.exr", "1 NaN or Inf values")
+
+
+def test_nan_in_an_exr_shot_is_accepted_on_request_and_recorded(s, capsys):
+    test_nan_in_an_exr_shot_is_refused(s, capsys)
+    assert _calibrate(s, "--accept-nonfinite-pixels") == 0
+    summary = json.loads((s / "calib" / "summary.json").read_text())
+    (w,) = summary["waived_checks"]
+    assert w["check"] == "nonfinite_pixels" and w["where"].endswith("x.exr") and "1 NaN or Inf" in w["what"]
