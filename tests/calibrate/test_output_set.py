@@ -114,8 +114,13 @@ def test_an_output_folder_with_other_files_is_not_replaced(s, tmp_path, capsys):
 def test_readers_get_a_consistent_pair_while_the_folder_is_swapped(tmp_path):
     """A reader racing 300 swaps of calib/ between two sets of different sizes gets one set or the
     other, never the EXR of one with the JSON of the other."""
-    from calibrate.outputs import _swap_in
+    from calibrate.outputs import _rename_exchange, _swap_in
     from lut.io import Lut, read_lut, write_lut
+    (tmp_path / "p1").mkdir()
+    (tmp_path / "p2").mkdir()
+    if not _rename_exchange(tmp_path / "p1", tmp_path / "p2"):
+        pytest.skip("no renameat2(RENAME_EXCHANGE) on this file system: the two-rename swap has a window "
+                    "in which calib/ is missing (never mixed)")
     calib = tmp_path / "calib"
     write_lut(Lut(values=np.full((2, 4, 3), 1.0, np.float32)), calib / "lut.exr")
     other = tmp_path / "calib.tmp-1-x"
