@@ -130,6 +130,8 @@ def _run(args) -> int:
         print(f"{session.path}: {len(session.shots)} shots checked: each decodes, "
               "matches its journal record and its own metadata" + (" (some checks waived)" if checks.waived else ""))
         return 0
+    from acquire.session import read_session
+    read_session(args.session)          # a session that is not there is refused before anything is created
     out = args.out or Path(args.session) / "calib"
     # the whole set is written into a fresh folder beside `out` and swapped in at the end, under a
     # per-output lock taken first (a second calibrate of the same folder is refused at once)

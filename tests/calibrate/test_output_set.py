@@ -169,3 +169,9 @@ def test_a_calib_symlinked_to_another_disk_stays_a_link(s, tmp_path, capsys):
     assert main([str(s), "-q", "--no-report", "--lut-size", "91x32"]) == 0
     assert (s / "calib").is_symlink() and json.loads((elsewhere / "lut.json").read_text())["width"] == 91
     assert sorted(p.name for p in elsewhere.parent.iterdir()) == ["calib"]
+
+
+def test_a_missing_session_folder_is_not_created(tmp_path, capsys):
+    rc = main([str(tmp_path / "nowhere"), "-q"])
+    user_error_line(rc, capsys, str(tmp_path / "nowhere"), "not a session folder")
+    assert not (tmp_path / "nowhere").exists()
