@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -129,10 +130,12 @@ def _plan(args) -> int:
         if read_journal(folder).records:
             raise UserError(str(folder / SESSION_FILE), "shots are already recorded; a plan with data is kept",
                             hint="plan into a new folder")
-    if any(r <= 0 for r in args.radii):
-        raise UserError("--radii", "expected positive radii in mm")
-    if any(e <= 0 for e in args.exposures):
-        raise UserError("--exposures", "expected positive exposure times in seconds")
+    _check_numbers("--radii", args.radii, 0.1, 10000.0, "radii in mm")
+    _check_numbers("--exposures", args.exposures, 1e-7, 86400.0, "exposure times in seconds")
+    _check_numbers("--turntable", args.turntable or (), -3600.0, 3600.0, "turntable angles in degrees")
+    _check_numbers("--light-direction", args.light_direction or (), -1e6, 1e6, "direction components")
+    if not 0 <= args.darks <= 1000:
+        raise UserError("--darks", f"expected a number of dark frames 0..1000, got {args.darks}")
     try:
         session = plan_session(folder, name=args.name, radii_mm=args.radii, exposures_s=args.exposures,
                                turntable_deg=args.turntable or (None,), polarizations=args.polarizations,
@@ -146,6 +149,13 @@ def _plan(args) -> int:
         sweep = f", {len(args.light_angles)} light angles ({' '.join(f'{a:g}' for a in args.light_angles)} deg)"
     print(f"{path}: {len(session.spheres)} spheres, {len(session.shots)} shots planned{sweep}")
     return 0
+
+
+def _check_numbers(option: str, values, lo: float, hi: float, what: str) -> None:
+    """Refuse NaN, Inf and values outside lo..hi (inclusive) among ``values`` of ``option``."""
+    for v in values:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise UserError(option, f"expected {what} in {lo:g}..{hi:g}, got {v:g}")
 
 
 def _rig_options(args):
@@ -169,10 +179,8 @@ def _rig_options(args):
 
 
 def _run(args) -> int:
-    from dataclasses import replace
-
-    from acquire.engine import run_capture, session_progress
-    from acquire.rigs import build_rig, check_rig_options, write_rig_options
+    from acquire.engine import session_lock
+    from acquire.rigs import check_rig_options
     from acquire.session import read_session
 
     console = Progress(quiet=args.quiet)
@@ -180,6 +188,16 @@ def _run(args) -> int:
     for w in session.warnings:
         console.warn(w)
     options = check_rig_options(_rig_options(args))
+    with session_lock(session.folder):          # before the first write: a refused run changes nothing
+        return _run_locked(args, session, options)
+
+
+def _run_locked(args, session, options) -> int:
+    from dataclasses import replace
+
+    from acquire.engine import run_capture, session_progress
+    from acquire.rigs import build_rig, write_rig_options
+
     before = session_progress(session)
     counter = {"done": len(before.done), "total": len(session.shots)}
 
@@ -187,10 +205,9 @@ def _run(args) -> int:
         return f"[{min(counter['done'] + 1, counter['total']):>3}/{counter['total']}] "
 
     if not before.missing:
-        print(f"{session.name}: all {counter['total']} shots are recorded; nothing to do")
         for w in before.warnings:
             console.warn(w)
-        return 0
+        return _final(args, session, "complete", "", nothing_to_do=True)
     try:
         rig = build_rig(session, options, prefix=prefix, say=lambda text: print(text, flush=True))
     except OSError as exc:  # the simulator's files on a full or read-only disk
@@ -219,17 +236,35 @@ def _run(args) -> int:
                 elif ev.kind == "warning":
                     console.warn(ev.detail)
 
-            result = run_capture(rig, session, progress=progress)
+            result = run_capture(rig, session, progress=progress, lock_held=True)
     finally:
         rig.close()
-    summary = f"{result.shots_done} of {result.shots_total} shots recorded"
-    if result.status == "complete":
+    return _final(args, session, result.status, result.reason)
+
+
+def _final(args, session, status: str, reason: str, *, nothing_to_do: bool = False) -> int:
+    """The run's last message: the shots on disk and whole (size and sha256 against the journal)."""
+    from acquire.engine import verify_recorded
+
+    valid, problems = verify_recorded(session)
+    total = len(session.shots)
+    summary = f"{len(valid)} of {total} shots recorded"
+    if nothing_to_do and not problems:
+        print(f"{session.name}: all {total} shots are recorded; nothing to do")
+        return 0
+    for p in problems:
+        Progress(quiet=args.quiet).warn(p)
+    if status == "complete" and not problems:
         print(f"complete: {summary}")
         return 0
-    if result.status == "stopped":
-        print(f"stopped: {result.reason}; {summary}. Run 'acquire run {args.session}' to go on.")
+    if status == "complete":
+        print(f"failed: {len(problems)} recorded shot(s) missing or damaged on disk; {summary} and whole",
+              file=sys.stderr)
+        return 1
+    if status == "stopped":
+        print(f"stopped: {reason}; {summary}. Run 'acquire run {args.session}' to go on.")
         return 130
-    print(f"failed: {result.reason}", file=sys.stderr)
+    print(f"failed: {reason}", file=sys.stderr)
     print(f"{summary}; fix the cause, then run 'acquire run {args.session}' again to resume.", file=sys.stderr)
     return 1
 

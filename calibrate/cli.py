@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import time
 from pathlib import Path
@@ -57,6 +58,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
     p.add_argument("--check-polarization", action="store_true",
                    help="require the cross-polarization check (a parallel shot beside a cross one for some sphere)")
+    p.add_argument("--accept-metadata-mismatch", action="store_true",
+                   help="use session.toml's exposure_s even where the RAW's ExposureTime (or the journal) says "
+                        "otherwise, or the shots' ISO differ (recorded in summary.json as waived_checks)")
+    p.add_argument("--accept-changed-files", action="store_true",
+                   help="use shots whose size or sha256 differs from what journal.jsonl recorded at capture "
+                        "(recorded in summary.json as waived_checks)")
+    p.add_argument("--accept-nonfinite-pixels", action="store_true",
+                   help="read NaN/Inf values of float TIFF/EXR shots as saturated (left out) instead of refusing "
+                        "the shot (recorded in summary.json as waived_checks)")
+    p.add_argument("--check-only", action="store_true",
+                   help="check the session and every shot (journal sizes and sha256, metadata, decoding) and "
+                        "write nothing")
     p.add_argument("--no-report", action="store_true",
                    help="skip report.html (its figures take 9-11 s for the 8-sphere sample on a 2-core VM)")
     p.add_argument("--strict", action="store_true", help="treat warnings as errors (exit 1)")
@@ -72,6 +85,7 @@ def main(argv=None) -> int:
     return run_cli(lambda: _run(args))
 
 
+@functools.cache          # once per process: find_library starts a subprocess
 def keep_freed_memory() -> bool:
     """Ask glibc's allocator to keep freed large blocks for reuse instead of unmapping them.
 
@@ -106,25 +120,43 @@ def _run(args) -> int:
     opts = CalibrationOptions(channels=args.channels, view_model=args.view_model, phi_max_deg=args.phi_max,
                               check_polarization=args.check_polarization, fast=args.fast,
                               allow_srgb=args.allow_srgb, pixel_stride=args.pixel_stride, workers=args.workers,
-                              per_channel_falloff=args.per_channel_falloff)
+                              per_channel_falloff=args.per_channel_falloff,
+                              accept_metadata_mismatch=args.accept_metadata_mismatch,
+                              accept_changed_files=args.accept_changed_files,
+                              accept_nonfinite_pixels=args.accept_nonfinite_pixels)
     from acquire.session import read_session
+    from calibrate.outputs import output_set
 
-    session = read_session(args.session)              # cheap; to size the bar before the threads start
+    if args.check_only:
+        from calibrate.pipeline import check_session
+        session, checks = check_session(args.session, opts)
+        for w in checks.warnings:
+            console.warn(w)
+        print(f"{session.path}: {len(session.shots)} shots checked: each decodes, "
+              "matches its journal record and its own metadata" + (" (some checks waived)" if checks.waived else ""))
+        return 0
+    # a session that is not there is refused before anything is created; read here also to size the bar
+    session = read_session(args.session)
     total = sum(1 for sp in session.spheres if any(s.polarization == "cross" for s in session.shots_of(sp.id)))
-    with console.bar(total, "spheres", unit="sphere") as update:
-        result = calibrate_session(args.session, opts, progress=progress,
-                                   sphere_done=lambda sphere_id, n: update(1))
-    products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
-                              method=args.interpolation)
-    if args.strict and result.warnings:
-        raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: {result.warnings[0]}")
     out = args.out or Path(args.session) / "calib"
-    files = write_products(result, products, out, half=args.half_float)
-    if not args.no_report:
-        from calibrate.report import write_report
-        progress("writing the report")
-        with console.bar(None, "writing report.html", unit="s"):
-            files.append(write_report(result, products.built, out / "report.html"))
+    # the whole set is written into a fresh folder beside `out` and swapped in at the end, under a
+    # per-output lock taken first (a second calibrate of the same folder is refused at once)
+    with output_set(out, say=console.line) as staging:
+        with console.bar(total, "spheres", unit="sphere") as update:
+            result = calibrate_session(args.session, opts, progress=progress,
+                                       sphere_done=lambda sphere_id, n: update(1))
+        products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
+                                  method=args.interpolation)
+        if args.strict and result.warnings:
+            raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: "
+                            f"{result.warnings[0]}")
+        files = write_products(result, products, staging, half=args.half_float)
+        if not args.no_report:
+            from calibrate.report import write_report
+            progress("writing the report")
+            with console.bar(None, "writing report.html", unit="s"):
+                files.append(write_report(result, products.built, staging / "report.html"))
+    files = [out / Path(f).relative_to(staging) for f in files]
     for w in result.warnings:
         console.warn(w)
     if args.json:

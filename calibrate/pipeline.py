@@ -69,6 +69,9 @@ class CalibrationOptions:
     pixel_stride: int = 0
     workers: int = 0
     per_channel_falloff: bool = False
+    accept_metadata_mismatch: bool = False
+    accept_changed_files: bool = False
+    accept_nonfinite_pixels: bool = False
 
     def __post_init__(self):
         if not (isinstance(self.pixel_stride, int) and 0 <= self.pixel_stride <= 16):
@@ -114,6 +117,7 @@ class CalibrationResult:
     falloff_alternatives: dict
     camera: PinholeCamera
     warnings: list[str] = field(default_factory=list)
+    waived_checks: list[dict] = field(default_factory=list)   # shot checks an option accepted (integrity)
 
     @property
     def channel_names(self) -> tuple[str, ...]:
@@ -358,7 +362,8 @@ def _read_window(session: Session, shot: Shot, opts: CalibrationOptions, warning
     The rest of the decoded frame is dropped before the next shot is read. Returns the mosaic
     (or its window) and the window used.
     """
-    mos, notes = open_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
+    mos, notes = open_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb,
+                            allow_nonfinite=opts.accept_nonfinite_pixels)
     warnings += notes
     if window == "locate":
         window = _sphere_window(mos)
@@ -690,13 +695,54 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     sphere (both may be called from the sphere threads at once).
     """
     progress = progress or (lambda msg: None)
+    session, checks = _start_checks(folder, options)
+    try:
+        result = _calibrate(session, options, progress, list(session.warnings) + checks.warnings)
+    except UserError:
+        checks.finish()           # a changed file explains a failure better than what it caused
+        raise
+    checks.finish()
+    result.warnings += [w for w in checks.warnings if w not in result.warnings]
+    from calibrate.rawio import NONFINITE_FLAG
+    nonfinite = [{"check": "nonfinite_pixels", "where": w.split(": ", 1)[0], "what": w.split(": ", 1)[1],
+                  "accepted_by": NONFINITE_FLAG}
+                 for w in dict.fromkeys(result.warnings) if f"(accepted by {NONFINITE_FLAG})" in w]
+    result.waived_checks = checks.waived + nonfinite
+    return result
+
+
+def _start_checks(folder, options: CalibrationOptions):
+    """The session read and every shot's file checked (calibrate.integrity); the sha256s run on."""
+    from calibrate.integrity import start_shot_checks
+
     session = read_session(folder)
-    warnings = list(session.warnings)
     for shot in session.shots:                                   # fail early, before any heavy work
         p = session.shot_path(shot)
         if not p.is_file():
             raise UserError(str(p), f"shot file is missing (session.toml shot '{shot.file}')",
                             hint="check the path, or run 'acquire status' to see what was captured")
+    return session, start_shot_checks(session, accept_metadata_mismatch=options.accept_metadata_mismatch,
+                                      accept_changed_files=options.accept_changed_files)
+
+
+def check_session(folder: str | Path, options: CalibrationOptions = CalibrationOptions()):
+    """Everything calibrate checks of a session before measuring (``calibrate --check-only``): the
+    session file, every shot against the journal and its own metadata, and that every shot decodes
+    (whole, levels, finite values). Returns (session, ShotChecks); raises UserError."""
+    session, checks = _start_checks(folder, options)
+    try:
+        for shot in session.shots:
+            _, notes = open_frame(session.shot_path(shot), allow_srgb=options.allow_srgb,
+                                  allow_nonfinite=options.accept_nonfinite_pixels)
+            checks.warnings += notes
+    except UserError:
+        checks.finish()
+        raise
+    checks.finish()
+    return session, checks
+
+
+def _calibrate(session: Session, options: CalibrationOptions, progress, warnings: list) -> CalibrationResult:
     corr = _corrections(session)
     jobs = []
     for spec in session.spheres:

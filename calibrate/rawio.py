@@ -186,6 +186,7 @@ def open_raw(path: str | Path) -> RawMosaic:
             or np.shape(tile) != (2, 2):
         raise UserError(str(path), f"not a 3-colour 2x2 Bayer RAW (colors {desc!r}, CFA tile "
                         f"{None if tile is None else np.shape(tile)}, shape {mosaic.shape})")
+    check_levels(path, black, white)
     colors = np.roll(np.asarray(tile, dtype=np.int8), (-margins[0], -margins[1]), axis=(0, 1))
     # LibRaw's colour indices point into color_desc (e.g. 'RGBG'); map them to R, G, B.
     lut = np.array(["RGB".index(ch) if ch in "RGB" else 1 for ch in desc[:4].ljust(4, "G")], dtype=np.int8)
@@ -336,16 +337,54 @@ def _remosaic(rgb: np.ndarray, *, white: float, path: Path, wb=(1.0, 1.0, 1.0)) 
                      color_matrix=np.zeros((3, 3)), path=path)
 
 
-def load_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawFrame, list[str]]:
+#: The most pixels a shot may claim (200 MP, above any camera's single frame): checked from the file's
+#: header before any pixel is read, so a corrupt or hostile header cannot ask for tens of GB.
+MAX_SHOT_PIXELS = 200_000_000
+
+
+def image_header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) that a TIFF or EXR file's header claims, read without its pixels; None for
+    other formats (OpenCV has its own limit, LibRaw too)."""
+    ext = path.suffix.lower()
+    try:
+        if ext == ".exr":
+            import OpenEXR
+            with OpenEXR.File(str(path), header_only=True) as f:
+                (x0, y0), (x1, y1) = (tuple(int(v) for v in c) for c in f.header()["dataWindow"])
+            return x1 - x0 + 1, y1 - y0 + 1
+        if ext in (".tif", ".tiff"):
+            import tifffile
+            with tifffile.TiffFile(str(path)) as tif:
+                page = tif.pages.first
+                return int(page.imagewidth), int(page.imagelength)
+    except (KeyError, ValueError, OSError, RuntimeError, IndexError, TypeError) as exc:
+        raise UserError(str(path), f"not a readable image header ({exc})") from None
+    return None
+
+
+def check_image_size(path: Path, max_pixels: int = MAX_SHOT_PIXELS) -> None:
+    """Refuse an image whose header claims more than ``max_pixels`` (before anything is allocated)."""
+    size = image_header_size(path)
+    if size is None:
+        return
+    w, h = size
+    if w < 1 or h < 1 or w * h > max_pixels:
+        raise UserError(str(path), f"the header claims {w} x {h} px ({w * h / 1e6:.0f} MP; at most "
+                        f"{max_pixels / 1e6:.0f} MP are read)", hint="the file is corrupt or not a shot of this rig")
+
+
+def load_frame(path: str | Path, *, allow_srgb: bool = False,
+               allow_nonfinite: bool = False) -> tuple[RawFrame, list[str]]:
     """Decode a shot: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB with ``allow_srgb``.
 
     Returns the whole frame, linearised, and warnings; see :func:`open_frame`.
     """
-    mosaic, warnings = open_frame(path, allow_srgb=allow_srgb)
+    mosaic, warnings = open_frame(path, allow_srgb=allow_srgb, allow_nonfinite=allow_nonfinite)
     return mosaic.frame(), warnings
 
 
-def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic, list[str]]:
+def open_frame(path: str | Path, *, allow_srgb: bool = False,
+               allow_nonfinite: bool = False) -> tuple[RawMosaic, list[str]]:
     """Decode a shot, not yet linearised: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB.
 
     Returns the mosaic and warnings. Non-RAW input is taken as already white-balanced linear RGB.
@@ -361,6 +400,7 @@ def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic
         return open_raw(path), []
     if not path.is_file():
         raise UserError(str(path), "shot file is missing", hint="check the 'file' of this shot in session.toml")
+    check_image_size(path)
     try:
         if ext == ".exr":
             import OpenEXR
@@ -395,8 +435,126 @@ def open_frame(path: str | Path, *, allow_srgb: bool = False) -> tuple[RawMosaic
     elif img.dtype == np.uint16:
         white = 65535.0
     elif np.issubdtype(img.dtype, np.floating):
+        if allow_nonfinite:
+            warnings += nonfinite_note(path, img)
+        else:
+            check_finite(path, img)
         finite = img[np.isfinite(img)]
         white = float(finite.max()) * 1.0001 + 1e-30 if finite.size else 1.0
     else:
         raise UserError(str(path), f"unsupported pixel type {img.dtype}, expected uint8, uint16 or float")
     return _remosaic(img.astype(np.float32), white=white, path=path), warnings
+
+
+# --------------------------------------------------------------------------- what a shot says of itself
+@dataclass(frozen=True)
+class ShotMetadata:
+    """What a shot file says of itself, read from its header (no pixels decoded).
+
+    ``exposure_s`` and ``iso`` are None where the file does not say (LibRaw reports 0; RGB images).
+    """
+    path: Path
+    width_px: int
+    height_px: int
+    exposure_s: float | None = None
+    iso: float | None = None
+
+
+def shot_metadata(path: str | Path) -> ShotMetadata:
+    """The size, ExposureTime and ISO a RAW's metadata (via LibRaw) or an RGB image's header hold.
+
+    Raises
+    ------
+    UserError
+        A file LibRaw or the image reader cannot open.
+    """
+    import math
+
+    path = Path(path)
+    size = image_header_size(path) if path.suffix.lower() in RGB_EXTENSIONS else None
+    if path.suffix.lower() in RGB_EXTENSIONS:
+        return ShotMetadata(path, *(size or (0, 0)))
+    tiff = _tiff_metadata(path)
+    if tiff is not None:
+        return tiff
+    import rawpy
+    try:
+        with rawpy.imread(str(path)) as raw:
+            other, sizes = raw.other, raw.sizes
+    except rawpy.LibRawError as exc:
+        raise UserError(str(path), f"not a RAW file LibRaw can read ({type(exc).__name__}: {exc})",
+                        hint="copy the file again from the camera card") from None
+
+    def known(v) -> float | None:
+        v = float(v)
+        return v if math.isfinite(v) and v > 0 else None
+    return ShotMetadata(path, int(sizes.width), int(sizes.height), known(other.shutter_speed), known(other.iso_speed))
+
+
+def _tiff_metadata(path: Path) -> ShotMetadata | None:
+    """ExposureTime and ISO from the IFDs of a TIFF-structured RAW (DNG, CR2, NEF, ARW, ...), read
+    with tifffile: about 0.6 ms a file where LibRaw's open reads far more of it (20 ms on a 5.7 MB
+    DNG, growing with the file). None where the file is not a TIFF or tifffile cannot parse it (LibRaw
+    is asked then). Agrees with LibRaw on the sample DNGs and the Canon DNG in shared/realdata."""
+    import math
+    import tifffile
+
+    try:
+        with open(path, "rb") as fh:
+            if fh.read(4) not in (b"II*\0", b"MM\0*"):
+                return None
+        with tifffile.TiffFile(str(path)) as tif:
+            page = tif.pages.first
+            exif = page.tags.get(34665)
+            exif = exif.value if exif is not None and isinstance(exif.value, dict) else {}
+            exposure = exif.get("ExposureTime")
+            if exposure is None and page.tags.get(33434) is not None:
+                exposure = page.tags.get(33434).value
+            iso = exif.get("ISOSpeedRatings", exif.get("PhotographicSensitivity"))
+            width, height = int(page.imagewidth), int(page.imagelength)
+    except Exception:  # noqa: BLE001 - tifffile raises many types for odd maker files: ask LibRaw
+        return None
+
+    def seconds(v) -> float | None:
+        try:
+            t = v[0] / v[1] if isinstance(v, (tuple, list)) else float(v)
+        except (TypeError, ValueError, ZeroDivisionError, IndexError):
+            return None
+        return t if math.isfinite(t) and t > 0 else None
+
+    def number(v) -> float | None:
+        if isinstance(v, (tuple, list)):
+            v = v[0] if v else None
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            return None
+        return f if math.isfinite(f) and f > 0 else None
+    return ShotMetadata(path, width, height, seconds(exposure), number(iso))
+
+
+def check_levels(path: Path, black, white: float) -> None:
+    """Refuse a RAW whose black level reaches its white level: no photosite could hold a signal."""
+    top = float(np.max(black)) if np.size(black) else 0.0
+    if not (np.isfinite(top) and np.isfinite(white)) or top >= white:
+        raise UserError(str(path), f"BlackLevel {top:g} is not below WhiteLevel {white:g}: no signal can be "
+                        "measured", hint="the file's metadata is damaged; copy it again from the camera card")
+
+
+NONFINITE_FLAG = "--accept-nonfinite-pixels"
+
+
+def nonfinite_note(path: Path, img: np.ndarray) -> list[str]:
+    """With :data:`NONFINITE_FLAG`: NaN and Inf are read as saturated (left out), and said so."""
+    bad = int(img.size - np.count_nonzero(np.isfinite(img)))
+    return [f"{path}: {bad} NaN or Inf values read as saturated and left out (accepted by {NONFINITE_FLAG})"] \
+        if bad else []
+
+
+def check_finite(path: Path, img: np.ndarray) -> None:
+    """Refuse a float image holding NaN or Inf (a linear shot has neither; clipping is a finite value)."""
+    bad = int(img.size - np.count_nonzero(np.isfinite(img)))
+    if bad:
+        raise UserError(str(path), f"{bad} NaN or Inf values among {img.size} (expected finite linear values)",
+                        hint=f"export the image again from the RAW converter (or pass {NONFINITE_FLAG} to "
+                             "leave them out as saturated)")

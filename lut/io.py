@@ -6,8 +6,10 @@ column i holds u_i = (i + 0.5) / W, row j holds v_j = (j + 0.5) / H.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -178,8 +180,13 @@ def write_lut(lut: Lut, exr_path: str | Path, *, half: bool = False, json_path: 
     json_path = Path(json_path) if json_path else exr_path.with_suffix(".json")
     meta = lut.metadata()
     meta["pixel_type"] = "half" if half else "float"
+    # the same random id in the EXR header and in lut.json: a reader refuses a lut.json beside an EXR it
+    # was not written with (a write killed between the two renames, a file copied from another LUT)
+    import secrets
+    meta["pair_id"] = secrets.token_hex(8)
     if half and float(np.abs(lut.values).max()) > 65504.0:
-        raise ValueError("values exceed the half-float range (65504)")
+        raise UserError(str(exr_path), f"values up to {float(np.abs(lut.values).max()):.6g} exceed the half-float "
+                        "range (65504)", hint="write FLOAT (drop --half / --half-float)")
     vals = lut.values.astype(np.float16 if half else np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "cdrf.json": json.dumps(meta, sort_keys=True)}
@@ -229,9 +236,8 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
                               f"got {lo} and {hi}")
     if not isinstance(meta["view_falloff"], dict) or "model" not in meta["view_falloff"]:
         raise _meta_error(where, "view_falloff", f"expected an object with a 'model', got {meta['view_falloff']!r}")
-    if "per_channel" in meta["view_falloff"]:          # R, G, B parameters of the model (lut.calibration)
-        from lut.calibration import read_view_falloff
-        read_view_falloff(meta["view_falloff"], str(where))
+    from lut.calibration import read_view_falloff        # the model, its numbers and per_channel, checked
+    read_view_falloff(meta["view_falloff"], str(where))
     mk = meta.get("measured_kappa_per_mm", [])
     if not isinstance(mk, list) or not all(isinstance(k, (int, float)) and not isinstance(k, bool) for k in mk):
         raise _meta_error(where, "measured_kappa_per_mm", f"expected a list of numbers, got {mk!r}")
@@ -249,8 +255,56 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
     if not meta["kappa_max_per_mm"] > meta["kappa_min_per_mm"] >= 0:
         raise _meta_error(where, "kappa_max_per_mm", "expected 0 <= kappa_min_per_mm < kappa_max_per_mm")
     known = set(REQUIRED_KEYS) | {"theta_min_deg", "theta_max_deg", "measured_kappa_per_mm",
-                                  "scene_scale_mm_per_unit", "source", "pixel_type"}
+                                  "scene_scale_mm_per_unit", "source", "pixel_type", "pair_id"}
     return [f"{where}: unknown key '{k}' kept" for k in meta if k not in known]
+
+
+#: The largest LUT a reader accepts (texels): checked from the EXR header before its pixels are read.
+MAX_LUT_TEXELS = 1 << 24
+
+
+def _read_pair(exr_path: Path, json_path: Path) -> tuple[bytes, bytes | None]:
+    """The bytes of ``lut.exr`` and of ``lut.json`` (None if absent), both opened relative to one
+    file descriptor of their folder, so both come from the same folder even if it is renamed meanwhile."""
+    folder = os.open(exr_path.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        with open(os.open(exr_path.name, os.O_RDONLY, dir_fd=folder), "rb") as fh:
+            exr = fh.read()
+        try:
+            with open(os.open(json_path.name, os.O_RDONLY, dir_fd=folder), "rb") as fh:
+                js = fh.read()
+        except FileNotFoundError:
+            js = None
+    finally:
+        os.close(folder)
+    return exr, js
+
+
+def _check_pair(meta: dict, header: dict, json_path: Path) -> None:
+    """Refuse a lut.json whose ``pair_id`` is not the one in its EXR's header (both written by write_lut)."""
+    try:
+        theirs = json.loads(header["cdrf.json"]).get("pair_id") if "cdrf.json" in header else None
+    except (ValueError, TypeError, AttributeError):
+        theirs = None
+    ours = meta.get("pair_id")
+    if ours is not None and theirs is not None and ours != theirs:
+        raise UserError(str(json_path), f"key 'pair_id': {str(ours)[:20]!r}, but {json_path.with_suffix('.exr').name} "
+                        f"was written with {str(theirs)[:20]!r}: this lut.json belongs to another LUT (an interrupted "
+                        "write, or a file copied from elsewhere)", hint="write the LUT again (calibrate or lut export)")
+
+
+def check_exr_size(data: bytes, where: Path) -> None:
+    """Refuse an EXR whose header claims more than :data:`MAX_LUT_TEXELS` (before decoding it)."""
+    import OpenEXR
+    try:
+        with OpenEXR.File(io.BytesIO(data), header_only=True) as f:
+            (x0, y0), (x1, y1) = (tuple(int(v) for v in c) for c in f.header()["dataWindow"])
+    except Exception as exc:  # noqa: BLE001 - OpenEXR raises plain RuntimeError for corrupt headers
+        raise UserError(str(where), f"not a readable OpenEXR file ({exc})") from None
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    if w < 1 or h < 1 or w * h > MAX_LUT_TEXELS:
+        raise UserError(str(where), f"the header claims {w} x {h} texels (at most {MAX_LUT_TEXELS} are read)",
+                        hint="the file is corrupt or not a LUT")
 
 
 def read_lut(exr_path: str | Path) -> Lut:
@@ -266,17 +320,21 @@ def read_lut(exr_path: str | Path) -> Lut:
     exr_path = Path(exr_path)
     if not exr_path.is_file():
         raise UserError(str(exr_path), "no such LUT file", hint="run 'calibrate SESSION' or 'lut export' first")
+    json_path = exr_path.with_suffix(".json")
+    # both files are opened through one handle on their folder: calibrate swaps calib/ in whole, and a
+    # reader between two opens by path could get the EXR of one set and the JSON of the other
+    exr_bytes, json_text = _read_pair(exr_path, json_path)
+    check_exr_size(exr_bytes, exr_path)
     try:
-        with OpenEXR.File(str(exr_path)) as f:
+        with OpenEXR.File(io.BytesIO(exr_bytes)) as f:
             header = dict(f.header())
             chans = {k: np.array(v.pixels, dtype=np.float32) for k, v in f.channels().items()}
     except Exception as exc:  # OpenEXR raises plain RuntimeError/OSError for corrupt files
         raise UserError(str(exr_path), f"not a readable OpenEXR file ({exc})") from None
-    json_path = exr_path.with_suffix(".json")
-    if json_path.is_file():
+    if json_text is not None:
         where = json_path
         try:
-            meta = json.loads(json_path.read_text(encoding="utf-8"))
+            meta = json.loads(json_text.decode("utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise UserError(str(json_path), f"malformed JSON ({exc})") from None
     elif "cdrf.json" in header:
@@ -289,6 +347,8 @@ def read_lut(exr_path: str | Path) -> Lut:
         raise UserError(str(exr_path), "no cdrf metadata: neither lut.json beside it nor a 'cdrf.json' header",
                         hint="write the LUT with 'lut export'")
     validate_lut_metadata(meta, where)
+    if where == json_path:
+        _check_pair(meta, header, json_path)
     grouped = next((chans[k] for k in ("RGB", "RGBA") if k in chans), None)   # the bindings group these
     if grouped is not None:
         rgb = grouped[..., :3]
@@ -305,7 +365,7 @@ def read_lut(exr_path: str | Path) -> Lut:
         raise UserError(str(exr_path), "NaN or Inf texels in the LUT")
     known = {"format", "width", "height", "channels", "u_axis", "v_axis", "theta_min_deg", "theta_max_deg",
              "kappa_min_per_mm", "kappa_max_per_mm", "sampling", "row0", "view_falloff",
-             "measured_kappa_per_mm", "scene_scale_mm_per_unit", "source", "pixel_type"}
+             "measured_kappa_per_mm", "scene_scale_mm_per_unit", "source", "pixel_type", "pair_id"}
     extra = {k: v for k, v in meta.items() if k not in known}
     lut = Lut(values=rgb, u_axis=meta["u_axis"], theta_min_deg=float(meta.get("theta_min_deg", 0.0)),
               theta_max_deg=float(meta.get("theta_max_deg", 180.0)),
