@@ -697,7 +697,7 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     progress = progress or (lambda msg: None)
     session, checks = _start_checks(folder, options)
     try:
-        result = _calibrate(session, options, progress, list(session.warnings) + checks.warnings)
+        result = _calibrate(session, options, progress, list(session.warnings) + checks.warnings, sphere_done)
     except UserError:
         checks.finish()           # a changed file explains a failure better than what it caused
         raise
@@ -742,7 +742,8 @@ def check_session(folder: str | Path, options: CalibrationOptions = CalibrationO
     return session, checks
 
 
-def _calibrate(session: Session, options: CalibrationOptions, progress, warnings: list) -> CalibrationResult:
+def _calibrate(session: Session, options: CalibrationOptions, progress, warnings: list,
+               sphere_done=None) -> CalibrationResult:
     corr = _corrections(session)
     jobs = []
     for spec in session.spheres:

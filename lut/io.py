@@ -180,14 +180,16 @@ def write_lut(lut: Lut, exr_path: str | Path, *, half: bool = False, json_path: 
     json_path = Path(json_path) if json_path else exr_path.with_suffix(".json")
     meta = lut.metadata()
     meta["pixel_type"] = "half" if half else "float"
-    # the same random id in the EXR header and in lut.json: a reader refuses a lut.json beside an EXR it
-    # was not written with (a write killed between the two renames, a file copied from another LUT)
-    import secrets
-    meta["pair_id"] = secrets.token_hex(8)
     if half and float(np.abs(lut.values).max()) > 65504.0:
         raise UserError(str(exr_path), f"values up to {float(np.abs(lut.values).max()):.6g} exceed the half-float "
                         "range (65504)", hint="write FLOAT (drop --half / --half-float)")
     vals = lut.values.astype(np.float16 if half else np.float32)
+    # the same id in the EXR header and in lut.json: a reader refuses a lut.json beside an EXR it was not
+    # written with (a write killed between the two renames, a file copied from another LUT). A digest of
+    # the content, not a random token, so the same LUT is written as the same bytes every time
+    import hashlib
+    digest = hashlib.sha256(json.dumps(meta, sort_keys=True).encode() + np.ascontiguousarray(vals).tobytes())
+    meta["pair_id"] = digest.hexdigest()[:16]
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
               "cdrf.json": json.dumps(meta, sort_keys=True)}
     for key in ("format", "u_axis", "v_axis", "sampling", "row0"):

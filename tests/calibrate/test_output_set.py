@@ -81,7 +81,7 @@ def test_a_sigkilled_calibrate_leaves_the_old_set_and_its_leftover_is_reported_t
 
     from acquire.cli import main as acquire_main
     assert acquire_main(["status", str(s)]) == 0
-    assert f"warning: {left}: leftover of an interrupted calibrate" in capsys.readouterr().out
+    assert f"warning: {left}: leftover of an interrupted calibrate" in capsys.readouterr().err  # a warning: stderr
 
     assert main([str(s), "-q", "--lut-size", "91x32", "--no-report"]) == 0
     assert f"removed a leftover of an interrupted calibrate: {left}" in capsys.readouterr().err
@@ -175,3 +175,19 @@ def test_a_missing_session_folder_is_not_created(tmp_path, capsys):
     rc = main([str(tmp_path / "nowhere"), "-q"])
     user_error_line(rc, capsys, str(tmp_path / "nowhere"), "not a session folder")
     assert not (tmp_path / "nowhere").exists()
+
+
+def test_the_same_lut_is_written_as_the_same_bytes(tmp_path):
+    """The pair id is a digest of the content: two writes of one LUT are identical files (reproducible
+    outputs), two LUTs that differ in one texel get different ids."""
+    from lut.io import Lut, write_lut
+    vals = np.linspace(0.0, 1.0, 24, dtype=np.float32).reshape(2, 4, 3)
+    a, b, c = (tmp_path / n / "lut.exr" for n in "abc")
+    write_lut(Lut(values=vals), a)
+    write_lut(Lut(values=vals.copy()), b)
+    other = vals.copy()
+    other[1, 3, 2] += 1e-3
+    write_lut(Lut(values=other), c)
+    assert a.read_bytes() == b.read_bytes() and a.with_suffix(".json").read_bytes() == b.with_suffix(".json").read_bytes()
+    ids = [json.loads(p.with_suffix(".json").read_text())["pair_id"] for p in (a, c)]
+    assert ids[0] != ids[1]
