@@ -195,6 +195,8 @@ def _run(args) -> int:
 def _run_locked(args, session, options) -> int:
     from dataclasses import replace
 
+    console = Progress(quiet=args.quiet)
+
     from acquire.engine import run_capture, session_progress
     from acquire.rigs import build_rig, write_rig_options
 

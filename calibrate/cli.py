@@ -141,7 +141,7 @@ def _run(args) -> int:
     out = args.out or Path(args.session) / "calib"
     # the whole set is written into a fresh folder beside `out` and swapped in at the end, under a
     # per-output lock taken first (a second calibrate of the same folder is refused at once)
-    with output_set(out, say=console.line) as staging:
+    with output_set(out, say=console.warn) as staging:     # a removed leftover is said even with -q
         with console.bar(total, "spheres", unit="sphere") as update:
             result = calibrate_session(args.session, opts, progress=progress,
                                        sphere_done=lambda sphere_id, n: update(1))

@@ -55,12 +55,14 @@ def test_a_resume_with_another_width_is_refused_and_changes_nothing(captured, ca
     rc = main(["run", str(captured), "--width", "96"])
     err = capsys.readouterr().err
     assert rc == 1 and "Traceback" not in err
-    first = err.strip().splitlines()[0]
+    # after the progress line that names the reused rig (stderr too), the one-line refusal
+    first = next(line for line in err.strip().splitlines() if not line.startswith("rig as in the last run"))
     assert first.startswith("--width: 96 differs from 192") and "simulation.json" in first
     assert _snapshot(captured) == before
     assert json.loads((captured / "simulation.json").read_text())["width_px"] == 192
     rc = main(["run", str(captured), "--seed", "99"])
-    assert rc == 1 and capsys.readouterr().err.startswith("--seed: 99 differs from")
+    err = capsys.readouterr().err
+    assert rc == 1 and any(line.startswith("--seed: 99 differs from") for line in err.splitlines())
     assert main(["run", str(captured)]) == 0            # as before: resumes, same world
     assert "complete: 2 of 2 shots recorded" in capsys.readouterr().out
 
