@@ -39,11 +39,19 @@ irradiance, in the units of :class:`acquire.sim.scatter.SphereRadiance` (E0 = 1)
 Standard errors come from ``n_batches`` independent batches (the spread of the batch means), so
 the correlation of one photon's many exits (weight splitting) is accounted for.
 
-The truth row L(theta, phi = 0) (:func:`phi0_row`): a straight line in u through the
-azimuth-averaged L / T of the first two u bins, extrapolated to u = 0, times T(0). For a row
-L / T = a + b u + c u^2 the line through the two bin averages has intercept a - (2/3) c du^2, so
-the bias is bounded by (2/3) |c| du^2 (du = 1 / n_u: 0.5 % of |c| / a for n_u = 12), and the
-linear term carries no bias.
+The truth row L(theta, phi = 0) (``SphereTable.phi0``): a next-event estimate. The ray leaving
+the sphere along the normal at x runs inside along the diameter through x, so every collision at p
+(weight w after absorption, arriving along d) sends radiance towards the two surface points on
+the line through the centre and p: w p_HG(d . (+-p/|p|)) exp(-(R -+ |p|)), and, because
+dA ds = (R / |p|)^2 dV along such lines, the bin's area-averaged radiance just inside is the sum
+of w p_HG exp(-s) (R / |p|)^2 over collisions divided by the bin's area; outside it is T(0) / eta^2
+of that (radiance theorem), with the ray's normal-incidence reflection at the antipode
+(R0 exp(-2R)) summed as a geometric series. Every collision contributes, so the row has far less
+noise than any phi bin; it leaves out only the unscattered beam (a caustic at theta = pi, weight
+exp(-2 R sigma_t)). The estimator's variance grows as 1/|p|^2 at the centre, damped by
+exp(-R sigma_t): use optical radii >= 5. A second, independent estimate from the bins
+(:func:`phi0_row_binned`, a line in u through the first two u bins, bias <= (2/3) |c| du^2 for a
+row a + b u + c u^2) checks it in the tests.
 
 Speed: about 15-40 million collisions per second on one core (numba; compile on first call,
 cached in numba's cache when the source folder or the user cache is writable). Photons per second
@@ -121,8 +129,15 @@ def _fresnel_in(cos_i, eta):
 
 
 @_jit
+def _hg_pdf(g, c):
+    """Henyey-Greenstein phase function (1/sr) at cos(scattering angle) c."""
+    d = 1.0 + g * g - 2.0 * g * c
+    return (1.0 - g * g) / (4.0 * math.pi * d * math.sqrt(d))
+
+
+@_jit
 def _sphere(n_photons, seed, albedo, g, eta, radius, n_theta, n_u, n_psi, n_batches, max_collisions,
-           tab_l, tab_i, tab_l1, energy):
+           tab_l, tab_i, tab_l1, tab_n, energy):
     np.random.seed(seed)
     r2 = radius * radius
     pi = math.pi
@@ -167,6 +182,15 @@ def _sphere(n_photons, seed, albedo, g, eta, radius, n_theta, n_u, n_psi, n_batc
                 w *= albedo
                 order += 1
                 n_coll += 1
+                # next-event estimate of the radiance leaving along the normal: the radial line
+                # through p meets the surface at R p/|p| (distance R - r) and at -R p/|p| (R + r)
+                rp = math.sqrt(px * px + py * py + pz * pz)
+                if rp > 1e-12:
+                    cr = (dx * px + dy * py + dz * pz) / rp
+                    jac = (radius / rp) * (radius / rp)
+                    it1 = min(int(math.acos(max(-1.0, min(1.0, pz / rp))) / pi * n_theta), n_theta - 1)
+                    tab_n[b, it1] += w * _hg_pdf(g, cr) * math.exp(-(radius - rp)) * jac
+                    tab_n[b, n_theta - 1 - it1] += w * _hg_pdf(g, -cr) * math.exp(-(radius + rp)) * jac
                 ctg = _hg_cos(g, np.random.random())
                 dx, dy, dz = _scatter_dir(dx, dy, dz, ctg, 2.0 * pi * np.random.random())
                 if w < W_MIN:
@@ -379,6 +403,8 @@ class SphereTable:
 
     Arrays are (n_theta, n_u, n_psi); ``*_se`` their standard errors. ``radiance`` is L,
     ``inner`` is L / T(phi) (see the module docstring), ``single`` the once-scattered part of L.
+    ``phi0`` (n_theta,) is the truth row L(theta, phi = 0) from the next-event estimate along the
+    normal (module docstring); :func:`phi0_row_binned` gives the same row from the bins.
     Bin edges: theta uniform on [0, pi], u = sin^2(phi) uniform on [0, 1], psi uniform on [0, pi].
     """
     radiance: np.ndarray
@@ -387,6 +413,8 @@ class SphereTable:
     inner_se: np.ndarray
     single: np.ndarray
     single_se: np.ndarray
+    phi0: np.ndarray
+    phi0_se: np.ndarray
     energy: Energy
     albedo: float
     g: float
@@ -446,19 +474,31 @@ def simulate_sphere(*, albedo: float, g: float, eta: float, optical_radius: floa
         raise ValueError(f"n_photons: expected >= n_batches >= 2, got {n_photons}, {n_batches}")
     shape = (n_batches, n_theta, n_u, n_psi)
     tl, ti, t1 = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    tn = np.zeros((n_batches, n_theta))
     e = np.zeros((n_batches, _N_E))
     _sphere(int(n_photons), int(seed), float(albedo), float(g), float(eta), float(optical_radius),
-                n_theta, n_u, n_psi, n_batches, MAX_COLLISIONS, tl, ti, t1, e)
+                n_theta, n_u, n_psi, n_batches, MAX_COLLISIONS, tl, ti, t1, tn, e)
     meas = _bin_measure_sphere(n_theta, n_u, n_psi)
     out = {}
     for name, t in (("radiance", tl), ("inner", ti), ("single", t1)):
         m, s = _mean_se(t, n_photons)
         out[name], out[name + "_se"] = m / meas, s / meas
+    # the normal-direction estimate: radiance inside along the normal, then out through T(0) / eta^2
+    # (radiance theorem), with the ray's reflection at the antipode (R0 e^{-2R}) summed as a series
+    te = np.linspace(0.0, np.pi, n_theta + 1)
+    dcos = np.cos(te[:-1]) - np.cos(te[1:])
+    m, s = _mean_se(tn, n_photons)
+    m, s = m / (2.0 * dcos), s / (2.0 * dcos)
+    r0 = ((eta - 1.0) / (eta + 1.0)) ** 2
+    q = r0 * math.exp(-2.0 * optical_radius)
+    k = (1.0 - r0) / eta ** 2 / (1.0 - q * q)
+    out["phi0"] = k * (m + q * m[::-1])
+    out["phi0_se"] = k * np.sqrt(s ** 2 + (q * s[::-1]) ** 2)
     return SphereTable(**out, energy=_energy(e, n_photons), albedo=float(albedo), g=float(g), eta=float(eta),
                        optical_radius=float(optical_radius), n_photons=int(n_photons), seed=int(seed))
 
 
-def phi0_row(table: SphereTable, eta: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def phi0_row_binned(table: SphereTable, eta: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The truth row L(theta, phi = 0) per theta bin, and its standard error (module docstring).
 
     The azimuth-averaged L / T of u bins 0 and 1 (averages at u = du/2 and 3 du/2) extrapolated to
