@@ -324,6 +324,7 @@ def _slab(n_photons, seed, albedo, g, eta, thickness, cos_inc, n_u, n_psi, n_bat
                         if order == 1:
                             tab_r1[b, iu, ip] += we
                 else:
+                    energy[b, 2] += we
                     energy[b, 9] += we
                     if order == 0:
                         energy[b, 10] += we

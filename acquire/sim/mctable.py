@@ -1,0 +1,142 @@
+"""Monte Carlo radiance tables on disk, and the simulator's radiance model that interpolates them (IO + core).
+
+One compressed ``.npz`` per medium (``acquire/sim/mc_tables/<medium>.npz`` by default, written by
+``tools/make_mc_tables.py``) holds, per sphere radius and channel (R, G, B), the arrays of
+:class:`acquire.sim.mc.SphereTable` that rendering needs: ``inner`` (L / T(phi), float32) and
+its standard error (float16), the truth row ``phi0`` and its standard error, and the energy
+balance; and per channel the semi-infinite slab's diffuse reflectance and its radiance at a few
+incidence angles. A JSON header (``header``) says what made them: medium, photons, seed, bins,
+code version.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from acquire.errors import UserError
+from acquire.sim.scatter import fresnel_transmittance
+
+TABLE_DIR = Path(__file__).parent / "mc_tables"
+FORMAT = "cdrf-mc-tables/1"
+SCRIPT = "tools/make_mc_tables.py"
+
+
+def radius_key(radius_mm: float) -> str:
+    return f"r{float(radius_mm):g}"
+
+
+def table_path(medium: str, folder: str | Path | None = None) -> Path:
+    return Path(folder if folder is not None else TABLE_DIR) / f"{medium}.npz"
+
+
+def write_tables_atomic(path: str | Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` and the JSON ``header`` as one compressed npz, whole or not at all."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.getvalue())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def read_tables(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """(header, arrays) of a table file; UserError when it is missing or not one."""
+    path = Path(path)
+    if not path.exists():
+        raise UserError(str(path), "no Monte Carlo table file for this medium",
+                        hint=f"run: python {SCRIPT} --medium {path.stem}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(str(z["header"]))
+            arrays = {k: z[k] for k in z.files if k != "header"}
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(str(path), f"not a Monte Carlo table file ({exc})",
+                        hint=f"run again: python {SCRIPT} --medium {path.stem}") from None
+    if header.get("format") != FORMAT:
+        raise UserError(str(path), f"format {header.get('format')!r}, expected {FORMAT!r}",
+                        hint=f"run again: python {SCRIPT} --medium {path.stem}")
+    return header, arrays
+
+
+@dataclass(frozen=True)
+class TabulatedRadiance:
+    """The sphere's radiance from a Monte Carlo table: the interface of ``SphereRadiance``.
+
+    ``inner``: (3, n_theta, n_u, n_psi) L / T(phi) per channel on bin centres (theta uniform on
+    [0, pi], u = sin^2 phi uniform on [0, 1], psi uniform on [0, pi]); ``phi0`` (3, n_theta) the
+    truth row. Interpolation is trilinear on bin centres; theta and psi are even about their end
+    points (clamped there), u is extrapolated linearly beyond the first and last centres (the same
+    line the binned phi = 0 estimate uses); L = T(phi) x interpolated L / T, clipped at zero.
+    """
+    inner: np.ndarray
+    phi0: np.ndarray
+    eta: float
+    radius_mm: float = 0.0
+
+    def view_factor(self, phi_rad) -> np.ndarray:
+        """The exit transmittance T(phi) / T(0) (what the tabulated L / T is multiplied by)."""
+        phi = np.asarray(phi_rad, dtype=np.float64)
+        return fresnel_transmittance(np.cos(phi), self.eta) / fresnel_transmittance(1.0, self.eta)
+
+    def profile_phi0(self, theta_rad) -> np.ndarray:
+        """Truth L(theta, phi = 0) per channel (..., 3), linear between bin centres, flat beyond the end ones."""
+        t = np.asarray(theta_rad, dtype=np.float64)
+        n = self.phi0.shape[1]
+        centres = (np.arange(n) + 0.5) * np.pi / n
+        return np.stack([np.interp(t, centres, self.phi0[c]) for c in range(3)], axis=-1)
+
+    def radiance_vectors(self, n, l, v) -> np.ndarray:
+        """Radiance (..., 3) for unit normals n, light direction l and view directions v (towards the camera)."""
+        n = np.asarray(n, dtype=np.float64)
+        l = np.broadcast_to(np.asarray(l, dtype=np.float64), n.shape)
+        v = np.asarray(v, dtype=np.float64)
+        cl = np.clip(np.sum(n * l, axis=-1), -1.0, 1.0)
+        cv = np.clip(np.sum(n * v, axis=-1), 0.0, 1.0)
+        lt = l - cl[..., None] * n
+        vt = v - cv[..., None] * n
+        den = np.sqrt(np.sum(lt * lt, axis=-1) * np.sum(vt * vt, axis=-1))
+        cpsi = np.where(den > 1e-12, np.sum(lt * vt, axis=-1) / np.maximum(den, 1e-300), 1.0)
+        nt, nu, npsi = self.inner.shape[1:]
+        ft = np.clip(np.arccos(cl) / np.pi * nt - 0.5, 0.0, nt - 1.0)
+        fu = (1.0 - cv * cv) * nu - 0.5
+        fp = np.clip(np.arccos(np.clip(cpsi, -1.0, 1.0)) / np.pi * npsi - 0.5, 0.0, npsi - 1.0)
+        it = np.minimum(ft.astype(np.intp), nt - 2)
+        iu = np.clip(np.floor(fu).astype(np.intp), 0, nu - 2)
+        ip = np.minimum(fp.astype(np.intp), npsi - 2)
+        wt, wu, wp = ft - it, fu - iu, fp - ip          # wu may leave [0, 1]: linear extrapolation in u
+        out = np.zeros(n.shape[:-1] + (3,))
+        for c in range(3):
+            tab = self.inner[c]
+            acc = 0.0
+            for dt, at in ((0, 1.0 - wt), (1, wt)):
+                for du, au in ((0, 1.0 - wu), (1, wu)):
+                    for dp, ap in ((0, 1.0 - wp), (1, wp)):
+                        acc = acc + at * au * ap * tab[it + dt, iu + du, ip + dp]
+            out[..., c] = acc
+        return np.maximum(out, 0.0) * fresnel_transmittance(cv, self.eta)[..., None]
+
+
+def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = None) -> TabulatedRadiance:
+    """The tabulated model of one sphere; a one-line UserError naming the script when it is missing."""
+    path = table_path(medium, folder)
+    header, arrays = read_tables(path)
+    key = radius_key(radius_mm)
+    if f"{key}_c0_inner" not in arrays:
+        have = ", ".join(f"{r:g}" for r in sorted(header.get("radii_mm", [])))
+        raise UserError(str(path), f"no Monte Carlo table for a {radius_mm:g} mm sphere (have {have} mm)",
+                        hint=f"run: python {SCRIPT} --medium {medium} --radii {radius_mm:g}")
+    inner = np.stack([arrays[f"{key}_c{c}_inner"].astype(np.float64) for c in range(3)])
+    phi0 = np.stack([arrays[f"{key}_c{c}_phi0"].astype(np.float64) for c in range(3)])
+    return TabulatedRadiance(inner=inner, phi0=phi0, eta=float(header["eta"]), radius_mm=float(radius_mm))
