@@ -22,6 +22,8 @@ from acquire.sim.render import Sensor, Specular, expose, render_sphere
 from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
 
 SIM_FILE = "simulation.json"
+PHYSICS = ("dipole", "mc")
+MC_TRUTH_RADII_MM = (12.0, 18.0, 27.0, 60.0, 500.0)    # interpolation and flat-limit rows in truth.json
 TRUTH_FILE = "truth.json"
 
 
@@ -45,6 +47,9 @@ class SimConfig:
     ambient: float = 0.0
     dark_current_dn_per_s: float = 4.0
     centres_mm: dict = field(default_factory=dict)   # filled on first use, per sphere id
+    physics: str = "dipole"              # "dipole" (dipole + single scattering) or "mc" (Monte Carlo tables)
+    mc_medium: str = "wax"               # physics "mc": a medium of acquire.sim.media (its own eta and g)
+    mc_tables_dir: str | None = None     # physics "mc": folder of <medium>.npz (default acquire/sim/mc_tables)
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":
@@ -53,6 +58,8 @@ class SimConfig:
         kw.setdefault("single_scatter", False)       # sessions simulated before the term existed
         if "diffusion_length_mm" in kw:
             kw["diffusion_length_mm"] = tuple(kw["diffusion_length_mm"])
+        if kw.get("physics", "dipole") not in PHYSICS:
+            raise ValueError(f"physics: expected one of {', '.join(PHYSICS)}, got {kw['physics']!r}")
         return cls(**kw)
 
     def medium(self) -> Medium:
@@ -110,15 +117,30 @@ class SimWorld:
         self.specular = Specular(**self.config.specular)
         self.state = {"sphere": None, "polarization": "cross", "angle_deg": 0.0, "on": True}
         self._models: dict[str, SphereRadiance] = {}
+        if self.config.physics not in PHYSICS:
+            raise UserError(SIM_FILE, f"physics {self.config.physics!r}: expected one of {', '.join(PHYSICS)}")
+        if self.config.physics == "mc":
+            from acquire.errors import did_you_mean
+            from acquire.sim.media import MEDIA
+            if self.config.mc_medium not in MEDIA:
+                raise UserError(SIM_FILE, f"mc_medium {self.config.mc_medium!r} is not in acquire.sim.media",
+                                hint=did_you_mean(self.config.mc_medium, MEDIA) or f"one of {', '.join(sorted(MEDIA))}")
 
     def model(self, sphere_id: str) -> SphereRadiance:
         if sphere_id not in self._models:
             r = self.session.sphere(sphere_id).radius_mm
+            if self.config.physics == "mc":
+                self._models[sphere_id] = self._mc_model(r)
+                return self._models[sphere_id]
             theta, m = exitance_profile(r, self.medium)
             self._models[sphere_id] = SphereRadiance(
                 theta, m, self.medium.eta, self.config.view_model, self.config.view_c_deg,
                 medium=self.medium if self.config.single_scatter else None, g=self.config.phase_g)
         return self._models[sphere_id]
+
+    def _mc_model(self, radius_mm: float):
+        from acquire.sim.mctable import load_radiance
+        return load_radiance(self.config.mc_medium, radius_mm, self.config.mc_tables_dir)
 
     def radiance_image(self, light_direction=None) -> np.ndarray:
         cam = self.camera_model
@@ -151,12 +173,25 @@ class SimWorld:
                 "profile_phi0": {"R": prof[:, 0].tolist(), "G": prof[:, 1].tolist(), "B": prof[:, 2].tolist(),
                                  "gray": prof.mean(axis=1).tolist()},
             })
-        return {"format": "cdrf-sim-truth/1", "theta_deg": theta_deg.tolist(),
+        out = {"format": "cdrf-sim-truth/1", "theta_deg": theta_deg.tolist(),
                 "units": "white-balanced DN per second of exposure (green-channel scale) at phi = 0",
                 "image_size_px": [cam.width_px, cam.height_px], "focal_px": cam.focal_px,
                 "principal_point_px": [cam.cx, cam.cy], "light_direction": list(self.session.light.direction),
                 "view_model": self.config.view_model, "view_c_deg": self.config.view_c_deg,
                 "eta": self.config.eta, "spheres": spheres}
+        if self.config.physics == "mc":
+            # the Monte Carlo truth: also the rows between and beyond the measured radii
+            out["physics"], out["medium"] = "mc", self.config.mc_medium
+            extra = []
+            for r in MC_TRUTH_RADII_MM:
+                model = self._mc_model(r)
+                prof = model.profile_phi0(np.radians(theta_deg)) * self.sensor.dn_per_radiance_s
+                extra.append({"radius_mm": r, "profile_phi0": {"R": prof[:, 0].tolist(), "G": prof[:, 1].tolist(),
+                                                               "B": prof[:, 2].tolist(),
+                                                               "gray": prof.mean(axis=1).tolist()}})
+                out["eta"] = model.eta
+            out["rows"] = extra
+        return out
 
 
 class SimCamera:

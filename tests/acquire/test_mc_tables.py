@@ -1,0 +1,140 @@
+"""Monte Carlo tables on disk, the model that interpolates them, and the simulated rig on that physics."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from acquire.engine import run_capture
+from acquire.errors import UserError
+from acquire.plan import plan_session
+from acquire.session import read_session, write_session
+from acquire.sim import mc
+from acquire.sim.media import MEDIA, medium
+from acquire.sim.mctable import TABLE_DIR, load_radiance, read_tables
+from acquire.sim.rig import MC_TRUTH_RADII_MM, SIM_FILE, SimConfig, load_sim_config, make_sim_rig
+from acquire.sim.scatter import fresnel_transmittance
+from tools import make_mc_tables
+
+
+@pytest.fixture(scope="module")
+def tiny_tables(tmp_path_factory):
+    """A table made by the script itself: one radius, few photons (the format, not the physics)."""
+    out = tmp_path_factory.mktemp("mc_tables")
+    assert make_mc_tables.main(["--medium", "ketchup", "--radii", "15", "--photons", "4000",
+                                "--slab-photons", "2000", "--out", str(out)]) == 0
+    return out
+
+
+def test_script_writes_a_table_with_its_provenance(tiny_tables):
+    header, arrays = read_tables(tiny_tables / "ketchup.npz")
+    assert header["medium"] == "ketchup" and header["radii_mm"] == [15.0]
+    assert header["version"] == mc.VERSION and header["eta"] == 1.3
+    assert all(header["runs"][f"r15_c{c}"]["photons"] == 4000 for c in range(3))
+    assert all(abs(header["runs"][f"r15_c{c}"]["balance"]) < 1e-9 for c in range(3))
+    assert arrays["r15_c0_inner"].shape == (45, 12, 8)
+    # a second run adding a radius keeps the first
+    assert make_mc_tables.main(["--medium", "ketchup", "--radii", "20", "--photons", "2000",
+                                "--slab-photons", "1000", "--out", str(tiny_tables)]) == 0
+    header2, arrays2 = read_tables(tiny_tables / "ketchup.npz")
+    assert header2["radii_mm"] == [15.0, 20.0]
+    assert np.array_equal(arrays2["r15_c1_phi0"], arrays["r15_c1_phi0"])
+
+
+def test_model_interpolates_the_table_at_bin_centres(tiny_tables):
+    """At (theta, u, psi) bin centres the model returns the tabulated L / T times T(phi) exactly."""
+    m = load_radiance("ketchup", 15, tiny_tables)
+    nt, nu, npsi = m.inner.shape[1:]
+    it, iu, ip = np.meshgrid(np.arange(nt), np.arange(nu), np.arange(npsi), indexing="ij")
+    th = (it + 0.5) * np.pi / nt
+    phi = np.arcsin(np.sqrt((iu + 0.5) / nu))
+    psi = (ip + 0.5) * np.pi / npsi
+    n = np.broadcast_to([0.0, 0.0, 1.0], th.shape + (3,))
+    l = np.stack([np.sin(th), np.zeros_like(th), np.cos(th)], axis=-1)          # tangential part along +x
+    v = np.stack([np.sin(phi) * np.cos(psi), np.sin(phi) * np.sin(psi), np.cos(phi)], axis=-1)
+    got = m.radiance_vectors(n, l, v)
+    want = np.moveaxis(m.inner, 0, -1) * fresnel_transmittance(np.cos(phi), m.eta)[..., None]
+    atol = 1e-9 * float(want.max())
+    np.testing.assert_allclose(got, np.maximum(want, 0.0), rtol=1e-9, atol=atol)
+    # mirror symmetry psi -> -psi and the truth row on its centres
+    v2 = v * np.array([1.0, -1.0, 1.0])
+    np.testing.assert_allclose(m.radiance_vectors(n, l, v2), got, rtol=1e-9, atol=atol)
+    np.testing.assert_allclose(m.profile_phi0((np.arange(nt) + 0.5) * np.pi / nt), m.phi0.T, rtol=1e-12)
+    assert m.eta == 1.3
+
+
+def test_missing_tables_name_the_script(tiny_tables):
+    with pytest.raises(UserError, match=r"no Monte Carlo table for a 33 mm sphere.*\n.*make_mc_tables.py --medium ketchup --radii 33"):
+        load_radiance("ketchup", 33, tiny_tables)
+    with pytest.raises(UserError, match=r"skin2.npz: no Monte Carlo table file.*\n.*make_mc_tables.py --medium skin2"):
+        load_radiance("skin2", 15, tiny_tables)
+
+
+def test_media_library_converts_reduced_coefficients():
+    assert {"apple", "marble", "skimmilk", "wholemilk", "skin1", "skin2", "ketchup", "potato", "wax",
+            "wax_forward"} <= set(MEDIA)
+    w, f = medium("wax"), medium("wax_forward")
+    assert f.g >= 0.8 and f.sigma_s_prime_per_mm == w.sigma_s_prime_per_mm
+    for spec in (w, f, medium("marble")):
+        for c in range(3):
+            albedo, st = spec.channel(c)
+            # sigma_s' = sigma_s (1 - g) recovered from (albedo, sigma_t)
+            assert albedo * st * (1 - spec.g) == pytest.approx(spec.sigma_s_prime_per_mm[c], rel=1e-12)
+    # the wax: transport albedo >= 0.97 in every channel, >= 0.98 in red and green, transport mfp 2 mm
+    s, a = np.array(w.sigma_s_prime_per_mm), np.array(w.sigma_a_per_mm)
+    assert np.all(s / (s + a) > 0.97) and np.all((s / (s + a))[:2] > 0.98)
+    assert 1.0 / (s + a)[0] == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="medium: expected one of"):
+        medium("jelly")
+
+
+def test_old_simulation_files_stay_on_the_dipole(tmp_path):
+    (tmp_path / SIM_FILE).write_text(json.dumps({"width_px": 320, "seed": 3}))
+    assert load_sim_config(tmp_path).physics == "dipole"
+    assert SimConfig().physics == "dipole"
+    (tmp_path / SIM_FILE).write_text(json.dumps({"physics": "raytrace"}))
+    with pytest.raises(UserError, match="physics: expected one of dipole, mc"):
+        load_sim_config(tmp_path)
+
+
+def test_sim_rig_renders_from_the_committed_wax_tables(tmp_path):
+    """A 2-sphere session on Monte Carlo physics: shots are rendered, truth.json holds the MC rows."""
+    assert (TABLE_DIR / "wax.npz").exists(), "run: python tools/make_mc_tables.py --medium wax"
+    write_session(plan_session(tmp_path, radii_mm=(15, 50), exposures_s=(0.25,), darks=0))
+    s = read_session(tmp_path)
+    cfg = SimConfig(width_px=320, seed=4, physics="mc", mc_medium="wax")
+    assert run_capture(make_sim_rig(s, cfg), s).status == "complete"
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    assert truth["physics"] == "mc" and truth["medium"] == "wax" and truth["eta"] == 1.44
+    assert [r["radius_mm"] for r in truth["rows"]] == list(MC_TRUTH_RADII_MM)
+    sim = json.loads((tmp_path / SIM_FILE).read_text())
+    assert sim["physics"] == "mc" and sim["mc_medium"] == "wax"
+    th = np.radians(truth["theta_deg"])
+    for sp in truth["spheres"]:
+        model = load_radiance("wax", sp["radius_mm"])
+        want = model.profile_phi0(th) * asdict(cfg)["sensor"]["dn_per_radiance_s"]
+        np.testing.assert_allclose(sp["profile_phi0"]["G"], want[:, 1], rtol=1e-12)
+        g = np.asarray(sp["profile_phi0"]["G"])
+        assert np.all(np.isfinite(g)) and g.max() > 0 and g[0] > g[-1]       # lit pole brighter than the back
+    # the flat-limit row at 500 mm is darker on the back than the 15 mm sphere's (light goes round a small sphere)
+    back = th > math.radians(120)
+    r500 = np.asarray(truth["rows"][-1]["profile_phi0"]["G"])
+    g15 = np.asarray(next(x for x in truth["spheres"] if x["radius_mm"] == 15)["profile_phi0"]["G"])
+    assert np.all(r500[back] < g15[back])
+    shots = sorted((tmp_path / "raw").glob("*.dng"))
+    assert shots, "no shot was written"
+    import rawpy
+    with rawpy.imread(str(shots[0])) as raw:
+        img = raw.raw_image_visible.astype(np.float64)
+    assert img.max() > 2 * img.min()                                           # a lit sphere on black
+
+
+def test_a_missing_medium_table_stops_the_sim_rig_in_one_line(tmp_path):
+    write_session(plan_session(tmp_path, radii_mm=(15,), exposures_s=(0.25,), darks=0))
+    s = read_session(tmp_path)
+    cfg = SimConfig(width_px=320, physics="mc", mc_medium="skin2", mc_tables_dir=str(tmp_path / "none"))
+    with pytest.raises(UserError, match="skin2.npz: no Monte Carlo table file"):
+        make_sim_rig(s, cfg)
