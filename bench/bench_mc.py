@@ -4,9 +4,9 @@
 
 For the wax's green channel (albedo 0.992, g 0.5, eta 1.44, sigma_t 0.99 / mm) on a 15 mm and a
 50 mm sphere, and a semi-infinite slab of the same medium: per photon count, the run time, photons
-per second, collisions-free figures of merit (the truth row's worst relative standard error where
-it is >= 5 % of its maximum, and the slab's diffuse reflectance with its standard error against
-adding-doubling, iadpython, when installed). The standard error falls as 1 / sqrt(photons), so
+per second and the figure of merit: the truth row's worst relative standard error where it is
+>= 5 % of its maximum (sphere), the diffuse reflectance's relative standard error and its
+difference from adding-doubling (slab; iadpython, when installed). The standard error falls as 1 / sqrt(photons), so
 the last column (SE x sqrt(seconds)) is the constant that sizes a run: seconds = (that / SE)^2.
 """
 from __future__ import annotations

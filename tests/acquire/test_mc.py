@@ -137,6 +137,12 @@ def test_sphere_truth_row_two_estimators_agree(radius, g):
     assert np.all(np.abs(b - tab.phi0)[m] < tol[m])
     # theta bins at 0 and 180 deg carry values (the lit pole is the brightest region of the row)
     assert tab.phi0[0] > 0.5 * tab.phi0.max() and tab.phi0[-1] >= 0
+    # symmetry: near the lit pole the light is almost along the normal, so no azimuth is special:
+    # theta bins 0-1, averaged over u, agree across the psi bins within 5 standard errors (single
+    # cells are too sparse for their batch standard errors to mean much)
+    pole = tab.radiance[:2].mean(axis=(0, 1))
+    pole_se = np.sqrt((tab.radiance_se[:2] ** 2).sum(axis=(0, 1))) / (2 * tab.shape[1])
+    assert np.all(np.abs(pole - pole.mean()) < 5 * pole_se * np.sqrt(1 + 1 / 8))
 
 
 def test_sphere_is_reproducible_and_seeded():

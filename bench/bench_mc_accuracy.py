@@ -1,0 +1,171 @@
+"""Today's calibrate on Monte Carlo physics: error against the MC truth, per medium (benchmark, not a test).
+
+    .venv/bin/python bench/bench_mc_accuracy.py [--media wax,wax_forward] [--setups single,sweep] [--regenerate]
+
+For each medium with tables in ``acquire/sim/mc_tables/`` (made by ``tools/make_mc_tables.py``):
+a simulated session (640 px, the 8 radii 15-50 mm, one dark frame, exposure 0.25 s, physics
+"mc") with a single light at 90 deg (``single``) and with a 5-angle sweep 30-150 deg (``sweep``),
+generated once into ``bench/out/mc_acc_<medium>_<setup>/``; then ``calibrate_session`` with its
+defaults and ``build_products``. Printed per medium and setup, with the run time:
+
+- measured rows: ``acquire.sim.truth.row_errors`` (relative RMS where the truth is >= 5 % of the
+  row's maximum, ``region="significant"``; one global scale), worst and mean, and worst over each
+  row's measured theta range (``region="measured"``);
+- interpolated rows (18, 27 mm) and flat-limit rows (60, 500 mm): the calibrated continuous LUT
+  (``lut.build.lut_function`` on the calibrated rows, the same anchor) at kappa = 1 / r against
+  truth.json's MC rows, with the global scale of the measured rows;
+- coverage: the fraction of strong LUT cells (truth >= 5 % of its row maximum; 181 x 64, kappa
+  0-0.07 / mm) whose truth lies within 2 lut_sigma of the LUT, after one least-squares scale; the
+  truth LUT is the same builder on all 13 MC truth rows (measured everywhere);
+- geometry: worst sphere-centre error (mm) and beta error (deg) against truth.json.
+
+The MC truth rows carry their own Monte Carlo standard error (tools/make_mc_tables.py prints it);
+errors of the order of that SE are not the calibration's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_common as bc  # noqa: E402
+import numpy as np  # noqa: E402
+
+RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
+SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
+SEED = 2031
+WIDTH_PX = 640
+LUT_SIZE = (181, 64)
+
+
+def generate(folder: Path, medium: str, angles_deg) -> float:
+    from acquire.engine import run_capture
+    from acquire.plan import plan_session
+    from acquire.session import read_session, write_session
+    from acquire.sim.rig import SimConfig, make_sim_rig
+
+    t0 = time.perf_counter()
+    tmp = folder.with_name(folder.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    s = plan_session(tmp, name=folder.name, radii_mm=RADII_MM, darks=1,
+                     light_angles_deg=None if tuple(angles_deg) == (90.0,) else list(angles_deg))
+    write_session(s)
+    s = read_session(tmp)
+    res = run_capture(make_sim_rig(s, SimConfig(width_px=WIDTH_PX, seed=SEED, physics="mc", mc_medium=medium)), s)
+    if res.status != "complete":
+        raise RuntimeError(f"capture ended {res.status}")
+    shutil.rmtree(folder, ignore_errors=True)
+    tmp.rename(folder)
+    return time.perf_counter() - t0
+
+
+def _rel_rms(got, true):
+    m = true >= 0.05 * true.max()
+    return float(np.sqrt(np.mean((got[m] - true[m]) ** 2) / np.mean(true[m] ** 2)))
+
+
+def evaluate(folder: Path) -> dict:
+    from acquire.sim.truth import row_errors
+    from calibrate.pipeline import calibrate_session
+    from lut.build import ProfileRow, anchor_eta_from, lut_function
+    from lut.products import build_products, profile_rows
+
+    truth = json.loads((folder / "truth.json").read_text())
+    t0 = time.perf_counter()
+    result = calibrate_session(folder)
+    t1 = time.perf_counter()
+    products = build_products(result, width=LUT_SIZE[0], height=LUT_SIZE[1])
+    t2 = time.perf_counter()
+    sig_rows = row_errors(truth, result, region="significant")
+    meas_rows = row_errors(truth, result, region="measured")
+    # the global scale of the measured rows (as row_errors computes it), to judge the other rows
+    tt = np.asarray(truth["theta_deg"], dtype=np.float64)
+    num = den = 0.0
+    for s in result.spheres:
+        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+        true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"]["gray"])
+        m = true >= 0.05 * true.max()
+        e = s.profile.corrected[m, 0]
+        num += float(np.dot(true[m], e))
+        den += float(np.dot(e, e))
+    k = num / den
+    vf = dict(result.falloff.params)
+    f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(vf))
+    amp = float(np.ravel(f.amplitude)[0])
+    extra = {}
+    for row in truth.get("rows", []):
+        r = row["radius_mm"]
+        got = f.raw(tt, [1.0 / r])[0, :, 0] * amp * k
+        extra[r] = _rel_rms(got, np.asarray(row["profile_phi0"]["gray"]))
+    # coverage of lut_sigma on the truth LUT
+    trows = []
+    for sp in list(truth["spheres"]) + list(truth.get("rows", [])):
+        v = np.asarray(sp["profile_phi0"]["gray"], dtype=np.float64)[:, None]
+        trows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v, np.zeros_like(v), np.ones(tt.size, bool), (0.0, 180.0)))
+    tf = lut_function(trows)
+    built = products.built
+    theta_c = built.lut.theta_centres_rad()
+    kappa_c = built.lut.kappa_centres_per_mm()
+    ref = tf.raw(np.degrees(theta_c), kappa_c)[..., 0] * float(np.ravel(tf.amplitude)[0])
+    got = built.lut.values[..., 0].astype(np.float64)
+    sig = built.sigma[..., 0].astype(np.float64)
+    strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
+    k2 = float(np.sum(ref[strong] * got[strong]) / np.sum(got[strong] ** 2))
+    cover = float(np.mean(np.abs(k2 * got[strong] - ref[strong]) <= 2.0 * k2 * sig[strong]))
+    # geometry
+    centre_err, beta_err = [], []
+    for s in result.spheres:
+        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+        centre_err.append(float(np.linalg.norm(np.asarray(s.fit.centre_mm) - np.asarray(t["centre_mm"]))))
+        beta_err.append(abs(float(np.degrees(s.fit.beta_rad)) - t["beta_deg"]))
+    return {"rows_significant": sig_rows, "rows_measured": meas_rows, "extra_rows": extra, "coverage_2sigma": cover,
+            "centre_err_mm_max": max(centre_err), "beta_err_deg_max": max(beta_err),
+            "calibrate_s": t1 - t0, "lut_s": t2 - t1}
+
+
+def main(argv=None) -> int:
+    from acquire.sim.mctable import TABLE_DIR
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--media", default=None, help="comma-separated (default: every medium with a table)")
+    ap.add_argument("--setups", default="single,sweep")
+    ap.add_argument("--regenerate", action="store_true")
+    args = ap.parse_args(argv)
+    media = args.media.split(",") if args.media else sorted(p.stem for p in TABLE_DIR.glob("*.npz"))
+    print(f"# bench_mc_accuracy  {bc.cpu_name()}  commit {bc.git_revision()}  {WIDTH_PX} px, radii {RADII_MM}")
+    print("# rows: relative RMS where truth >= 5 % of the row max, one global scale; cover: strong LUT cells "
+          "whose truth is within 2 lut_sigma")
+    hdr = (f"{'medium':<12}{'setup':<8}{'worst %':>8}{'mean %':>8}{'meas. worst %':>14}{'18/27 mm %':>12}"
+           f"{'60/500 mm %':>13}{'cover %':>9}{'centre mm':>10}{'beta deg':>9}{'gen s':>7}{'calib s':>8}")
+    print(hdr)
+    out = {}
+    for med in media:
+        for setup in args.setups.split(","):
+            folder = bc.out_dir() / f"mc_acc_{med}_{setup}"
+            gen_s = 0.0
+            if args.regenerate or not (folder / "truth.json").exists():
+                gen_s = generate(folder, med, SETUPS[setup])
+            r = evaluate(folder)
+            out[f"{med}/{setup}"] = r
+            sig = list(r["rows_significant"].values())
+            ex = r["extra_rows"]
+            print(f"{med:<12}{setup:<8}{100 * max(sig):>8.2f}{100 * np.mean(sig):>8.2f}"
+                  f"{100 * max(r['rows_measured'].values()):>14.2f}"
+                  f"{100 * ex.get(18.0, np.nan):>6.2f}/{100 * ex.get(27.0, np.nan):<5.2f}"
+                  f"{100 * ex.get(60.0, np.nan):>7.2f}/{100 * ex.get(500.0, np.nan):<5.2f}"
+                  f"{100 * r['coverage_2sigma']:>9.1f}{r['centre_err_mm_max']:>10.2f}{r['beta_err_deg_max']:>9.3f}"
+                  f"{gen_s:>7.1f}{r['calibrate_s']:>8.1f}", flush=True)
+            per_row = "  ".join(f"{sid} {100 * v:.1f}" for sid, v in r["rows_significant"].items())
+            print(f"{'':<20}per row %: {per_row}")
+    bc.write_json("bench_mc_accuracy.json", out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
