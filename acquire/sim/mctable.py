@@ -45,6 +45,7 @@ def write_tables_atomic(path: str | Path, header: dict, arrays: dict[str, np.nda
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(buf.getvalue())
+        os.chmod(tmp, 0o644)                   # mkstemp makes it private; a table is for everyone
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
