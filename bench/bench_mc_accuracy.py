@@ -17,7 +17,9 @@ defaults and ``build_products``. Printed per medium and setup, with the run time
 - coverage: the fraction of strong LUT cells (truth >= 5 % of its row maximum; 181 x 64, kappa
   0-0.07 / mm) whose truth lies within 2 lut_sigma of the LUT, after one least-squares scale; the
   truth LUT is the same builder on all 13 MC truth rows (measured everywhere);
-- geometry: worst sphere-centre error (mm) and beta error (deg) against truth.json.
+- geometry: worst sphere-centre error (mm) and beta error (deg) against truth.json;
+- ``MC SE``: the truth's own noise, the worst row's RMS relative standard error (gray, where the
+  truth is >= 5 % of its maximum), from the table file: row errors near it are not the calibration's.
 
 The MC truth rows carry their own Monte Carlo standard error (tools/make_mc_tables.py prints it);
 errors of the order of that SE are not the calibration's.
@@ -124,7 +126,17 @@ def evaluate(folder: Path) -> dict:
         t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
         centre_err.append(float(np.linalg.norm(np.asarray(s.fit.centre_mm) - np.asarray(t["centre_mm"]))))
         beta_err.append(abs(float(np.degrees(s.fit.beta_rad)) - t["beta_deg"]))
-    return {"rows_significant": sig_rows, "rows_measured": meas_rows, "extra_rows": extra, "coverage_2sigma": cover,
+    # the truth's own Monte Carlo noise: RMS relative standard error of each gray row (where >= 5 % of max)
+    from acquire.sim.mctable import radius_key, read_tables, table_path
+    _, arrays = read_tables(table_path(truth["medium"]))
+    noise = {}
+    for sp in truth["spheres"]:
+        key = radius_key(sp["radius_mm"])
+        row = np.mean([arrays[f"{key}_c{c}_phi0"] for c in range(3)], axis=0)
+        se = np.sqrt(np.sum([arrays[f"{key}_c{c}_phi0_se"] ** 2 for c in range(3)], axis=0)) / 3
+        m = row >= 0.05 * row.max()
+        noise[sp["id"]] = float(np.sqrt(np.mean(se[m] ** 2) / np.mean(row[m] ** 2)))
+    return {"rows_significant": sig_rows, "truth_noise": noise, "rows_measured": meas_rows, "extra_rows": extra, "coverage_2sigma": cover,
             "centre_err_mm_max": max(centre_err), "beta_err_deg_max": max(beta_err),
             "calibrate_s": t1 - t0, "lut_s": t2 - t1}
 
@@ -141,7 +153,7 @@ def main(argv=None) -> int:
     print(f"# bench_mc_accuracy  {bc.cpu_name()}  commit {bc.git_revision()}  {WIDTH_PX} px, radii {RADII_MM}")
     print("# rows: relative RMS where truth >= 5 % of the row max, one global scale; cover: strong LUT cells "
           "whose truth is within 2 lut_sigma")
-    hdr = (f"{'medium':<12}{'setup':<8}{'worst %':>8}{'mean %':>8}{'meas. worst %':>14}{'18/27 mm %':>12}"
+    hdr = (f"{'medium':<12}{'setup':<8}{'MC SE %':>8}{'worst %':>8}{'mean %':>8}{'meas. worst %':>14}{'18/27 mm %':>12}"
            f"{'60/500 mm %':>13}{'cover %':>9}{'centre mm':>10}{'beta deg':>9}{'gen s':>7}{'calib s':>8}")
     print(hdr)
     out = {}
@@ -155,7 +167,7 @@ def main(argv=None) -> int:
             out[f"{med}/{setup}"] = r
             sig = list(r["rows_significant"].values())
             ex = r["extra_rows"]
-            print(f"{med:<12}{setup:<8}{100 * max(sig):>8.2f}{100 * np.mean(sig):>8.2f}"
+            print(f"{med:<12}{setup:<8}{100 * max(r['truth_noise'].values()):>8.2f}{100 * max(sig):>8.2f}{100 * np.mean(sig):>8.2f}"
                   f"{100 * max(r['rows_measured'].values()):>14.2f}"
                   f"{100 * ex.get(18.0, np.nan):>6.2f}/{100 * ex.get(27.0, np.nan):<5.2f}"
                   f"{100 * ex.get(60.0, np.nan):>7.2f}/{100 * ex.get(500.0, np.nan):<5.2f}"

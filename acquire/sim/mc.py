@@ -570,3 +570,83 @@ def simulate_slab(*, albedo: float, g: float, eta: float, optical_thickness: flo
                       unscattered_reflectance=en.unscattered, unscattered_transmittance=en.transmitted_unscattered,
                       radiance=r / meas, radiance_se=rs / meas, single=r1 / meas, single_se=r1s / meas,
                       energy=en, n_photons=int(n_photons), seed=int(seed))
+
+
+def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta: float, *,
+                 n_cos: int = 3, n_poly: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth L / T table on the bin centres, fitted to the noisy bins, pinned to the truth row at phi = 0.
+
+    Per theta bin, weighted least squares (weights 1 / SE^2) of
+
+        L / T (u, psi) = sum_{m < n_cos} cos(m psi) u^(m/2) sum_{n < n_poly} c_mn u^n,
+
+    with c_00 = phi0 / T(0) fixed: the azimuthal terms vanish at the normal like sin(phi)^m (there
+    is no azimuth at phi = 0) and the row at phi = 0 is the next-event truth, so a camera looking
+    along the normal sees exactly the truth row. The psi basis is averaged over each psi bin (the
+    tally holds bin averages), u is taken at the bin centres. The fit cuts the bins' noise (12 x 8
+    cells to 11 numbers per theta bin: about 3 x less noise) and its residual says whether the
+    form holds: ``chi2`` (n_theta,) is the reduced chi-square per theta bin (about 1 when the
+    model fits within the noise).
+
+    Parameters
+    ----------
+    inner, inner_se : (n_theta, n_u, n_psi)
+    phi0 : (n_theta,)
+        The truth row L(theta, phi = 0) (outside, with T(0)).
+
+    Returns
+    -------
+    smooth : (n_theta, n_u, n_psi) L / T at the bin centres
+    chi2 : (n_theta,) reduced chi-square (NaN where a theta bin has no data)
+    coef : (n_theta, n_cos * n_poly - 1) the c_mn but c_00, in :func:`smooth_basis`'s order
+    """
+    nt, nu, npsi = inner.shape
+    t0 = 1.0 - ((eta - 1.0) / (eta + 1.0)) ** 2
+    u = (np.arange(nu) + 0.5) / nu
+    pe = np.linspace(0.0, np.pi, npsi + 1)
+    pc = 0.5 * (pe[:-1] + pe[1:])
+    uu, pp = np.meshgrid(u, pc, indexing="ij")
+    a_fit = smooth_basis(uu.ravel(), pp.ravel(), n_cos=n_cos, n_poly=n_poly, psi_bin_width=pe[1] - pe[0])
+    a_eval = smooth_basis(uu.ravel(), pp.ravel(), n_cos=n_cos, n_poly=n_poly)
+    smooth = np.empty_like(inner, dtype=np.float64)
+    chi2 = np.full(nt, np.nan)
+    coefs = np.zeros((nt, a_fit.shape[1]))
+    for i in range(nt):
+        y = inner[i].astype(np.float64).ravel()
+        s = inner_se[i].astype(np.float64).ravel()
+        base = phi0[i] / t0
+        pos = s[s > 0]
+        if pos.size < a_fit.shape[1] + 1:
+            smooth[i] = base
+            continue
+        s_eff = np.maximum(s, 0.5 * np.median(pos))         # empty cells: weight of a typical cell
+        w = 1.0 / s_eff
+        coef, *_ = np.linalg.lstsq(a_fit * w[:, None], (y - base) * w, rcond=None)
+        coefs[i] = coef
+        smooth[i] = (base + a_eval @ coef).reshape(nu, npsi)
+        r = ((y - base - a_fit @ coef) * w)
+        chi2[i] = float(np.sum(r * r) / max(y.size - a_fit.shape[1], 1))
+    return smooth, chi2, coefs
+
+
+def smooth_basis(u, psi_rad, *, n_cos: int = 3, n_poly: int = 4, psi_bin_width: float | None = None) -> np.ndarray:
+    """The terms of :func:`smooth_inner`'s form at (u, psi), (N, n_cos * n_poly - 1), the constant left out.
+
+    ``psi_bin_width``: average cos(m psi) over a bin of that width centred on psi (the tally's bins).
+    """
+    u = np.asarray(u, dtype=np.float64).ravel()
+    psi = np.asarray(psi_rad, dtype=np.float64).ravel()
+    cols = []
+    for m in range(n_cos):
+        if m == 0:
+            c = np.ones_like(psi)
+        elif psi_bin_width:
+            h = 0.5 * psi_bin_width
+            c = (np.sin(m * (psi + h)) - np.sin(m * (psi - h))) / (m * psi_bin_width)
+        else:
+            c = np.cos(m * psi)
+        for n in range(n_poly):
+            if m == 0 and n == 0:
+                continue
+            cols.append(u ** (0.5 * m + n) * c)
+    return np.stack(cols, axis=1)

@@ -80,11 +80,14 @@ class TabulatedRadiance:
     truth row. Interpolation is trilinear on bin centres; theta and psi are even about their end
     points (clamped there), u is extrapolated linearly beyond the first and last centres (the same
     line the binned phi = 0 estimate uses); L = T(phi) x interpolated L / T, clipped at zero.
+    With ``coef`` (the smoothed table), L / T is the fitted form itself in u and psi (linear between
+    theta centres), so along the normal it is exactly the truth row.
     """
     inner: np.ndarray
     phi0: np.ndarray
     eta: float
     radius_mm: float = 0.0
+    coef: np.ndarray | None = None      # (3, n_theta, K): the smooth form of mc.smooth_inner, used when given
 
     def view_factor(self, phi_rad) -> np.ndarray:
         """The exit transmittance T(phi) / T(0) (what the tabulated L / T is multiplied by)."""
@@ -111,6 +114,20 @@ class TabulatedRadiance:
         cpsi = np.where(den > 1e-12, np.sum(lt * vt, axis=-1) / np.maximum(den, 1e-300), 1.0)
         nt, nu, npsi = self.inner.shape[1:]
         ft = np.clip(np.arccos(cl) / np.pi * nt - 0.5, 0.0, nt - 1.0)
+        if self.coef is not None:
+            from acquire.sim.mc import smooth_basis
+            t0 = fresnel_transmittance(1.0, self.eta)
+            it = np.minimum(ft.astype(np.intp), nt - 2).ravel()
+            wt = ft.ravel() - it
+            basis = smooth_basis(1.0 - cv.ravel() ** 2, np.arccos(np.clip(cpsi, -1.0, 1.0)).ravel())
+            out = np.empty((it.size, 3))
+            for c in range(3):
+                k = self.coef[c]
+                val = (1.0 - wt) * (self.phi0[c, it] / t0 + np.sum(k[it] * basis, axis=1)) \
+                    + wt * (self.phi0[c, it + 1] / t0 + np.sum(k[it + 1] * basis, axis=1))
+                out[:, c] = val
+            out = out.reshape(n.shape[:-1] + (3,))
+            return np.maximum(out, 0.0) * fresnel_transmittance(cv, self.eta)[..., None]
         fu = (1.0 - cv * cv) * nu - 0.5
         fp = np.clip(np.arccos(np.clip(cpsi, -1.0, 1.0)) / np.pi * npsi - 0.5, 0.0, npsi - 1.0)
         it = np.minimum(ft.astype(np.intp), nt - 2)
@@ -129,8 +146,15 @@ class TabulatedRadiance:
         return np.maximum(out, 0.0) * fresnel_transmittance(cv, self.eta)[..., None]
 
 
-def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = None) -> TabulatedRadiance:
-    """The tabulated model of one sphere; a one-line UserError naming the script when it is missing."""
+def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = None, *,
+                  smooth: bool = True) -> TabulatedRadiance:
+    """The tabulated model of one sphere; a one-line UserError naming the script when it is missing.
+
+    ``smooth`` (default): the bins' L / T replaced by :func:`acquire.sim.mc.smooth_inner`'s fit,
+    pinned to the truth row at phi = 0 (a few hundred thousand photons leave ~11 % noise per cell;
+    the fit about a third of that, and a camera along the normal then sees the truth row exactly).
+    ``smooth=False``: the raw bins.
+    """
     path = table_path(medium, folder)
     header, arrays = read_tables(path)
     key = radius_key(radius_mm)
@@ -138,6 +162,14 @@ def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = Non
         have = ", ".join(f"{r:g}" for r in sorted(header.get("radii_mm", [])))
         raise UserError(str(path), f"no Monte Carlo table for a {radius_mm:g} mm sphere (have {have} mm)",
                         hint=f"run: python {SCRIPT} --medium {medium} --radii {radius_mm:g}")
-    inner = np.stack([arrays[f"{key}_c{c}_inner"].astype(np.float64) for c in range(3)])
+    eta = float(header["eta"])
     phi0 = np.stack([arrays[f"{key}_c{c}_phi0"].astype(np.float64) for c in range(3)])
-    return TabulatedRadiance(inner=inner, phi0=phi0, eta=float(header["eta"]), radius_mm=float(radius_mm))
+    inner = np.stack([arrays[f"{key}_c{c}_inner"].astype(np.float64) for c in range(3)])
+    coef = None
+    if smooth:
+        from acquire.sim.mc import smooth_inner
+        fits = [smooth_inner(arrays[f"{key}_c{c}_inner"], arrays[f"{key}_c{c}_inner_se"], phi0[c], eta)
+                for c in range(3)]
+        inner = np.stack([f[0] for f in fits])
+        coef = np.stack([f[2] for f in fits])
+    return TabulatedRadiance(inner=inner, phi0=phi0, eta=eta, radius_mm=float(radius_mm), coef=coef)

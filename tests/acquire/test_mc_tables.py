@@ -12,7 +12,7 @@ from acquire.engine import run_capture
 from acquire.errors import UserError
 from acquire.plan import plan_session
 from acquire.session import read_session, write_session
-from acquire.sim import mc
+from acquire.sim import mc, mctable
 from acquire.sim.media import MEDIA, medium
 from acquire.sim.mctable import TABLE_DIR, load_radiance, read_tables
 from acquire.sim.rig import MC_TRUTH_RADII_MM, SIM_FILE, SimConfig, load_sim_config, make_sim_rig
@@ -46,7 +46,7 @@ def test_script_writes_a_table_with_its_provenance(tiny_tables):
 
 def test_model_interpolates_the_table_at_bin_centres(tiny_tables):
     """At (theta, u, psi) bin centres the model returns the tabulated L / T times T(phi) exactly."""
-    m = load_radiance("ketchup", 15, tiny_tables)
+    m = load_radiance("ketchup", 15, tiny_tables, smooth=False)
     nt, nu, npsi = m.inner.shape[1:]
     it, iu, ip = np.meshgrid(np.arange(nt), np.arange(nu), np.arange(npsi), indexing="ij")
     th = (it + 0.5) * np.pi / nt
@@ -64,6 +64,53 @@ def test_model_interpolates_the_table_at_bin_centres(tiny_tables):
     np.testing.assert_allclose(m.radiance_vectors(n, l, v2), got, rtol=1e-9, atol=atol)
     np.testing.assert_allclose(m.profile_phi0((np.arange(nt) + 0.5) * np.pi / nt), m.phi0.T, rtol=1e-12)
     assert m.eta == 1.3
+
+
+def test_smoothed_table_recovers_a_known_field_and_pins_the_truth_row():
+    """Bins of a known smooth L / T (bin-averaged in psi, noise of known SE added) -> the fit.
+
+    Truth per theta bin: a + b u + c u^2 + sqrt(u) (d + e u) cos psi + f u cos 2 psi. With 5 %
+    noise per cell the fit's error at the centres is 1.5 % RMS (11 parameters from 96 cells; up to
+    ~10 % at a few end cells of u and psi, where the polynomial extrapolates): tolerance 2 % RMS,
+    0.45 x the raw noise, 12 % worst, and the truth row read along the normal.
+    """
+    rng = np.random.default_rng(11)
+    nt, nu, npsi, eta = 6, 12, 8, 1.44
+    t0 = 1 - ((eta - 1) / (eta + 1)) ** 2
+    u = (np.arange(nu) + 0.5) / nu
+    pe = np.linspace(0, np.pi, npsi + 1)
+    pc = 0.5 * (pe[1:] + pe[:-1])
+    c1 = (np.sin(pe[1:]) - np.sin(pe[:-1])) / (pe[1] - pe[0])
+    c2 = (np.sin(2 * pe[1:]) - np.sin(2 * pe[:-1])) / (2 * (pe[1] - pe[0]))
+    coef = rng.uniform([1.0, -0.3, -0.2, -0.3, -0.1, -0.1], [2.0, 0.3, 0.2, 0.3, 0.1, 0.1], size=(nt, 6))
+    def field(cos1, cos2):
+        a, b, c, d, e, f = (coef[:, k, None, None] for k in range(6))
+        uu = u[None, :, None]
+        return a + b * uu + c * uu ** 2 + np.sqrt(uu) * (d + e * uu) * cos1 + f * uu * cos2
+    binned, exact = field(c1, c2), field(np.cos(pc), np.cos(2 * pc))
+    se = 0.05 * binned
+    noisy = binned + rng.normal(size=binned.shape) * se
+    smooth, chi2, fitted = mc.smooth_inner(noisy, se, coef[:, 0] * t0, eta)
+    err = np.abs(smooth - exact) / coef[:, 0, None, None]
+    raw = np.sqrt(np.mean(((noisy - binned) / coef[:, 0, None, None]) ** 2))
+    rms = np.sqrt(np.mean(err ** 2))
+    assert rms < 0.02 and rms < 0.45 * raw and err.max() < 0.12
+    assert np.all((chi2 > 0.6) & (chi2 < 1.5))
+    # a model along the normal reads the truth row (u -> 0 along the fitted line)
+    model = mctable.TabulatedRadiance(inner=np.stack([smooth] * 3), phi0=np.stack([coef[:, 0] * t0] * 3), eta=eta,
+                                      coef=np.stack([fitted] * 3))
+    th = (np.arange(nt) + 0.5) * np.pi / nt
+    n = np.broadcast_to([0.0, 0.0, 1.0], (nt, 3))
+    l = np.stack([np.sin(th), 0 * th, np.cos(th)], axis=-1)
+    np.testing.assert_allclose(model.radiance_vectors(n, l, n)[:, 0], model.profile_phi0(th)[:, 0], rtol=1e-12)
+    # and at the bin centres it is the smoothed table
+    it, iu, ip = np.meshgrid(np.arange(nt), np.arange(nu), np.arange(npsi), indexing="ij")
+    phi = np.arcsin(np.sqrt(u[iu]))
+    nn = np.broadcast_to([0.0, 0.0, 1.0], it.shape + (3,))
+    ll = np.stack([np.sin(th[it]), 0 * phi, np.cos(th[it])], axis=-1)
+    vv = np.stack([np.sin(phi) * np.cos(pc[ip]), np.sin(phi) * np.sin(pc[ip]), np.cos(phi)], axis=-1)
+    got = model.radiance_vectors(nn, ll, vv)[..., 0] / fresnel_transmittance(np.cos(phi), eta)
+    np.testing.assert_allclose(got, np.maximum(smooth, 0), rtol=1e-9)
 
 
 def test_missing_tables_name_the_script(tiny_tables):
