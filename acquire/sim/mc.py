@@ -53,10 +53,13 @@ exp(-R sigma_t): use optical radii >= 5. A second, independent estimate from the
 (:func:`phi0_row_binned`, a line in u through the first two u bins, bias <= (2/3) |c| du^2 for a
 row a + b u + c u^2) checks it in the tests.
 
-Speed: about 15-40 million collisions per second on one core (numba; compile on first call,
-cached in numba's cache when the source folder or the user cache is writable). Photons per second
-depend on the medium (collisions per photon ~ sigma_s / sigma_a at most): ``bench/bench_mc.py``
-prints photons, standard error and seconds side by side.
+Speed (numba, one thread; compiled on first call, ~6 s, then cached on disk where the source
+folder or numba's user cache is writable; ``CDRF_MC_NOCACHE=1`` turns the cache off): for the
+wax's green channel (albedo 0.992, g 0.5) 16-18 thousand photons per second on a 15 mm sphere,
+7-7.5 thousand on a 50 mm sphere and a semi-infinite slab, measured on a shared 2-core VM at a
+load average of 11 (an idle core is about 2-3 x faster). Photons per second fall with the number
+of collisions per photon (about sigma_s / sigma_a at most; g 0.8 costs 2.5 x the wax's g 0.5).
+``bench/bench_mc.py`` prints photons, standard error and seconds side by side.
 """
 from __future__ import annotations
 
