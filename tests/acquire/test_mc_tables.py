@@ -185,3 +185,31 @@ def test_a_missing_medium_table_stops_the_sim_rig_in_one_line(tmp_path):
     cfg = SimConfig(width_px=320, physics="mc", mc_medium="skin2", mc_tables_dir=str(tmp_path / "none"))
     with pytest.raises(UserError, match="skin2.npz: no Monte Carlo table file"):
         make_sim_rig(s, cfg)
+
+
+def test_wax_tables_follow_the_dipole_in_trend():
+    """The committed wax truth rows against the dipole (Jensen 2001 on the sphere), same medium.
+
+    Deep diffusion (transport albedo 0.97-0.99, radii 1.5-50 diffusion lengths): the MC row is
+    10-25 % brighter than the dipole at the lit pole (the dipole's radiance (1/pi) Ft M misses the
+    forward-peaked exit distribution and the sphere's focusing) and several times brighter on the
+    dark back (the dipole uses the chord distance only). What must agree is the trend: the lit
+    side's shape normalised at the pole within 15 % up to 45 deg, the pole's level within
+    0-30 % above the dipole at every radius (flat limit included), and the back lighter on
+    smaller spheres in both.
+    """
+    from acquire.sim.scatter import SphereRadiance, exitance_profile
+
+    w = medium("wax").scatter_medium()
+    th = np.radians(np.arange(2.0, 180.0, 4.0))
+    lit = th < np.radians(45)
+    back = {}
+    for r in (15, 30, 50, 500):
+        m = load_radiance("wax", r).profile_phi0(th)
+        t, big_m = exitance_profile(float(r), w)
+        d = SphereRadiance(t, big_m, w.eta).profile_phi0(th)
+        np.testing.assert_allclose((m / m[0])[lit], (d / d[0])[lit], rtol=0.15)
+        assert np.all((m[0] / d[0] > 1.0) & (m[0] / d[0] < 1.3))
+        back[r] = (m[th > np.radians(120)].mean(axis=0) / m[0], d[th > np.radians(120)].mean(axis=0) / d[0])
+    for a, b in ((15, 30), (30, 50)):
+        assert np.all(back[a][0] > back[b][0]) and np.all(back[a][1] > back[b][1])
