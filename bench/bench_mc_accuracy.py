@@ -142,6 +142,7 @@ def evaluate(folder: Path) -> dict:
 
 
 def main(argv=None) -> int:
+    from acquire.errors import UserError
     from acquire.sim.mctable import TABLE_DIR
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -163,7 +164,12 @@ def main(argv=None) -> int:
             gen_s = 0.0
             if args.regenerate or not (folder / "truth.json").exists():
                 gen_s = generate(folder, med, SETUPS[setup])
-            r = evaluate(folder)
+            try:
+                r = evaluate(folder)
+            except UserError as exc:                     # a finding, not a crash: print it in the table
+                print(f"{med:<12}{setup:<8}calibrate failed: {exc.message().splitlines()[0]}", flush=True)
+                out[f"{med}/{setup}"] = {"error": exc.message()}
+                continue
             out[f"{med}/{setup}"] = r
             sig = list(r["rows_significant"].values())
             ex = r["extra_rows"]
