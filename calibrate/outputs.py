@@ -88,10 +88,11 @@ def profiles_csv(result: CalibrationResult) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["sphere_id", "radius_mm", "theta_deg", "radiance", "radiance_corrected", "stderr", "n_pixels",
-                "state", "channel", "min_phi_deg", "on_view_model"])
+                "state", "channel", "min_phi_deg", "on_view_model", "model_stderr"])
     names = result.channel_names
     for s in result.spheres:
         p = s.profile
+        model = p.model_stderr if p.model_stderr is not None else np.zeros_like(p.corrected)
         for i, th in enumerate(p.theta_deg):
             for c, name in enumerate(names):
                 raw = p.raw[i, c]
@@ -99,7 +100,7 @@ def profiles_csv(result: CalibrationResult) -> str:
                             "" if not np.isfinite(raw) else f"{raw:.6g}", f"{p.corrected[i, c]:.6g}",
                             f"{p.stderr[i, c]:.4g}", int(p.count[i]), "measured" if p.measured[i] else "filled",
                             name, "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
-                            int(bool(p.modelled[i]))])
+                            int(bool(p.modelled[i])), f"{model[i, c]:.4g}"])
     return buf.getvalue()
 
 

@@ -18,7 +18,8 @@ from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
 from calibrate.profiles import (PAPER_C_DEG, BinnedSamples, FalloffFit, ThetaProfile, bin_samples, coarsen,
-                                correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta)
+                                correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta,
+                                profile_model_terms)
 from calibrate.rawio import RawFrame, RawMosaic, full_green, load_frame, open_frame, superpixels
 from calibrate.silhouette import SilhouetteError, SphereFit, fit_sphere_silhouette, rough_outline
 
@@ -621,7 +622,7 @@ def _channel_values(vals: np.ndarray, channels: str, frame: RawFrame) -> np.ndar
     raise ValueError(f"channels: expected one of {', '.join(CHANNELS)}, got {channels!r}")
 
 
-def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None:
+def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions, alternatives: list[dict] = ()) -> None:
     b = res.binned_tilt
     raw, corr, se, count = correct_profile(b, falloff, phi_max_deg=opts.phi_max_deg, min_count=opts.min_count,
                                            prefer_normal_deg=opts.prefer_normal_deg)
@@ -637,8 +638,11 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
     # interior holes are filled too; the measured range is the span of measured bins
     filled, err = fill_theta(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
     modelled = measured & ~(min_phi <= opts.near_normal_deg)
+    terms = profile_model_terms(b, filled, measured, falloff=falloff, alternatives=list(alternatives),
+                                phi_max_deg=opts.phi_max_deg, min_count=opts.min_count,
+                                prefer_normal_deg=opts.prefer_normal_deg)
     res.profile = ThetaProfile(theta_deg=theta, raw=raw, corrected=filled, stderr=err, count=count, measured=measured,
-                               min_phi_deg=min_phi, modelled=modelled)
+                               min_phi_deg=min_phi, modelled=modelled, model_terms=terms)
     res.theta_measured_deg = (float(b.theta_edges_deg[lo]), float(b.theta_edges_deg[hi + 1]))
     where = f"sphere {res.spec.id}"
     res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where)
@@ -786,8 +790,10 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
     if falloff.at_bounds:
         warnings.append(f"view falloff: the {chosen} fit ends at its bound ({', '.join(falloff.at_bounds)}): "
                         "the model does not describe these data")
+    # the other view models fitted to the same data, for the profiles' model uncertainty
+    others = [fits[m].params for m in usable if m != chosen and m in fits]
     for s in spheres:
-        _profile(s, falloff.params, options)
+        _profile(s, falloff.params, options, others)
         warnings += s.warnings
     progress(f"view falloff: {chosen} model{', per channel' if 'per_channel' in falloff.params else ''}, "
              f"rms {falloff.rms_log:.4f} (log)")

@@ -525,6 +525,48 @@ class ThetaProfile:
     measured: np.ndarray
     min_phi_deg: np.ndarray | None = None
     modelled: np.ndarray | None = None
+    #: model uncertainty terms, name -> (T, C) standard uncertainty (see :func:`profile_model_terms`)
+    model_terms: dict | None = None
+
+    @property
+    def model_stderr(self) -> np.ndarray | None:
+        """The model terms combined in quadrature (T, C), or None when none were estimated."""
+        if not self.model_terms:
+            return None
+        return np.sqrt(sum(np.asarray(t) ** 2 for t in self.model_terms.values()))
+
+
+def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.ndarray, *, falloff: dict,
+                        alternatives: list[dict], phi_max_deg: float, min_count: int,
+                        prefer_normal_deg: float | None = None) -> dict[str, np.ndarray]:
+    """The model terms of one sphere's phi = 0 profile: what the data alone cannot tell.
+
+    ``view_model``: at each measured theta bin, the largest change of the corrected value when
+    another view model that was fitted to the same data (``alternatives``, parameter mappings)
+    replaces the one used (``falloff``); near the normal every model gives V = 1 and the term
+    vanishes, where a bin was seen only obliquely it is the models' disagreement.
+    ``fill``: at each unmeasured bin, the largest change when the gap is filled by another spline
+    (PCHIP, centripetal Catmull-Rom) instead of the knot-aware Catmull-Rom.
+
+    ``corrected`` (T, C) is the filled profile, ``measured`` (T,) bool. Returns name -> (T, C) >= 0.
+    """
+    out = {"view_model": np.zeros_like(corrected), "fill": np.zeros_like(corrected)}
+    base = correct_profile(b, falloff, phi_max_deg=phi_max_deg, min_count=min_count,
+                           prefer_normal_deg=prefer_normal_deg)[1]
+    for alt in alternatives:
+        other = correct_profile(b, alt, phi_max_deg=phi_max_deg, min_count=min_count,
+                                prefer_normal_deg=prefer_normal_deg)[1]
+        d = np.abs(other - base)
+        ok = measured[:, None] & np.isfinite(d)
+        out["view_model"] = np.maximum(out["view_model"], np.where(ok, d, 0.0))
+    if np.any(~measured) and measured.sum() >= 2:
+        theta = b.theta_centres_deg
+        vals = np.where(measured[:, None], corrected, 0.0)
+        zeros = np.zeros_like(vals)
+        for method in ("pchip", "centripetal"):
+            alt, _ = fill_theta(theta, vals, zeros, measured, method=method)
+            out["fill"] = np.maximum(out["fill"], np.where(measured[:, None], 0.0, np.abs(alt - corrected)))
+    return out
 
 
 def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.0, min_count: int = 5,

@@ -57,15 +57,60 @@ class ProfileRow:
     measured: np.ndarray
     theta_measured_deg: tuple[float, float]
     modelled: np.ndarray | None = None      # (T,) measured only far from the normal: rests on the view model
+    model_stderr: np.ndarray | None = None  # (T, C) model uncertainty (view model, theta fill), shared by all rows
 
 
 @dataclass(frozen=True)
 class BuiltLut:
     lut: Lut
-    sigma: np.ndarray          # (H, W, 3) standard error, same scale as lut.values
+    sigma: np.ndarray          # (H, W, 3) total standard uncertainty, same scale as lut.values
     mask: np.ndarray           # (H, W) uint8: 0 measured, 1 filled, 2 extrapolated
     anchor_amplitude: np.ndarray
     report: dict = field(default_factory=dict)
+    #: the budget: term name -> (H, W, 3) standard uncertainty; ``sigma`` is their root sum of squares
+    sigma_terms: dict = field(default_factory=dict)
+
+
+#: How the flat limit (kappa = 0) is scaled when no flat tile was measured (see :func:`flat_energy_estimates`).
+FLAT_LIMITS = ("energy", "trend")
+DEFAULT_FLAT_LIMIT = "energy"
+_TREND_MIN_ROWS = 3
+
+
+def flat_energy_estimates(kappa_per_mm, energies) -> dict[str, np.ndarray]:
+    """Estimates of the flat limit's total exitance E(0) from the rows' E(kappa) = integral P sin(theta).
+
+    ``energy``: the flattest row's E (METHOD.md's handle: exact for a diffusion kernel applied on the
+    sphere's surface, too high on real media, whose spheres lose less light to absorption than a slab);
+    ``trend``: the least-squares line through E(kappa), evaluated at kappa = 0 (needs 3 rows of
+    distinct kappa); ``trend-quadratic``: a parabola instead (needs 4). Their spread is the flat
+    limit's uncertainty when no flat tile was measured.
+
+    Parameters
+    ----------
+    kappa_per_mm : (K,) ascending, > 0
+    energies : (K, C)
+
+    Returns
+    -------
+    dict
+        name -> (C,) estimate of E(0).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> k = np.array([0.02, 0.03, 0.05]); e = (1.0 + 2.0 * k)[:, None]
+    >>> {n: round(float(v[0]), 6) for n, v in flat_energy_estimates(k, e).items()}
+    {'energy': 1.04, 'trend': 1.0}
+    """
+    k = np.asarray(kappa_per_mm, dtype=np.float64)
+    e = np.asarray(energies, dtype=np.float64)
+    out = {"energy": e[0].copy()}
+    if np.unique(k).size >= _TREND_MIN_ROWS:
+        out["trend"] = np.polynomial.polynomial.polyfit(k, e, 1)[0]
+    if np.unique(k).size >= _TREND_MIN_ROWS + 1:
+        out["trend-quadratic"] = np.polynomial.polynomial.polyfit(k, e, 2)[0]
+    return out
 
 
 def _check_rows(rows: list[ProfileRow]) -> int:
@@ -83,6 +128,10 @@ def _check_rows(rows: list[ProfileRow]) -> int:
             raise ValueError(f"rows[{i}]: stderr must have the shape of values and measured that of theta_deg")
         if not (np.all(np.isfinite(v)) and np.all(np.isfinite(r.stderr))):
             raise ValueError(f"rows[{i}]: NaN or Inf in values or stderr")
+        if r.model_stderr is not None and (np.shape(r.model_stderr) != v.shape
+                                           or not np.all(np.isfinite(r.model_stderr))
+                                           or np.any(np.asarray(r.model_stderr) < 0)):
+            raise ValueError(f"rows[{i}].model_stderr: expected finite values >= 0 of shape {v.shape}")
         if not (math.isfinite(r.kappa_per_mm) and r.kappa_per_mm >= 0):
             raise ValueError(f"rows[{i}].kappa_per_mm: expected a finite number >= 0, got {r.kappa_per_mm!r}")
         if c is not None and v.shape[1] != c:
@@ -95,9 +144,11 @@ def _to_gray(r: ProfileRow) -> ProfileRow:
     """The paper's gray (section 3.2): the mean of R, G and B; its stderr from independent channels."""
     if r.values.shape[1] == 1:
         return r
+    # the model terms are shared by the channels (one view model, one fill): they average, not add in quadrature
+    model = None if r.model_stderr is None else np.asarray(r.model_stderr).mean(axis=1, keepdims=True)
     return ProfileRow(r.kappa_per_mm, r.theta_deg, r.values.mean(axis=1, keepdims=True),
                       np.sqrt((np.asarray(r.stderr) ** 2).sum(axis=1, keepdims=True)) / 3.0,
-                      r.measured, r.theta_measured_deg, r.modelled)
+                      r.measured, r.theta_measured_deg, r.modelled, model)
 
 
 def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[str]]:
@@ -122,7 +173,9 @@ def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[st
         span = (min(g.theta_measured_deg[0] for g in group), max(g.theta_measured_deg[1] for g in group))
         mods = [g.modelled for g in group if g.modelled is not None]
         modelled = np.all(mods, axis=0) if mods else None          # near-normal in any sphere is enough
-        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span, modelled))
+        models = [g.model_stderr for g in group if g.model_stderr is not None]
+        model = (w * np.stack(models)).sum(axis=0) / w.sum(axis=0) if len(models) == len(group) else None
+        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span, modelled, model))
         notes.append(f"{len(group)} spheres share kappa {k:.4f}/mm: averaged into one row")
     return out, notes
 
@@ -152,10 +205,13 @@ class LutFunction:
     :func:`build_lut` does (without the uncertainty and mask), for resolution searches.
     """
 
-    def __init__(self, rows: list[ProfileRow], *, method: str, gray: bool, anchor_eta: float | None = None):
+    def __init__(self, rows: list[ProfileRow], *, method: str, gray: bool, anchor_eta: float | None = None,
+                 flat_limit: str = DEFAULT_FLAT_LIMIT):
         c = _check_rows(rows)
         if anchor_eta is not None and not 1.0 < anchor_eta < 4.0:
             raise ValueError(f"anchor_eta: expected a refractive index in (1, 4), got {anchor_eta}")
+        if flat_limit not in FLAT_LIMITS:
+            raise ValueError(f"flat_limit: expected one of {', '.join(FLAT_LIMITS)}, got {flat_limit!r}")
         self.anchor_eta = anchor_eta
         self.method = canonical_method(method)
         rows = [_to_gray(r) for r in rows] if gray else list(rows)
@@ -164,16 +220,28 @@ class LutFunction:
         self.kappas = np.array([r.kappa_per_mm for r in self.rows])
         self.flat_measured = bool(self.kappas[0] == 0.0)
         t = np.radians(_ANCHOR_GRID_DEG)
-        flat, _ = _theta_resample(self.rows[0], _ANCHOR_GRID_DEG, with_variance=False)
-        flat = np.maximum(flat, 0.0)
+        self.flat_limit = "measured" if self.flat_measured else flat_limit
+        #: every estimate of the flat amplitude this data allows, name -> (C,); their spread is the flat term
+        self.flat_alternatives: dict[str, np.ndarray] = {}
         if self.flat_measured:
-            amp = flat[0]
+            flat, _ = _theta_resample(self.rows[0], _ANCHOR_GRID_DEG, with_variance=False)
+            amp = np.maximum(flat, 0.0)[0]
         else:
-            shape = self.anchor_shape(_ANCHOR_GRID_DEG)
-            amp = np.trapezoid(flat * np.sin(t)[:, None], t, axis=0) / np.trapezoid(shape * np.sin(t), t)
+            shape_integral = np.trapezoid(self.anchor_shape(_ANCHOR_GRID_DEG) * np.sin(t), t)
+            energies = np.stack([np.trapezoid(np.maximum(_theta_resample(r, _ANCHOR_GRID_DEG, with_variance=False)[0],
+                                                         0.0) * np.sin(t)[:, None], t, axis=0) for r in self.rows])
+            self.flat_alternatives = {name: e0 / shape_integral
+                                      for name, e0 in flat_energy_estimates(self.kappas, energies).items()}
+            if flat_limit not in self.flat_alternatives:
+                raise ValueError(f"flat_limit: {flat_limit!r} needs at least {_TREND_MIN_ROWS} rows of distinct "
+                                 f"curvature, got {self.kappas.size}")
+            amp = self.flat_alternatives[flat_limit]
         if np.any(amp <= 0):
-            raise ValueError("rows: the flattest profile integrates to zero; cannot scale the flat anchor")
+            raise ValueError("rows: the flat limit's amplitude is not positive; cannot scale the flat anchor")
         self.amplitude = np.asarray(amp, dtype=np.float64)            # (C,)
+        #: the flat anchor's standard uncertainty (C,): the largest departure of another estimate from the one used
+        self.flat_sigma = (np.max([np.abs(a - self.amplitude) for a in self.flat_alternatives.values()], axis=0)
+                           if self.flat_alternatives else np.zeros_like(self.amplitude))
         self.knots = self.kappas if self.flat_measured else np.concatenate([[0.0], self.kappas])
 
     def anchor_shape(self, theta_deg) -> np.ndarray:
@@ -209,6 +277,26 @@ class LutFunction:
                 var = [np.zeros_like(anchor)] + var
         return vals, (np.stack(var) if with_variance else None)
 
+    def _knot_model_terms(self, theta_deg: np.ndarray) -> dict[str, np.ndarray]:
+        """The model terms at the knots, name -> (K, W, C): each row's view-model and fill uncertainty
+        (resampled along theta like its values) and the flat anchor's amplitude uncertainty."""
+        c = self.amplitude.size
+        rows_term = []
+        for r in self.rows:
+            if r.model_stderr is None:
+                rows_term.append(np.zeros((theta_deg.size, c)))
+            else:
+                xk, yk, _ = _mirror_knots(np.asarray(r.theta_deg, float), np.asarray(r.model_stderr, float))
+                rows_term.append(np.maximum(interpolate(xk, yk, theta_deg, method="knot-aware"), 0.0))
+        rows_term = np.stack(rows_term)
+        flat = np.zeros_like(rows_term[:1])
+        if not self.flat_measured:
+            rows_term = np.concatenate([np.zeros_like(rows_term[:1]), rows_term])
+            flat = self.anchor_shape(theta_deg)[None, :, None] * self.flat_sigma[None, None, :]
+        flat_term = np.zeros_like(rows_term)
+        flat_term[0] = flat[0]
+        return {"view_model_and_fill": rows_term, "flat_limit": flat_term}
+
     def _across_kappa(self, kvals: np.ndarray, kappa_per_mm: np.ndarray) -> np.ndarray:
         k_eval = np.minimum(kappa_per_mm, self.kappa_top_per_mm)
         if self.knots.size == 1:
@@ -236,7 +324,7 @@ class LutFunction:
 
 
 def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: bool = True,
-                 anchor_eta: float | None = None) -> LutFunction:
+                 anchor_eta: float | None = None, flat_limit: str = DEFAULT_FLAT_LIMIT) -> LutFunction:
     """The continuous table that :func:`build_lut` samples (see :class:`LutFunction`).
 
     Examples
@@ -249,7 +337,7 @@ def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: 
     >>> f.grid(4, 2).shape
     (2, 4, 3)
     """
-    return LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta)
+    return LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit)
 
 
 def anchor_eta_from(view_falloff: dict | None) -> float | None:
@@ -262,7 +350,7 @@ def anchor_eta_from(view_falloff: dict | None) -> float | None:
 def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kappa_min_per_mm: float = 0.0,
               kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD, gray: bool = True,
               view_falloff: dict | None = None, source: dict | None = None,
-              anchor_eta: float | None = None) -> BuiltLut:
+              anchor_eta: float | None = None, flat_limit: str = DEFAULT_FLAT_LIMIT) -> BuiltLut:
     """Interpolate measured rows into a (height, width) LUT over [kappa_min, kappa_max] x [0, 180] deg.
 
     Parameters
@@ -289,7 +377,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     ValueError
         Unknown method (the message lists them), bad sizes or rows.
     """
-    f = LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta)
+    f = LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit)
     if int(width) != width or int(height) != height or width < 2 or height < 1:
         raise ValueError(f"width, height: expected integers, width >= 2 and height >= 1, got {width}x{height}")
     if not kappa_max_per_mm > kappa_min_per_mm >= 0:
@@ -305,10 +393,18 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     k_eval = np.minimum(k_rows, k_top)
     out = f._across_kappa(kvals, k_rows)                                  # (H, W, C)
     if knots.size == 1:
-        out_var = np.repeat(kvar, height, axis=0)
+        wts = np.ones((height, 1))
     else:
         wts = interpolation_weights(knots, k_eval, method=f.method)
-        out_var = np.einsum("hk,kwc->hwc", wts ** 2, kvar)
+    out_var = np.einsum("hk,kwc->hwc", wts ** 2, kvar)
+    # the model terms are shared by every row (one view model, one fill rule, one flat anchor): they
+    # propagate linearly (fully correlated), not in quadrature
+    terms = {"pixel": np.sqrt(out_var)}
+    terms.update({name: np.einsum("hk,kwc->hwc", np.abs(wts), t) for name, t in f._knot_model_terms(theta_out).items()})
+    # interpolation across kappa: the other monotone-or-smooth spline's disagreement (zero at the knots)
+    other = "knot-aware" if f.method == "pchip" else "pchip"
+    terms["interpolation"] = (np.abs(interpolate(knots, kvals, k_eval, method=other) - out)
+                              if knots.size > 2 else np.zeros_like(out))
     negative = out < 0
     theta_cells, theta_depth = f.theta_ringing
     clamped_cells = int(np.any(negative, axis=2).sum()) + theta_cells
@@ -340,10 +436,12 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     mask[extrapolated] = MASK_EXTRAPOLATED
     scale = 1.0 / f.amplitude
     out = out * scale
-    sigma = np.sqrt(out_var) * scale
+    terms = {name: t * scale for name, t in terms.items()}
+    sigma = np.sqrt(sum(t ** 2 for t in terms.values()))
     if out.shape[2] == 1:
         out = np.repeat(out, 3, axis=2)
         sigma = np.repeat(sigma, 3, axis=2)
+        terms = {name: np.repeat(t, 3, axis=2) for name, t in terms.items()}
     lut = Lut(values=out.astype(np.float32), u_axis="theta", theta_min_deg=0.0, theta_max_deg=180.0,
               kappa_min_per_mm=kappa_min_per_mm, kappa_max_per_mm=kappa_max_per_mm,
               view_falloff=view_falloff or {"model": "none"},
@@ -353,8 +451,41 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
               "view_model_cells": int((mask == MASK_VIEW_MODEL).sum()),
               "clamped_negative_theta_samples": theta_cells,
               "extrapolated_rows": int(extrapolated.sum()), "anchor_amplitude": f.amplitude.tolist(),
+              "flat_limit": {"method": f.flat_limit, "sigma_rel": (f.flat_sigma / f.amplitude).tolist(),
+                             "alternatives_rel": {n: (a / f.amplitude).tolist() for n, a in f.flat_alternatives.items()}},
+              "uncertainty": uncertainty_budget(out, terms, mask),
               "notes": list(f.notes)}
-    return BuiltLut(lut=lut, sigma=sigma.astype(np.float32), mask=mask, anchor_amplitude=f.amplitude, report=report)
+    return BuiltLut(lut=lut, sigma=sigma.astype(np.float32), mask=mask, anchor_amplitude=f.amplitude, report=report,
+                    sigma_terms={n: t.astype(np.float32) for n, t in terms.items()})
+
+
+def uncertainty_budget(values: np.ndarray, terms: dict[str, np.ndarray], mask: np.ndarray, *,
+                       strong: float = 0.05) -> dict:
+    """Each term's share of the uncertainty, relative to the value, over the strong cells.
+
+    A cell is strong where its value is at least ``strong`` times its row's maximum (the cells whose
+    relative error means something). Per term and in total: the median and the 90th percentile of
+    sigma / value, overall and per mask class (measured, filled, extrapolated, on the view model).
+    """
+    v = values.mean(axis=2)
+    rowmax = np.maximum(v.max(axis=1, keepdims=True), 1e-300)
+    sel = v >= strong * rowmax
+    names = {MASK_MEASURED: "measured", MASK_FILLED: "filled", MASK_EXTRAPOLATED: "extrapolated",
+             MASK_VIEW_MODEL: "view_model"}
+    total = np.sqrt(sum(t ** 2 for t in terms.values()))
+
+    def stats(t, where):
+        r = (t.mean(axis=2) / np.maximum(v, 1e-300))[where]
+        return {"median_rel": float(np.median(r)), "p90_rel": float(np.percentile(r, 90))} if r.size else None
+
+    out = {"strong_cells": int(sel.sum()), "terms": {}, "by_mask": {}}
+    for name, t in list(terms.items()) + [("total", total)]:
+        out["terms"][name] = stats(t, sel)
+    for code, name in names.items():
+        s = stats(total, sel & (mask == code))
+        if s is not None:
+            out["by_mask"][name] = {**s, "cells": int((sel & (mask == code)).sum())}
+    return out
 
 
 def compare_methods(rows: list[ProfileRow], *, reference: str = "knot-aware", methods=METHODS,

@@ -219,7 +219,11 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
             ch = (row.get("channel") or "gray").strip()
             if ch not in ("gray", "R", "G", "B"):
                 raise UserError(where, f"line {line}: column 'channel': expected gray, R, G or B, got {ch!r}")
-            data.setdefault((sid, ch), []).append((theta, value, se))
+            model_text = (row.get("model_stderr") or "").strip()        # optional column (newer calibrations)
+            model = _csv_value(where, line, "model_stderr", model_text) if model_text else 0.0
+            if model < 0:
+                raise UserError(where, f"line {line}: column 'model_stderr': expected >= 0, got {model:g}")
+            data.setdefault((sid, ch), []).append((theta, value, se, model))
             states.setdefault(sid, {})[theta] = states.get(sid, {}).get(theta, False) or state == "measured"
             if (row.get("on_view_model") or "").strip() == "1":          # optional column (newer calibrations)
                 modelled.setdefault(sid, set()).add(theta)
@@ -254,11 +258,13 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
             raise UserError(where, f"sphere {sid!r}: expected at least 2 theta bins, got {theta_ref.size}")
         values = np.stack([c[:, 1] for c in cols], axis=1)
         stderr = np.stack([c[:, 2] for c in cols], axis=1)
+        model_stderr = np.stack([c[:, 3] for c in cols], axis=1)
         measured = np.array([states[sid][t] for t in theta_ref])
         on_model = np.array([t in modelled.get(sid, ()) for t in theta_ref])
         lo, hi = (float(v) for v in s["theta_measured_deg"])
         rows.append(ProfileRow(kappa_per_mm=1.0 / radius[sid], theta_deg=theta_ref, values=values, stderr=stderr,
-                               measured=measured, theta_measured_deg=(lo, hi), modelled=on_model))
+                               measured=measured, theta_measured_deg=(lo, hi), modelled=on_model,
+                               model_stderr=model_stderr))
     rows.sort(key=lambda r: r.kappa_per_mm)
     return rows, channels
 

@@ -29,7 +29,7 @@ def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
         p = s.profile
         rows.append(ProfileRow(kappa_per_mm=1.0 / s.spec.radius_mm, theta_deg=p.theta_deg, values=p.corrected,
                                stderr=p.stderr, measured=p.measured, theta_measured_deg=s.theta_measured_deg,
-                               modelled=p.modelled))
+                               modelled=p.modelled, model_stderr=p.model_stderr))
     return rows
 
 

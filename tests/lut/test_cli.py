@@ -67,8 +67,10 @@ def test_build_reproduces_the_calibration_lut(calib, tmp_path, capsys):
     assert (b.width, b.height) == (181, 64)
     np.testing.assert_allclose(b.values, a.values, atol=2e-5)         # profiles.csv keeps 6 digits
     assert b.view_falloff == a.view_falloff and b.measured_kappa_per_mm == a.measured_kappa_per_mm
+    # the interpolation term of the budget is the difference of two splines through values kept to 6
+    # digits: it carries their rounding (measured 1.7e-6 at most), the other terms agree to 1e-3
     np.testing.assert_allclose(read_lut(out / "lut_sigma.exr").values, read_lut(calib / "lut_sigma.exr").values,
-                               rtol=1e-3, atol=1e-7)
+                               rtol=1e-3, atol=5e-6)
     assert "interpolation methods against knot-aware" in text and "pchip" in text
     report = json.loads((out / "build_report.json").read_text())
     assert set(report["methods_vs_knot_aware"]) == {"knot-aware", "uniform", "centripetal", "pchip"}
