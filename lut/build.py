@@ -10,8 +10,10 @@ Paper sections 3.5-3.6 with METHOD.md's decisions:
   ``pchip`` also offered; see :mod:`calibrate.splines`);
 - the flat limit kappa = 0 is the anchor row: A max(cos theta, 0) (times the entry Fresnel
   transmittance when the calibration fitted a refractive index), with A chosen so that the
-  integral of P(theta) sin(theta) equals that of the flattest measured sphere (computed on a
-  fixed 0.1-degree grid, so A does not depend on the LUT's width);
+  integral of P(theta) sin(theta) equals the value at kappa = 0 of the least-squares line through
+  the measured rows' integrals (``flat_limit="trend"``, the default), or that of the flattest
+  sphere (``"energy"``, METHOD.md's handle, which real media break: a sphere lets out more light
+  than a slab); integrals on a fixed 0.1-degree grid, so A does not depend on the LUT's width;
 - above the most curved sphere the LUT holds that sphere's row (clamped) and is flagged;
 - negatives never leave: clamped at 0, and the cells clamped are counted;
 - scale: each channel is divided by its A, so kappa = 0, theta = 0 is 1.
@@ -72,8 +74,13 @@ class BuiltLut:
 
 
 #: How the flat limit (kappa = 0) is scaled when no flat tile was measured (see :func:`flat_energy_estimates`).
-FLAT_LIMITS = ("energy", "trend")
-DEFAULT_FLAT_LIMIT = "energy"
+FLAT_LIMITS = ("auto", "energy", "trend")
+#: On Monte Carlo transport in the wax (tools/flat_limit_check.py; 8 spheres 15-50 mm, truth a 500 mm sphere)
+#: the flattest sphere's energy sets kappa = 0 9.8 % high, the line through E(kappa) 0.6 % low.
+#: ``auto``: the trend where there are 3 rows of distinct curvature, else the energy (with a note).
+DEFAULT_FLAT_LIMIT = "auto"
+#: For each flat-limit estimate, the estimates whose disagreement with it is its uncertainty.
+_FLAT_CHECKS = {"energy": ("trend",), "trend": ("trend-quadratic", "energy")}
 _TREND_MIN_ROWS = 3
 
 
@@ -232,6 +239,13 @@ class LutFunction:
                                                          0.0) * np.sin(t)[:, None], t, axis=0) for r in self.rows])
             self.flat_alternatives = {name: e0 / shape_integral
                                       for name, e0 in flat_energy_estimates(self.kappas, energies).items()}
+            if flat_limit == "auto":
+                flat_limit = "trend" if "trend" in self.flat_alternatives else "energy"
+                self.flat_limit = flat_limit
+                if flat_limit == "energy":
+                    self.notes.append(f"flat limit: {self.kappas.size} row(s) of distinct curvature, too few for a "
+                                      f"trend ({_TREND_MIN_ROWS}); kappa = 0 scaled to the flattest sphere's energy, "
+                                      "which reads high on real media")
             if flat_limit not in self.flat_alternatives:
                 raise ValueError(f"flat_limit: {flat_limit!r} needs at least {_TREND_MIN_ROWS} rows of distinct "
                                  f"curvature, got {self.kappas.size}")
@@ -239,9 +253,12 @@ class LutFunction:
         if np.any(amp <= 0):
             raise ValueError("rows: the flat limit's amplitude is not positive; cannot scale the flat anchor")
         self.amplitude = np.asarray(amp, dtype=np.float64)            # (C,)
-        #: the flat anchor's standard uncertainty (C,): the largest departure of another estimate from the one used
-        self.flat_sigma = (np.max([np.abs(a - self.amplitude) for a in self.flat_alternatives.values()], axis=0)
-                           if self.flat_alternatives else np.zeros_like(self.amplitude))
+        #: the flat anchor's standard uncertainty (C,): its disagreement with the next estimate the data allow
+        #: (the line with the parabola; with three rows only, with the flattest sphere's energy)
+        check = next((n for n in _FLAT_CHECKS.get(self.flat_limit, ()) if n in self.flat_alternatives), None)
+        self.flat_sigma = (np.abs(self.flat_alternatives[check] - self.amplitude) if check is not None
+                           else np.zeros_like(self.amplitude))
+        self.flat_check = check
         self.knots = self.kappas if self.flat_measured else np.concatenate([[0.0], self.kappas])
 
     def anchor_shape(self, theta_deg) -> np.ndarray:
@@ -451,7 +468,8 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
               "view_model_cells": int((mask == MASK_VIEW_MODEL).sum()),
               "clamped_negative_theta_samples": theta_cells,
               "extrapolated_rows": int(extrapolated.sum()), "anchor_amplitude": f.amplitude.tolist(),
-              "flat_limit": {"method": f.flat_limit, "sigma_rel": (f.flat_sigma / f.amplitude).tolist(),
+              "flat_limit": {"method": f.flat_limit, "checked_against": f.flat_check,
+                             "sigma_rel": (f.flat_sigma / f.amplitude).tolist(),
                              "alternatives_rel": {n: (a / f.amplitude).tolist() for n, a in f.flat_alternatives.items()}},
               "uncertainty": uncertainty_budget(out, terms, mask),
               "notes": list(f.notes)}

@@ -32,18 +32,24 @@ def test_flat_trend_recovers_a_linear_energy_trend():
     assert set(flat_energy_estimates(k[:2], e[:2])) == {"energy"}   # too few rows for a trend
 
 
-def test_flat_limit_sigma_is_the_estimates_spread():
+def test_flat_limit_sigma_is_the_disagreement_with_the_next_estimate():
     rows = _rows(energy_slope=4.0)                                   # the 50 mm row's energy is 8 % above E(0)
     fe = lut_function(rows, flat_limit="energy")
     ft = lut_function(rows, flat_limit="trend")
     # energy integrals on the 0.1 deg grid of a spline through 1-degree samples: within 1e-4
     assert abs(ft.amplitude[0] / fe.amplitude[0] - 1 / 1.08) < 1e-4
-    np.testing.assert_allclose(fe.flat_sigma, np.abs(fe.amplitude - ft.amplitude), rtol=1e-3)
-    built = build_lut(rows, width=90, height=16, flat_limit="trend")
+    # the energy anchor is checked against the trend, the trend against the parabola (which agrees on a line)
+    assert fe.flat_check == "trend" and ft.flat_check == "trend-quadratic"
+    np.testing.assert_allclose(fe.flat_sigma, np.abs(fe.amplitude - ft.amplitude), rtol=1e-12)
+    assert ft.flat_sigma[0] / ft.amplitude[0] < 1e-4
+    built = build_lut(rows, width=90, height=16, flat_limit="energy")
     flat = built.sigma_terms["flat_limit"]
-    # at kappa = 0 the term is the relative spread times the anchor shape (the lowest texel row sits near 0)
-    assert abs(flat[0, 0, 0] / built.lut.values[0, 0, 0] - 0.08) < 0.01
-    assert built.report["flat_limit"]["method"] == "trend"
+    # at the lowest texel row (kappa near 0) the term is the relative disagreement times the anchor shape
+    assert abs(flat[0, 0, 0] / built.lut.values[0, 0, 0] - 0.08 / 1.08) < 0.01
+    assert built.report["flat_limit"]["method"] == "energy"
+    # three rows: no parabola, so the trend is checked against the energy anchor
+    f3 = lut_function(rows[:3])
+    assert f3.flat_check == "energy" and f3.flat_sigma[0] > 0
 
 
 def test_budget_adds_in_quadrature_and_model_terms_propagate_linearly():

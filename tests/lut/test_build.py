@@ -172,7 +172,9 @@ def test_duplicate_radii_become_one_inverse_variance_row():
     b = _row(0.04, base + 0.3, stderr=np.full(THETA.size, 0.02))
     c = _row(0.02, base)
     built = build_lut([a, c, b], width=180, height=8, kappa_max_per_mm=0.04)
-    assert built.report["notes"] == ["2 spheres share kappa 0.0400/mm: averaged into one row"]
+    assert built.report["notes"][0] == "2 spheres share kappa 0.0400/mm: averaged into one row"
+    # two distinct curvatures are too few for the flat limit's trend: the energy anchor, said so
+    assert built.report["flat_limit"]["method"] == "energy" and "too few for a trend" in built.report["notes"][1]
     assert built.lut.measured_kappa_per_mm == (0.02, 0.04)
     f = lut_function([a, b, c])
     got = f.raw(THETA, [0.04])[0, :, 0] * f.amplitude[0]
