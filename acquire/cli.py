@@ -78,6 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
     light.add_argument("--light-angles", nargs="+", type=_floats("--light-angles"), metavar="DEG",
                        help="a light-angle sweep: every shot at each of these light angles (see below), "
                             "e.g. 30 60 90 120 150")
+    pl.add_argument("--tile", type=_floats("--tile"), metavar="SIZE_MM",
+                    help="add a flat tile of the material, its square face SIZE_MM wide, for the kappa = 0 row "
+                         "(face towards the camera at turntable 0 deg; positive angles turn it to the left)")
+    pl.add_argument("--tile-thickness", type=_floats("--tile-thickness"), metavar="MM", default=20.0,
+                    help="the tile's thickness in mm (default 20)")
+    pl.add_argument("--tile-angles", nargs="+", type=_floats("--tile-angles"), metavar="DEG",
+                    help="the tile's turntable angles (default: theta 10-85 deg, each nearest the normal the "
+                         "light allows; with the light at 90 deg: 80 70 60 50 40 30 20 10 5)")
     pl.add_argument("--name", help="session name (default: the folder name)")
     pl.add_argument("--force", action="store_true", help="replace an existing session.toml with no shots taken")
     add_quiet_flag(pl)
@@ -133,18 +141,31 @@ def _plan(args) -> int:
         raise UserError("--radii", "expected positive radii in mm")
     if any(e <= 0 for e in args.exposures):
         raise UserError("--exposures", "expected positive exposure times in seconds")
+    if args.tile_angles and args.tile is None:
+        raise UserError("--tile-angles", "given without --tile SIZE_MM", hint="add --tile 30 (the face's side in mm)")
     try:
         session = plan_session(folder, name=args.name, radii_mm=args.radii, exposures_s=args.exposures,
                                turntable_deg=args.turntable or (None,), polarizations=args.polarizations,
                                darks=args.darks, light_direction=args.light_direction or (-1.0, 0.0, 0.0),
-                               light_angles_deg=args.light_angles)
+                               light_angles_deg=args.light_angles, tile_size_mm=args.tile,
+                               tile_thickness_mm=args.tile_thickness, tile_angles_deg=args.tile_angles)
     except ValueError as exc:
-        raise UserError("acquire plan", str(exc)) from None
+        text = str(exc)
+        where = "acquire plan"
+        for key, opt in (("tile_angles_deg: ", "--tile-angles"), ("tile_size_mm: ", "--tile"),
+                         ("tile_thickness_mm: ", "--tile-thickness"), ("tile: ", "--tile")):
+            if text.startswith(key):
+                where, text = opt, text.removeprefix(key)
+        raise UserError(where, text) from None
     path = write_session(session)
     sweep = ""
     if args.light_angles:
         sweep = f", {len(args.light_angles)} light angles ({' '.join(f'{a:g}' for a in args.light_angles)} deg)"
-    print(f"{path}: {len(session.spheres)} spheres, {len(session.shots)} shots planned{sweep}")
+    tile = ""
+    if session.tiles:
+        n = len(session.tile_shots(session.tiles[0].id))
+        tile = f", a {session.tiles[0].size_mm:g} mm tile ({n} shots)"
+    print(f"{path}: {len(session.spheres)} spheres{tile}, {len(session.shots)} shots planned{sweep}")
     return 0
 
 
@@ -249,7 +270,7 @@ def _status(args) -> int:
     done = set(prog.done)
     groups: dict[str, list[int]] = {}
     for shot in session.shots:
-        key = shot.sphere if shot.kind == "light" else f"{shot.kind}s"
+        key = (shot.sphere or shot.tile) if shot.kind == "light" else f"{shot.kind}s"
         g = groups.setdefault(key or "other", [0, 0])
         g[0] += shot.file in done
         g[1] += 1

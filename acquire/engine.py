@@ -272,6 +272,11 @@ class _Runner:
             self.reached["light_angle_deg"] = pos + rig.light_arm_zero_deg
             return f"{rig.light_arm.name}: homed, at {pos:.3f} deg (light angle {pos + rig.light_arm_zero_deg:g} deg)"
         if step.action == "place_sphere":
+            if any(t.id == p["sphere"] for t in self.session.tiles):
+                t = self.session.tile(p["sphere"])
+                self.ask("place_sphere", f"place tile {t.id} ({t.size_mm:g} mm square) on the turntable, its face "
+                         "towards the camera at 0 deg, centred on the axis", sphere=t.id)
+                return ""
             s = self.session.sphere(p["sphere"])
             self.ask("place_sphere", f"place sphere {s.id} ({s.radius_mm:g} mm) on the turntable", sphere=s.id)
             return ""
@@ -505,7 +510,7 @@ def _record(rig: Rig, session: Session, shot, dest: Path, facts: dict, status: s
     if raw_s and shot.exposure_s and abs(math.log2(raw_s / shot.exposure_s)) > EXPOSURE_TOLERANCE_STOPS:
         notes.append(f"the RAW says the exposure was {raw_s:g} s, the plan {shot.exposure_s:g} s; "
                      "the calibration uses the plan's (fix the camera, or the plan's exposure_s)")
-    rec = {"file": shot.file, "sphere": shot.sphere, "kind": shot.kind, "polarization": shot.polarization,
+    rec = {"file": shot.file, "sphere": shot.sphere, **({"tile": shot.tile} if shot.tile else {}), "kind": shot.kind, "polarization": shot.polarization,
            "exposure_s": shot.exposure_s, "exposure_s_raw": raw_s, "turntable_deg": shot.turntable_deg,
            "light_direction": None if direction is None else [float(v) for v in direction],
            "light_angle_deg": angle, "bytes": dest.stat().st_size, "sha256": file_sha256(dest),

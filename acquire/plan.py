@@ -29,7 +29,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from acquire.session import Camera, Light, Session, Shot, SphereSpec
+from acquire.session import Camera, Light, Session, Shot, SphereSpec, TileSpec
 
 PAPER_RADII_MM = (50.0, 45.0, 40.0, 35.0, 30.0, 25.0, 20.0, 15.0)
 
@@ -119,8 +119,10 @@ def expand_plan(session: Session) -> list[Step]:
         if shot.kind == "dark":
             want("light", "on", False)
         else:
-            if shot.sphere is not None:
-                want("place_sphere", "sphere", shot.sphere)
+            if shot.sphere is not None or shot.tile is not None:
+                # one placement state for spheres and tiles (ids are unique across both), so a resumed
+                # run replays the last placement before its first new shot, whichever sample it was
+                want("place_sphere", "sphere", shot.sphere if shot.sphere is not None else shot.tile)
             want("set_polarization", "polarization", shot.polarization)
             if shot.turntable_deg is not None:
                 want("turn_table", "angle_deg", shot.turntable_deg)
@@ -143,11 +145,100 @@ def shot_file_name(sphere: str | None, *, polarization: str, exposure_s: float, 
     return f"raw/{sphere}_{polarization}{tt}{la}_{ms}.dng"
 
 
+#: the theta a default tile plan covers (deg): 10 to 80 in 10, and 85 (theta = 90 is dark, 0 by physics)
+TILE_THETA_DEG = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 85.0)
+#: the most oblique view of the tile's face a plan takes (deg): beyond, the face is a sliver and V steep
+TILE_MAX_PHI_DEG = 80.0
+
+
+def tile_theta_phi_deg(turntable_deg: float, light_angle_deg: float) -> tuple[float, float]:
+    """(theta, phi) of the tile's face normal, degrees, at a turntable angle under a light angle.
+
+    The face looks at the camera at turntable angle 0; the turntable's axis is the camera's y axis and
+    a positive angle turns the face towards the camera's left, as light angles count (module
+    docstring): the face normal is ``light_direction_from_angle(turntable_deg)``. So in the x-z plane
+    theta = |light angle - turntable angle| and phi = |turntable angle| (at the image centre; off
+    it the view differs by the pixel's ray, ``calibrate.tile``).
+
+    >>> tile_theta_phi_deg(30.0, 90.0)
+    (60.0, 30.0)
+    """
+    return abs(float(light_angle_deg) - float(turntable_deg)), abs(float(turntable_deg))
+
+
+def default_tile_shots(light_angles_deg) -> list[tuple[float, float]]:
+    """(turntable angle, light angle) pairs, degrees, that see each of :data:`TILE_THETA_DEG` nearest the normal.
+
+    For each theta, of the light angles given (one, or a sweep's) and both turntable angles that give
+    it (light angle -/+ theta), the one seen at the smallest phi; pairs beyond
+    :data:`TILE_MAX_PHI_DEG` are not taken. With the light at 90 deg: turntable 80, 70, ..., 10, 5 deg
+    (theta 10..85, phi = 90 - theta); with a sweep from 30 deg, theta 30, 60, 90... at phi = 0.
+
+    >>> default_tile_shots([90.0])[:3]
+    [(80.0, 90.0), (70.0, 90.0), (60.0, 90.0)]
+    """
+    pairs = []
+    for theta in TILE_THETA_DEG:
+        best = None
+        for la in light_angles_deg:
+            for tt in (la - theta, la + theta):
+                phi = abs(tt)
+                if phi <= TILE_MAX_PHI_DEG and (best is None or phi < abs(best[0]) - 1e-9):
+                    best = (round(tt, 6) + 0.0, float(la))
+        if best is not None and best not in pairs:
+            pairs.append(best)
+    return pairs
+
+
+def plan_tile_shots(tile: TileSpec, *, light_angle_deg: float | None, sweep_angles_deg, tile_angles_deg,
+                    polarizations, exposures_s) -> list[Shot]:
+    """The tile's shots: each (turntable angle, light angle) pair at every polarization and exposure.
+
+    ``tile_angles_deg`` None: :func:`default_tile_shots`. Given: each turntable angle under every light
+    angle (the session's, or every angle of a sweep), like the spheres; a pair that leaves the face
+    unlit (theta >= 90 deg) or seen beyond :data:`TILE_MAX_PHI_DEG` is refused (ValueError).
+    ``light_angle_deg``: the session's light angle (None: the light is not in the x-z plane, refused).
+    """
+    angles = list(sweep_angles_deg) if sweep_angles_deg is not None else [light_angle_deg]
+    if any(a is None for a in angles):
+        raise ValueError("tile: the light direction leaves the camera's x-z plane; a tile plan needs a light angle "
+                         "(use --light-angles)")
+    if tile_angles_deg is None:
+        pairs = default_tile_shots(angles)
+    else:
+        pairs = []
+        for tt in tile_angles_deg:
+            tt = float(tt)
+            if not math.isfinite(tt):
+                raise ValueError(f"tile_angles_deg: expected finite angles, got {tt!r}")
+            for la in angles:
+                theta, phi = tile_theta_phi_deg(tt, la)
+                if theta >= 90.0:
+                    raise ValueError(f"tile_angles_deg: turntable {tt:g} deg with the light at {la:g} deg leaves "
+                                     f"the face unlit (theta {theta:g} deg, limit < 90)")
+                if phi > TILE_MAX_PHI_DEG:
+                    raise ValueError(f"tile_angles_deg: turntable {tt:g} deg shows the face at phi {phi:g} deg "
+                                     f"(limit {TILE_MAX_PHI_DEG:g})")
+                pairs.append((tt, la))
+    sweep = sweep_angles_deg is not None
+    shots = []
+    for tt, la in pairs:
+        for pol in polarizations:
+            for ex in exposures_s:
+                shots.append(Shot(file=shot_file_name(tile.id, polarization=pol, exposure_s=ex, turntable_deg=tt,
+                                                      light_angle_deg=la if sweep else None),
+                                  tile=tile.id, kind="light", polarization=pol, exposure_s=float(ex),
+                                  turntable_deg=float(tt),
+                                  light_direction=light_direction_from_angle(la) if sweep else None))
+    return shots
+
+
 def plan_session(folder: str | Path, *, name: str | None = None, material: str = "paraffin wax 135F",
                  radii_mm=PAPER_RADII_MM, exposures_s=(0.25,), turntable_deg=(None,),
                  polarizations=("cross",), darks: int = 0, light_direction=(-1.0, 0.0, 0.0),
                  light_angles_deg=None, camera: Camera | None = None,
-                 nominal_distance_mm: float = 300.0) -> Session:
+                 nominal_distance_mm: float = 300.0, tile_size_mm: float | None = None,
+                 tile_thickness_mm: float = 20.0, tile_angles_deg=None, tile_id: str = "tile") -> Session:
     """A session with one sphere per radius, each shot at every turntable angle, light angle, polarization and exposure.
 
     Shot order: sphere, then turntable angle, then light angle, then polarization, then exposure
@@ -191,10 +282,23 @@ def plan_session(folder: str | Path, *, name: str | None = None, material: str =
                                                               light_angle_deg=la),
                                           sphere=s.id, kind="light", polarization=pol, exposure_s=float(ex),
                                           turntable_deg=None if tt is None else float(tt), light_direction=ld))
+    tiles = ()
+    if tile_size_mm is not None:
+        for key, v in (("tile_size_mm", tile_size_mm), ("tile_thickness_mm", tile_thickness_mm)):
+            if not (math.isfinite(v) and 0 < v <= 1000.0):
+                raise ValueError(f"{key}: expected a size in mm, 0 < size <= 1000, got {v:g}")
+        if any(s.id == tile_id for s in spheres):
+            raise ValueError(f"tile_id: {tile_id!r} is a sphere's id")
+        tile = TileSpec(id=tile_id, size_mm=float(tile_size_mm), thickness_mm=float(tile_thickness_mm))
+        tiles = (tile,)
+        shots += plan_tile_shots(tile, light_angle_deg=light_angle_from_direction(light_direction),
+                                 sweep_angles_deg=None if light_angles_deg is None else angles,
+                                 tile_angles_deg=tile_angles_deg, polarizations=polarizations,
+                                 exposures_s=exposures_s)
     for i in range(darks):
         ex = exposures_s[0]
         shots.append(Shot(file=shot_file_name(None, polarization="cross", exposure_s=ex, turntable_deg=None,
                                               kind="dark", index=i), kind="dark", exposure_s=float(ex)))
     return Session(folder=folder, name=name or folder.resolve().name, material=material, camera=camera,
                    light=Light(direction=tuple(float(x) for x in light_direction), distance_mm=350.0),
-                   spheres=tuple(spheres), shots=tuple(shots))
+                   spheres=tuple(spheres), shots=tuple(shots), tiles=tiles)

@@ -21,13 +21,16 @@ from acquire.fileio import write_text_atomic
 FORMAT = "cdrf-session/1"
 SESSION_FILE = "session.toml"
 
-_TOP_KEYS = {"format", "session", "camera", "light", "polarization", "spheres", "shots", "simulation"}
+_TOP_KEYS = {"format", "session", "camera", "light", "polarization", "spheres", "tiles", "shots", "simulation"}
 _SESSION_KEYS = {"name", "material", "created"}
 _CAMERA_KEYS = {"sensor_width_mm", "sensor_height_mm", "focal_length_mm", "principal_point_px", "distortion"}
 _LIGHT_KEYS = {"kind", "direction", "distance_mm"}
 _POL_KEYS = {"lens", "light"}
 _SPHERE_KEYS = {"id", "radius_mm", "nominal_distance_mm"}
-_SHOT_KEYS = {"sphere", "file", "kind", "polarization", "exposure_s", "turntable_deg", "light_direction"}
+_TILE_KEYS = {"id", "size_mm", "thickness_mm"}
+#: physical bounds of a flat tile's size and thickness (mm): a slab on a turntable in a black box
+TILE_MAX_MM = 1000.0
+_SHOT_KEYS = {"sphere", "tile", "file", "kind", "polarization", "exposure_s", "turntable_deg", "light_direction"}
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,19 @@ class SphereSpec:
 
 
 @dataclass(frozen=True)
+class TileSpec:
+    """A flat tile (a thick slab) of the spheres' material: its square face, of side ``size_mm``,
+    faces the camera at turntable angle 0 and gives the kappa = 0 row (``calibrate.tile``)."""
+    id: str
+    size_mm: float
+    thickness_mm: float
+
+    @property
+    def kappa_per_mm(self) -> float:
+        return 0.0
+
+
+@dataclass(frozen=True)
 class Shot:
     file: str
     sphere: str | None = None
@@ -66,6 +82,7 @@ class Shot:
     exposure_s: float | None = None
     turntable_deg: float | None = None
     light_direction: tuple[float, float, float] | None = None
+    tile: str | None = None            # a shot of the flat tile of that id (then ``sphere`` is None)
 
 
 @dataclass(frozen=True)
@@ -83,6 +100,7 @@ class Session:
     light_polarizer: str = "none"
     simulation: dict = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    tiles: tuple[TileSpec, ...] = ()
 
     @property
     def path(self) -> Path:
@@ -96,6 +114,15 @@ class Session:
 
     def shots_of(self, sphere_id: str, *, kind: str = "light") -> list[Shot]:
         return [s for s in self.shots if s.sphere == sphere_id and s.kind == kind]
+
+    def tile(self, tile_id: str) -> TileSpec:
+        for t in self.tiles:
+            if t.id == tile_id:
+                return t
+        raise KeyError(tile_id)
+
+    def tile_shots(self, tile_id: str) -> list[Shot]:
+        return [s for s in self.shots if s.tile == tile_id and s.kind == "light"]
 
     def shot_path(self, shot: Shot) -> Path:
         return resolve_shot_path(self.folder, shot.file, where=f"{self.path} shot '{shot.file}'")
@@ -275,6 +302,8 @@ def read_session(folder: str | Path) -> Session:
             nominal_distance_mm=r.number(t, "nominal_distance_mm", pre, required=False, positive=True),
         ))
     ids = [s.id for s in spheres]
+    tiles = _read_tiles(r, doc, ids)
+    tile_ids = [t.id for t in tiles]
 
     shots_raw = doc.get("shots", [])
     if not isinstance(shots_raw, list):
@@ -286,7 +315,17 @@ def read_session(folder: str | Path) -> Session:
             r.fail(f"shots[{i}]", "expected a table")
         r.check_keys(t, _SHOT_KEYS, pre)
         kind = r.string(t, "kind", pre, required=False, default="light", choices=("light", "dark", "flat"))
-        sphere = r.string(t, "sphere", pre, required=kind == "light")
+        tile = r.string(t, "tile", pre, required=False)
+        if tile is not None:
+            if tile not in tile_ids:
+                r.fail(pre + "tile", f"names no tile: {tile!r} "
+                       f"({'tiles are ' + ', '.join(tile_ids) if tile_ids else 'the session has no [[tiles]]'})",
+                       did_you_mean(tile, tile_ids))
+            if "sphere" in t:
+                r.fail(pre + "tile", "a shot shows one sample: give 'sphere' or 'tile', not both")
+            if kind != "light":
+                r.fail(pre + "tile", f"only light shots show a tile, this one is kind = {kind!r}")
+        sphere = r.string(t, "sphere", pre, required=kind == "light" and tile is None)
         if sphere is not None and sphere not in ids:
             r.fail(pre + "sphere", f"names no sphere: {sphere!r} (spheres are {', '.join(ids)})",
                    did_you_mean(sphere, ids))
@@ -298,7 +337,7 @@ def read_session(folder: str | Path) -> Session:
                                   choices=("cross", "parallel")),
             exposure_s=r.number(t, "exposure_s", pre, required=False, positive=True),
             turntable_deg=r.number(t, "turntable_deg", pre, required=False),
-            light_direction=r.vector(t, "light_direction", pre, 3, required=False, unit=True),
+            light_direction=r.vector(t, "light_direction", pre, 3, required=False, unit=True), tile=tile,
         ))
     sim = doc.get("simulation", {})
     if not isinstance(sim, dict):
@@ -306,7 +345,31 @@ def read_session(folder: str | Path) -> Session:
     return Session(folder=folder, name=name, material=material,
                    created=None if created is None else str(created), camera=camera, light=light,
                    spheres=tuple(spheres), shots=tuple(shots), lens_polarizer=lens, light_polarizer=light_pol,
-                   simulation=sim, warnings=tuple(r.warnings))
+                   simulation=sim, warnings=tuple(r.warnings), tiles=tuple(tiles))
+
+
+def _read_tiles(r: _Reader, doc: dict, sphere_ids: list[str]) -> list[TileSpec]:
+    """The optional ``[[tiles]]`` tables (docs/FORMATS.md section 1)."""
+    raw = doc.get("tiles", [])
+    if not isinstance(raw, list):
+        r.fail("tiles", "expected an array of [[tiles]] tables")
+    tiles: list[TileSpec] = []
+    for i, t in enumerate(raw):
+        pre = f"tiles[{i}]."
+        if not isinstance(t, dict):
+            r.fail(f"tiles[{i}]", "expected a table")
+        r.check_keys(t, _TILE_KEYS, pre)
+        tid = r.string(t, "id", pre)
+        if tid in sphere_ids or any(x.id == tid for x in tiles):
+            r.fail(pre + "id", f"duplicate sample id {tid!r} (sphere and tile ids share one namespace)")
+        dims = {}
+        for key in ("size_mm", "thickness_mm"):
+            v = r.number(t, key, pre, positive=True)
+            if v > TILE_MAX_MM:
+                r.fail(pre + key, f"{v:g} mm is not a tile on a turntable (limit {TILE_MAX_MM:g} mm)")
+            dims[key] = v
+        tiles.append(TileSpec(id=tid, **dims))
+    return tiles
 
 
 # --------------------------------------------------------------------------- writing
@@ -360,8 +423,10 @@ def session_to_toml(session: Session) -> str:
         doc["simulation"] = session.simulation
     doc["spheres"] = [{"id": s.id, "radius_mm": s.radius_mm, "nominal_distance_mm": s.nominal_distance_mm}
                       for s in session.spheres]
+    if session.tiles:
+        doc["tiles"] = [{"id": t.id, "size_mm": t.size_mm, "thickness_mm": t.thickness_mm} for t in session.tiles]
     if session.shots:
-        doc["shots"] = [{"sphere": s.sphere, "file": s.file, "kind": s.kind, "polarization": s.polarization,
+        doc["shots"] = [{"sphere": s.sphere, "tile": s.tile, "file": s.file, "kind": s.kind, "polarization": s.polarization,
                          "exposure_s": s.exposure_s, "turntable_deg": s.turntable_deg,
                          "light_direction": s.light_direction} for s in session.shots]
     return tomli_w.dumps(_plain(doc))

@@ -95,6 +95,9 @@ def place_spheres(session: Session, config: SimConfig) -> SimConfig:
             raise UserError(f"sphere {s.id}", f"a {s.radius_mm:g} mm sphere does not fit in the simulated frame",
                             hint="increase distance_mm or reduce off_axis_mm")
         centres[s.id] = [float(v) for v in c]
+    if session.tiles:
+        from acquire.sim.tile import place_tiles
+        centres = place_tiles(session, config, cam, centres)
     return replace(config, centres_mm=centres)
 
 
@@ -120,12 +123,16 @@ class SimWorld:
                 medium=self.medium if self.config.single_scatter else None, g=self.config.phase_g)
         return self._models[sphere_id]
 
-    def radiance_image(self, light_direction=None) -> np.ndarray:
+    def radiance_image(self, light_direction=None, turntable_deg=None) -> np.ndarray:
         cam = self.camera_model
         sid = self.state["sphere"]
         if not self.state["on"] or sid is None:
             return np.full((cam.height_px, cam.width_px, 3), self.config.ambient if self.state["on"] else 0.0)
         ld = light_direction if light_direction is not None else self.session.light.direction
+        if any(t.id == sid for t in self.session.tiles):
+            from acquire.sim.tile import render_world_tile
+            angle = turntable_deg if turntable_deg is not None else self.state.get("angle_deg", 0.0)
+            return render_world_tile(self, sid, angle, ld)
         return render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
                              light_dir=ld, model=self.model(sid), specular=self.specular,
                              polarization=self.state["polarization"], ambient=self.config.ambient)
@@ -151,12 +158,16 @@ class SimWorld:
                 "profile_phi0": {"R": prof[:, 0].tolist(), "G": prof[:, 1].tolist(), "B": prof[:, 2].tolist(),
                                  "gray": prof.mean(axis=1).tolist()},
             })
-        return {"format": "cdrf-sim-truth/1", "theta_deg": theta_deg.tolist(),
+        out = {"format": "cdrf-sim-truth/1", "theta_deg": theta_deg.tolist(),
                 "units": "white-balanced DN per second of exposure (green-channel scale) at phi = 0",
                 "image_size_px": [cam.width_px, cam.height_px], "focal_px": cam.focal_px,
                 "principal_point_px": [cam.cx, cam.cy], "light_direction": list(self.session.light.direction),
                 "view_model": self.config.view_model, "view_c_deg": self.config.view_c_deg,
                 "eta": self.config.eta, "spheres": spheres}
+        if self.session.tiles:
+            from acquire.sim.tile import tile_truth
+            out["tiles"] = tile_truth(self, theta_deg)
+        return out
 
 
 class SimCamera:
@@ -170,7 +181,7 @@ class SimCamera:
         shot = self._shots.get(Path(dest).resolve())
         # where the light actually is (an operator or arm moved it), else where the plan says
         ld = self.world.state.get("light_direction") or getattr(shot, "light_direction", None)
-        rad = self.world.radiance_image(ld)
+        rad = self.world.radiance_image(ld, getattr(shot, "turntable_deg", None))
         mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
         return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
