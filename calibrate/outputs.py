@@ -78,6 +78,9 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
         "spheres": spheres,
         "warnings": result.warnings,
     }
+    if getattr(result, "tiles", None):
+        from calibrate.tile import tile_summary
+        out["tiles"] = [tile_summary(t) for t in result.tiles]
     if lut_report:
         out["lut"] = lut_report
     return out
@@ -101,6 +104,16 @@ def profiles_csv(result: CalibrationResult) -> str:
                             f"{p.stderr[i, c]:.4g}", int(p.count[i]), "measured" if p.measured[i] else "filled",
                             name, "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
                             int(bool(p.modelled[i])), f"{model[i, c]:.4g}"])
+    for t in getattr(result, "tiles", ()):        # the kappa = 0 rows: radius "inf" (flat)
+        p = t.profile
+        for i, th in enumerate(p.theta_deg):
+            for c, name in enumerate(names):
+                raw = p.raw[i, c]
+                w.writerow([t.id, "inf", f"{th:.2f}", "" if not np.isfinite(raw) else f"{raw:.6g}",
+                            f"{p.corrected[i, c]:.6g}", f"{p.stderr[i, c]:.4g}", int(p.count[i]),
+                            "measured" if p.measured[i] else "filled", name,
+                            "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
+                            int(bool(p.modelled[i])), f"{p.model_stderr[i, c]:.4g}"])
     return buf.getvalue()
 
 

@@ -115,6 +115,7 @@ class CalibrationResult:
     falloff_alternatives: dict
     camera: PinholeCamera
     warnings: list[str] = field(default_factory=list)
+    tiles: list = field(default_factory=list)          # calibrate.tile.TileResult: the measured kappa = 0 rows
 
     @property
     def channel_names(self) -> tuple[str, ...]:
@@ -804,5 +805,10 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         warnings += s.warnings
     progress(f"view falloff: {chosen} model{', per channel' if 'per_channel' in falloff.params else ''}, "
              f"rms {falloff.rms_log:.4f} (log)")
+    tiles = []
+    if session.tiles:                                   # the flat tile's kappa = 0 row, with the chosen view model
+        from calibrate.tile import calibrate_tiles
+        tiles = calibrate_tiles(session, corr, options, falloff, others, spheres[0].profile.theta_deg,
+                                progress, warnings)
     return CalibrationResult(session=session, options=options, spheres=spheres, falloff=falloff,
-                             falloff_alternatives=fits, camera=cam, warnings=warnings)
+                             falloff_alternatives=fits, camera=cam, warnings=warnings, tiles=tiles)

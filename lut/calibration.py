@@ -171,6 +171,24 @@ def _csv_value(where: str, line: int, column: str, text: str) -> float:
     return value
 
 
+def _summary_tiles(summary: dict, *, where: str) -> dict:
+    """summary.json's ``tiles`` (the measured kappa = 0 rows) as id -> entry, checked."""
+    tiles = summary.get("tiles", [])
+    if not isinstance(tiles, list):
+        raise UserError(where, f"key 'tiles': expected a list, got {tiles!r}")
+    out = {}
+    for i, t in enumerate(tiles):
+        span = t.get("theta_measured_deg") if isinstance(t, dict) else None
+        if (not isinstance(t, dict) or not isinstance(t.get("id"), str) or not t["id"] or not isinstance(span, list)
+                or len(span) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in span)
+                or not 0.0 <= span[0] < span[1] <= 180.0):
+            raise UserError(where, f"key 'tiles[{i}]': expected an object with an id and theta_measured_deg [lo, hi]")
+        if t["id"] in {s["id"] for s in summary["spheres"]} or t["id"] in out:
+            raise UserError(where, f"key 'tiles[{i}].id': {t['id']!r} appears more than once")
+        out[t["id"]] = t
+    return out
+
+
 def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None) -> tuple[list[ProfileRow], str]:
     """Builder rows from ``profiles.csv``, one per sphere of ``summary``; returns (rows, channels).
 
@@ -183,6 +201,8 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
     if channels not in (None, "gray", "rgb"):
         raise ValueError(f"channels: expected None, 'gray' or 'rgb', got {channels!r}")
     spans = {s["id"]: s for s in summary["spheres"]}
+    tiles = _summary_tiles(summary, where=str(path.parent / "summary.json"))
+    spans.update(tiles)
     data: dict[tuple[str, str], list] = {}
     radius: dict[str, float] = {}
     states: dict[str, dict[float, bool]] = {}
@@ -199,8 +219,14 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
             if sid not in spans:
                 raise UserError(where, f"line {line}: column 'sphere_id': {sid!r} is not a sphere of summary.json "
                                 f"(have {', '.join(spans)})")
-            r = _csv_value(where, line, "radius_mm", row["radius_mm"])
-            if abs(r - float(spans[sid]["radius_mm"])) > 1e-6 * r:
+            if sid in tiles:                              # a flat tile's row: kappa = 0, radius "inf"
+                if row["radius_mm"].strip() != "inf":
+                    raise UserError(where, f"line {line}: column 'radius_mm': expected inf for tile {sid!r}, "
+                                    f"got {row['radius_mm']!r}")
+                r = math.inf
+            else:
+                r = _csv_value(where, line, "radius_mm", row["radius_mm"])
+            if sid not in tiles and abs(r - float(spans[sid]["radius_mm"])) > 1e-6 * r:
                 raise UserError(where, f"line {line}: column 'radius_mm': {r:g} for sphere {sid!r}, "
                                 f"summary.json says {spans[sid]['radius_mm']:g}")
             radius[sid] = r
