@@ -20,7 +20,8 @@ After the view model is chosen (``calibrate.pipeline.calibrate_session``), :func
 divides every pixel by V(phi) and takes the 4-sigma clipped mean per channel: P_0(theta) with its
 standard error, at each measured theta. theta >= 90 deg is 0 (the unlit face of a slab emits
 nothing: taken as measured, with no error); between the measured angles the row is filled along theta
-by the spheres' spline (``calibrate.profiles.fill_theta``). Its model terms as a sphere's
+by the spheres' spline (``calibrate.profiles.fill_theta``), on its ratio to a slab's first-order
+shape cos(theta) T(theta) (:func:`flat_shape`). Its model terms as a sphere's
 (``profile_model_terms``): ``view_model`` is the largest change when another fitted view model
 replaces the chosen one, ``fill`` the largest change when another spline fills the gaps.
 """
@@ -215,7 +216,7 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
         rad = merged.radiance
         if corr.flat is not None:
             rad = rad / corr.flat[..., None]
-        gray = np.where(merged.all_clipped, np.inf, np.nanmean(rad, axis=2))
+        gray = np.where(merged.all_clipped, np.inf, rad.mean(axis=2))     # clipped: as bright as can be
         face = find_face(gray, where=f"{where}: tile {tile.id}")
         inner = inner_mask(gray.shape, face.corners_px)
         clipped = float(merged.all_clipped[inner].mean()) if inner.any() else 1.0
@@ -259,24 +260,43 @@ def group_value(s: TileSamples, falloff: dict) -> tuple[np.ndarray, np.ndarray]:
     return _clipped_mean(s.values / np.maximum(v, 1e-12))
 
 
+def flat_shape(theta_deg, eta: float | None) -> np.ndarray:
+    """A lit slab's profile to first order, 1 at theta = 0: max(cos theta, 0), times the entry Fresnel
+    transmittance T(theta) / T(0) where a refractive index is known (the light it lets in; the LUT's
+    anchor shape, ``lut.build.LutFunction.anchor_shape``)."""
+    from calibrate.profiles import fresnel_falloff
+
+    c = np.cos(np.radians(np.asarray(theta_deg, dtype=np.float64)))
+    out = np.maximum(c, 0.0)
+    if eta is not None:
+        out = out * np.where(c > 0, fresnel_falloff(np.arccos(np.clip(c, 0.0, 1.0)), eta=eta), 0.0)
+    return out
+
+
 def _fill_row(theta_grid: np.ndarray, knots_theta: np.ndarray, knots_val: np.ndarray, knots_se: np.ndarray,
-              method: str = "knot-aware") -> tuple[np.ndarray, np.ndarray]:
-    """The row on ``theta_grid`` through measured knots (theta < 90) and zeros at theta >= 90 (the
-    grid's points there and a knot at 90), filled between them by ``fill_theta``."""
-    c = knots_val.shape[1]
+              method: str = "knot-aware", eta: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The row on ``theta_grid`` through measured knots (theta < 90), 0 at theta >= 90.
+
+    Filled by ``fill_theta`` (the spheres' spline, mirrored about 0) on the ratio to
+    :func:`flat_shape`, nearly constant for a slab, then multiplied back: on the profile itself a
+    spline through knots 10 deg apart misses the curvature at theta = 0 by about 0.8 % (a cosine),
+    and theta = 0 sets the LUT's scale."""
     grid = np.asarray(theta_grid, dtype=np.float64)
-    zero = grid >= 90.0
+    sk = np.maximum(flat_shape(knots_theta, eta), 1e-12)[:, None]
+    sg = flat_shape(grid, eta)[:, None]
+    lit = grid < 90.0
     on_knot = np.array([np.any(np.abs(knots_theta - g) < 1e-9) for g in grid])
-    free = ~zero & ~on_knot
-    xs = np.concatenate([knots_theta, [90.0], grid[zero], grid[free]])
-    ys = np.concatenate([knots_val, np.zeros((1 + zero.sum(), c)), np.zeros((free.sum(), c))])
-    ss = np.concatenate([knots_se, np.zeros((1 + zero.sum(), c)), np.zeros((free.sum(), c))])
-    meas = np.concatenate([np.ones(knots_theta.size + 1 + zero.sum(), bool), np.zeros(free.sum(), bool)])
+    free = lit & ~on_knot
+    c = knots_val.shape[1]
+    xs = np.concatenate([knots_theta, grid[free]])
+    ys = np.concatenate([knots_val / sk, np.zeros((free.sum(), c))])
+    ss = np.concatenate([knots_se / sk, np.zeros((free.sum(), c))])
+    meas = np.concatenate([np.ones(knots_theta.size, bool), np.zeros(free.sum(), bool)])
     order = np.argsort(xs, kind="stable")
     xs, ys, ss, meas = xs[order], ys[order], ss[order], meas[order]
     filled, err = fill_theta(xs, ys, ss, meas, method=method)
     idx = np.array([int(np.argmin(np.abs(xs - g))) for g in grid])
-    return filled[idx], err[idx]
+    return np.where(lit[:, None], filled[idx] * sg, 0.0), np.where(lit[:, None], err[idx] * sg, 0.0)
 
 
 def fit_variants(falloff: dict, stderr: dict) -> list[dict]:
@@ -318,7 +338,8 @@ def tile_profile(result: TileResult, falloff: dict, alternatives: list[dict], th
         ks.append(np.sqrt(1.0 / w.sum(axis=0)))
     kt, kv, ks = np.array(kt), np.array(kv), np.array(ks)
     grid = np.asarray(theta_grid_deg, dtype=np.float64)
-    filled, err = _fill_row(grid, kt, kv, ks)
+    eta = float(falloff["eta"]) if falloff.get("model") in ("fresnel", "fresnel-tilt") else None
+    filled, err = _fill_row(grid, kt, kv, ks, eta=eta)
     terms = {}
     knot_view = np.zeros_like(kv)            # per knot: the largest change another view model makes
     for name, alts in (("view_model", alternatives), ("view_fit", fit_variants(falloff, falloff_stderr or {}))):
@@ -330,7 +351,7 @@ def tile_profile(result: TileResult, falloff: dict, alternatives: list[dict], th
                 av.append((w * np.array([group_value(groups[i], alt)[0] for i in m])).sum(axis=0) / w.sum(axis=0))
             av = np.array(av)
             knot_view = np.maximum(knot_view, np.abs(av - kv))
-            terms[name] = np.maximum(terms[name], np.abs(_fill_row(grid, kt, av, ks)[0] - filled))
+            terms[name] = np.maximum(terms[name], np.abs(_fill_row(grid, kt, av, ks, eta=eta)[0] - filled))
     half = 0.5 * (grid[1] - grid[0]) if grid.size > 1 else 0.5
     # each knot's bin: the one whose [lo, hi) holds it (a knot on a bin edge belongs to the bin above)
     kbin = np.clip(np.searchsorted(grid - half, kt + 1e-9) - 1, 0, grid.size - 1)
@@ -340,7 +361,7 @@ def tile_profile(result: TileResult, falloff: dict, alternatives: list[dict], th
     # every grid point off a knot is interpolated, a measured bin's centre too (half a bin from its knot)
     fill_term = np.zeros_like(filled)
     for method in ("pchip", "centripetal"):
-        alt = _fill_row(grid, kt, kv, ks, method=method)[0]
+        alt = _fill_row(grid, kt, kv, ks, method=method, eta=eta)[0]
         fill_term = np.maximum(fill_term, np.abs(alt - filled))
     min_phi = np.full(grid.size, np.nan)
     for k, m in enumerate(members):
