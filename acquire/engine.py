@@ -510,7 +510,8 @@ def _record(rig: Rig, session: Session, shot, dest: Path, facts: dict, status: s
     if raw_s and shot.exposure_s and abs(math.log2(raw_s / shot.exposure_s)) > EXPOSURE_TOLERANCE_STOPS:
         notes.append(f"the RAW says the exposure was {raw_s:g} s, the plan {shot.exposure_s:g} s; "
                      "the calibration uses the plan's (fix the camera, or the plan's exposure_s)")
-    rec = {"file": shot.file, "sphere": shot.sphere, **({"tile": shot.tile} if shot.tile else {}), "kind": shot.kind, "polarization": shot.polarization,
+    rec = {"file": shot.file, "sphere": shot.sphere, **({"tile": shot.tile} if shot.tile else {}),
+           "kind": shot.kind, "polarization": shot.polarization,
            "exposure_s": shot.exposure_s, "exposure_s_raw": raw_s, "turntable_deg": shot.turntable_deg,
            "light_direction": None if direction is None else [float(v) for v in direction],
            "light_angle_deg": angle, "bytes": dest.stat().st_size, "sha256": file_sha256(dest),

@@ -93,7 +93,7 @@ def find_face(gray: np.ndarray, *, where: str) -> FaceFit:
     fin = np.isfinite(img)
     vals = img[fin]
     if vals.size == 0 or not np.any(vals > 0):
-        raise UserError(where, "tile: no face found (the frame is dark)", hint="check the tile is lit and in view")
+        raise UserError(where, "no face found (the frame is dark)", hint="check the tile is lit and in view")
     noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
     peak = float(np.percentile(vals, 99.9))
     level = peak
@@ -102,18 +102,18 @@ def find_face(gray: np.ndarray, *, where: str) -> FaceFit:
         mask = np.where(fin, img, np.inf) > max(0.5 * level, float(np.median(vals)) + 8 * noise)
         lab, n = ndimage.label(mask)
         if n == 0:
-            raise UserError(where, "tile: no face found (nothing stands out of the background)",
+            raise UserError(where, "no face found (nothing stands out of the background)",
                             hint="check the tile is lit and in view")
         sizes = ndimage.sum(mask, lab, index=np.arange(1, n + 1))
         mask = lab == (1 + int(np.argmax(sizes)))
         level = float(np.median(np.where(np.isfinite(img[mask]), img[mask], peak)))
     quads = int(mask.sum())
     if quads < MIN_FACE_QUADS:
-        raise UserError(where, f"tile: the face covers {quads} quads (need {MIN_FACE_QUADS})",
+        raise UserError(where, f"the face covers {quads} quads (need {MIN_FACE_QUADS})",
                         hint="turn the face more towards the camera, or move the camera closer")
     rows, cols = np.nonzero(mask)
     if rows.min() == 0 or cols.min() == 0 or rows.max() == img.shape[0] - 1 or cols.max() == img.shape[1] - 1:
-        raise UserError(where, "tile: the face touches the image border (out of frame)",
+        raise UserError(where, "the face touches the image border (out of frame)",
                         hint="centre the tile in the frame at every turntable angle")
     return FaceFit(corners_px=_corners(mask), level=level, quads=quads)
 

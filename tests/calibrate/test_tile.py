@@ -184,13 +184,19 @@ def test_a_clipped_or_cut_face_is_refused_with_one_line(tmp_path):
         tile_samples(s, tile, shots, corr, CalibrationOptions(), lambda m: None)
     text = str(exc.value)
     assert "clipped in every exposure" in text and "\n" not in text.split("\n  hint")[0], text
-    # the tile placed half out of the frame
+
+
+
+def test_calibrate_refuses_a_tile_half_out_of_the_frame(tmp_path, capsys):
+    from calibrate.cli import main as calibrate_main
+    from tests.conftest import user_error_line
+
     folder = tmp_path / "cut"
-    s = plan_session(folder, radii_mm=(50,), darks=1, tile_size_mm=30.0, tile_angles_deg=(30.0,))
+    s = plan_session(folder, radii_mm=(50, 30), darks=1, tile_size_mm=30.0, tile_angles_deg=(30.0,))
     write_session(s)
     s = read_session(folder)
     cfg = SimConfig(width_px=320, seed=5, centres_mm={"tile": [105.0, 0.0, 320.0]})
     assert run_capture(make_sim_rig(s, cfg), s).status == "complete"
-    s, tile, shots, corr = _tile_only(folder)
-    with pytest.raises(UserError, match="touches the image border"):
-        tile_samples(s, tile, shots, corr, CalibrationOptions(), lambda m: None)
+    line = user_error_line(calibrate_main([str(folder), "-q"]), capsys, "tile_cross_tt030p0_250ms.dng",
+                           "tile tile: the face touches the image border (out of frame)")
+    assert not (folder / "calib" / "lut.exr").exists(), line
