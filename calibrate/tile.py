@@ -63,6 +63,12 @@ class TileSamples:
     values: np.ndarray
     shots: list
     face: FaceFit
+    radius: np.ndarray | None = None     # (N,) max(|u - 1/2|, |v - 1/2|) in face coordinates: 0 centre, 1/4 rim
+
+
+#: the inner part's centre (face radius < 1/8) and rim (1/8 .. 1/4) may differ by this much, relative,
+#: before a tile is taken as too small for its material (light lost out of its sides reaches the part used)
+UNIFORMITY_LIMIT = 0.01
 
 
 @dataclass
@@ -103,7 +109,8 @@ def find_face(gray: np.ndarray, *, where: str) -> FaceFit:
         lab, n = ndimage.label(mask)
         if n == 0:
             raise UserError(where, "no face found (nothing stands out of the background)",
-                            hint="check the tile is lit and in view")
+                            hint="check the tile is lit and in view; if it is dark at positive turntable angles, "
+                                 "the turntable turns the other way (docs/FORMATS.md section 1): negate turntable_deg")
         sizes = ndimage.sum(mask, lab, index=np.arange(1, n + 1))
         mask = lab == (1 + int(np.argmax(sizes)))
         level = float(np.median(np.where(np.isfinite(img[mask]), img[mask], peak)))
@@ -171,6 +178,15 @@ def homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return np.append(h, 1.0).reshape(3, 3)
 
 
+def face_coordinates(shape: tuple[int, int], corners_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Face coordinates (u, v) of every quad centre (rows, cols): the unit square on the corners."""
+    unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    h = homography(np.asarray(corners_px, dtype=np.float64), unit)
+    ys, xs = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
+    w = h[2, 0] * xs + h[2, 1] * ys + h[2, 2]
+    return (h[0, 0] * xs + h[0, 1] * ys + h[0, 2]) / w, (h[1, 0] * xs + h[1, 1] * ys + h[1, 2]) / w
+
+
 def inner_mask(shape: tuple[int, int], corners_px: np.ndarray, lo: float = INNER_LO, hi: float = INNER_HI) -> np.ndarray:
     """Quads (rows, cols) whose centre maps into face coordinates [lo, hi]^2 (the unit square on the corners)."""
     unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
@@ -219,6 +235,8 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
         gray = np.where(merged.all_clipped, np.inf, rad.mean(axis=2))     # clipped: as bright as can be
         face = find_face(gray, where=f"{where}: tile {tile.id}")
         inner = inner_mask(gray.shape, face.corners_px)
+        fu, fv = face_coordinates(gray.shape, face.corners_px)
+        radius = np.maximum(np.abs(fu - 0.5), np.abs(fv - 0.5))[inner]
         clipped = float(merged.all_clipped[inner].mean()) if inner.any() else 1.0
         if clipped > opts.clip_limit:
             raise UserError(where, f"tile {tile.id}: {100 * clipped:.1f}% of the face's inner part is clipped in "
@@ -238,11 +256,31 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
                             f"(theta {math.degrees(math.acos(cos_t)):.1f} deg)", hint="take the tile at theta < 90 deg")
         out.append(TileSamples(turntable_deg=float(angle), light_direction=tuple(ld), theta_rad=math.acos(cos_t),
                                phi_rad=np.arccos(cos_p)[keep], tilt=tilt[keep], values=vals[keep],
-                               shots=[s.file for s in group], face=face))
+                               shots=[s.file for s in group], face=face, radius=radius[keep]))
     return out
 
 
 # --------------------------------------------------------------------------- the row
+def uniformity(s: TileSamples, falloff: dict) -> tuple[float, float] | None:
+    """(relative difference rim - centre, its standard error) of one group's view-corrected inner part,
+    channels averaged; None without face coordinates or with too few pixels in either part."""
+    from calibrate.profiles import channel_falloffs
+
+    if s.radius is None:
+        return None
+    v = np.stack([view_falloff(s.phi_rad, f, s.tilt) for f in channel_falloffs(falloff, s.values.shape[1])], axis=1)
+    y = (s.values / np.maximum(v, 1e-12)).mean(axis=1)
+    centre, rim = y[s.radius < 0.125], y[s.radius >= 0.125]
+    if centre.size < 5 or rim.size < 5:
+        return None
+    mc = float(centre.mean())
+    if mc <= 0:
+        return None
+    d = float(rim.mean()) / mc - 1.0
+    se = math.hypot(rim.std(ddof=1) / math.sqrt(rim.size), centre.std(ddof=1) / math.sqrt(centre.size)) / mc
+    return d, se
+
+
 def _clipped_mean(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per column: the CLIP_SIGMA-clipped mean and its standard error."""
     mean, sd = x.mean(axis=0), x.std(axis=0, ddof=1)
@@ -401,6 +439,13 @@ def calibrate_tiles(session, corr, opts, falloff, alternatives: list[dict], thet
                                                                                 progress))
         tile_profile(res, falloff.params, alternatives, theta_grid_deg, near_normal_deg=opts.near_normal_deg,
                      falloff_stderr=falloff.stderr)
+        for smp in res.samples:                    # edge losses reaching the inner part: too small a tile
+            u = uniformity(smp, falloff.params)
+            if u is not None and abs(u[0]) > max(UNIFORMITY_LIMIT, 4.0 * u[1]):
+                res.warnings.append(f"tile {tile.id}: at turntable {smp.turntable_deg:g} deg the inner part's rim "
+                                    f"reads {100 * u[0]:+.1f}% against its centre (limit {100 * UNIFORMITY_LIMIT:g}%): "
+                                    "light lost out of the sides reaches it; use a tile several diffusion lengths "
+                                    "wider")
         lo = res.theta_measured_deg[0]
         if lo > 30.0:
             res.warnings.append(f"tile {tile.id}: measured from theta {lo:.1f} deg only; below it the row is filled "

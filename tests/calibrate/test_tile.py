@@ -200,3 +200,19 @@ def test_calibrate_refuses_a_tile_half_out_of_the_frame(tmp_path, capsys):
     line = user_error_line(calibrate_main([str(folder), "-q"]), capsys, "tile_cross_tt030p0_250ms.dng",
                            "tile tile: the face touches the image border (out of frame)")
     assert not (folder / "calib" / "lut.exr").exists(), line
+
+
+def test_a_face_darker_at_its_rim_is_flagged_and_a_uniform_one_is_not(calibrated):
+    """Edge losses (a tile too small for its material) show as a rim darker than the centre of the
+    inner part; the simulated slab is uniform (rim and centre agree within 0.3 %, under 2 standard
+    errors at every angle: no warning)."""
+    from calibrate.tile import UNIFORMITY_LIMIT, uniformity
+
+    _, res = calibrated
+    assert not any("inner part's rim" in w for w in res.warnings)
+    smp = next(x for x in res.tiles[0].samples if x.turntable_deg == 50.0)     # theta 40, 300 pixels
+    d, se = uniformity(smp, res.falloff.params)
+    assert abs(d) < 0.003 and se < 0.002 and abs(d) < 4 * se
+    dimmed = replace(smp, values=smp.values * (1.0 - 0.12 * smp.radius[:, None]))   # 3 % down at the rim
+    d2, se2 = uniformity(dimmed, res.falloff.params)
+    assert d2 < -UNIFORMITY_LIMIT and abs(d2) > 4 * se2
