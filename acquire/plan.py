@@ -192,7 +192,8 @@ def default_tile_shots(light_angles_deg) -> list[tuple[float, float]]:
 
 def plan_tile_shots(tile: TileSpec, *, light_angle_deg: float | None, sweep_angles_deg, tile_angles_deg,
                     polarizations, exposures_s) -> list[Shot]:
-    """The tile's shots: each (turntable angle, light angle) pair at every polarization and exposure.
+    """The tile's shots: each (turntable angle, light angle) pair at every exposure, cross-polarized
+    (where ``polarizations`` has it; else at those given).
 
     ``tile_angles_deg`` None: :func:`default_tile_shots`. Given: each turntable angle under every light
     angle (the session's, or every angle of a sweep), like the spheres; a pair that leaves the face
@@ -222,8 +223,11 @@ def plan_tile_shots(tile: TileSpec, *, light_angle_deg: float | None, sweep_angl
                 pairs.append((tt, la))
     sweep = sweep_angles_deg is not None
     shots = []
+    # cross only where planned: calibrate reads the tile's cross-polarized shots (a parallel one would check
+    # the light on a sphere's highlight; a flat face has none in view)
+    pols = ("cross",) if "cross" in polarizations else tuple(polarizations)
     for tt, la in pairs:
-        for pol in polarizations:
+        for pol in pols:
             for ex in exposures_s:
                 shots.append(Shot(file=shot_file_name(tile.id, polarization=pol, exposure_s=ex, turntable_deg=tt,
                                                       light_angle_deg=la if sweep else None),

@@ -80,12 +80,14 @@ def test_default_tile_angles_cover_theta_10_to_85_nearest_the_normal():
 def test_plan_places_the_tile_like_a_sphere_and_the_prompt_names_it(tmp_path):
     from acquire.engine import _Runner
 
-    s = plan_session(tmp_path / "p", radii_mm=(50,), darks=1, tile_size_mm=30.0, exposures_s=(0.1, 0.4))
+    s = plan_session(tmp_path / "p", radii_mm=(50,), darks=1, tile_size_mm=30.0, exposures_s=(0.1, 0.4),
+                     polarizations=("cross", "parallel"))
     steps = expand_plan(s)
     places = [st.params["sphere"] for st in steps if st.action == "place_sphere"]
     assert places == ["r50", "tile"]
     tile_shots = [st.shot for st in steps if st.action == "capture" and st.shot.tile == "tile"]
     assert len(tile_shots) == 9 * 2 and tile_shots[0].file == "raw/tile_cross_tt080p0_100ms.dng"
+    assert {sh.polarization for sh in tile_shots} == {"cross"}       # calibrate reads the cross shots
 
     class Op:
         def __init__(self):
