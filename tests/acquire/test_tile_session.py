@@ -78,7 +78,7 @@ def test_default_tile_angles_cover_theta_10_to_85_nearest_the_normal():
 
 
 def test_plan_places_the_tile_like_a_sphere_and_the_prompt_names_it(tmp_path):
-    from acquire.engine import _Runner
+    from acquire.engine import _Runner, _Stopper
 
     s = plan_session(tmp_path / "p", radii_mm=(50,), darks=1, tile_size_mm=30.0, exposures_s=(0.1, 0.4),
                      polarizations=("cross", "parallel"))
@@ -100,8 +100,7 @@ def test_plan_places_the_tile_like_a_sphere_and_the_prompt_names_it(tmp_path):
         operator = Op()
         turntable = light = light_arm = None
 
-    r = _Runner(R(), s, type("S", (), {"prompting": lambda self: __import__("contextlib").nullcontext()})(),
-                lambda ev: None)
+    r = _Runner(R(), s, _Stopper(None), lambda ev: None)
     r.apply(next(st for st in steps if st.action == "place_sphere" and st.params["sphere"] == "tile"))
     action, text, params = R.operator.asked[-1]
     assert action == "place_sphere" and "tile tile (30 mm square)" in text and params == {"sphere": "tile"}
@@ -142,7 +141,7 @@ def test_simulated_tile_truth_is_the_spheres_flat_limit(tmp_path):
 
 def test_simulated_tile_shot_is_a_uniform_face(tmp_path):
     from acquire.engine import run_capture
-    from acquire.sim.rig import SimConfig, make_sim_rig
+    from acquire.sim.rig import SimConfig, make_sim_rig, sim_camera_model
     from acquire.sim.tile import face_corners_mm
     from calibrate.rawio import load_frame, superpixels
 
@@ -156,8 +155,7 @@ def test_simulated_tile_shot_is_a_uniform_face(tmp_path):
     shot = s.tile_shots("tile")[0]                              # turntable 0: theta 30, phi about 0
     rgb, _ = superpixels(load_frame(s.shot_path(shot))[0])
     g = rgb[..., 1] / shot.exposure_s
-    from acquire.sim.rig import sim_camera_model, SimConfig as C
-    cam = sim_camera_model(s, C(width_px=320))
+    cam = sim_camera_model(s, SimConfig(width_px=320))
     px = cam.project(face_corners_mm(t["centre_mm"], 30.0, 0.0))
     cx, cy = (px[:, 0].mean() - 0.5) / 2, (px[:, 1].mean() - 0.5) / 2
     centre = g[int(cy) - 3:int(cy) + 4, int(cx) - 3:int(cx) + 4]
