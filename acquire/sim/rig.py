@@ -102,6 +102,9 @@ def place_spheres(session: Session, config: SimConfig) -> SimConfig:
             raise UserError(f"sphere {s.id}", f"a {s.radius_mm:g} mm sphere does not fit in the simulated frame",
                             hint="increase distance_mm or reduce off_axis_mm")
         centres[s.id] = [float(v) for v in c]
+    if session.tiles:
+        from acquire.sim.tile import place_tiles
+        centres = place_tiles(session, config, cam, centres)
     return replace(config, centres_mm=centres)
 
 
@@ -142,12 +145,16 @@ class SimWorld:
         from acquire.sim.mctable import load_radiance
         return load_radiance(self.config.mc_medium, radius_mm, self.config.mc_tables_dir)
 
-    def radiance_image(self, light_direction=None) -> np.ndarray:
+    def radiance_image(self, light_direction=None, turntable_deg=None) -> np.ndarray:
         cam = self.camera_model
         sid = self.state["sphere"]
         if not self.state["on"] or sid is None:
             return np.full((cam.height_px, cam.width_px, 3), self.config.ambient if self.state["on"] else 0.0)
         ld = light_direction if light_direction is not None else self.session.light.direction
+        if any(t.id == sid for t in self.session.tiles):
+            from acquire.sim.tile import render_world_tile
+            angle = turntable_deg if turntable_deg is not None else self.state.get("angle_deg", 0.0)
+            return render_world_tile(self, sid, angle, ld)
         return render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
                              light_dir=ld, model=self.model(sid), specular=self.specular,
                              polarization=self.state["polarization"], ambient=self.config.ambient)
@@ -191,6 +198,9 @@ class SimWorld:
                                                                "gray": prof.mean(axis=1).tolist()}})
                 out["eta"] = model.eta
             out["rows"] = extra
+        if self.session.tiles:
+            from acquire.sim.tile import tile_truth
+            out["tiles"] = tile_truth(self, theta_deg)
         return out
 
 
@@ -205,7 +215,7 @@ class SimCamera:
         shot = self._shots.get(Path(dest).resolve())
         # where the light actually is (an operator or arm moved it), else where the plan says
         ld = self.world.state.get("light_direction") or getattr(shot, "light_direction", None)
-        rad = self.world.radiance_image(ld)
+        rad = self.world.radiance_image(ld, getattr(shot, "turntable_deg", None))
         mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
         return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
