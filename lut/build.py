@@ -12,7 +12,7 @@ Paper sections 3.5-3.6 with docs/METHOD.md's decisions:
   transmittance when the calibration fitted a refractive index), with A chosen so that the
   integral of P(theta) sin(theta) equals the value at kappa = 0 of the least-squares line through
   the measured rows' integrals (``flat_limit="trend"``, the default), or that of the flattest
-  sphere (``"energy"``, METHOD.md's handle, which real media break: a sphere lets out more light
+  sphere (``"energy"``, docs/METHOD.md's handle, which real media break: a sphere lets out more light
   than a slab); integrals on a fixed 0.1-degree grid, so A does not depend on the LUT's width;
 - above the most curved sphere the LUT holds that sphere's row (clamped) and is flagged;
 - negatives never leave: clamped at 0, and the cells clamped are counted;
@@ -87,7 +87,7 @@ _TREND_MIN_ROWS = 3
 def flat_energy_estimates(kappa_per_mm, energies) -> dict[str, np.ndarray]:
     """Estimates of the flat limit's total exitance E(0) from the rows' E(kappa) = integral P sin(theta).
 
-    ``energy``: the flattest row's E (METHOD.md's handle: exact for a diffusion kernel applied on the
+    ``energy``: the flattest row's E (docs/METHOD.md's handle: exact for a diffusion kernel applied on the
     sphere's surface, too high on real media, whose spheres lose less light to absorption than a slab);
     ``trend``: the least-squares line through E(kappa), evaluated at kappa = 0 (needs 3 rows of
     distinct kappa); ``trend-quadratic``: a parabola instead (needs 4). Their spread is the flat
@@ -239,13 +239,20 @@ class LutFunction:
                                                          0.0) * np.sin(t)[:, None], t, axis=0) for r in self.rows])
             self.flat_alternatives = {name: e0 / shape_integral
                                       for name, e0 in flat_energy_estimates(self.kappas, energies).items()}
+            if np.any(self.flat_alternatives["energy"] <= 0):
+                raise ValueError("rows: the flattest profile integrates to zero; cannot scale the flat anchor")
             if flat_limit == "auto":
-                flat_limit = "trend" if "trend" in self.flat_alternatives else "energy"
+                trend = self.flat_alternatives.get("trend")
+                flat_limit = "trend" if trend is not None and np.all(trend > 0) else "energy"
                 self.flat_limit = flat_limit
-                if flat_limit == "energy":
+                if flat_limit == "energy" and trend is None:
                     self.notes.append(f"flat limit: {self.kappas.size} row(s) of distinct curvature, too few for a "
                                       f"trend ({_TREND_MIN_ROWS}); kappa = 0 scaled to the flattest sphere's energy, "
                                       "which reads high on real media")
+                elif flat_limit == "energy":
+                    self.notes.append("flat limit: the line through the rows' energies reaches zero before kappa = 0 "
+                                      "(rows far from a smooth trend); kappa = 0 scaled to the flattest sphere's "
+                                      "energy instead, its uncertainty the disagreement")
             if flat_limit not in self.flat_alternatives:
                 raise ValueError(f"flat_limit: {flat_limit!r} needs at least {_TREND_MIN_ROWS} rows of distinct "
                                  f"curvature, got {self.kappas.size}")

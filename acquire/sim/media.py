@@ -12,7 +12,7 @@ sigma_s = sigma_s' / (1 - g) = sigma_s'. In the diffusive regime only sigma_s' m
 on g, which is why the library also holds a strongly forward-scattering medium (g = 0.8) with the
 wax's reduced coefficients: the same diffusion, different near-surface transport.
 
-Wax: paraffin-like, from METHOD.md's figures: transport mean free path 1/sigma_t' = 2 mm,
+Wax: paraffin-like, from docs/METHOD.md's figures: transport mean free path 1/sigma_t' = 2 mm,
 diffusion lengths 1/sigma_tr = 12, 9, 7 mm (R, G, B), eta 1.44; g = 0.5 (the dipole simulator's
 default single-scattering anisotropy). Its transport albedo sigma_s' / sigma_t' is 0.973-0.991.
 """
@@ -68,7 +68,7 @@ def _wax(name: str, g: float, source: str) -> MediumSpec:
 
 MEDIA: dict[str, MediumSpec] = {
     **{k: MediumSpec(k, s, a, 1.3, 0.0, _JENSEN + " 0") for k, (s, a) in _JENSEN_TABLE.items()},
-    "wax": _wax("wax", 0.5, "paraffin-like: METHOD.md (transport mfp 2 mm, diffusion lengths 12/9/7 mm); g assumed 0.5"),
+    "wax": _wax("wax", 0.5, "paraffin-like: docs/METHOD.md (transport mfp 2 mm, diffusion lengths 12/9/7 mm); g assumed 0.5"),
     "wax_forward": _wax("wax_forward", 0.8, "the wax's reduced coefficients with strongly forward scattering, g 0.8"),
 }
 
