@@ -249,6 +249,12 @@ def _pick_silhouette_frame(frames):
     return pick
 
 
+#: the light direction from a highlight is warned about beyond this many of its standard errors
+#: (and beyond ``light_disagreement_limit_deg``); the leak, beyond its limit and this many errors
+LIGHT_SIGMA = 3.0
+LEAK_SIGMA = 3.0
+
+
 #: ``pixel_stride`` 0 (auto) samples every quad of a sphere's box up to about this many quads, and
 #: every n-th along each axis beyond (see bench/bench_calibrate.py for its error and time)
 AUTO_STRIDE_QUADS = 300_000
@@ -376,7 +382,8 @@ def _linear(session: Session, shot: Shot, mos: RawMosaic, corr: Corrections, win
     return _subtract_dark(mos.frame(window), _exposure(shot, where), corr, where)
 
 
-def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts, stride):
+def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts, stride,
+                  frame0_fit):
     """Decode and merge the parallel shots of one group and compare them with the cross ones."""
     from calibrate.color import camera_to_xyz_matrix, d65_xy
     from calibrate.polarization import check_polarization
@@ -395,15 +402,24 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
     if corr.flat is not None:
         y0, y1, x0, x1 = box
         par_vals = par_vals / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][inside][:, None]
+    # the normals are known as well as the outline: its centre and radius each to about the edge
+    # points' RMS (measured centre errors on the simulator: up to half of it), over its radius
+    r_px = max(float(frame0_fit.ellipse_axes_px[0]), 1.0)
+    normal_se = math.sqrt(2.0) * frame0_fit.rms_px / r_px
     try:
         chk = check_polarization(cross_vals, par_vals, geo["xy"], geo["normals"], geo["views"], ld,
-                                 to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy())
+                                 to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy(),
+                                 normal_stderr_rad=normal_se)
     except ValueError as exc:
         warnings.append(f"sphere {spec.id}: cross-polarization check not possible: {exc}")
         return None
-    if chk.light_disagreement_deg > opts.light_disagreement_limit_deg:
-        warnings.append(f"sphere {spec.id}: the highlight puts the light {chk.light_disagreement_deg:.2f} deg from "
-                        f"the session's direction (limit {opts.light_disagreement_limit_deg:g} deg)")
+    limit = max(opts.light_disagreement_limit_deg, LIGHT_SIGMA * chk.light_stderr_deg)
+    if chk.light_disagreement_deg > limit:
+        warnings.append(f"sphere {spec.id}: the highlight puts the light {chk.light_disagreement_deg:.2f} "
+                        f"+- {chk.light_stderr_deg:.2f} deg from the session's direction "
+                        f"({chk.light_disagreement_sigma:.1f} sigma; limit {limit:.2f} deg, the larger of "
+                        f"{opts.light_disagreement_limit_deg:g} deg and {LIGHT_SIGMA:g} sigma): measure the light's "
+                        "direction again and correct [light] direction in session.toml")
     return chk
 
 
@@ -494,12 +510,21 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
             preview_offset = (y0, x0)
         if k > 1:
             quads = [(rgb[::k, ::k], sat[::k, ::k]) for rgb, sat in quads]
+        # the brightest unclipped signal (clipped quads are NaN in ``green``); where some clipped, the
+        # sphere's peak is at least the white level
         peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
+        n_clipped = int(np.count_nonzero(quads[ip][1]))
         where = str(pick.path)
-        warnings += qa.check_exposure(peak, pick.white_dn, where=where)
-        warnings += qa.check_ambient(fit.background, peak, where=where)
+        gain = 1.0                                      # DN per electron is not known here: shot noise at 1 e/DN
+        warnings += qa.check_exposure(peak, pick.white_dn, where=where, clipped=n_clipped > 0,
+                                      peak_stderr_dn=math.sqrt(max(peak, 0.0) / gain + corr.read_noise_dn ** 2))
+        warnings += qa.check_ambient(fit.background, max(peak, pick.white_dn) if n_clipped else peak, where=where,
+                                     background_stderr=fit.background_stderr)
         off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
-        warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where)
+        # the distance is known as well as the outline's radius: to about the edge points' RMS
+        d_se = fit.distance_mm * fit.rms_px / max(float(fit.ellipse_axes_px[0]), 1.0)
+        warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where,
+                                      distance_stderr_mm=d_se)
         exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
         del quads
         merged = merge_exposures(exps, white_dn=pick.white_dn * pick.wb, read_noise_dn=corr.read_noise_dn)
@@ -518,7 +543,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
         if par and pol_check is None:
             pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld, pick, warnings, opts,
-                                      k)
+                                      k, fit)
         del frames
         clipped = merged.all_clipped[inside]
         if clipped.mean() > opts.clip_limit:
@@ -641,7 +666,11 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
                                min_phi_deg=min_phi, modelled=modelled)
     res.theta_measured_deg = (float(b.theta_edges_deg[lo]), float(b.theta_edges_deg[hi + 1]))
     where = f"sphere {res.spec.id}"
-    res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where)
+    for c in range(filled.shape[1]):
+        res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where,
+                                                values=filled[:, c], stderr=err[:, c])
+        if res.warnings and "theta sector" in res.warnings[-1]:
+            break
     for c in range(filled.shape[1]):
         res.warnings += qa.check_profile_plausible(theta, filled[:, c], err[:, c], measured, where=where)
     if res.group_binned:
@@ -775,10 +804,10 @@ def calibrate_session(folder: str | Path, options: CalibrationOptions = Calibrat
         leak = float(np.sum(w * [c.leak for c in checks]) / w.sum())
         leak_se = float(1.0 / np.sqrt(w.sum()))
         lens_only = session.light_polarizer == "none"
-        if leak > options.leak_limit:
+        if leak > options.leak_limit and leak > LEAK_SIGMA * leak_se:
             warnings.append(f"{session.path}: cross-polarization leak {100 * leak:.2f}% +- {100 * leak_se:.2f}% of the "
                             f"specular reflection at the mirror direction, {len(checks)} sphere(s) (limit "
-                            f"{100 * options.leak_limit:.1f}%): "
+                            f"{100 * options.leak_limit:.1f}%, and {LEAK_SIGMA:g} sigma): "
                             + ("the session has a polarizer on the lens only, which removes the reflection only near "
                                "Brewster's angle; put a linear polarizer on the light, crossed with the lens'"
                                if lens_only else "check that the light's polarizer is crossed with the lens'"))

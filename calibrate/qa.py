@@ -1,7 +1,11 @@
 """Quality checks a technician relies on: each returns warnings with the number behind them (core).
 
 Limits are keyword arguments with the defaults used by ``calibrate``; every message names the
-measured value against its limit, so a warning can be acted on without reading code.
+measured value against its limit, so a warning can be acted on without reading code, and says
+what to do. A warning needs evidence twice over: the measured quantity beyond its limit (what
+matters) and beyond its own uncertainty (what is real), so a clean session stays silent however
+small its spheres or images (``tests/calibrate/test_qa_matrix.py`` runs a matrix of them).
+Clipped pixels are kept out of every estimate here (the callers pass unclipped values).
 """
 from __future__ import annotations
 
@@ -10,50 +14,81 @@ import math
 import numpy as np
 
 
-def check_exposure(peak_dn: float, white_dn: float, *, where: str, min_fraction: float = 0.1) -> list[str]:
-    """Under-exposure: the sphere's brightest signal, as a fraction of the white level."""
+def check_exposure(peak_dn: float, white_dn: float, *, where: str, min_fraction: float = 0.1,
+                   peak_stderr_dn: float = 0.0, clipped: bool = False) -> list[str]:
+    """Under-exposure: the sphere's brightest unclipped signal, as a fraction of the white level.
+
+    Warned when it is below ``min_fraction`` by more than 3 of its standard errors
+    (``peak_stderr_dn``); a shot with clipped sphere pixels is not under-exposed.
+    """
     frac = peak_dn / white_dn if white_dn > 0 else 0.0
-    if frac < min_fraction:
+    se = peak_stderr_dn / white_dn if white_dn > 0 else 0.0
+    if not clipped and frac + 3.0 * se < min_fraction:
         return [f"{where}: under-exposed, brightest sphere pixel at {100 * frac:.1f}% of the white level "
-                f"(limit {100 * min_fraction:.0f}%); the back of the sphere will be noise"]
+                f"(limit {100 * min_fraction:.0f}%); the back of the sphere will be noise: lengthen the "
+                "exposure or add a longer one to the bracket"]
     return []
 
 
 def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tuple[float, float], *, where: str,
-                         sector_deg: float = 10.0, min_pixels: int = 30) -> list[str]:
-    """Too few pixels in a theta sector (whole sectors inside the measured range)."""
+                         sector_deg: float = 10.0, min_pixels: int = 30, values: np.ndarray | None = None,
+                         stderr: np.ndarray | None = None, max_error_of_peak: float = 0.02) -> list[str]:
+    """Too few pixels in a theta sector (whole sectors inside the measured range).
+
+    With the profile's ``values`` and ``stderr`` (per theta bin), a thin sector is warned about only
+    where the profile is also uncertain there: the standard error of the sector's mean above
+    ``max_error_of_peak`` of the profile's peak (a small sphere's dim back may rest on 19 px and
+    still be known to 0.1 % of the peak: nothing to act on).
+    """
     lo, hi = measured
     thin = []
+    peak = float(np.nanmax(values)) if values is not None and np.any(np.isfinite(values)) else math.nan
     for a in np.arange(math.ceil(lo / sector_deg) * sector_deg, hi - sector_deg + 1e-9, sector_deg):
         m = (theta_deg >= a) & (theta_deg < a + sector_deg)
-        if m.any() and count[m].sum() < min_pixels:
-            thin.append((a, int(count[m].sum())))
+        if not (m.any() and count[m].sum() < min_pixels):
+            continue
+        err = math.nan
+        if values is not None and stderr is not None and peak > 0:
+            se = np.asarray(stderr, dtype=np.float64)[m]
+            err = float(np.sqrt(np.nansum(se ** 2)) / max(np.isfinite(se).sum(), 1)) / peak
+            if err <= max_error_of_peak:
+                continue
+        thin.append((a, int(count[m].sum()), err))
     if thin:
         worst = min(thin, key=lambda x: x[1])
+        err = "" if math.isnan(worst[2]) else (f", the profile uncertain there by {100 * worst[2]:.1f}% of its peak "
+                                              f"(limit {100 * max_error_of_peak:g}%)")
         return [f"{where}: too few pixels in {len(thin)} theta sector(s) of {sector_deg:g} deg, fewest "
-                f"{worst[1]} px at {worst[0]:g}-{worst[0] + sector_deg:g} deg (limit {min_pixels})"]
+                f"{worst[1]} px at {worst[0]:g}-{worst[0] + sector_deg:g} deg (limit {min_pixels}){err}: photograph "
+                "the sphere larger (closer, longer lens) or add light angles"]
     return []
 
 
 def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: float, *, where: str,
-                   max_distance_error: float = 0.15, max_off_axis_deg: float = 15.0) -> list[str]:
-    """A sphere far from where the session says it should be, or far off the optical axis."""
+                   max_distance_error: float = 0.15, max_off_axis_deg: float = 15.0,
+                   distance_stderr_mm: float = 0.0) -> list[str]:
+    """A sphere far from where the session says it should be (beyond the tolerance on the nominal
+    distance and 3 standard errors of the fitted one), or far off the optical axis."""
     out = []
     if nominal_mm:
         err = distance_mm / nominal_mm - 1.0
-        if abs(err) > max_distance_error:
+        if abs(err) > max_distance_error + 3.0 * distance_stderr_mm / nominal_mm:
             out.append(f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
                        f"{nominal_mm:g} mm (limit {100 * max_distance_error:.0f}%): wrong radius in session.toml "
                        "or the sphere moved?")
     if off_axis_deg > max_off_axis_deg:
-        out.append(f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)")
+        out.append(f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg): "
+                   "move it towards the image centre, or give the lens' distortion in session.toml [camera]")
     return out
 
 
-def check_ambient(background: float, peak: float, *, where: str, max_fraction: float = 0.005) -> list[str]:
-    """Signal where neither direct nor scattered light can reach (the background around the sphere)."""
+def check_ambient(background: float, peak: float, *, where: str, max_fraction: float = 0.005,
+                  background_stderr: float = 0.0) -> list[str]:
+    """Signal where neither direct nor scattered light can reach (the background around the sphere):
+    above ``max_fraction`` of the sphere's peak (unclipped, or the white level where it clipped) and
+    above 5 standard errors of the background's level (``background_stderr``)."""
     frac = background / peak if peak > 0 else 0.0
-    if frac > max_fraction:
+    if frac > max_fraction and background > 5.0 * background_stderr:
         return [f"{where}: ambient light, background at {100 * frac:.2f}% of the sphere's peak "
                 f"(limit {100 * max_fraction:.1f}%): close the box or take dark frames"]
     return []
@@ -81,11 +116,18 @@ def check_profile_plausible(theta_deg: np.ndarray, values: np.ndarray, stderr: n
     return []
 
 
-def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05) -> list[str]:
-    """Where the separable model P(theta) V(phi) misses the data by more than a few percent, per phi bin."""
-    bad = [r for r in residual_by_phi if abs(r["mean_log"]) > max_mean_log and r["bins"] >= 10]
+def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05, sigma: float = 4.0) -> list[str]:
+    """Where the separable model P(theta) V(phi) misses the data by more than a few percent, per phi bin,
+    and by more than ``sigma`` standard errors of that bin's mean residual (its RMS over the square
+    root of its bins: a phi bin of a few noisy rows can miss by 5 % by chance)."""
+    def se(r):
+        return r["rms_log"] / math.sqrt(max(r["bins"] - 1, 1))
+
+    bad = [r for r in residual_by_phi if abs(r["mean_log"]) > max(max_mean_log, sigma * se(r)) and r["bins"] >= 10]
     if bad:
         worst = max(bad, key=lambda r: abs(r["mean_log"]))
         return [f"view falloff: the separable model misses the data by {100 * (math.exp(worst['mean_log']) - 1):+.0f}% "
-                f"at phi {worst['phi_deg']:g} deg ({len(bad)} phi bins over {100 * max_mean_log:.0f}%)"]
+                f"at phi {worst['phi_deg']:g} deg ({abs(worst['mean_log']) / max(se(worst), 1e-300):.0f} sigma; "
+                f"{len(bad)} phi bins over {100 * max_mean_log:.0f}% and {sigma:g} sigma): a stray reflection or "
+                "a second light? else try --view-model fresnel-tilt with a light-angle sweep"]
     return []

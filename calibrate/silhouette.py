@@ -64,6 +64,7 @@ class SphereFit:
     arc_fraction: float
     background: float
     noise: float
+    background_stderr: float = 0.0      # of the background level (the border's median)
 
 
 def _border_stats(img: np.ndarray) -> tuple[float, float]:
@@ -178,10 +179,13 @@ def _profile_points(centre, radius, *, half_window=6.0, step=0.05, angles=None):
 
 
 def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window=6.0, step=0.05,
-                  keep=None, angles=None):
+                  keep=None, angles=None, invalid=None):
     """Edge points along radial profiles; ``keep`` (per angle, bool) forces which angles are used;
     ``angles`` (indices) restricts the profiles to those angles (``keep`` then has their length).
-    ``img`` must be finite (see ``_bright_where_invalid``).
+    ``img`` must be finite (see ``_bright_where_invalid``); ``invalid`` (same shape, bool) marks the
+    pixels that were not (clipped): a profile that reads one within 3 px of its edge is left out,
+    whatever ``keep`` says (a clipped step's half level sits outside the true edge: on a clean 640 px
+    session whose 1 s shot clipped the lit side, the fitted centres moved 0.6 px towards the light).
 
     Returns (points (N, 2), fraction of angles used, the per-angle mask).
     """
@@ -211,6 +215,10 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window
     ok &= (k > win) & (k < rho.size - 1 - win)
     if keep is not None:
         ok = keep & (k > win) & (k < rho.size - 1 - win)
+    if invalid is not None and invalid.any():
+        bad = map_coordinates(invalid.astype(np.float32), [ys.ravel(), xs.ravel()], order=1,
+                              mode="nearest").reshape(xs.shape) > 0
+        ok &= ~np.any(bad & (np.abs(rho[None, :] - edge_rho[:, None]) < 3.0), axis=1)
     pts = np.column_stack([centre[0] + np.cos(psi) * edge_rho, centre[1] + np.sin(psi) * edge_rho])
     return pts[ok], float(ok.mean()), ok
 
@@ -328,6 +336,8 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     fh, fw = frame_shape if frame_shape is not None else img.shape
     ox, oy = int(origin_px[0]), int(origin_px[1])
     bg, noise = _border_stats(img)
+    b = max(2, min(img.shape) // 20)
+    bg_se = 1.2533 * noise / np.sqrt(2 * b * (img.shape[0] + img.shape[1]))     # a median's standard error
     centre, radius, rough_px = _rough_circle(img, bg, noise, rng)
     # from here on, a window about the rough outline: the radial profiles reach 6 px (and the
     # refined centre a few px) beyond it
@@ -336,7 +346,9 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     wx0, wy0 = int(max(centre[0] - radius - pad, 0)), int(max(centre[1] - radius - pad, 0))
     wx1, wy1 = int(min(centre[0] + radius + pad + 1, w0)), int(min(centre[1] + radius + pad + 1, h0))
     inner = (ox > 0, oy > 0, ox + w0 < fw, oy + h0 < fh)    # sides of the image that are not the frame's
-    img = _bright_where_invalid(img[wy0:wy1, wx0:wx1])
+    img = img[wy0:wy1, wx0:wx1]
+    invalid = ~np.isfinite(img)
+    img = _bright_where_invalid(img)
     centre = centre - (wx0, wy0)
     ox, oy = ox + wx0, oy + wy0
     h, w = img.shape
@@ -351,7 +363,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         hw = 6.0 + (2.0 * (rough_px - 1) if wide else 0.0)
         angles = np.arange(0, _n_angles(radius), 4) if wide else None
         pts, frac, keep = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma,
-                                        half_window=hw, angles=angles)
+                                        half_window=hw, angles=angles, invalid=invalid)
         if len(pts) < 12 or frac < 0.15:
             raise SilhouetteError("too-few-edges", f"only {len(pts)} usable edge points "
                                   f"({100 * frac:.0f}% of the outline); the sphere is too dark or too small")
@@ -389,7 +401,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     return SphereFit(centre_mm=centre_mm, distance_mm=float(distance), beta_rad=beta,
                      ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
                      rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=full_pts,
-                     arc_fraction=float(frac), background=bg, noise=noise)
+                     arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se))
 
 
 def rough_outline(image: np.ndarray) -> tuple[np.ndarray, float]:
