@@ -232,7 +232,8 @@ def _to_full_plane(fit: SphereFit, cam: PinholeCamera, radius_mm: float) -> Sphe
     from acquire.optics import conic_to_ellipse, sphere_conic
     (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(cam, fit.centre_mm, radius_mm))
     return replace(fit, ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
-                   rms_px=2 * fit.rms_px, edge_points_px=2 * fit.edge_points_px + 0.5)
+                   rms_px=2 * fit.rms_px, edge_points_px=2 * fit.edge_points_px + 0.5,
+                   edge_width_px=2 * fit.edge_width_px)
 
 
 def _pick_silhouette_frame(frames):
@@ -537,7 +538,9 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         if preview is None:
             preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
             preview_offset = (y0, x0)
-        inside, theta, phi, geo = _pixel_angles(half, fit, box, spec.radius_mm, ld, opts.edge_margin_px / cam.focal_px,
+        # a soft edge mixes the background into the pixels within half its width: those are left out too
+        margin_px = opts.edge_margin_px + 0.5 * fit.edge_width_px
+        inside, theta, phi, geo = _pixel_angles(half, fit, box, spec.radius_mm, ld, margin_px / cam.focal_px,
                                                 stride=k)
         vals = rad[inside]
         par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
@@ -668,7 +671,7 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions) -> None
     where = f"sphere {res.spec.id}"
     for c in range(filled.shape[1]):
         res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where,
-                                                values=filled[:, c], stderr=err[:, c])
+                                                values=filled[:, c], stderr=err[:, c], min_count=opts.min_count)
         if res.warnings and "theta sector" in res.warnings[-1]:
             break
     for c in range(filled.shape[1]):

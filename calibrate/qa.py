@@ -32,13 +32,16 @@ def check_exposure(peak_dn: float, white_dn: float, *, where: str, min_fraction:
 
 def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tuple[float, float], *, where: str,
                          sector_deg: float = 10.0, min_pixels: int = 30, values: np.ndarray | None = None,
-                         stderr: np.ndarray | None = None, max_error_of_peak: float = 0.02) -> list[str]:
+                         stderr: np.ndarray | None = None, max_error_of_peak: float = 0.02,
+                         min_count: int = 3) -> list[str]:
     """Too few pixels in a theta sector (whole sectors inside the measured range).
 
     With the profile's ``values`` and ``stderr`` (per theta bin), a thin sector is warned about only
-    where the profile is also uncertain there: the standard error of the sector's mean above
-    ``max_error_of_peak`` of the profile's peak (a small sphere's dim back may rest on 19 px and
-    still be known to 0.1 % of the peak: nothing to act on).
+    where that leaves the profile unknown there: fewer than half of its theta bins measured (at
+    least ``min_count`` pixels; the rest is interpolated), or the standard error of the sector's
+    mean above ``max_error_of_peak`` of the profile's peak. A 43 px sphere's dim back may rest on
+    19 px spread over its bins and be known to 0.1 % of the peak: nothing to act on; a 17 px one
+    has 1 bin in 10 measured.
     """
     lo, hi = measured
     thin = []
@@ -47,17 +50,18 @@ def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tup
         m = (theta_deg >= a) & (theta_deg < a + sector_deg)
         if not (m.any() and count[m].sum() < min_pixels):
             continue
-        err = math.nan
+        err, n_meas = math.nan, int(np.count_nonzero(count[m] >= min_count))
         if values is not None and stderr is not None and peak > 0:
             se = np.asarray(stderr, dtype=np.float64)[m]
             err = float(np.sqrt(np.nansum(se ** 2)) / max(np.isfinite(se).sum(), 1)) / peak
-            if err <= max_error_of_peak:
+            if err <= max_error_of_peak and n_meas >= 0.5 * m.sum():
                 continue
-        thin.append((a, int(count[m].sum()), err))
+        thin.append((a, int(count[m].sum()), err, n_meas, int(m.sum())))
     if thin:
         worst = min(thin, key=lambda x: x[1])
-        err = "" if math.isnan(worst[2]) else (f", the profile uncertain there by {100 * worst[2]:.1f}% of its peak "
-                                              f"(limit {100 * max_error_of_peak:g}%)")
+        err = "" if math.isnan(worst[2]) else (f", {worst[3]} of its {worst[4]} theta bins measured, the profile "
+                                              f"uncertain there by {100 * worst[2]:.1f}% of its peak "
+                                              f"(limits: half the bins, {100 * max_error_of_peak:g}%)")
         return [f"{where}: too few pixels in {len(thin)} theta sector(s) of {sector_deg:g} deg, fewest "
                 f"{worst[1]} px at {worst[0]:g}-{worst[0] + sector_deg:g} deg (limit {min_pixels}){err}: photograph "
                 "the sphere larger (closer, longer lens) or add light angles"]

@@ -65,6 +65,7 @@ class SphereFit:
     background: float
     noise: float
     background_stderr: float = 0.0      # of the background level (the border's median)
+    edge_width_px: float = 0.0          # a soft (defocused) edge's width, 4 sigma of its spread; 0: sharp
 
 
 def _border_stats(img: np.ndarray) -> tuple[float, float]:
@@ -178,8 +179,50 @@ def _profile_points(centre, radius, *, half_window=6.0, step=0.05, angles=None):
     return psi, rho, xs, ys
 
 
+#: an edge whose line spread (the gradient's standard deviation across it, px) is below this is sharp:
+#: the fixed +-1.5 px moment window; above it, the window follows the edge's width
+SOFT_SIGMA_PX = 1.0
+
+#: ``_edge_sigma`` of a focused, area-sampled edge (0.57-0.74 px measured on simulated frames of
+#: 640 px to 24 MP); a defocus disc adds its radius to the reach that estimate halves
+SHARP_SIGMA_PX = 0.65
+
+#: the widest edge (4 sigma of its line spread, px: a defocus disc's diameter) the search handles
+MAX_EDGE_WIDTH_PX = 36.0
+
+
+def _edge_window_px(soft_px: float) -> float:
+    """Half-width (px) of the window of the gradient's first moment for an edge of line spread ``soft_px``."""
+    return 1.5 if soft_px <= SOFT_SIGMA_PX else 2.5 * soft_px + 0.5
+
+
+def _defocus_profiles(prof: np.ndarray, rho: np.ndarray, diameter_px: float, step: float) -> np.ndarray:
+    """Radial profiles ``prof`` (n, len(rho)) of a round image as a defocus disc of ``diameter_px``
+    blurs it, in 1-D: each tap x of the disc's line spread (weight its chord 2 sqrt(R^2 - x^2)) reads
+    the profile at rho + x + (R^2 - x^2) / (6 rho), the chord's mean reach outwards across the
+    curved outline (a point a lateral y off the radius lies y^2 / (2 rho) further out). Without that
+    term a 15 mm sphere at 640 px with 6 px of defocus came out 2 mm off in depth (its outline
+    0.27 px small); the profiles' ends are extended flat.
+    """
+    r = 0.5 * diameter_px
+    if r < step:
+        return prof
+    x = (np.arange(-r, r, 0.1) + 0.05)
+    w = np.sqrt(np.maximum(r * r - x * x, 0.0))
+    w /= w.sum()
+    out = np.zeros_like(prof)
+    n = rho.size
+    for xj, wj in zip(x, w):
+        f = np.arange(n) + (xj + (r * r - xj * xj) / (6.0 * rho)) / step
+        f = np.clip(f, 0.0, n - 1.000001)
+        i = f.astype(np.int64)
+        a = f - i
+        out += wj * (prof[:, i] * (1 - a) + prof[:, i + 1] * a)
+    return out
+
+
 def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window=6.0, step=0.05,
-                  keep=None, angles=None, invalid=None):
+                  keep=None, angles=None, invalid=None, soft_px=0.0, defocus_px=0.0):
     """Edge points along radial profiles; ``keep`` (per angle, bool) forces which angles are used;
     ``angles`` (indices) restricts the profiles to those angles (``keep`` then has their length).
     ``img`` must be finite (see ``_bright_where_invalid``); ``invalid`` (same shape, bool) marks the
@@ -187,29 +230,52 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window
     whatever ``keep`` says (a clipped step's half level sits outside the true edge: on a clean 640 px
     session whose 1 s shot clipped the lit side, the fitted centres moved 0.6 px towards the light).
 
+    ``soft_px``: the edge's line spread (px, ``_edge_sigma``). A sharp edge's point is the first
+    moment of the gradient within +-1.5 px of its steepest point; a soft one's within
+    +-(2.5 soft_px + 0.5) px, about the steepest point of the gradient smoothed over soft_px, then
+    about the moment itself (twice): for a symmetric blur of a step the moment is the edge, however
+    wide. The step's two levels are read just outside that window. ``defocus_px``: the profiles
+    are blurred first as a defocus disc of that diameter would blur the image (the limb model's
+    blur, ``_defocus_profiles``).
+
     Returns (points (N, 2), fraction of angles used, the per-angle mask).
     """
-    from scipy.ndimage import map_coordinates
+    from scipy.ndimage import map_coordinates, uniform_filter1d
 
     psi, rho, xs, ys = _profile_points(centre, radius, half_window=half_window, step=step, angles=angles)
     prof = map_coordinates(img, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
     prof = prof.astype(np.float64)                     # the profiles are small: do their arithmetic in float64
+    if defocus_px > 0:
+        prof = _defocus_profiles(prof, rho, defocus_px, step)
     grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
-    k = np.argmax(grad, axis=1)
-    win = int(round(1.5 / step))
+    win_px = _edge_window_px(soft_px)
+    win = int(round(win_px / step))
+    soft = soft_px > SOFT_SIGMA_PX
     idx = np.arange(rho.size)[None, :]
-    sel = np.abs(idx - k[:, None]) <= win
-    g = np.where(sel, np.maximum(grad, 0.0), 0.0)
-    wsum = g.sum(axis=1)
-    edge_rho = (g * rho[None, :]).sum(axis=1) / np.maximum(wsum, 1e-300)
+    pos = np.maximum(grad, 0.0)
+
+    def moment(k):
+        g = np.where(np.abs(idx - k[:, None]) <= win, pos, 0.0)
+        return (g * rho[None, :]).sum(axis=1) / np.maximum(g.sum(axis=1), 1e-300)
+
+    if soft:
+        k = np.argmax(uniform_filter1d(grad, size=max(int(round(soft_px / step)), 1) | 1, axis=1), axis=1)
+        for _ in range(2):
+            edge_rho = moment(k)
+            k = np.clip(np.rint((edge_rho - rho[0]) / step).astype(np.int64), 0, rho.size - 1)
+        edge_rho = moment(k)
+    else:
+        k = np.argmax(grad, axis=1)
+        edge_rho = moment(k)
+
     def at(offset):            # each profile linearly interpolated at its own edge + offset
         f = np.clip((edge_rho + offset - rho[0]) / step, 0.0, rho.size - 1.000001)
         i = f.astype(np.int64)
         w = f - i
         rows = np.arange(prof.shape[0])
         return prof[rows, i] * (1 - w) + prof[rows, i + 1] * w
-    inside = at(-2.0)
-    outside = at(2.5)
+    inside = at(-(win_px + 0.5))
+    outside = at(win_px + 1.0)
     height = inside - outside
     ok = (height > min_step_sigma * noise) & (np.abs(outside - bg) < 0.2 * np.maximum(height, 1e-300) + 6 * noise)
     ok &= (k > win) & (k < rho.size - 1 - win)
@@ -218,9 +284,58 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window
     if invalid is not None and invalid.any():
         bad = map_coordinates(invalid.astype(np.float32), [ys.ravel(), xs.ravel()], order=1,
                               mode="nearest").reshape(xs.shape) > 0
-        ok &= ~np.any(bad & (np.abs(rho[None, :] - edge_rho[:, None]) < 3.0), axis=1)
+        ok &= ~np.any(bad & (np.abs(rho[None, :] - edge_rho[:, None]) < win_px + 1.5), axis=1)
     pts = np.column_stack([centre[0] + np.cos(psi) * edge_rho, centre[1] + np.sin(psi) * edge_rho])
     return pts[ok], float(ok.mean()), ok
+
+
+def _profile_spread(prof: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per radial profile (rows of ``prof``, at ``step``): half the distance from the steepest fall
+    (the profiles smoothed over 0.5 px) outwards to where the gradient falls to 20 % of its peak.
+    Returns (spread px, index of the steepest point, the smoothed profiles)."""
+    from scipy.ndimage import uniform_filter1d
+
+    prof = uniform_filter1d(prof, size=int(round(0.5 / step)) | 1, axis=1)
+    grad = -np.gradient(prof, step, axis=1)
+    k = np.argmax(grad, axis=1)
+    idx = np.arange(prof.shape[1])[None, :]
+    gmax = grad[np.arange(len(k)), k]
+    below = (grad < 0.2 * gmax[:, None]) & (idx > k[:, None])
+    j = np.where(below.any(axis=1), np.argmax(below, axis=1), prof.shape[1] - 1)
+    rows = np.arange(len(k))
+    g0, g1 = grad[rows, np.maximum(j - 1, 0)], grad[rows, j]
+    frac = np.clip((g0 - 0.2 * gmax) / np.maximum(g0 - g1, 1e-300), 0.0, 1.0)
+    return 0.5 * (j - 1 - k + frac) * step, k, prof     # a disc of radius R: 20 % at 0.98 R, sigma R / 2
+
+
+def _edge_sigma(img, centre, radius, bg, noise, *, min_step_sigma, reach_px, step=0.05):
+    """The edge's line spread (px): the median, over profiles with a clear step, of half the distance
+    from the steepest point outwards to where the gradient falls to 20 % of its peak (the outer side
+    only: inwards, the limb's own brightness ramp widens the gradient on a large sphere). D / 4 for
+    a defocus disc of diameter D (its line spread's standard deviation), below 0.5 px for a
+    focused edge. ``reach_px``: how far from ``radius`` the edge may be (the rough outline's accuracy).
+
+    Returns (sigma px or 0.0 when no profile has a clear step, the step in noise sigmas that 15 % of
+    the profiles reach).
+    """
+    from scipy.ndimage import map_coordinates
+
+    hw = MAX_EDGE_WIDTH_PX / 2 + reach_px + 4.0
+    n = _n_angles(radius)
+    angles = np.arange(0, n, max(1, n // 180))
+    _, rho, xs, ys = _profile_points(centre, radius, half_window=hw, step=step, angles=angles)
+    prof = map_coordinates(img, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
+    prof = prof.astype(np.float64)
+    sd, k, prof = _profile_spread(prof, step)
+    span = int(round((MAX_EDGE_WIDTH_PX / 2 + 2.0) / step))
+    ins = np.array([prof[i, max(kk - span, 0)] for i, kk in enumerate(k)])
+    out = np.array([prof[i, min(kk + span, rho.size - 1)] for i, kk in enumerate(k)])
+    height = (ins - out) / max(noise, 1e-300)
+    clear = (height > min_step_sigma) & (np.abs(out - bg) < 0.2 * (ins - out) + 6 * noise)
+    best = float(np.percentile(height, 85)) if height.size else 0.0     # the fit needs 15 % of the outline
+    if clear.sum() < 5:
+        return 0.0, best
+    return float(np.median(sd[clear])), best
 
 
 def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
@@ -249,8 +364,36 @@ def _fit_cone(camera: PinholeCamera, pts: np.ndarray) -> tuple[np.ndarray, float
 LIMB_PROFILES = 800
 
 
+#: how much a focused edge's spread (``_profile_spread``) on the demosaicked green plane exceeds the
+#: limb model's, rendered straight on the pixel grid (0.09-0.19 px measured on 5 simulated spheres,
+#: 640 px and 24 MP)
+DEMOSAIC_SPREAD_PX = 0.13
+
+
+def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> float:
+    """The defocus diameter whose blur gives the limb model's profiles the data's spread ``soft_px``
+    (less ``DEMOSAIC_SPREAD_PX``): the limb's own ramp hides part of a blur's reach on a small
+    sphere, so the spread is matched on the model rather than converted by a constant."""
+    from scipy.ndimage import map_coordinates
+
+    prof = map_coordinates(img, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
+    prof = prof.astype(np.float64)
+    target = soft_px - DEMOSAIC_SPREAD_PX
+
+    def spread(d):
+        return float(np.median(_profile_spread(_defocus_profiles(prof, rho, d, step), step)[0]))
+
+    lo, hi = 0.0, 4.0 * soft_px + 4.0
+    if spread(lo) >= target:
+        return 0.0
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if spread(mid) < target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
-               centre_px, radius_px, keep):
+               centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
@@ -258,7 +401,9 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     fraction of a pixel off the true outline. Rendering the fitted sphere with that limb law, a
     smooth lit profile (max(cos theta, 0) + 0.03: lit side and glow), the session's light and an
     area-sampled edge, and running the same estimator on it at the same angles, measures the
-    shift, which is then removed (a forward-model correction).
+    shift, which is then removed (a forward-model correction). A soft edge (``soft_px``, its line
+    spread) is modelled as a defocus disc of diameter 4 (soft_px - SHARP_SIGMA_PX) (the focused
+    edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``).
     Returns (delta_direction (3,), delta_beta_rad).
     """
     from acquire.sim.render import render_pixels
@@ -273,7 +418,12 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     # only the pixels those profiles read (bilinearly: the four about each sample) are shaded
     used = np.nonzero(keep)[0]
     sub = used[np.unique(np.linspace(0, len(used) - 1, min(len(used), LIMB_PROFILES)).round().astype(int))]
-    _, _, xs, ys = _profile_points(centre_px, radius_px, angles=sub)
+    diameter = 0.0
+    soft = soft_px > SOFT_SIGMA_PX
+    if soft:
+        diameter = 4.0 * max(soft_px - SHARP_SIGMA_PX, 0.0)
+        half_window = max(half_window + 0.5 * diameter, MAX_EDGE_WIDTH_PX / 2 + 6.0)
+    _, rho, xs, ys = _profile_points(centre_px, radius_px, angles=sub, half_window=half_window)
     h, w = camera.height_px, camera.width_px
     x0, y0 = np.floor(xs).astype(np.int64).ravel(), np.floor(ys).astype(np.int64).ravel()
     px = np.concatenate([x0, x0 + 1, x0, x0 + 1]).clip(0, w - 1)
@@ -282,8 +432,10 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     img = np.zeros((h, w), dtype=np.float32)             # allocated lazily: only the profiles' pixels are set
     img.flat[flat] = render_pixels(camera, flat % w, flat // w, centre_mm=centre_mm, radius_mm=radius_mm,
                                    light_dir=light_dir, model=model, supersample=4)
+    if soft:
+        diameter = _model_diameter(img, xs, ys, rho, soft_px)
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep[sub],
-                              angles=sub)
+                              angles=sub, soft_px=soft_px, defocus_px=diameter, half_window=half_window)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
     c_dir, b_fit, _ = _fit_cone(camera, pts)
     return c_dir - centre_mm / np.linalg.norm(centre_mm), b_fit - beta
@@ -355,18 +507,26 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     cam = camera.cropped(ox, oy, w, h)
     # three passes, each centred on the last one's circle: with two, the fit still moved 0.013 mm
     # with the rough start (a window's border statistics, RANSAC's draw); with three, 0.001-0.004 mm
+    # how soft the edge is (defocus): the windows of the edge search follow it
+    soft_px, best_step = _edge_sigma(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma,
+                                     reach_px=2.0 * rough_px + 2.0)
+    if 4.0 * soft_px > MAX_EDGE_WIDTH_PX:
+        raise SilhouetteError("soft-edges", f"the outline's edge is {4 * soft_px:.0f} px wide (limit "
+                              f"{MAX_EDGE_WIDTH_PX:g} px): focus the lens on the sphere's outline or stop down")
+    base_hw = max(6.0, _edge_window_px(soft_px) + 4.5)
     for it in range(3):
         prev_centre, prev_radius = centre, radius
         # the first pass searches wider about a subsampled rough outline, on every 4th profile
         # (it only refines the outline the second pass is centred on)
         wide = it == 0 and rough_px > 1
-        hw = 6.0 + (2.0 * (rough_px - 1) if wide else 0.0)
+        hw = base_hw + (2.0 * (rough_px - 1) if wide else 0.0)
         angles = np.arange(0, _n_angles(radius), 4) if wide else None
         pts, frac, keep = _radial_edges(img, centre, radius, bg, noise, min_step_sigma=min_step_sigma,
-                                        half_window=hw, angles=angles, invalid=invalid)
+                                        half_window=hw, angles=angles, invalid=invalid, soft_px=soft_px)
         if len(pts) < 12 or frac < 0.15:
             raise SilhouetteError("too-few-edges", f"only {len(pts)} usable edge points "
-                                  f"({100 * frac:.0f}% of the outline); the sphere is too dark or too small")
+                                  f"({100 * frac:.0f}% of the outline): "
+                                  + _why_few_edges(radius, best_step, min_step_sigma, soft_px, invalid))
         centre, radius = _kasa_circle(pts)
     c_dir, beta, res = _fit_cone(cam, pts)
     inl = np.abs(res) < max(4.0 * 1.4826 * np.median(np.abs(res)), 0.05)
@@ -376,7 +536,8 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     c_dir, beta, res = _fit_cone(cam, pts)
     if limb_eta is not None:
         d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
-                                   np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep)
+                                   np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
+                                   soft_px=soft_px, half_window=base_hw)
         c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
         beta = beta - d_beta
     distance = radius_mm / np.sin(beta)
@@ -401,7 +562,25 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     return SphereFit(centre_mm=centre_mm, distance_mm=float(distance), beta_rad=beta,
                      ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
                      rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=full_pts,
-                     arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se))
+                     arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se),
+                     edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0)
+
+
+#: an outline smaller than this (radius, px on the fitting plane) is too small to fit
+MIN_RADIUS_PX = 8.0
+
+
+def _why_few_edges(radius_px: float, best_step: float, min_step_sigma: float, soft_px: float, invalid) -> str:
+    """The cause of too few edge points, in the words a technician acts on."""
+    if radius_px < MIN_RADIUS_PX:
+        return f"the sphere is too small in the image (radius {radius_px:.1f} px, need {MIN_RADIUS_PX:g}): move closer"
+    if best_step < min_step_sigma:
+        return (f"the sphere is too dark: its edge rises {best_step:.1f} noise sigmas above the background on "
+                f"15% of the outline (need {min_step_sigma:g}): lengthen the exposure")
+    if invalid is not None and invalid.mean() > 0.05:
+        return "the sphere is clipped along most of its outline: shorten the exposure"
+    return (f"the edge is {4 * soft_px:.1f} px wide and bright enough, but irregular along most of the outline: "
+            "something in front of the sphere or touching it (a support, dust), or a bright background?")
 
 
 def rough_outline(image: np.ndarray) -> tuple[np.ndarray, float]:

@@ -174,3 +174,54 @@ def expose(radiance: np.ndarray, *, exposure_s: float, sensor: Sensor, rng: np.r
     dn = electrons / sensor.gain_e_per_dn + rng.normal(0.0, sensor.read_noise_dn, size=signal_dn.shape)
     dn = np.rint(dn + sensor.black_level_dn)
     return np.clip(dn, 0, sensor.white_level_dn).astype(np.uint16)
+
+
+def disc_kernel(diameter_px: float, *, supersample: int = 8) -> np.ndarray:
+    """A thin lens' defocus blur: a uniform disc (the circle of confusion) of ``diameter_px``,
+    area-sampled on the pixel grid (``supersample`` sub-pixels a side), summing to 1.
+
+    A straight edge blurred by it rises from 0 to 1 over ``diameter_px`` (its edge width).
+    """
+    r = 0.5 * float(diameter_px)
+    n = int(np.ceil(r + 0.5))
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    g = np.arange(-n, n + 1, dtype=np.float64)
+    sy = (g[:, None] + offs[None, :]).ravel()
+    inside = (sy[:, None] ** 2 + sy[None, :] ** 2) <= r * r
+    k = inside.reshape(2 * n + 1, supersample, 2 * n + 1, supersample).mean(axis=(1, 3))
+    return k / k.sum()
+
+
+def defocus(radiance: np.ndarray, diameter_px: float, *, background: float = 0.0) -> np.ndarray:
+    """``radiance`` (rows, cols, 3) seen through a defocused thin lens: each channel convolved with
+    :func:`disc_kernel` (light is conserved; the frame's edge is padded with ``background``).
+
+    Only the part that differs from ``background`` is convolved (its bounding box, padded by the
+    kernel), so a sphere in a 24 MP frame costs its own size, not the frame's.
+    """
+    if diameter_px <= 1e-9:
+        return radiance
+    from scipy.signal import fftconvolve
+
+    k = disc_kernel(diameter_px)
+    n = k.shape[0] // 2
+    diff = np.any(radiance != background, axis=2)
+    if not diff.any():
+        return radiance
+    rows, cols = np.nonzero(diff.any(axis=1))[0], np.nonzero(diff.any(axis=0))[0]
+    y0, y1 = max(rows[0] - n, 0), min(rows[-1] + n + 1, radiance.shape[0])
+    x0, x1 = max(cols[0] - n, 0), min(cols[-1] + n + 1, radiance.shape[1])
+    out = radiance.copy()
+    part = radiance[y0:y1, x0:x1] - background
+    part = np.pad(part, ((n, n), (n, n), (0, 0)))
+    for c in range(radiance.shape[2]):
+        out[y0:y1, x0:x1, c] = fftconvolve(part[..., c], k, mode="valid") + background
+    return out
+
+
+def apply_conditions(radiance: np.ndarray, config) -> np.ndarray:
+    """The optical conditions of ``config`` (a SimConfig) applied to a sphere's radiance image, in
+    the order light meets them: the lens' defocus. Returns ``radiance`` itself when all are off."""
+    if getattr(config, "defocus_px", 0.0):
+        radiance = defocus(radiance, config.defocus_px, background=config.ambient)
+    return radiance

@@ -18,7 +18,7 @@ from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
-from acquire.sim.render import Sensor, Specular, expose, render_sphere
+from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere
 from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
 
 SIM_FILE = "simulation.json"
@@ -45,6 +45,8 @@ class SimConfig:
     ambient: float = 0.0
     dark_current_dn_per_s: float = 4.0
     centres_mm: dict = field(default_factory=dict)   # filled on first use, per sphere id
+    # conditions of a real rig (acquire/sim/render.py), all off by default
+    defocus_px: float = 0.0              # thin-lens defocus: circle of confusion's diameter = edge width, px
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":
@@ -126,9 +128,10 @@ class SimWorld:
         if not self.state["on"] or sid is None:
             return np.full((cam.height_px, cam.width_px, 3), self.config.ambient if self.state["on"] else 0.0)
         ld = light_direction if light_direction is not None else self.session.light.direction
-        return render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
-                             light_dir=ld, model=self.model(sid), specular=self.specular,
-                             polarization=self.state["polarization"], ambient=self.config.ambient)
+        img = render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
+                            light_dir=ld, model=self.model(sid), specular=self.specular,
+                            polarization=self.state["polarization"], ambient=self.config.ambient)
+        return apply_conditions(img, self.config)
 
     def shot_rng(self, dest: Path) -> np.random.Generator:
         """A generator seeded by the session seed and the file name: a retake after a crash is identical."""

@@ -12,20 +12,12 @@ from __future__ import annotations
 
 import pytest
 
-from acquire.engine import run_capture
-from acquire.plan import plan_session
-from acquire.session import read_session, write_session
-from acquire.sim.rig import SimConfig, make_sim_rig
 from calibrate import qa
 from calibrate.pipeline import CalibrationOptions, calibrate_session
+from tests.calibrate.conftest import clean_session
 
-MEDIA = {
-    "wax": {},
-    "short": dict(diffusion_length_mm=(4.0, 3.0, 2.0), transport_mfp_mm=0.5, eta=1.3),
-    "long": dict(diffusion_length_mm=(30.0, 20.0, 12.0), transport_mfp_mm=4.0, eta=1.55),
-}
-
-# (id, width px, medium, radii, exposures, polarizations, light angles, darks)
+# (id, width px, medium, radii, exposures, polarizations, light angles, darks); the 24 MP case is
+# the ``sharp_24mp`` fixture (shared with test_conditions.py)
 CASES = [
     ("640-wax-bracket-parallel", 640, "wax", (40, 25, 15), (0.25, 1.0), ("cross", "parallel"), None, 1),
     ("640-short-sweep", 640, "short", (30, 15), (0.25,), ("cross",), (30, 90, 150), 1),
@@ -33,18 +25,7 @@ CASES = [
     ("640-wax-no-darks", 640, "wax", (35,), (0.25,), ("cross",), None, 0),
     ("2000-long-bracket-parallel", 2000, "long", (30,), (0.25, 1.0), ("cross", "parallel"), None, 1),
     ("2000-short-single", 2000, "short", (35,), (0.25,), ("cross",), None, 1),
-    ("24MP-wax-single", 6000, "wax", (25,), (0.25,), ("cross",), None, 0),
 ]
-
-
-def clean_session(folder, width_px, medium, radii, exposures, polarizations, light_angles, darks, seed=3, **sim):
-    s = plan_session(folder, radii_mm=radii, darks=darks, exposures_s=exposures, polarizations=polarizations,
-                     light_angles_deg=light_angles)
-    write_session(s)
-    s = read_session(folder)
-    rig = make_sim_rig(s, SimConfig(width_px=width_px, seed=seed, **{**MEDIA[medium], **sim}))
-    assert run_capture(rig, s).status == "complete"
-    return folder
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
@@ -55,6 +36,11 @@ def test_clean_session_is_silent(tmp_path, case):
     for s in res.spheres:
         if s.polarization is not None:            # the highlight agrees with the session within its error
             assert s.polarization.light_disagreement_deg < 3 * s.polarization.light_stderr_deg, s.spec.id
+
+
+def test_clean_24mp_is_silent(sharp_24mp):
+    _, res = sharp_24mp
+    assert res.warnings == [], res.warnings
 
 
 def test_first_case_highlight_now_within_a_fraction_of_a_degree(tmp_path):
@@ -72,13 +58,17 @@ def test_thin_sector_warns_only_where_the_profile_is_uncertain():
     theta = np.arange(180) + 0.5
     count = np.full(180, 20)
     count[150:160] = 2
+    count[150:160:2] = 3                      # half the bins measured (3 px or more)
     vals = np.exp(-theta / 40.0)
     precise = np.full(180, 1e-4)
     assert qa.check_theta_coverage(theta, count, (20.0, 170.0), where="s", values=vals, stderr=precise) == []
     vague = precise.copy()
     vague[150:160] = 0.2
     msg = qa.check_theta_coverage(theta, count, (20.0, 170.0), where="s", values=vals, stderr=vague)[0]
-    assert "150-160 deg" in msg and "uncertain there by 6.3% of its peak (limit 2%)" in msg and "photograph" in msg
+    assert "150-160 deg" in msg and "uncertain there by 6.4% of its peak" in msg and "photograph" in msg
+    count[150:160] = [3, 0, 0, 0, 0, 0, 0, 0, 0, 3]      # precise where measured, but 2 bins in 10
+    msg = qa.check_theta_coverage(theta, count, (20.0, 170.0), where="s", values=vals, stderr=precise)[0]
+    assert "2 of its 10 theta bins measured" in msg
 
 
 def test_separability_needs_the_miss_beyond_its_error():

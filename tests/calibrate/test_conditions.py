@@ -1,0 +1,95 @@
+"""A real rig's conditions, simulated: each calibrates within tolerance or is refused for the right reason.
+
+Tolerances (issue 15): geometry within 0.3 mm of the truth, each profile row within 1 point
+(percentage point of relative RMS against the truth) of the same sphere photographed clean.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acquire.optics import PinholeCamera
+from acquire.sim.render import defocus, disc_kernel
+from acquire.sim.truth import load_truth, row_errors
+from calibrate.pipeline import calibrate_session
+from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette
+from tests.calibrate.conftest import clean_session
+
+
+def _centre_errors_mm(folder, res):
+    truth = {s["id"]: np.array(s["centre_mm"]) for s in load_truth(folder)["spheres"]}
+    return {s.spec.id: float(np.linalg.norm(s.fit.centre_mm - truth[s.spec.id])) for s in res.spheres}
+
+
+def test_disc_kernel_is_a_thin_lens_edge_of_its_width():
+    k = disc_kernel(10.0)
+    assert k.sum() == pytest.approx(1.0)
+    img = np.zeros((40, 60, 3))
+    img[:, 30:] = 1.0                       # the step between pixels 29 and 30
+    row = defocus(img, 10.0)[20, :, 0]
+    assert row[24] < 1e-9 and row[35] > 1 - 1e-9            # 0 -> 1 over the disc's 10 px
+    assert row[29] == pytest.approx(1 - row[30], abs=1e-9)  # symmetric about the edge
+    assert defocus(img, 0.0) is img                          # off: untouched
+
+
+def test_soft_edges_12px_at_24mp_calibrate_like_sharp(tmp_path, sharp_24mp):
+    """The issue's refusal ("only 6 usable edge points ... too dark or too small") at 24 MP with
+    soft edges. Measured with 12 px: centre 0.066 mm, row 0.51 % (sharp: 0.024 mm, 0.39 %);
+    4 / 8 / 16 px: 0.008 / 0.011 / 0.17 mm, 0.40 / 0.43 / 0.68 %."""
+    sharp_folder, sharp = sharp_24mp
+    folder = clean_session(tmp_path / "soft", 6000, "wax", (25,), darks=0, defocus_px=12.0)
+    res = calibrate_session(folder)
+    assert max(_centre_errors_mm(folder, res).values()) < 0.3
+    soft_err = row_errors(load_truth(folder), res)["r25"]
+    sharp_err = row_errors(load_truth(sharp_folder), sharp)["r25"]
+    assert soft_err < sharp_err + 0.01, (soft_err, sharp_err)
+    assert res.warnings == [], res.warnings
+
+
+def _outline_errors_px(folder, res):
+    """sphere id -> (centre, semi-major axis) error of the fitted outline against the truth's, px."""
+    truth = {s["id"]: s["ellipse"] for s in load_truth(folder)["spheres"]}
+    return {s.spec.id: (float(np.hypot(*np.subtract(s.fit.ellipse_centre_px, truth[s.spec.id]["centre_px"]))),
+                        abs(s.fit.ellipse_axes_px[0] - truth[s.spec.id]["axes_px"][0])) for s in res.spheres}
+
+
+def test_soft_edges_at_640px(tmp_path):
+    """4 px of defocus on a 640 px frame (37 px at 24 MP, beyond what the issue asks: a twentieth of
+    the 25 mm sphere's 74 px radius). The outline's centre holds to 0.3 px and its radius to 0.2 px
+    (measured 0.24, 0.15 px on the 25 mm sphere; the limb model's lit profile is not the wax's, and a
+    4 px blur reaches into it), which at 640 px is 0.66 mm in depth (the sharp session: 0.28 mm), so
+    it is held in pixels here; the rows within 1 point of the sharp session's."""
+    sharp = clean_session(tmp_path / "sharp", 640, "wax", (40, 25))
+    soft = clean_session(tmp_path / "soft", 640, "wax", (40, 25), defocus_px=4.0)
+    r_sharp, r_soft = calibrate_session(sharp), calibrate_session(soft)
+    e_sharp, e_soft = row_errors(load_truth(sharp), r_sharp), row_errors(load_truth(soft), r_soft)
+    for sid, (dc, da) in _outline_errors_px(soft, r_soft).items():
+        assert dc < 0.3 and da < 0.2, (sid, dc, da)
+        assert e_soft[sid] < e_sharp[sid] + 0.01, (sid, e_soft, e_sharp)
+
+
+def _disc_image(r_px, amplitude, blur_px=0.0, seed=0):
+    """A uniform disc (area-sampled) on a 400x300 frame with unit Gaussian noise."""
+    y, x = np.mgrid[0:300, 0:400]
+    offs = (np.arange(4) + 0.5) / 4 - 0.5
+    img = sum(((x + ox - 200) ** 2 + (y + oy - 150) ** 2 < r_px ** 2).astype(np.float64) for oy in offs for ox in offs)
+    img = img / 16 * amplitude
+    if blur_px:
+        img = defocus(np.repeat(img[..., None], 3, axis=2), blur_px)[..., 0]
+    return (img + np.random.default_rng(seed).normal(0.0, 1.0, img.shape)).astype(np.float32)
+
+
+CAM = PinholeCamera.from_sensor(width_px=400, height_px=300, sensor_width_mm=23.4, focal_length_mm=34.0)
+
+
+def test_refusals_name_the_cause():
+    # a 48 px disc: its width read as 4 times its spread, to within 10 % (measured 45 px)
+    with pytest.raises(SilhouetteError, match=r"edge is (4[4-9]|5[0-3]) px wide \(limit 36 px\): focus the lens") as e:
+        fit_sphere_silhouette(_disc_image(80, 400, blur_px=48), CAM, 20.0, limb_eta=None)
+    assert e.value.reason == "soft-edges"
+    with pytest.raises(SilhouetteError, match="too dark: its edge rises .* lengthen the exposure"):
+        fit_sphere_silhouette(_disc_image(60, 10), CAM, 20.0, limb_eta=None)
+    # a 10 px soft edge is fitted (centre to 0.01 px, radius to 0.1 px)
+    fit = fit_sphere_silhouette(_disc_image(60, 400, blur_px=10), CAM, 20.0, limb_eta=None)
+    assert np.allclose(fit.ellipse_centre_px, (200, 150), atol=0.01)
+    assert fit.ellipse_axes_px[0] == pytest.approx(60, abs=0.1)
