@@ -219,9 +219,55 @@ def defocus(radiance: np.ndarray, diameter_px: float, *, background: float = 0.0
     return out
 
 
-def apply_conditions(radiance: np.ndarray, config) -> np.ndarray:
-    """The optical conditions of ``config`` (a SimConfig) applied to a sphere's radiance image, in
-    the order light meets them: the lens' defocus. Returns ``radiance`` itself when all are off."""
+def coverage(camera: PinholeCamera, centre_mm, radius_mm: float) -> np.ndarray:
+    """Fraction (rows, cols) of each pixel the sphere's silhouette covers: a linear ramp over one
+    pixel of the angular distance to the silhouette cone (the edge's partial-area value, closely)."""
+    c = np.asarray(centre_mm, dtype=np.float64)
+    ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
+    ang = angle_between(camera.rays(xs, ys), np.broadcast_to(c / np.linalg.norm(c), (*xs.shape, 3)))
+    beta = np.arcsin(radius_mm / np.linalg.norm(c))
+    return np.clip(0.5 + (beta - ang) * camera.focal_px, 0.0, 1.0)
+
+
+def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None = None, centre_mm=None,
+                     radius_mm: float | None = None) -> np.ndarray:
+    """The conditions of ``config`` (a SimConfig) applied to a sphere's radiance image, in the order
+    light meets them: a background that is not black behind the sphere (``background_level``), a
+    support hiding the bottom of the sphere (``support_cover``: the fraction of the outline's
+    height a cup in front of it hides, at radiance ``support_level``), the lens' defocus
+    (``defocus_px``) and vignetting (``vignetting``: the fraction of light lost in the frame's
+    corners, falling as the square of the distance from the centre). Returns ``radiance`` itself
+    when all are off (the default: the clean world, bit for bit).
+    """
+    bg = getattr(config, "background_level", 0.0)
+    cover = getattr(config, "support_cover", 0.0)
+    if (bg or cover) and camera is not None:
+        cov = coverage(camera, centre_mm, radius_mm)
+        radiance = radiance + (bg * (1.0 - cov))[..., None]
+        if cover:
+            c = np.asarray(centre_mm, dtype=np.float64)
+            (cx, cy), r = camera.project(c), camera.focal_px * np.tan(np.arcsin(radius_mm / np.linalg.norm(c)))
+            top = cy + r * (1.0 - 2.0 * cover)           # the cup's rim, a straight line across the sphere
+            ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
+            cup = np.clip(ys - top + 0.5, 0.0, 1.0) * (np.abs(xs - cx) < 1.15 * r)
+            radiance = radiance * (1.0 - cup[..., None]) + (getattr(config, "support_level", 0.0) * cup)[..., None]
     if getattr(config, "defocus_px", 0.0):
-        radiance = defocus(radiance, config.defocus_px, background=config.ambient)
+        radiance = defocus(radiance, config.defocus_px, background=config.ambient + bg)
+    vig = getattr(config, "vignetting", 0.0)
+    if vig and camera is not None:
+        ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
+        rr = ((xs - camera.cx) ** 2 + (ys - camera.cy) ** 2) / (camera.cx ** 2 + camera.cy ** 2)
+        radiance = radiance * (1.0 - vig * rr)[..., None]
     return radiance
+
+
+def sensor_defects(mosaic: np.ndarray, config, *, white_level_dn: int) -> np.ndarray:
+    """Hot pixels (``hot_pixels`` photosites stuck at the white level, the same in every shot: drawn
+    from the session seed) in a raw mosaic; returns ``mosaic`` itself when there are none."""
+    n = int(getattr(config, "hot_pixels", 0))
+    if not n:
+        return mosaic
+    rng = np.random.default_rng([config.seed, 11])
+    out = mosaic.copy()
+    out[rng.integers(0, mosaic.shape[0], n), rng.integers(0, mosaic.shape[1], n)] = white_level_dn
+    return out

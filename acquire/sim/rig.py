@@ -18,7 +18,7 @@ from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
-from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere
+from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere, sensor_defects
 from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
 
 SIM_FILE = "simulation.json"
@@ -47,6 +47,11 @@ class SimConfig:
     centres_mm: dict = field(default_factory=dict)   # filled on first use, per sphere id
     # conditions of a real rig (acquire/sim/render.py), all off by default
     defocus_px: float = 0.0              # thin-lens defocus: circle of confusion's diameter = edge width, px
+    background_level: float = 0.0        # radiance behind the sphere (a grey cloth, a visible turntable)
+    support_cover: float = 0.0           # fraction of the outline's height a cup in front hides, from below
+    support_level: float = 0.0           # the cup's radiance
+    vignetting: float = 0.0              # light lost in the frame's corners (fraction)
+    hot_pixels: int = 0                  # photosites stuck at the white level
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":
@@ -131,7 +136,7 @@ class SimWorld:
         img = render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
                             light_dir=ld, model=self.model(sid), specular=self.specular,
                             polarization=self.state["polarization"], ambient=self.config.ambient)
-        return apply_conditions(img, self.config)
+        return apply_conditions(img, self.config, cam, self.config.centres_mm[sid], self.session.sphere(sid).radius_mm)
 
     def shot_rng(self, dest: Path) -> np.random.Generator:
         """A generator seeded by the session seed and the file name: a retake after a crash is identical."""
@@ -176,6 +181,7 @@ class SimCamera:
         rad = self.world.radiance_image(ld)
         mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
+        mosaic = sensor_defects(mosaic, self.world.config, white_level_dn=self.world.sensor.white_level_dn)
         return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
                          white_level=self.world.sensor.white_level_dn,
                          as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s)

@@ -32,6 +32,7 @@ def test_disc_kernel_is_a_thin_lens_edge_of_its_width():
     assert defocus(img, 0.0) is img                          # off: untouched
 
 
+@pytest.mark.slow
 def test_soft_edges_12px_at_24mp_calibrate_like_sharp(tmp_path, sharp_24mp):
     """The issue's refusal ("only 6 usable edge points ... too dark or too small") at 24 MP with
     soft edges. Measured with 12 px: centre 0.066 mm, row 0.51 % (sharp: 0.024 mm, 0.39 %);
@@ -93,3 +94,55 @@ def test_refusals_name_the_cause():
     fit = fit_sphere_silhouette(_disc_image(60, 400, blur_px=10), CAM, 20.0, limb_eta=None)
     assert np.allclose(fit.ellipse_centre_px, (200, 150), atol=0.01)
     assert fit.ellipse_axes_px[0] == pytest.approx(60, abs=0.1)
+
+
+@pytest.fixture(scope="module")
+def clean_640(tmp_path_factory):
+    folder = clean_session(tmp_path_factory.mktemp("clean640") / "s", 640, "wax", (40, 25), seed=4)
+    res = calibrate_session(folder)
+    return folder, res
+
+
+def _calibrated(tmp_path, **condition):
+    folder = clean_session(tmp_path / "s", 640, "wax", (40, 25), seed=4, **condition)
+    return folder, calibrate_session(folder)
+
+
+def test_vignetting_within_tolerance(tmp_path, clean_640):
+    """30 % of the light lost in the corners (falling as r^2): measured centres 0.13, 0.17 mm, rows
+    0.39, 0.48 % (clean 0.96, 0.89 %: the darkening across a sphere happens to help on this session)."""
+    folder, res = _calibrated(tmp_path, vignetting=0.3)
+    assert max(_centre_errors_mm(folder, res).values()) < 0.3
+    e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
+    assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
+    assert res.warnings == [], res.warnings
+
+
+def test_hot_pixels_left_out(tmp_path, clean_640):
+    """300 photosites stuck at white (0.1 % of the frame; the dark frame has them too): they count as
+    clipped and are left out; measured centres 0.10, 0.21 mm, rows 0.98, 0.76 % (clean 0.96, 0.89 %)."""
+    folder, res = _calibrated(tmp_path, hot_pixels=300)
+    c, c0 = _centre_errors_mm(folder, res), _centre_errors_mm(*clean_640)
+    assert all(c[k] < c0[k] + 0.3 for k in c), (c, c0)
+    e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
+    assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
+
+
+def test_grey_background_is_named(tmp_path, clean_640):
+    """A grey cloth behind the spheres at 1.5 % of their peak: the profiles hold (rows 0.94, 0.85 %)
+    but the outline's limb model assumes black, and the centres come out 0.5-1.1 mm off: not within
+    tolerance, so the warning names the background and says what to do."""
+    folder, res = _calibrated(tmp_path, background_level=0.002)
+    assert any("background at" in w and "grey cloth" in w and "black out" in w for w in res.warnings), res.warnings
+    e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
+    assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
+
+
+def test_support_cup_is_named(tmp_path, clean_640):
+    """A dark cup hiding the bottom 15 % of each outline: the hidden lit pixels are found and left
+    out, with a warning; rows 1.04, 0.85 % (clean 0.96, 0.89 %); the centres 0.47, 0.73 mm off (the
+    cup's rim leaves a few edge points near the hidden arc's ends: not within tolerance yet)."""
+    folder, res = _calibrated(tmp_path, support_cover=0.15)
+    assert sum("of the lit side is at background level" in w and "left out" in w for w in res.warnings) == 2
+    e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
+    assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
