@@ -625,7 +625,7 @@ def _occlusion(vals: np.ndarray, theta: np.ndarray, xy: np.ndarray, *, where: st
     frac = occluded.sum() / lit.sum()
     if frac > limit:
         warnings.append(f"{where}: {100 * frac:.1f}% of the lit side is at background level (limit "
-                        f"{100 * limit:.0f}%): occluded or shadowed? those pixels are left out")
+                        f"{100 * limit:.0f}%): occluded (a support, a cup?) or shadowed; those pixels are left out")
     if frac > limit:
         d = xy[occluded].mean(axis=0) - xy[lit & ~occluded].mean(axis=0)
         d = d / max(float(np.linalg.norm(d)), 1e-12)

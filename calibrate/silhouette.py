@@ -534,6 +534,11 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     keep = keep.copy()
     keep[np.nonzero(keep)[0][~inl]] = False
     c_dir, beta, res = _fit_cone(cam, pts)
+    hidden = _hidden_arc_ends(np.nonzero(keep)[0], res, len(keep))
+    if hidden.any():                # something in front of the outline (a support, a cup): its rim is not the edge
+        pts = pts[~hidden]
+        keep[np.nonzero(keep)[0][hidden]] = False
+        c_dir, beta, res = _fit_cone(cam, pts)
     if limb_eta is not None:
         d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
                                    np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
@@ -564,6 +569,44 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                      rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=full_pts,
                      arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se),
                      edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0)
+
+
+def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, *, first_sigma: float = 3.0,
+                     walk_sigma: float = 2.0, min_gap: int = 3) -> np.ndarray:
+    """Edge points (``angles``: their profile indices, ascending; ``res``: their residuals from the
+    fitted outline, px, negative inside) that are the rim of something hiding part of the outline.
+
+    An occluder can only make an edge appear inside the outline, and only where the outline itself
+    is hidden: next to a gap of at least ``min_gap`` profiles without a usable edge. From each end
+    of each gap, a point more than ``first_sigma`` (then, walking on, ``walk_sigma``) scatters inside
+    is the rim; the walk stops at the first point that is not, and 6 deg of the outline beyond it
+    are left out too (the rim meets the outline at a slant: there its points are inside by less
+    than the scatter, yet all on one side; at 640 px they held a 25 mm sphere's centre 0.12 px off). The scatter is that of the points outside the median (no
+    occluder reaches them). Returns the mask of points to leave out (all False on a clean outline
+    but by a 3-sigma chance at a gap's end).
+    """
+    out = np.zeros(len(angles), dtype=bool)
+    if len(angles) < 12:
+        return out
+    med = float(np.median(res))
+    up = res[res > med] - med
+    sigma = max(1.4826 * float(np.median(up)) / 0.6745 * 0.6745, 1e-6) if up.size else 1e-6
+    gaps = (np.diff(np.concatenate([angles, [angles[0] + n_angles]])) > min_gap)     # a gap after point i
+    n = len(angles)
+    for i in np.nonzero(gaps)[0]:
+        for start, step in ((i, -1), ((i + 1) % n, 1)):          # the gap's two ends, walking away from it
+            j, limit, hit = start, first_sigma, False
+            for _ in range(n // 4):
+                if res[j] < med - limit * sigma:
+                    out[j], hit, limit = True, True, walk_sigma
+                    j = (j + step) % n
+                    continue
+                if hit:             # the rim meets the outline at a slant: a margin of 6 deg beyond it
+                    for _ in range(max(1, n_angles // 60)):
+                        out[j] = True
+                        j = (j + step) % n
+                break
+    return out
 
 
 #: an outline smaller than this (radius, px on the fitting plane) is too small to fit

@@ -138,11 +138,13 @@ def test_grey_background_is_named(tmp_path, clean_640):
     assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
 
 
-def test_support_cup_is_named(tmp_path, clean_640):
-    """A dark cup hiding the bottom 15 % of each outline: the hidden lit pixels are found and left
-    out, with a warning; rows 1.04, 0.85 % (clean 0.96, 0.89 %); the centres 0.47, 0.73 mm off (the
-    cup's rim leaves a few edge points near the hidden arc's ends: not within tolerance yet)."""
-    folder, res = _calibrated(tmp_path, support_cover=0.15)
+def test_support_cup_hidden_arc_left_out(tmp_path):
+    """A dark cup in front of the bottom 15 % of each outline (2000 px): its rim is not taken for the
+    edge (the hidden arc's ends are found and left out of the fit), the hidden lit pixels are left
+    out with a warning. Measured: centres 0.061, 0.092 mm, rows 0.36, 0.44 % (the clean session:
+    0.014, 0.032 mm, 0.37, 0.48 %); before the rim was left out, 0.47, 0.73 mm at 640 px."""
+    folder = clean_session(tmp_path / "s", 2000, "wax", (40, 25), seed=4, support_cover=0.15)
+    res = calibrate_session(folder)
+    assert max(_centre_errors_mm(folder, res).values()) < 0.3
+    assert max(row_errors(load_truth(folder), res).values()) < 0.0048 + 0.01    # the clean worst + 1 point
     assert sum("of the lit side is at background level" in w and "left out" in w for w in res.warnings) == 2
-    e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
-    assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
