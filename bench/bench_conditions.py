@@ -33,6 +33,11 @@ CONDITIONS = {
     "defocus 8 px": {"defocus_px": 8.0},
     "defocus 12 px": {"defocus_px": 12.0},
     "defocus 16 px": {"defocus_px": 16.0},
+    "vignetting 30 %": {"vignetting": 0.3},
+    "hot pixels 0.1 %": {"hot_pixels_fraction": 0.001},
+    "grey background 1.5 %": {"background_level": 0.002},
+    "cup hides 15 %": {"support_cover": 0.15},
+    "cup hides 30 %": {"support_cover": 0.3},
 }
 
 
@@ -43,6 +48,8 @@ def _session(name: str, width: int, regenerate: bool) -> Path:
     from acquire.sim.rig import SimConfig, make_sim_rig
 
     sim = {"width_px": width, "seed": 4, **CONDITIONS[name]}
+    if "hot_pixels_fraction" in sim:             # a fraction of the frame's photosites
+        sim["hot_pixels"] = int(sim.pop("hot_pixels_fraction") * width * width * 16.7 / 23.4)
     folder = out_dir() / f"cond_{name.replace(' ', '_')}_{width}px"
     stamp = folder / "bench_settings.json"
     if not regenerate and stamp.exists() and json.loads(stamp.read_text()) == sim:

@@ -207,7 +207,7 @@ def _defocus_profiles(prof: np.ndarray, rho: np.ndarray, diameter_px: float, ste
     r = 0.5 * diameter_px
     if r < step:
         return prof
-    x = (np.arange(-r, r, 0.1) + 0.05)
+    x = np.arange(-r, r, 0.25) + 0.125                 # taps 0.25 px apart: the blur is smooth
     w = np.sqrt(np.maximum(r * r - x * x, 0.0))
     w /= w.sum()
     out = np.zeros_like(prof)
@@ -376,6 +376,8 @@ def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> flo
     sphere, so the spread is matched on the model rather than converted by a constant."""
     from scipy.ndimage import map_coordinates
 
+    every = max(1, xs.shape[0] // 100)                 # a median over 100 profiles will do
+    xs, ys = xs[::every], ys[::every]
     prof = map_coordinates(img, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
     prof = prof.astype(np.float64)
     target = soft_px - DEMOSAIC_SPREAD_PX
