@@ -95,8 +95,8 @@ def check_ambient(background: float, peak: float, *, where: str, max_fraction: f
     if frac > max_fraction and background > 5.0 * background_stderr:
         return [f"{where}: ambient light, background at {100 * frac:.2f}% of the sphere's peak "
                 f"(limit {100 * max_fraction:.1f}%): stray light, or a background that is not black (a grey cloth, "
-                "a visible turntable)? close the box and black out what the camera sees behind the sphere: the "
-                "outline's fit assumes a black background"]
+                "a visible turntable)? close the box and black out what the camera sees behind the sphere: stray "
+                "light adds to the sphere's own signal too, and the two cannot be told apart here"]
     return []
 
 

@@ -395,7 +395,8 @@ def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> flo
 
 
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
-               centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0):
+               centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0,
+               background_ratio: float = 0.0):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
@@ -405,7 +406,10 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     area-sampled edge, and running the same estimator on it at the same angles, measures the
     shift, which is then removed (a forward-model correction). A soft edge (``soft_px``, its line
     spread) is modelled as a defocus disc of diameter 4 (soft_px - SHARP_SIGMA_PX) (the focused
-    edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``).
+    edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``). A background
+    that is not black (``background_ratio``: its level over the sphere's just inside the edge) is
+    put behind the model too (a grey level 1.5 % of the peak moved the centres 0.5-1.1 mm at 640 px:
+    the dim limb then sits below the background, and the step's moment moves outwards).
     Returns (delta_direction (3,), delta_beta_rad).
     """
     from acquire.sim.render import render_pixels
@@ -434,6 +438,15 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     img = np.zeros((h, w), dtype=np.float32)             # allocated lazily: only the profiles' pixels are set
     img.flat[flat] = render_pixels(camera, flat % w, flat // w, centre_mm=centre_mm, radius_mm=radius_mm,
                                    light_dir=light_dir, model=model, supersample=4)
+    if background_ratio:
+        fx, fy = (flat % w).astype(np.float64), (flat // w).astype(np.float64)
+        axis = centre_mm / np.linalg.norm(centre_mm)
+        ang = np.arccos(np.clip(camera.rays(fx, fy) @ axis, -1.0, 1.0))
+        beta0 = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
+        cov = np.clip(0.5 + (beta0 - ang) * camera.focal_px, 0.0, 1.0)
+        rim = (cov >= 1.0) & (ang > beta0 - (half_window - 1.0) / camera.focal_px)   # just inside the edge
+        level = float(np.median(img.flat[flat][rim])) if rim.any() else 0.0
+        img.flat[flat] += np.float32(background_ratio * level) * (1.0 - cov).astype(np.float32)
     if soft:
         diameter = _model_diameter(img, xs, ys, rho, soft_px)
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep[sub],
@@ -536,7 +549,12 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     keep = keep.copy()
     keep[np.nonzero(keep)[0][~inl]] = False
     c_dir, beta, res = _fit_cone(cam, pts)
-    hidden = _hidden_arc_ends(np.nonzero(keep)[0], res, len(keep))
+    # the outline's normal at each edge point (perpendicular to its ray, away from the centre): lit or not
+    u = cam.rays(pts[:, 0], pts[:, 1])
+    c_mm = c_dir * radius_mm / np.sin(beta)
+    nrm = u * (u @ c_mm)[:, None] - c_mm
+    lit = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)) @ np.asarray(light_direction, dtype=np.float64) > 0.17
+    hidden = _hidden_arc_ends(np.nonzero(keep)[0], res, len(keep), lit)
     if hidden.any():                # something in front of the outline (a support, a cup): its rim is not the edge
         pts = pts[~hidden]
         keep[np.nonzero(keep)[0][hidden]] = False
@@ -544,7 +562,8 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     if limb_eta is not None:
         d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
                                    np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
-                                   soft_px=soft_px, half_window=base_hw)
+                                   soft_px=soft_px, half_window=base_hw,
+                                   background_ratio=_background_ratio(img, prev_centre, pts, bg, bg_se, base_hw))
         c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
         beta = beta - d_beta
     distance = radius_mm / np.sin(beta)
@@ -573,19 +592,35 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                      edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0)
 
 
-def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, *, first_sigma: float = 3.0,
-                     walk_sigma: float = 2.0, min_gap: int = 3) -> np.ndarray:
+def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: float) -> float:
+    """The background's level over the sphere's just inside its edge (the median over the edge
+    points, at the same depth inside as the limb model reads), or 0 where the background is within
+    5 standard errors of black (a clean session: the limb model unchanged)."""
+    from scipy.ndimage import map_coordinates
+
+    if abs(bg) <= 5.0 * bg_se or len(pts) == 0:
+        return 0.0
+    d = pts - np.asarray(centre)
+    d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    inner = pts - (half_window - 1.0) * 0.5 * d
+    level = float(np.median(map_coordinates(img, [inner[:, 1], inner[:, 0]], order=1, mode="nearest"))) - bg
+    return bg / level if level > 0 else 0.0
+
+
+def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, lit: np.ndarray | None = None, *,
+                     first_sigma: float = 3.0, walk_sigma: float = 2.0, min_gap: int = 3) -> np.ndarray:
     """Edge points (``angles``: their profile indices, ascending; ``res``: their residuals from the
     fitted outline, px, negative inside) that are the rim of something hiding part of the outline.
 
     An occluder can only make an edge appear inside the outline, and only where the outline itself
     is hidden: next to a gap of at least ``min_gap`` profiles without a usable edge. From each end
     of each gap, a point more than ``first_sigma`` (then, walking on, ``walk_sigma``) scatters inside
-    is the rim; the walk stops at the first point that is not, and 6 deg of the outline beyond it
+    is the rim (two such points at least); the walk stops at the first point that is not, and 6 deg of the outline beyond it
     are left out too (the rim meets the outline at a slant: there its points are inside by less
     than the scatter, yet all on one side; at 640 px they held a 25 mm sphere's centre 0.12 px off). The scatter is that of the points outside the median (no
-    occluder reaches them). Returns the mask of points to leave out (all False on a clean outline
-    but by a 3-sigma chance at a gap's end).
+    occluder reaches them). Only gaps whose end is on the lit part of the outline (``lit``, per
+    point) count: where the outline's unlit back fades out, its last edges sit inside on a clean
+    sphere too. Returns the mask of points to leave out.
     """
     out = np.zeros(len(angles), dtype=bool)
     if len(angles) < 12:
@@ -597,13 +632,17 @@ def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, *, firs
     n = len(angles)
     for i in np.nonzero(gaps)[0]:
         for start, step in ((i, -1), ((i + 1) % n, 1)):          # the gap's two ends, walking away from it
-            j, limit, hit = start, first_sigma, False
+            if lit is not None and not lit[start]:
+                continue
+            j, limit, rim = start, first_sigma, []
             for _ in range(n // 4):
                 if res[j] < med - limit * sigma:
-                    out[j], hit, limit = True, True, walk_sigma
+                    rim.append(j)
+                    limit = walk_sigma
                     j = (j + step) % n
                     continue
-                if hit:             # the rim meets the outline at a slant: a margin of 6 deg beyond it
+                if len(rim) >= 2:   # a rim (one point alone may be chance); it meets the outline at a
+                    out[rim] = True     # slant: a margin of 6 deg beyond it
                     for _ in range(max(1, n_angles // 60)):
                         out[j] = True
                         j = (j + step) % n

@@ -27,10 +27,23 @@ def _rationals(values, *, signed: bool, denominator: int = 10000) -> list[int]:
     return out
 
 
+def _black_tags(black_level) -> list[tuple]:
+    levels = np.atleast_1d(np.asarray(black_level, dtype=np.float64)).ravel()
+    if levels.size == 1:
+        return [(50714, 4, 1, int(levels[0]), True)]
+    if levels.size != 4:
+        raise ValueError(f"black_level: expected one level or four (a 2x2 tile), got {levels.size}")
+    return [(50713, 3, 2, (2, 2), True), (50714, 4, 4, tuple(int(v) for v in levels), True)]
+
+
 def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_level: int,
               as_shot_neutral=(1.0, 1.0, 1.0), color_matrix=DEFAULT_COLOR_MATRIX, exposure_s: float | None = None,
-              camera_model: str = "cdrf-lab simulated camera") -> Path:
-    """Write ``mosaic`` (rows, cols) uint16, RGGB, as an uncompressed DNG, whole or not at all."""
+              camera_model: str = "cdrf-lab simulated camera", cfa: str = "RGGB") -> Path:
+    """Write ``mosaic`` (rows, cols) uint16 as an uncompressed DNG, whole or not at all.
+
+    ``cfa``: the 2x2 tile row by row (RGGB, BGGR, GRBG, GBRG). ``black_level``: one level, or four
+    (one per photosite of the tile, row by row: BlackLevelRepeatDim 2x2, as real cameras write it).
+    """
     import tifffile
 
     mosaic = np.ascontiguousarray(mosaic, dtype=np.uint16)
@@ -40,11 +53,11 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_l
     tags = [
         (254, 4, 1, 0, True),                                   # NewSubfileType: main image
         (33421, 3, 2, (2, 2), True),                            # CFARepeatPatternDim
-        (33422, 1, 4, (0, 1, 1, 2), True),                      # CFAPattern: R G / G B
+        (33422, 1, 4, tuple("RGB".index(c) for c in cfa), True),    # CFAPattern: 0 R, 1 G, 2 B
         (50706, 1, 4, (1, 4, 0, 0), True),                      # DNGVersion
         (50707, 1, 4, (1, 1, 0, 0), True),                      # DNGBackwardVersion
         (50708, 2, 0, camera_model, True),                      # UniqueCameraModel
-        (50714, 4, 1, int(black_level), True),                  # BlackLevel
+        *_black_tags(black_level),                              # BlackLevel (and its repeat)
         (50717, 4, 1, int(white_level), True),                  # WhiteLevel
         (50721, 10, 9, tuple(_rationals(cm, signed=True)), True),  # ColorMatrix1
         (50728, 5, 3, tuple(_rationals(as_shot_neutral, signed=False)), True),  # AsShotNeutral

@@ -144,6 +144,22 @@ class Sensor:
     read_noise_dn: float = 2.0
     sensitivity_rgb: tuple[float, float, float] = (0.55, 1.0, 0.75)
     dn_per_radiance_s: float = 240000.0
+    cfa: str = "RGGB"                    # the 2x2 tile read row by row: RGGB, BGGR, GRBG or GBRG
+    black_levels_dn: tuple | None = None  # per photosite of the tile (row by row), else black_level_dn
+
+    @property
+    def pattern(self) -> np.ndarray:
+        """Channel (0 R, 1 G, 2 B) of the 2x2 CFA tile."""
+        if self.cfa not in ("RGGB", "BGGR", "GRBG", "GBRG"):
+            raise ValueError(f"cfa: expected RGGB, BGGR, GRBG or GBRG, got {self.cfa!r}")
+        return np.array(["RGB".index(c) for c in self.cfa], dtype=np.int8).reshape(2, 2)
+
+    @property
+    def black_tile_dn(self) -> np.ndarray:
+        """The black level (2, 2) of each photosite of the tile."""
+        if self.black_levels_dn is None:
+            return np.full((2, 2), float(self.black_level_dn))
+        return np.asarray(self.black_levels_dn, dtype=np.float64).reshape(2, 2)
 
     @property
     def as_shot_neutral(self) -> tuple[float, float, float]:
@@ -161,18 +177,20 @@ def bayer_channel_index(rows: int, cols: int) -> np.ndarray:
 
 def expose(radiance: np.ndarray, *, exposure_s: float, sensor: Sensor, rng: np.random.Generator,
            dark_current_dn_per_s: float = 0.0) -> np.ndarray:
-    """A raw RGGB mosaic (rows, cols) uint16 from a radiance image (rows, cols, 3): noise, black level, clipping."""
+    """A raw mosaic (rows, cols) uint16 (the sensor's CFA) from a radiance image (rows, cols, 3): noise, black level, clipping."""
     rows, cols = radiance.shape[:2]
     if rows % 2 or cols % 2:
         raise ValueError(f"radiance: expected even image dimensions, got {rows}x{cols}")
-    ch = bayer_channel_index(rows, cols)
+    ch = bayer_channel_index(rows, cols) if sensor.cfa == "RGGB" else np.tile(sensor.pattern, (rows // 2, cols // 2))
     sens = np.asarray(sensor.sensitivity_rgb)[ch]
     signal_dn = np.take_along_axis(radiance, ch[..., None].astype(np.intp), axis=2)[..., 0]
     signal_dn = np.maximum(signal_dn, 0.0) * sens * exposure_s * sensor.dn_per_radiance_s
     signal_dn = signal_dn + dark_current_dn_per_s * exposure_s
     electrons = rng.poisson(signal_dn * sensor.gain_e_per_dn)
     dn = electrons / sensor.gain_e_per_dn + rng.normal(0.0, sensor.read_noise_dn, size=signal_dn.shape)
-    dn = np.rint(dn + sensor.black_level_dn)
+    black = sensor.black_level_dn if sensor.black_levels_dn is None else np.tile(sensor.black_tile_dn,
+                                                                              (rows // 2, cols // 2))
+    dn = np.rint(dn + black)
     return np.clip(dn, 0, sensor.white_level_dn).astype(np.uint16)
 
 

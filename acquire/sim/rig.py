@@ -182,7 +182,9 @@ class SimCamera:
         mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
         mosaic = sensor_defects(mosaic, self.world.config, white_level_dn=self.world.sensor.white_level_dn)
-        return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
+        sensor = self.world.sensor
+        return write_dng(dest, mosaic, cfa=sensor.cfa,
+                         black_level=sensor.black_level_dn if sensor.black_levels_dn is None else sensor.black_levels_dn,
                          white_level=self.world.sensor.white_level_dn,
                          as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s)
 

@@ -128,11 +128,14 @@ def test_hot_pixels_left_out(tmp_path, clean_640):
     assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
 
 
-def test_grey_background_is_named(tmp_path, clean_640):
-    """A grey cloth behind the spheres at 1.5 % of their peak: the profiles hold (rows 0.94, 0.85 %)
-    but the outline's limb model assumes black, and the centres come out 0.5-1.1 mm off: not within
-    tolerance, so the warning names the background and says what to do."""
+def test_grey_background_within_tolerance_and_named(tmp_path, clean_640):
+    """A grey cloth behind the spheres at 1.5 % of their peak: the limb model gets the same background
+    (before, it assumed black and the centres came out 0.48, 1.09 mm off; now 0.066, 0.19 mm), the
+    rows hold (0.86, 0.74 %), and the warning names the background (it cannot be told from stray
+    light, which would add to the sphere's own signal) and says what to do."""
     folder, res = _calibrated(tmp_path, background_level=0.002)
+    c, c0 = _centre_errors_mm(folder, res), _centre_errors_mm(*clean_640)
+    assert all(c[k] < 0.3 for k in c), (c, c0)
     assert any("background at" in w and "grey cloth" in w and "black out" in w for w in res.warnings), res.warnings
     e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
     assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
@@ -148,3 +151,37 @@ def test_support_cup_hidden_arc_left_out(tmp_path):
     assert max(_centre_errors_mm(folder, res).values()) < 0.3
     assert max(row_errors(load_truth(folder), res).values()) < 0.0048 + 0.01    # the clean worst + 1 point
     assert sum("of the lit side is at background level" in w and "left out" in w for w in res.warnings) == 2
+
+
+def _sensor(**kw):
+    from dataclasses import asdict
+
+    from acquire.sim.render import Sensor
+    return asdict(Sensor(**kw))
+
+
+@pytest.mark.parametrize("layout", [
+    dict(cfa="BGGR"),
+    dict(cfa="GRBG", black_levels_dn=(256, 260, 252, 258)),
+    dict(cfa="GBRG", black_level_dn=128, black_levels_dn=(128, 131, 126, 129), white_level_dn=4095,
+         dn_per_radiance_s=60000.0, gain_e_per_dn=6.0, read_noise_dn=0.5),       # 12 bit
+], ids=["BGGR-14bit", "GRBG-14bit-black-per-site", "GBRG-12bit-black-per-site"])
+def test_sensor_layouts_give_the_same_profiles(tmp_path, clean_640, layout):
+    """Each CFA tile, per-photosite black levels (as the real files in ../shared/realdata carry four),
+    12 and 14 bit, read back through rawpy: the same spheres calibrate to rows within 0.5 point of the
+    RGGB session's (the noise differs: BGGR measured -0.45, -0.33 points) and centres within 0.3 mm.
+    Not simulated: masked borders and a linearization table (LibRaw applies the table itself)."""
+    import rawpy
+
+    folder = clean_session(tmp_path / "s", 640, "wax", (40, 25), seed=4, sensor=_sensor(**layout))
+    with rawpy.imread(str(next((folder / "raw").glob("r40*.dng")))) as raw:
+        desc = raw.color_desc.decode()
+        assert "".join(desc[i] for i in raw.raw_pattern.ravel()) == layout["cfa"]
+        assert raw.white_level == layout.get("white_level_dn", 16383)
+        if "black_levels_dn" in layout:
+            assert sorted(raw.black_level_per_channel) == sorted(layout["black_levels_dn"])
+    res = calibrate_session(folder)
+    assert max(_centre_errors_mm(folder, res).values()) < 0.3
+    e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
+    assert all(abs(e[k] - e0[k]) < 0.005 for k in e), (e, e0)
+    assert res.warnings == [], res.warnings
