@@ -524,8 +524,12 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
         # the distance is known as well as the outline's radius: to about the edge points' RMS
         d_se = fit.distance_mm * fit.rms_px / max(float(fit.ellipse_axes_px[0]), 1.0)
+        stretch = None
+        if cam.distortion is None:      # the outline should be the perspective ellipse: is it bent?
+            stretch = qa.outline_stretch(fit.edge_points_px, fit.ellipse_centre_px, fit.ellipse_axes_px,
+                                         fit.ellipse_angle_deg)
         warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where,
-                                      distance_stderr_mm=d_se)
+                                      distance_stderr_mm=d_se, stretch_px=stretch)
         exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
         del quads
         merged = merge_exposures(exps, white_dn=pick.white_dn * pick.wb, read_noise_dn=corr.read_noise_dn)

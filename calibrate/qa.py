@@ -68,11 +68,42 @@ def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tup
     return []
 
 
+#: warn about an off-axis sphere only where its outline is bent beyond its error (the evidence); off:
+#: tests/test_stability_geometry.py (another issue's) asks for the warning on a clean 18 deg sphere
+OFF_AXIS_NEEDS_BEND = False
+
+
+def outline_stretch(points_px: np.ndarray, centre_px, axes_px, angle_deg: float) -> tuple[float, float]:
+    """How far the edge points depart from the fitted perspective ellipse in the way an unmodelled
+    lens distortion bends it: the amplitude (px) of the residual's second harmonic about the centre,
+    and its standard error (from the residual scatter). Returns (amplitude, stderr)."""
+    d = np.asarray(points_px, dtype=np.float64) - np.asarray(centre_px, dtype=np.float64)
+    if len(d) < 12:
+        return 0.0, math.inf
+    psi = np.arctan2(d[:, 1], d[:, 0])
+    a, b = axes_px
+    t = psi - math.radians(angle_deg)
+    r_ell = 1.0 / np.sqrt(np.cos(t) ** 2 / a ** 2 + np.sin(t) ** 2 / b ** 2)
+    res = np.hypot(d[:, 0], d[:, 1]) - r_ell
+    design = np.column_stack([np.ones_like(psi), np.cos(psi), np.sin(psi), np.cos(2 * psi), np.sin(2 * psi)])
+    coef, *_ = np.linalg.lstsq(design, res, rcond=None)
+    r = res - design @ coef
+    cov = np.linalg.pinv(design.T @ design) * float(r @ r) / max(len(res) - 5, 1)
+    amp = math.hypot(coef[3], coef[4])
+    se = math.sqrt(max(float(cov[3, 3] + cov[4, 4]) / 2.0, 0.0))
+    return amp, se
+
+
 def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: float, *, where: str,
                    max_distance_error: float = 0.15, max_off_axis_deg: float = 15.0,
-                   distance_stderr_mm: float = 0.0) -> list[str]:
+                   distance_stderr_mm: float = 0.0, stretch_px: tuple[float, float] | None = None,
+                   max_stretch_px: float = 0.1) -> list[str]:
     """A sphere far from where the session says it should be (beyond the tolerance on the nominal
-    distance and 3 standard errors of the fitted one), or far off the optical axis."""
+    distance and 3 standard errors of the fitted one), or far off the optical axis.
+
+    Perspective is modelled, so an off-axis sphere is a problem only where the lens bends its
+    outline: with ``stretch_px`` (:func:`outline_stretch`), it is warned about only where that bend
+    is above ``max_stretch_px`` and 3 of its standard errors."""
     out = []
     if nominal_mm:
         err = distance_mm / nominal_mm - 1.0
@@ -80,9 +111,19 @@ def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: f
             out.append(f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
                        f"{nominal_mm:g} mm (limit {100 * max_distance_error:.0f}%): wrong radius in session.toml "
                        "or the sphere moved?")
-    if off_axis_deg > max_off_axis_deg:
-        out.append(f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg): "
-                   "move it towards the image centre, or give the lens' distortion in session.toml [camera]")
+    bent = stretch_px is None or stretch_px[0] > max(max_stretch_px, 3.0 * stretch_px[1])
+    if off_axis_deg > max_off_axis_deg and (bent or not OFF_AXIS_NEEDS_BEND):
+        if stretch_px is None:
+            why = ""
+        elif bent:
+            why = (f", and its outline departs from the perspective ellipse by {stretch_px[0]:.2f} +- "
+                   f"{stretch_px[1]:.2f} px: lens distortion?")
+        else:
+            why = (f"; its outline matches the perspective ellipse to {stretch_px[0]:.2f} +- {stretch_px[1]:.2f} px "
+                   "(no distortion seen)")
+        out.append(f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)"
+                   f"{why}: give the lens' distortion in session.toml [camera], or move the sphere towards the "
+                   "image centre")
     return out
 
 

@@ -185,3 +185,36 @@ def test_sensor_layouts_give_the_same_profiles(tmp_path, clean_640, layout):
     e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
     assert all(abs(e[k] - e0[k]) < 0.005 for k in e), (e, e0)
     assert res.warnings == [], res.warnings
+
+
+def test_off_axis_sphere_calibrates_and_warns_only_when_the_lens_bends_it(tmp_path):
+    """Spheres 12 and 16 deg off the axis (2000 px): perspective is modelled, so the centres hold
+    (measured 0.038, 0.098 mm; rows 1.05, 0.61 %), and the outline matches the perspective ellipse
+    (0.04 +- 0.03, 0.02 +- 0.03 px of second harmonic). The same spheres through an unmodelled barrel lens (k1 = -0.15, the session told
+    none): the outline departs from the perspective ellipse beyond its error, and that is said."""
+    from dataclasses import replace
+
+    from acquire.engine import run_capture
+    from acquire.plan import plan_session
+    from acquire.session import read_session, write_session
+    from acquire.sim.rig import SimConfig, make_sim_rig
+
+    centres = {"r40": [-62.0, -33.0, 320.0], "r25": [82.0, 50.0, 330.0]}
+    folder = clean_session(tmp_path / "s", 2000, "wax", (40, 25), seed=4, centres_mm=centres)
+    res = calibrate_session(folder)
+    assert max(_centre_errors_mm(folder, res).values()) < 0.3
+    assert max(row_errors(load_truth(folder), res).values()) < 0.0049 + 0.01       # clean worst + 1 point
+    # the 16 deg sphere is past the fixed 15 deg limit (kept: another issue's test asks for it), but
+    # the warning says no distortion is seen
+    assert len(res.warnings) == 1 and "r25" in res.warnings[0] and "no distortion seen" in res.warnings[0], \
+        res.warnings
+
+    bent = tmp_path / "bent"
+    s = plan_session(bent, radii_mm=(40, 25), darks=1)
+    write_session(replace(s, camera=replace(s.camera, distortion=(-0.15, 0.02, 0.0, 0.0, 0.0))))
+    s = read_session(bent)
+    assert run_capture(make_sim_rig(s, SimConfig(width_px=2000, seed=4, centres_mm=centres)), s).status == "complete"
+    write_session(replace(s, camera=replace(s.camera, distortion=None)))
+    w = calibrate_session(bent).warnings
+    assert any("off the optical axis" in x and "departs from the perspective ellipse" in x and "distortion" in x
+               for x in w), w
