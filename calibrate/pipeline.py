@@ -135,6 +135,21 @@ class Corrections:
     flat: np.ndarray | None
     read_noise_dn: float
     dark_means: dict = field(default_factory=dict)
+    hot_quads: np.ndarray | None = None     # (rows // 2, cols // 2) quads with a photosite clipped in a dark
+
+
+def _hot_quads(groups: dict) -> np.ndarray | None:
+    """Quads holding a photosite at the white level in a dark frame (a hot or stuck pixel: clipped in
+    every shot, but no sign of over-exposure), or None when no dark is held as its mosaic or none is hot."""
+    hot = None
+    for v in groups.values():
+        for mos in v:
+            m = np.asarray(mos.mosaic) >= mos.white_level
+            if m.any():
+                h, w = m.shape[0] // 2 * 2, m.shape[1] // 2 * 2
+                q = m[0:h:2, 0:w:2] | m[0:h:2, 1:w:2] | m[1:h:2, 0:w:2] | m[1:h:2, 1:w:2]
+                hot = q if hot is None else hot | q
+    return hot
 
 
 def _corrections(session: Session) -> Corrections:
@@ -177,7 +192,7 @@ def _corrections(session: Session) -> Corrections:
             raise UserError(str(session.shot_path(flats[0])), "flat field has dark or invalid regions "
                             f"(minimum gain {np.nanmin(flat):.3f}, limit 0.05)")
     return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise,
-                       dark_means={t: _mean_signal(d) for t, d in darks.items()})
+                       dark_means={t: _mean_signal(d) for t, d in darks.items()}, hot_quads=_hot_quads(groups))
 
 
 def _mean_signal(dark) -> float:
@@ -553,6 +568,9 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                                       k, fit)
         del frames
         clipped = merged.all_clipped[inside]
+        if corr.hot_quads is not None and corr.hot_quads.shape == (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
+            # hot pixels (clipped in a dark too) are left out like clipped ones, but are no over-exposure
+            clipped = clipped & ~corr.hot_quads[y0:y1 + 1:k, x0:x1 + 1:k][inside]
         if clipped.mean() > opts.clip_limit:
             if clipped.mean() > 0.5:
                 raise UserError(str(pick.path), f"sphere {spec.id}: {100 * clipped.mean():.0f}% of the sphere is "

@@ -119,9 +119,11 @@ def test_vignetting_within_tolerance(tmp_path, clean_640):
 
 
 def test_hot_pixels_left_out(tmp_path, clean_640):
-    """300 photosites stuck at white (0.1 % of the frame; the dark frame has them too): they count as
-    clipped and are left out; measured centres 0.10, 0.21 mm, rows 0.98, 0.76 % (clean 0.96, 0.89 %)."""
+    """300 photosites stuck at white (0.1 % of the frame; the dark frame has them too): left out like
+    clipped ones, but not counted as over-exposure (before: "0.5 % of sphere pixels clipped in every
+    exposure"); measured centres 0.10, 0.21 mm, rows 0.98, 0.76 % (clean 0.96, 0.89 %)."""
     folder, res = _calibrated(tmp_path, hot_pixels=300)
+    assert res.warnings == [], res.warnings
     c, c0 = _centre_errors_mm(folder, res), _centre_errors_mm(*clean_640)
     assert all(c[k] < c0[k] + 0.3 for k in c), (c, c0)
     e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
