@@ -38,17 +38,33 @@ def _black_tags(black_level) -> list[tuple]:
 
 def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_level: int,
               as_shot_neutral=(1.0, 1.0, 1.0), color_matrix=DEFAULT_COLOR_MATRIX, exposure_s: float | None = None,
-              camera_model: str = "cdrf-lab simulated camera", cfa: str = "RGGB") -> Path:
+              camera_model: str = "cdrf-lab simulated camera", cfa: str = "RGGB",
+              masked_px: tuple[int, int] = (0, 0)) -> Path:
     """Write ``mosaic`` (rows, cols) uint16 as an uncompressed DNG, whole or not at all.
 
     ``cfa``: the 2x2 tile row by row (RGGB, BGGR, GRBG, GBRG). ``black_level``: one level, or four
     (one per photosite of the tile, row by row: BlackLevelRepeatDim 2x2, as real cameras write it).
+    ``masked_px`` = (top, left): rows and columns of masked (optically black) photosites written
+    before the image, at the black level, with ActiveArea naming the image; ``cfa`` is the tile at
+    the image's corner (the file's CFAPattern, at the masked border's corner, is shifted to match).
     """
     import tifffile
 
     mosaic = np.ascontiguousarray(mosaic, dtype=np.uint16)
     if mosaic.ndim != 2 or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
         raise ValueError(f"mosaic: expected an even-sized 2-D array, got shape {mosaic.shape}")
+    top, left = (int(v) for v in masked_px)
+    if top % 2 or left % 2 or top < 0 or left < 0:
+        raise ValueError(f"masked_px: expected even margins >= 0 (whole CFA tiles), got {masked_px}")
+    rows, cols = mosaic.shape
+    if top or left:
+        levels = np.atleast_1d(np.asarray(black_level, dtype=np.float64)).ravel()
+        tile = np.broadcast_to(levels, (4,)).reshape(2, 2) if levels.size in (1, 4) else np.zeros((2, 2))
+        full = np.tile(np.rint(tile).astype(np.uint16), ((rows + top) // 2 + 1, (cols + left) // 2 + 1))
+        full = np.roll(full, (top, left), axis=(0, 1))[:rows + top, :cols + left].copy()
+        full[top:, left:] = mosaic
+        cfa = "".join(np.roll(np.array(list(cfa)).reshape(2, 2), (top, left), axis=(0, 1)).ravel())
+        mosaic = np.ascontiguousarray(full)
     cm = [v for row in color_matrix for v in row]
     tags = [
         (254, 4, 1, 0, True),                                   # NewSubfileType: main image
@@ -62,6 +78,7 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_l
         (50721, 10, 9, tuple(_rationals(cm, signed=True)), True),  # ColorMatrix1
         (50728, 5, 3, tuple(_rationals(as_shot_neutral, signed=False)), True),  # AsShotNeutral
         (50778, 3, 1, 21, True),                                # CalibrationIlluminant1: D65
+        *([(50829, 4, 4, (top, left, top + rows, left + cols), True)] if top or left else []),  # ActiveArea
         (271, 2, 0, "cdrf-lab", True),                          # Make
         (272, 2, 0, "simulated", True),                         # Model
     ]

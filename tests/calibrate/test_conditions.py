@@ -220,3 +220,25 @@ def test_off_axis_sphere_calibrates_and_warns_only_when_the_lens_bends_it(tmp_pa
     w = calibrate_session(bent).warnings
     assert any("off the optical axis" in x and "departs from the perspective ellipse" in x and "distortion" in x
                for x in w), w
+
+
+@pytest.mark.parametrize("cfa", ["RGGB", "BGGR", "GRBG", "GBRG"])
+def test_masked_borders_and_black_per_site_decode_to_the_image(tmp_path, cfa):
+    """A DNG with 8 masked rows and 16 masked columns (ActiveArea), four black levels and a 12-bit
+    white level, read through rawpy: calibrate's decoder returns the image alone, its CFA tile and
+    each photosite's black (the real files in ../shared/realdata carry four black levels too)."""
+    from acquire.sim.dng import write_dng
+    from calibrate.rawio import open_raw
+
+    rng = np.random.default_rng(0)
+    m = rng.integers(300, 4000, (40, 60)).astype(np.uint16)
+    blacks = (256, 258, 254, 260)
+    p = write_dng(tmp_path / "m.dng", m, black_level=blacks, white_level=4095, cfa=cfa, masked_px=(8, 16))
+    mos = open_raw(p)
+    assert np.array_equal(mos.mosaic, m)
+    assert "".join("RGB"[c] for c in mos.pattern.ravel()) == cfa
+    assert mos.black_dn.ravel().tolist() == list(blacks) and mos.white_level == 4095
+    frame = mos.frame()
+    assert np.allclose(frame.signal_dn, m - np.tile(np.array(blacks).reshape(2, 2), (20, 30)))
+    with pytest.raises(ValueError, match="even margins"):
+        write_dng(tmp_path / "odd.dng", m, black_level=256, white_level=4095, masked_px=(7, 3))
