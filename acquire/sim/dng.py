@@ -39,7 +39,7 @@ def _black_tags(black_level) -> list[tuple]:
 def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_level: int,
               as_shot_neutral=(1.0, 1.0, 1.0), color_matrix=DEFAULT_COLOR_MATRIX, exposure_s: float | None = None,
               camera_model: str = "cdrf-lab simulated camera", cfa: str = "RGGB",
-              masked_px: tuple[int, int] = (0, 0)) -> Path:
+              masked_px: tuple[int, int] = (0, 0), linearization: np.ndarray | None = None) -> Path:
     """Write ``mosaic`` (rows, cols) uint16 as an uncompressed DNG, whole or not at all.
 
     ``cfa``: the 2x2 tile row by row (RGGB, BGGR, GRBG, GBRG). ``black_level``: one level, or four
@@ -47,12 +47,22 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_l
     ``masked_px`` = (top, left): rows and columns of masked (optically black) photosites written
     before the image, at the black level, with ActiveArea naming the image; ``cfa`` is the tile at
     the image's corner (the file's CFAPattern, at the masked border's corner, is shifted to match).
+    ``linearization``: a LinearizationTable (increasing uint16, the linear value of each stored
+    code); ``mosaic`` holds linear values and each is stored as the code whose table value is the
+    nearest above or equal (a companded file: LibRaw applies the table when it decodes).
     """
     import tifffile
 
     mosaic = np.ascontiguousarray(mosaic, dtype=np.uint16)
     if mosaic.ndim != 2 or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
         raise ValueError(f"mosaic: expected an even-sized 2-D array, got shape {mosaic.shape}")
+    lin_tags = []
+    if linearization is not None:
+        table = np.asarray(linearization, dtype=np.uint16)
+        if table.ndim != 1 or table.size < 2 or np.any(np.diff(table.astype(np.int64)) <= 0):
+            raise ValueError("linearization: expected an increasing 1-D table of uint16")
+        mosaic = np.minimum(np.searchsorted(table, mosaic), table.size - 1).astype(np.uint16)
+        lin_tags = [(50712, 3, int(table.size), tuple(int(v) for v in table), True)]
     top, left = (int(v) for v in masked_px)
     if top % 2 or left % 2 or top < 0 or left < 0:
         raise ValueError(f"masked_px: expected even margins >= 0 (whole CFA tiles), got {masked_px}")
@@ -79,6 +89,7 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_l
         (50728, 5, 3, tuple(_rationals(as_shot_neutral, signed=False)), True),  # AsShotNeutral
         (50778, 3, 1, 21, True),                                # CalibrationIlluminant1: D65
         *([(50829, 4, 4, (top, left, top + rows, left + cols), True)] if top or left else []),  # ActiveArea
+        *lin_tags,                                              # LinearizationTable
         (271, 2, 0, "cdrf-lab", True),                          # Make
         (272, 2, 0, "simulated", True),                         # Model
     ]

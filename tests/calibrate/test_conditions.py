@@ -242,3 +242,19 @@ def test_masked_borders_and_black_per_site_decode_to_the_image(tmp_path, cfa):
     assert np.allclose(frame.signal_dn, m - np.tile(np.array(blacks).reshape(2, 2), (20, 30)))
     with pytest.raises(ValueError, match="even margins"):
         write_dng(tmp_path / "odd.dng", m, black_level=256, white_level=4095, masked_px=(7, 3))
+
+
+def test_linearization_table_is_applied_on_decode(tmp_path):
+    """A companded DNG (12-bit codes through a square-law LinearizationTable to 14-bit linear values):
+    calibrate's decoder sees the linear values (LibRaw applies the table), to within one code's step."""
+    from acquire.sim.dng import write_dng
+    from calibrate.rawio import open_raw
+
+    # the square law's distinct values (its first codes repeat 0, 1, ...): strictly increasing
+    table = np.unique(np.rint((np.arange(4096) / 4095.0) ** 2 * 16383).astype(np.uint16))
+    rng = np.random.default_rng(1)
+    linear = rng.integers(600, 16000, (40, 60)).astype(np.uint16)
+    p = write_dng(tmp_path / "c.dng", linear, black_level=512, white_level=16383, linearization=table)
+    got = open_raw(p).mosaic.astype(np.int64)
+    step = np.diff(table.astype(np.int64))[np.minimum(np.searchsorted(table, linear), table.size - 2)]
+    assert np.all(got >= linear) and np.all(got - linear <= step)
