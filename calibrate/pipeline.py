@@ -141,6 +141,21 @@ class Corrections:
     flat: np.ndarray | None
     read_noise_dn: float
     dark_means: dict = field(default_factory=dict)
+    hot_quads: np.ndarray | None = None     # (rows // 2, cols // 2) quads with a photosite clipped in a dark
+
+
+def _hot_quads(groups: dict) -> np.ndarray | None:
+    """Quads holding a photosite at the white level in a dark frame (a hot or stuck pixel: clipped in
+    every shot, but no sign of over-exposure), or None when no dark is held as its mosaic or none is hot."""
+    hot = None
+    for v in groups.values():
+        for mos in v:
+            m = np.asarray(mos.mosaic) >= mos.white_level
+            if m.any():
+                h, w = m.shape[0] // 2 * 2, m.shape[1] // 2 * 2
+                q = m[0:h:2, 0:w:2] | m[0:h:2, 1:w:2] | m[1:h:2, 0:w:2] | m[1:h:2, 1:w:2]
+                hot = q if hot is None else hot | q
+    return hot
 
 
 def _corrections(session: Session) -> Corrections:
@@ -183,7 +198,7 @@ def _corrections(session: Session) -> Corrections:
             raise UserError(str(session.shot_path(flats[0])), "flat field has dark or invalid regions "
                             f"(minimum gain {np.nanmin(flat):.3f}, limit 0.05)")
     return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise,
-                       dark_means={t: _mean_signal(d) for t, d in darks.items()})
+                       dark_means={t: _mean_signal(d) for t, d in darks.items()}, hot_quads=_hot_quads(groups))
 
 
 def _mean_signal(dark) -> float:
@@ -238,7 +253,8 @@ def _to_full_plane(fit: SphereFit, cam: PinholeCamera, radius_mm: float) -> Sphe
     from acquire.optics import conic_to_ellipse, sphere_conic
     (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(cam, fit.centre_mm, radius_mm))
     return replace(fit, ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
-                   rms_px=2 * fit.rms_px, edge_points_px=2 * fit.edge_points_px + 0.5)
+                   rms_px=2 * fit.rms_px, edge_points_px=2 * fit.edge_points_px + 0.5,
+                   edge_width_px=2 * fit.edge_width_px)
 
 
 def _pick_silhouette_frame(frames):
@@ -253,6 +269,12 @@ def _pick_silhouette_frame(frames):
         if f[2].saturated_count() < 0.02 * math.prod(f[2].shape):
             pick = f
     return pick
+
+
+#: the light direction from a highlight is warned about beyond this many of its standard errors
+#: (and beyond ``light_disagreement_limit_deg``); the leak, beyond its limit and this many errors
+LIGHT_SIGMA = 3.0
+LEAK_SIGMA = 3.0
 
 
 #: ``pixel_stride`` 0 (auto) samples every quad of a sphere's box up to about this many quads, and
@@ -383,7 +405,8 @@ def _linear(session: Session, shot: Shot, mos: RawMosaic, corr: Corrections, win
     return _subtract_dark(mos.frame(window), _exposure(shot, where), corr, where)
 
 
-def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts, stride):
+def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, ld, frame0, warnings, opts, stride,
+                  frame0_fit):
     """Decode and merge the parallel shots of one group and compare them with the cross ones."""
     from calibrate.color import camera_to_xyz_matrix, d65_xy
     from calibrate.polarization import check_polarization
@@ -402,15 +425,24 @@ def _polarization(session, spec, par_shots, corr, box, inside, cross_vals, geo, 
     if corr.flat is not None:
         y0, y1, x0, x1 = box
         par_vals = par_vals / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][inside][:, None]
+    # the normals are known as well as the outline: its centre and radius each to about the edge
+    # points' RMS (measured centre errors on the simulator: up to half of it), over its radius
+    r_px = max(float(frame0_fit.ellipse_axes_px[0]), 1.0)
+    normal_se = math.sqrt(2.0) * frame0_fit.rms_px / r_px
     try:
         chk = check_polarization(cross_vals, par_vals, geo["xy"], geo["normals"], geo["views"], ld,
-                                 to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy())
+                                 to_xyz=camera_to_xyz_matrix(frame0.color_matrix, frame0.wb), illuminant_xy=d65_xy(),
+                                 normal_stderr_rad=normal_se)
     except ValueError as exc:
         warnings.append(f"sphere {spec.id}: cross-polarization check not possible: {exc}")
         return None
-    if chk.light_disagreement_deg > opts.light_disagreement_limit_deg:
-        warnings.append(f"sphere {spec.id}: the highlight puts the light {chk.light_disagreement_deg:.2f} deg from "
-                        f"the session's direction (limit {opts.light_disagreement_limit_deg:g} deg)")
+    limit = max(opts.light_disagreement_limit_deg, LIGHT_SIGMA * chk.light_stderr_deg)
+    if chk.light_disagreement_deg > limit:
+        warnings.append(f"sphere {spec.id}: the highlight puts the light {chk.light_disagreement_deg:.2f} "
+                        f"+- {chk.light_stderr_deg:.2f} deg from the session's direction "
+                        f"({chk.light_disagreement_sigma:.1f} sigma; limit {limit:.2f} deg, the larger of "
+                        f"{opts.light_disagreement_limit_deg:g} deg and {LIGHT_SIGMA:g} sigma): measure the light's "
+                        "direction again and correct [light] direction in session.toml")
     return chk
 
 
@@ -501,12 +533,25 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
             preview_offset = (y0, x0)
         if k > 1:
             quads = [(rgb[::k, ::k], sat[::k, ::k]) for rgb, sat in quads]
+        # the brightest unclipped signal (clipped quads are NaN in ``green``); where some clipped, the
+        # sphere's peak is at least the white level
         peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
+        n_clipped = int(np.count_nonzero(quads[ip][1]))
         where = str(pick.path)
-        warnings += qa.check_exposure(peak, pick.white_dn, where=where)
-        warnings += qa.check_ambient(fit.background, peak, where=where)
+        gain = 1.0                                      # DN per electron is not known here: shot noise at 1 e/DN
+        warnings += qa.check_exposure(peak, pick.white_dn, where=where, clipped=n_clipped > 0,
+                                      peak_stderr_dn=math.sqrt(max(peak, 0.0) / gain + corr.read_noise_dn ** 2))
+        warnings += qa.check_ambient(fit.background, max(peak, pick.white_dn) if n_clipped else peak, where=where,
+                                     background_stderr=fit.background_stderr)
         off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
-        warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where)
+        # the distance is known as well as the outline's radius: to about the edge points' RMS
+        d_se = fit.distance_mm * fit.rms_px / max(float(fit.ellipse_axes_px[0]), 1.0)
+        stretch = None
+        if cam.distortion is None:      # the outline should be the perspective ellipse: is it bent?
+            stretch = qa.outline_stretch(fit.edge_points_px, fit.ellipse_centre_px, fit.ellipse_axes_px,
+                                         fit.ellipse_angle_deg)
+        warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where,
+                                      distance_stderr_mm=d_se, stretch_px=stretch)
         exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
         del quads
         merged = merge_exposures(exps, white_dn=pick.white_dn * pick.wb, read_noise_dn=corr.read_noise_dn)
@@ -519,15 +564,20 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         if preview is None:
             preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
             preview_offset = (y0, x0)
-        inside, theta, phi, geo = _pixel_angles(half, fit, box, spec.radius_mm, ld, opts.edge_margin_px / cam.focal_px,
+        # a soft edge mixes the background into the pixels within half its width: those are left out too
+        margin_px = opts.edge_margin_px + 0.5 * fit.edge_width_px
+        inside, theta, phi, geo = _pixel_angles(half, fit, box, spec.radius_mm, ld, margin_px / cam.focal_px,
                                                 stride=k)
         vals = rad[inside]
         par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
         if par and pol_check is None:
             pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld, pick, warnings, opts,
-                                      k)
+                                      k, fit)
         del frames
         clipped = merged.all_clipped[inside]
+        if corr.hot_quads is not None and corr.hot_quads.shape == (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
+            # hot pixels (clipped in a dark too) are left out like clipped ones, but are no over-exposure
+            clipped = clipped & ~corr.hot_quads[y0:y1 + 1:k, x0:x1 + 1:k][inside]
         if clipped.mean() > opts.clip_limit:
             if clipped.mean() > 0.5:
                 raise UserError(str(pick.path), f"sphere {spec.id}: {100 * clipped.mean():.0f}% of the sphere is "
@@ -604,7 +654,7 @@ def _occlusion(vals: np.ndarray, theta: np.ndarray, xy: np.ndarray, *, where: st
     frac = occluded.sum() / lit.sum()
     if frac > limit:
         warnings.append(f"{where}: {100 * frac:.1f}% of the lit side is at background level (limit "
-                        f"{100 * limit:.0f}%): occluded or shadowed? those pixels are left out")
+                        f"{100 * limit:.0f}%): occluded (a support, a cup?) or shadowed; those pixels are left out")
     if frac > limit:
         d = xy[occluded].mean(axis=0) - xy[lit & ~occluded].mean(axis=0)
         d = d / max(float(np.linalg.norm(d)), 1e-12)
@@ -651,7 +701,11 @@ def _profile(res: SphereResult, falloff: dict, opts: CalibrationOptions, alterna
                                min_phi_deg=min_phi, modelled=modelled, model_terms=terms)
     res.theta_measured_deg = (float(b.theta_edges_deg[lo]), float(b.theta_edges_deg[hi + 1]))
     where = f"sphere {res.spec.id}"
-    res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where)
+    for c in range(filled.shape[1]):
+        res.warnings += qa.check_theta_coverage(theta, count, res.theta_measured_deg, where=where,
+                                                values=filled[:, c], stderr=err[:, c], min_count=opts.min_count)
+        if res.warnings and "theta sector" in res.warnings[-1]:
+            break
     for c in range(filled.shape[1]):
         res.warnings += qa.check_profile_plausible(theta, filled[:, c], err[:, c], measured, where=where)
     if res.group_binned:
@@ -834,10 +888,10 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
         leak = float(np.sum(w * [c.leak for c in checks]) / w.sum())
         leak_se = float(1.0 / np.sqrt(w.sum()))
         lens_only = session.light_polarizer == "none"
-        if leak > options.leak_limit:
+        if leak > options.leak_limit and leak > LEAK_SIGMA * leak_se:
             warnings.append(f"{session.path}: cross-polarization leak {100 * leak:.2f}% +- {100 * leak_se:.2f}% of the "
                             f"specular reflection at the mirror direction, {len(checks)} sphere(s) (limit "
-                            f"{100 * options.leak_limit:.1f}%): "
+                            f"{100 * options.leak_limit:.1f}%, and {LEAK_SIGMA:g} sigma): "
                             + ("the session has a polarizer on the lens only, which removes the reflection only near "
                                "Brewster's angle; put a linear polarizer on the light, crossed with the lens'"
                                if lens_only else "check that the light's polarizer is crossed with the lens'"))

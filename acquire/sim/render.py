@@ -144,6 +144,22 @@ class Sensor:
     read_noise_dn: float = 2.0
     sensitivity_rgb: tuple[float, float, float] = (0.55, 1.0, 0.75)
     dn_per_radiance_s: float = 240000.0
+    cfa: str = "RGGB"                    # the 2x2 tile read row by row: RGGB, BGGR, GRBG or GBRG
+    black_levels_dn: tuple | None = None  # per photosite of the tile (row by row), else black_level_dn
+
+    @property
+    def pattern(self) -> np.ndarray:
+        """Channel (0 R, 1 G, 2 B) of the 2x2 CFA tile."""
+        if self.cfa not in ("RGGB", "BGGR", "GRBG", "GBRG"):
+            raise ValueError(f"cfa: expected RGGB, BGGR, GRBG or GBRG, got {self.cfa!r}")
+        return np.array(["RGB".index(c) for c in self.cfa], dtype=np.int8).reshape(2, 2)
+
+    @property
+    def black_tile_dn(self) -> np.ndarray:
+        """The black level (2, 2) of each photosite of the tile."""
+        if self.black_levels_dn is None:
+            return np.full((2, 2), float(self.black_level_dn))
+        return np.asarray(self.black_levels_dn, dtype=np.float64).reshape(2, 2)
 
     @property
     def as_shot_neutral(self) -> tuple[float, float, float]:
@@ -161,16 +177,115 @@ def bayer_channel_index(rows: int, cols: int) -> np.ndarray:
 
 def expose(radiance: np.ndarray, *, exposure_s: float, sensor: Sensor, rng: np.random.Generator,
            dark_current_dn_per_s: float = 0.0) -> np.ndarray:
-    """A raw RGGB mosaic (rows, cols) uint16 from a radiance image (rows, cols, 3): noise, black level, clipping."""
+    """A raw mosaic (rows, cols) uint16 (the sensor's CFA) from a radiance image (rows, cols, 3): noise, black level, clipping."""
     rows, cols = radiance.shape[:2]
     if rows % 2 or cols % 2:
         raise ValueError(f"radiance: expected even image dimensions, got {rows}x{cols}")
-    ch = bayer_channel_index(rows, cols)
+    ch = bayer_channel_index(rows, cols) if sensor.cfa == "RGGB" else np.tile(sensor.pattern, (rows // 2, cols // 2))
     sens = np.asarray(sensor.sensitivity_rgb)[ch]
     signal_dn = np.take_along_axis(radiance, ch[..., None].astype(np.intp), axis=2)[..., 0]
     signal_dn = np.maximum(signal_dn, 0.0) * sens * exposure_s * sensor.dn_per_radiance_s
     signal_dn = signal_dn + dark_current_dn_per_s * exposure_s
     electrons = rng.poisson(signal_dn * sensor.gain_e_per_dn)
     dn = electrons / sensor.gain_e_per_dn + rng.normal(0.0, sensor.read_noise_dn, size=signal_dn.shape)
-    dn = np.rint(dn + sensor.black_level_dn)
+    black = sensor.black_level_dn if sensor.black_levels_dn is None else np.tile(sensor.black_tile_dn,
+                                                                              (rows // 2, cols // 2))
+    dn = np.rint(dn + black)
     return np.clip(dn, 0, sensor.white_level_dn).astype(np.uint16)
+
+
+def disc_kernel(diameter_px: float, *, supersample: int = 8) -> np.ndarray:
+    """A thin lens' defocus blur: a uniform disc (the circle of confusion) of ``diameter_px``,
+    area-sampled on the pixel grid (``supersample`` sub-pixels a side), summing to 1.
+
+    A straight edge blurred by it rises from 0 to 1 over ``diameter_px`` (its edge width).
+    """
+    r = 0.5 * float(diameter_px)
+    n = int(np.ceil(r + 0.5))
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    g = np.arange(-n, n + 1, dtype=np.float64)
+    sy = (g[:, None] + offs[None, :]).ravel()
+    inside = (sy[:, None] ** 2 + sy[None, :] ** 2) <= r * r
+    k = inside.reshape(2 * n + 1, supersample, 2 * n + 1, supersample).mean(axis=(1, 3))
+    return k / k.sum()
+
+
+def defocus(radiance: np.ndarray, diameter_px: float, *, background: float = 0.0) -> np.ndarray:
+    """``radiance`` (rows, cols, 3) seen through a defocused thin lens: each channel convolved with
+    :func:`disc_kernel` (light is conserved; the frame's edge is padded with ``background``).
+
+    Only the part that differs from ``background`` is convolved (its bounding box, padded by the
+    kernel), so a sphere in a 24 MP frame costs its own size, not the frame's.
+    """
+    if diameter_px <= 1e-9:
+        return radiance
+    from scipy.signal import fftconvolve
+
+    k = disc_kernel(diameter_px)
+    n = k.shape[0] // 2
+    diff = np.any(radiance != background, axis=2)
+    if not diff.any():
+        return radiance
+    rows, cols = np.nonzero(diff.any(axis=1))[0], np.nonzero(diff.any(axis=0))[0]
+    y0, y1 = max(rows[0] - n, 0), min(rows[-1] + n + 1, radiance.shape[0])
+    x0, x1 = max(cols[0] - n, 0), min(cols[-1] + n + 1, radiance.shape[1])
+    out = radiance.copy()
+    part = radiance[y0:y1, x0:x1] - background
+    part = np.pad(part, ((n, n), (n, n), (0, 0)))
+    for c in range(radiance.shape[2]):
+        out[y0:y1, x0:x1, c] = fftconvolve(part[..., c], k, mode="valid") + background
+    return out
+
+
+def coverage(camera: PinholeCamera, centre_mm, radius_mm: float) -> np.ndarray:
+    """Fraction (rows, cols) of each pixel the sphere's silhouette covers: a linear ramp over one
+    pixel of the angular distance to the silhouette cone (the edge's partial-area value, closely)."""
+    c = np.asarray(centre_mm, dtype=np.float64)
+    ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
+    ang = angle_between(camera.rays(xs, ys), np.broadcast_to(c / np.linalg.norm(c), (*xs.shape, 3)))
+    beta = np.arcsin(radius_mm / np.linalg.norm(c))
+    return np.clip(0.5 + (beta - ang) * camera.focal_px, 0.0, 1.0)
+
+
+def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None = None, centre_mm=None,
+                     radius_mm: float | None = None) -> np.ndarray:
+    """The conditions of ``config`` (a SimConfig) applied to a sphere's radiance image, in the order
+    light meets them: a background that is not black behind the sphere (``background_level``), a
+    support hiding the bottom of the sphere (``support_cover``: the fraction of the outline's
+    height a cup in front of it hides, at radiance ``support_level``), the lens' defocus
+    (``defocus_px``) and vignetting (``vignetting``: the fraction of light lost in the frame's
+    corners, falling as the square of the distance from the centre). Returns ``radiance`` itself
+    when all are off (the default: the clean world, bit for bit).
+    """
+    bg = getattr(config, "background_level", 0.0)
+    cover = getattr(config, "support_cover", 0.0)
+    if (bg or cover) and camera is not None:
+        cov = coverage(camera, centre_mm, radius_mm)
+        radiance = radiance + (bg * (1.0 - cov))[..., None]
+        if cover:
+            c = np.asarray(centre_mm, dtype=np.float64)
+            (cx, cy), r = camera.project(c), camera.focal_px * np.tan(np.arcsin(radius_mm / np.linalg.norm(c)))
+            top = cy + r * (1.0 - 2.0 * cover)           # the cup's rim, a straight line across the sphere
+            ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
+            cup = np.clip(ys - top + 0.5, 0.0, 1.0) * (np.abs(xs - cx) < 1.15 * r)
+            radiance = radiance * (1.0 - cup[..., None]) + (getattr(config, "support_level", 0.0) * cup)[..., None]
+    if getattr(config, "defocus_px", 0.0):
+        radiance = defocus(radiance, config.defocus_px, background=config.ambient + bg)
+    vig = getattr(config, "vignetting", 0.0)
+    if vig and camera is not None:
+        ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
+        rr = ((xs - camera.cx) ** 2 + (ys - camera.cy) ** 2) / (camera.cx ** 2 + camera.cy ** 2)
+        radiance = radiance * (1.0 - vig * rr)[..., None]
+    return radiance
+
+
+def sensor_defects(mosaic: np.ndarray, config, *, white_level_dn: int) -> np.ndarray:
+    """Hot pixels (``hot_pixels`` photosites stuck at the white level, the same in every shot: drawn
+    from the session seed) in a raw mosaic; returns ``mosaic`` itself when there are none."""
+    n = int(getattr(config, "hot_pixels", 0))
+    if not n:
+        return mosaic
+    rng = np.random.default_rng([config.seed, 11])
+    out = mosaic.copy()
+    out[rng.integers(0, mosaic.shape[0], n), rng.integers(0, mosaic.shape[1], n)] = white_level_dn
+    return out

@@ -18,7 +18,7 @@ from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
-from acquire.sim.render import Sensor, Specular, expose, render_sphere
+from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere, sensor_defects
 from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
 
 SIM_FILE = "simulation.json"
@@ -50,6 +50,13 @@ class SimConfig:
     physics: str = "dipole"              # "dipole" (dipole + single scattering) or "mc" (Monte Carlo tables)
     mc_medium: str = "wax"               # physics "mc": a medium of acquire.sim.media (its own eta and g)
     mc_tables_dir: str | None = None     # physics "mc": folder of <medium>.npz (default acquire/sim/mc_tables)
+    # conditions of a real rig (acquire/sim/render.py), all off by default
+    defocus_px: float = 0.0              # thin-lens defocus: circle of confusion's diameter = edge width, px
+    background_level: float = 0.0        # radiance behind the sphere (a grey cloth, a visible turntable)
+    support_cover: float = 0.0           # fraction of the outline's height a cup in front hides, from below
+    support_level: float = 0.0           # the cup's radiance
+    vignetting: float = 0.0              # light lost in the frame's corners (fraction)
+    hot_pixels: int = 0                  # photosites stuck at the white level
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":
@@ -155,9 +162,10 @@ class SimWorld:
             from acquire.sim.tile import render_world_tile
             angle = turntable_deg if turntable_deg is not None else self.state.get("angle_deg", 0.0)
             return render_world_tile(self, sid, angle, ld)
-        return render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
-                             light_dir=ld, model=self.model(sid), specular=self.specular,
-                             polarization=self.state["polarization"], ambient=self.config.ambient)
+        img = render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
+                            light_dir=ld, model=self.model(sid), specular=self.specular,
+                            polarization=self.state["polarization"], ambient=self.config.ambient)
+        return apply_conditions(img, self.config, cam, self.config.centres_mm[sid], self.session.sphere(sid).radius_mm)
 
     def shot_rng(self, dest: Path) -> np.random.Generator:
         """A generator seeded by the session seed and the file name: a retake after a crash is identical."""
@@ -218,7 +226,10 @@ class SimCamera:
         rad = self.world.radiance_image(ld, getattr(shot, "turntable_deg", None))
         mosaic = expose(rad, exposure_s=exposure_s, sensor=self.world.sensor, rng=self.world.shot_rng(Path(dest)),
                         dark_current_dn_per_s=self.world.config.dark_current_dn_per_s)
-        return write_dng(dest, mosaic, black_level=self.world.sensor.black_level_dn,
+        mosaic = sensor_defects(mosaic, self.world.config, white_level_dn=self.world.sensor.white_level_dn)
+        sensor = self.world.sensor
+        return write_dng(dest, mosaic, cfa=sensor.cfa,
+                         black_level=sensor.black_level_dn if sensor.black_levels_dn is None else sensor.black_levels_dn,
                          white_level=self.world.sensor.white_level_dn,
                          as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s, iso=100)
 
