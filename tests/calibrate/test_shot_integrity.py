@@ -98,7 +98,8 @@ def test_rounding_of_the_camera_is_not_a_contradiction(s, capsys):
 
 def test_flipped_bytes_mid_file_are_caught_by_the_sha256(s, capsys):
     p = s / "raw" / "r30_cross_250ms.dng"
-    data = bytearray(p.read_bytes())
+    original = p.read_bytes()
+    data = bytearray(original)
     mid = len(data) // 2
     data[mid - 2048:mid + 2048] = bytes(b ^ 0xFF for b in data[mid - 2048:mid + 2048])
     p.write_bytes(bytes(data))
@@ -106,6 +107,15 @@ def test_flipped_bytes_mid_file_are_caught_by_the_sha256(s, capsys):
     rc = _calibrate(s)
     user_error_line(rc, capsys, "r30_cross_250ms.dng", "sha256", "journal.jsonl recorded")
     assert _hashes(s) == before and not (s / "calib").exists()
+    # waived, a file with a few changed bytes is used (4 KiB of garbage across the sphere leaves too few
+    # usable pixels since hot and clipped photosites are left out: a refusal of its own); 64 bytes in the
+    # last rows (background) change the hash as surely
+    p.write_bytes(original)
+    tail = bytearray(original)
+    tail[-4096:-4032] = bytes(b ^ 0xFF for b in tail[-4096:-4032])
+    p.write_bytes(bytes(tail))
+    assert _calibrate(s) == 1
+    capsys.readouterr()
     assert _calibrate(s, "--accept-changed-files") == 0
     summary = json.loads((s / "calib" / "summary.json").read_text())
     assert [w["check"] for w in summary["waived_checks"]] == ["changed_file"]
