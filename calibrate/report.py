@@ -86,6 +86,9 @@ def render_figures(result, built, *, dpi: int = DPI) -> dict[str, bytes]:
     out["coverage"] = _png(_coverage_figure(result), dpi)
     out["lut"] = _png(_lut_figure(result, built), dpi)
     out["beta"] = _png(_beta_figure(result), dpi)
+    budget = trust_budget(built)
+    if budget is not None:
+        out["trust"] = _png(_trust_figure(result, built, budget), dpi)
     return out
 
 
@@ -626,6 +629,274 @@ def _lut_figure(result, built):
     return fig
 
 
+# --------------------------------------------------------------------------- 4c. how far the LUT can be trusted
+#: The budget's terms (``lut.build.BuiltLut.sigma_terms``), in the order shown, with what each is in plain words.
+BUDGET_TERMS = {
+    "pixel": "pixel noise: the photographs' shot and read noise, averaged over the pixels of each θ bin",
+    "view_model_and_fill": "the view model (where a θ was seen only obliquely, its φ = 0 value is inferred) and "
+                           "the spline that fills the θ ends no sphere showed",
+    "flat_limit": "the flat limit κ = 0: how the flat row's brightness was set",
+    "interpolation": "interpolation across κ between the measured spheres (two splines' disagreement)",
+}
+BUDGET_COLOURS = {"pixel": "#4c72b0", "view_model_and_fill": "#dd8452", "flat_limit": "#8172b3",
+                  "interpolation": "#55a868"}
+#: Mask classes as ``lut.build.uncertainty_budget`` names them (its ``by_mask`` keys) -> (code, words)
+BUDGET_CLASSES = {"measured": (0, "measured"), "view_model": (3, "seen only obliquely (on the view model)"),
+                  "filled": (1, "filled"), "extrapolated": (2, "extrapolated")}
+#: lut.build.uncertainty_budget's strong cells: value >= this times the row's maximum
+STRONG_FRACTION = 0.05
+#: bench/bench_mc_accuracy.py (Monte Carlo wax, 640 px): the share of strong cells whose truth lies
+#: within 2 lut_sigma, one light at 90 deg and a 5-angle light sweep (the target is 90 %)
+MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.26, 0.69
+SWEEP_COMMAND, TILE_COMMAND = "acquire plan --light-angles 30 60 90 120 150", "acquire plan --tile 30"
+#: a term is said to dominate where it holds at least this share of the variance (sigma^2 / value^2)
+DOMINANT_SHARE = 0.5
+
+
+def trust_budget(built) -> dict | None:
+    """The budget as the report shows it, from ``built`` alone (``lut.build.BuiltLut``; nothing recomputed).
+
+    Overall figures are ``built.report["uncertainty"]`` as the build wrote them. Per mask class and
+    term, and the shares, come from ``built.sigma_terms`` on the build's own strong cells (value at
+    least 5 % of its row's maximum): per class, each term's median sigma / value, and its share of
+    the variance, the mean of (sigma_term / value)^2 over the class's strong cells divided by the
+    sum over the terms (the terms add in quadrature, so the shares add up to 1).
+
+    Returns None where the build carries no budget (``sigma_terms`` empty or no ``uncertainty``).
+    """
+    unc = (getattr(built, "report", None) or {}).get("uncertainty")
+    terms = getattr(built, "sigma_terms", None) or {}
+    if not unc or not terms:
+        return None
+    v = np.asarray(built.lut.values, dtype=np.float64).mean(axis=2)
+    strong = v >= STRONG_FRACTION * np.maximum(v.max(axis=1, keepdims=True), 1e-300)
+    mask = np.asarray(built.mask)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        rel = {n: np.where(strong, np.asarray(t, dtype=np.float64).mean(axis=2) / np.maximum(v, 1e-300), np.nan)
+               for n, t in terms.items()}
+    names = [n for n in BUDGET_TERMS if n in rel] + [n for n in rel if n not in BUDGET_TERMS]
+    classes = {}
+    for key, (code, _) in BUDGET_CLASSES.items():
+        sel = strong & (mask == code)
+        if not sel.any():
+            continue
+        msq = {n: float(np.mean(rel[n][sel] ** 2)) for n in names}
+        tot = sum(msq.values())
+        classes[key] = {"cells": int(sel.sum()),
+                        "median_rel": {n: float(np.median(rel[n][sel])) for n in names},
+                        "share": {n: (msq[n] / tot if tot > 0 else 0.0) for n in names},
+                        "variance_sum": float(np.sum(sum(rel[n][sel] ** 2 for n in names)))}
+    msq = {n: float(np.mean(rel[n][strong] ** 2)) if strong.any() else 0.0 for n in names}
+    tot = sum(msq.values())
+    all_var = sum(c["variance_sum"] for c in classes.values())
+    return {"names": names, "uncertainty": unc, "classes": classes,
+            "share": {n: (msq[n] / tot if tot > 0 else 0.0) for n in names},
+            "class_variance_share": {k: (c["variance_sum"] / all_var if all_var > 0 else 0.0)
+                                     for k, c in classes.items()},
+            "strong": strong, "total_rel": np.sqrt(sum(r ** 2 for r in rel.values())),
+            "interp_var_by_row": (np.nansum(rel["interpolation"] ** 2, axis=1) if "interpolation" in rel
+                                  else np.zeros(v.shape[0]))}
+
+
+def _pct(x, fmt: str = ".3g") -> str:
+    """A relative figure as a percentage (``0.0123`` -> ``1.23 %``); a dash where there is none."""
+    if x is None:
+        return "—"
+    xf = float(x)
+    return f"{100 * xf:{fmt}} %" if math.isfinite(xf) else "—"
+
+
+def _trust_figure(result, built, budget):
+    """(a) sigma / value over the LUT, strong cells only (the LUT image's axes); (b) each term's share
+    of the variance per mask class, a stacked bar each."""
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import NullLocator
+    lut = built.lut
+    kap = np.asarray(lut.kappa_centres_per_mm(), dtype=np.float64)
+    th = np.degrees(np.asarray(lut.theta_centres_rad(), dtype=np.float64))
+    dk = (kap[1] - kap[0]) if kap.size > 1 else (lut.kappa_max_per_mm - lut.kappa_min_per_mm)
+    dt = (th[1] - th[0]) if th.size > 1 else 180.0
+    extent = (th[0] - dt / 2, th[-1] + dt / 2, kap[0] - dk / 2, kap[-1] + dk / 2)
+    fig = _figure(12.5, 3.7)
+    ax = fig.add_axes((0.055, 0.13, 0.46, 0.79))
+    cax = fig.add_axes((0.525, 0.13, 0.012, 0.79))
+    axb = fig.add_axes((0.72, 0.13, 0.265, 0.6))
+    rel = np.where(budget["strong"], budget["total_rel"], np.nan)
+    fin = rel[np.isfinite(rel) & (rel > 0)]
+    lo, hi = (float(np.percentile(fin, 1)), float(fin.max())) if fin.size else (1e-4, 1e-2)
+    lo = min(max(lo, 1e-5), hi / 1.01) if hi > 0 else 1e-5
+    ax.set_facecolor("0.85")
+    im = ax.imshow(100 * np.clip(rel, lo, None), cmap="magma_r", norm=LogNorm(vmin=100 * lo, vmax=100 * max(hi, lo * 1.01)),
+                   extent=extent, origin="lower", aspect="auto", interpolation="nearest")
+    cb = fig.colorbar(im, cax=cax)
+    ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100) if 100 * lo <= t <= 100 * hi]
+    if ticks:
+        cb.set_ticks(ticks, labels=[f"{t:g}" for t in ticks])
+        cb.ax.yaxis.set_minor_locator(NullLocator())
+    cb.set_label("σ / value (%)", fontsize=8)
+    cb.ax.tick_params(labelsize=7)
+    for k in lut.measured_kappa_per_mm:
+        ax.axhline(k, color="k", lw=0.5, ls=":", alpha=0.6)
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_xticks(range(0, 181, 30))
+    ax.set_xlabel("θ (°)")
+    ax.set_ylabel("κ = 1/r (1/mm)")
+    ax.tick_params(labelsize=7)
+    ax.set_title(f"total relative uncertainty σ / value (grey: value < {100 * STRONG_FRACTION:g} % of its row's "
+                 "maximum)", fontsize=9, y=1.0)
+    keys = [k for k in BUDGET_CLASSES if k in budget["classes"]]
+    labels = [f"{BUDGET_CLASSES[k][1].replace(' (on the view model)', chr(10) + '(on the view model)')}\n"
+              f"{budget['classes'][k]['cells']} cells" for k in keys]
+    left = np.zeros(len(keys))
+    for n in budget["names"]:
+        w = np.array([budget["classes"][k]["share"][n] for k in keys])
+        axb.barh(range(len(keys)), 100 * w, left=100 * left, color=BUDGET_COLOURS.get(n, "0.5"), height=0.6)
+        left += w
+    axb.set_yticks(range(len(keys)))
+    axb.set_yticklabels(labels, fontsize=7)
+    axb.invert_yaxis()
+    axb.set_xlim(0, 100)
+    axb.set_xlabel("share of the variance (σ² / value²), %", fontsize=8)
+    axb.tick_params(labelsize=7)
+    axb.grid(axis="x", alpha=0.3, lw=0.5)
+    axb.legend(handles=[Patch(color=BUDGET_COLOURS.get(n, "0.5"), label=n.replace("_", " ")) for n in budget["names"]],
+               fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncols=2, frameon=False)
+    axb.set_title("which term the uncertainty comes from", fontsize=9, y=1.2)
+    return fig
+
+
+def _trust_advice(result, built, budget) -> tuple[list[Markup], list[tuple[str, Markup]]]:
+    """(what the numbers say, [(kind, what would tighten it)]), every sentence derived from ``budget``,
+    the flat limit of ``built.report`` and the session (light directions, exposures); values escaped."""
+    unc = budget["uncertainty"]
+    tot = (unc.get("terms") or {}).get("total") or {}
+    classes, share, cvs = budget["classes"], budget["share"], budget["class_variance_share"]
+    flat = (built.report or {}).get("flat_limit") or {}
+    one_light = all(int(getattr(s, "light_directions", 1)) <= 1 for s in result.spheres)
+    n_strong = int(unc.get("strong_cells", 0))
+    said, advice = [], []
+    said.append(Markup("Over the {} strong cells (value at least {} % of its row's maximum) the stated relative "
+                       "uncertainty (1 σ) is <b>{}</b> at the median; 90 % of them are within <b>{}</b>.").format(
+        n_strong, f"{100 * STRONG_FRACTION:g}", _pct(tot.get("median_rel")), _pct(tot.get("p90_rel"))))
+    if cvs:
+        worst = max(cvs, key=cvs.get)
+        c = classes[worst]
+        said.append(Markup("Most of it ({} of the variance) sits in the <b>{}</b> cells ({} cells, median {}).").format(
+            _pct(cvs[worst], ".0f"), BUDGET_CLASSES[worst][1], c["cells"],
+            _pct((unc.get("by_mask") or {}).get(worst, {}).get("median_rel"))))
+    if share:
+        top = max(share, key=share.get)
+        said.append(Markup("The largest term is <b>{}</b>, {} of the variance over the strong cells.").format(
+            top.replace("_", " "), _pct(share[top], ".0f")))
+    vm = classes.get("view_model")
+    vm_frac = vm["cells"] / n_strong if vm and n_strong else 0.0
+    if one_light:
+        said.append(Markup('<b class="bad">Not in the budget:</b> this session has one light direction, so {} of the '
+                           "strong cells ({} cells) rest on the view model, and the view model's tilt part (the view "
+                           "leaning towards or away from the light, not a function of φ alone; it darkens the back of "
+                           "small spheres by up to 20–25 % seen obliquely) cannot be measured with one light and is "
+                           "not in σ. Cells on the view model may be off by more than stated: on Monte Carlo wax "
+                           "(bench/bench_mc_accuracy.py) the truth lay within 2 σ in only {} of the strong cells "
+                           "with one light, and {} with a 5-angle sweep (the aim is 90 %).").format(
+            _pct(vm_frac, ".0f"), vm["cells"] if vm else 0, _pct(MC_WITHIN_2SIGMA_ONE_LIGHT, ".0f"),
+            _pct(MC_WITHIN_2SIGMA_SWEEP, ".0f")))
+    else:
+        said.append(Markup("This session has a light-angle sweep, so the view model's tilt part is measured. Even so, "
+                           "on Monte Carlo wax (bench/bench_mc_accuracy.py) the truth lay within 2 σ in {} of the strong "
+                           "cells with a 5-angle sweep (the aim is 90 %): read σ as a lower bound.").format(
+            _pct(MC_WITHIN_2SIGMA_SWEEP, ".0f")))
+    # what would tighten it, in the order of what it would gain
+    if one_light and vm:
+        most = cvs and max(cvs, key=cvs.get) == "view_model"
+        advice.append(("sweep", Markup("<b>A light-angle sweep</b> (<code>{}</code>): {} of the strong cells were "
+                                       "seen only obliquely{}; a sweep sees every θ near the normal and measures the "
+                                       "view model's tilt part that this budget leaves out.").format(
+            SWEEP_COMMAND, _pct(vm_frac, ".0f"),
+            Markup(" and hold most of the stated uncertainty") if most else "")))
+    method = str(flat.get("method", "?"))
+    if method != "measured":
+        srel = np.atleast_1d(np.asarray(flat.get("sigma_rel", [math.nan]), dtype=np.float64))
+        how = {"trend": "from the trend of the spheres' total brightness across κ",
+               "energy": "from the flattest sphere's total brightness, which reads high on real media"}.get(method)
+        advice.append(("tile", Markup("<b>A flat tile of the material</b> (<code>{}</code>): κ = 0 was set {} "
+                                      "(± {}); a tile measures that row instead.").format(
+            TILE_COMMAND, how or Markup("by <b>{}</b>").format(method), _pct(float(np.max(srel)) if srel.size else None))))
+    if share.get("pixel", 0.0) >= DOMINANT_SHARE:
+        exps = sorted({float(s.exposure_s) for s in result.session.shots
+                       if getattr(s, "kind", "light") == "light" and getattr(s, "exposure_s", None)})
+        now = ", ".join(f"{e:g}" for e in exps) or "?"
+        longer = " ".join(f"{e:g}" for e in ([exps[-1], 4 * exps[-1], 16 * exps[-1]] if exps else [0.25, 1, 4]))
+        advice.append(("exposure", Markup("<b>Longer exposures or a bracket</b> (<code>acquire plan --exposures {}"
+                                          "</code>; now {} s): pixel noise holds {} of the variance.").format(
+            longer, now, _pct(share["pixel"], ".0f"))))
+    if share.get("interpolation", 0.0) >= DOMINANT_SHARE:
+        k = np.sort(np.asarray(built.lut.measured_kappa_per_mm, dtype=np.float64))
+        k = np.concatenate([[0.0], k]) if k.size and k[0] > 0 else k
+        t = budget["interp_var_by_row"]
+        if k.size >= 2 and np.nansum(t) > 0:
+            # the gap between two knots that holds the most interpolation variance
+            kap = np.asarray(built.lut.kappa_centres_per_mm(), dtype=np.float64)
+            gap = np.clip(np.searchsorted(k, kap, side="right") - 1, 0, k.size - 2)
+            i = int(np.argmax([np.nansum(t[gap == g]) for g in range(k.size - 1)]))
+            r_mid = 2.0 / (k[i] + k[i + 1])
+            advice.append(("sphere", Markup("<b>Another sphere</b> of about r = {} mm (κ midway between {} and {} /mm, "
+                                            "the gap where the interpolation across κ, {} of the variance, is "
+                                            "largest){}.").format(
+                f"{r_mid:.0f}", f"{k[i]:.4f}", f"{k[i + 1]:.4f}", _pct(share["interpolation"], ".0f"),
+                Markup(": the gap next to the flat limit, where two splines through the same rows disagree most")
+                if k[i] == 0.0 else "")))
+    ext = classes.get("extrapolated")
+    if ext and cvs.get("extrapolated", 0.0) >= 0.25:
+        small = min(result.spheres, key=lambda s: s.spec.radius_mm)
+        advice.append(("smaller", Markup("<b>A smaller sphere</b> than {} (r = {} mm): the {} extrapolated cells above "
+                                         "it hold {} of the variance.").format(
+            small.spec.id, f"{small.spec.radius_mm:g}", ext["cells"], _pct(cvs["extrapolated"], ".0f"))))
+    return said, advice
+
+
+def trust_section(result, built, figs: dict[str, bytes]) -> str:
+    """The report's section "How far the LUT can be trusted" (HTML text, every value escaped)."""
+    budget = trust_budget(built)
+    head = '<h2 id="trust">How far the LUT can be trusted</h2>'
+    if budget is None:
+        return head + '<p class="note">This LUT build carries no uncertainty budget.</p>'
+    unc = budget["uncertainty"]
+    said, advice = _trust_advice(result, built, budget)
+    keys = [k for k in BUDGET_CLASSES if k in budget["classes"]]
+    by_mask = unc.get("by_mask") or {}
+    header = (["term", "what it is", "median σ / value", "90th percentile"]
+              + [f"median: {BUDGET_CLASSES[k][1]}" for k in keys])
+    rows = []
+    for n in budget["names"]:
+        st = (unc.get("terms") or {}).get(n) or {}
+        rows.append([_e(n), _e(BUDGET_TERMS.get(n, "—")), _pct(st.get("median_rel")), _pct(st.get("p90_rel"))]
+                    + [_pct(budget["classes"][k]["median_rel"][n]) for k in keys])
+    st = (unc.get("terms") or {}).get("total") or {}
+    rows.append([Markup("<b>total</b>"), _e("root sum of squares of the terms (lut_sigma.exr)"),
+                 _pct(st.get("median_rel")), _pct(st.get("p90_rel"))]
+                + [_pct(by_mask.get(k, {}).get("median_rel")) for k in keys])
+    rows.append(["cells", _e("strong cells (value ≥ 5 % of its row's maximum)"), _e(unc.get("strong_cells", "—")), ""]
+                + [_e(budget["classes"][k]["cells"]) for k in keys])
+    flat = (built.report or {}).get("flat_limit") or {}
+    alts = flat.get("alternatives_rel") or {}
+    alt_text = ", ".join(f"{n}: {', '.join(_num(x, '.4f') for x in np.atleast_1d(a))}" for n, a in alts.items())
+    frows = [["how κ = 0 was set", _e(flat.get("method", "—"))],
+             ["checked against", _e(flat.get("checked_against") or "—")],
+             ["relative uncertainty of the flat row", _e(", ".join(_pct(x) for x in np.atleast_1d(flat.get("sigma_rel", []))) or "—")],
+             ["the estimates, relative to the one used", _e(alt_text or "—")]]
+    out = [head, '<p class="note">Every LUT cell carries a standard uncertainty σ (lut_sigma.exr), the root sum of '
+           'squares of the terms below. Figures are σ / value over the strong cells; per mask class as in the LUT\'s '
+           'mask. Left: σ / value over the LUT (same axes as the LUT image); right: each term\'s share of σ² per '
+           'class.</p>',
+           _img(figs["trust"], "relative uncertainty map and budget shares"),
+           '<div id="trust-budget">' + _table(header, rows, left=2) + "</div>",
+           '<div id="trust-flat">' + _table(["flat limit (κ = 0)", "value"], frows, left=1) + "</div>",
+           str(_template().module.trust(said, advice))]
+    return "".join(out)
+
+
 # --------------------------------------------------------------------------- 5. beta
 def _beta_rows(result):
     rows = []
@@ -760,7 +1031,7 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
         built.lut.width, built.lut.height, _num(built.lut.kappa_min_per_mm, "g"), _num(built.lut.kappa_max_per_mm, "g"),
         built.report.get("method", "?"))))
     out.append('<nav><a href="#spheres">Spheres</a><a href="#profiles">θ profiles</a>'
-               '<a href="#falloff">View falloff</a><a href="#lut">LUT</a><a href="#beta">β (Table 1)</a>'
+               '<a href="#falloff">View falloff</a><a href="#lut">LUT</a><a href="#trust">Trust</a><a href="#beta">β (Table 1)</a>'
                '<a href="#qa">QA flags</a><a href="#settings">Settings</a></nav>')
 
     # 1. spheres
@@ -842,6 +1113,9 @@ def _html_page(result, built, figs: dict[str, bytes]) -> str:
          f"{_num(100 * np.median(meas_rel), '.2g')} %" if meas_rel.size else "—"],
         ["notes", _e("; ".join(rep.get("notes", [])) or "—")],
     ], left=1))
+
+    # 4c. how far the LUT can be trusted
+    out.append(trust_section(result, built, figs))
 
     # 5. beta
     out.append('<h2 id="beta">β per sphere (Table 1)</h2><p class="note">β is the half-angle the sphere subtends '
