@@ -15,7 +15,7 @@ from calibrate.report import PAPER_TABLE1, render_figures, write_report
 from lut.products import build_products
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-SECTIONS = ("spheres", "profiles", "falloff", "lut", "beta", "qa", "settings")
+SECTIONS = ("spheres", "profiles", "falloff", "lut", "trust", "beta", "qa", "settings")
 
 
 class _Page(HTMLParser):
@@ -117,7 +117,7 @@ def test_report_is_self_contained_and_complete(sample, tmp_path):
     ids = {a.get("id") for _, a in page.tags}
     assert set(SECTIONS) <= ids
     pngs = _assert_self_contained(page)
-    assert len(pngs) == len(result.spheres) + 6     # spheres, 2 profile figures, falloff, coverage, LUT, beta
+    assert len(pngs) == len(result.spheres) + 7     # spheres, 2 profile figures, falloff, coverage, LUT, trust, beta
     assert sorted(_sphere_imgs(page)) == sorted(f"sphere {s.spec.id}" for s in result.spheres)
 
     # the beta table: every sphere, both betas, and the paper's Table 1 beside the paper's radii
@@ -157,7 +157,7 @@ def test_one_sphere_session_rgb_and_no_warnings(sample_calibration, sample, tmp_
     one = replace(result, spheres=[result.spheres[-1]], warnings=[])
     built_one = build_products(one).built
     page = _parse(write_report(one, built_one, tmp_path / "one.html"))
-    assert len(_assert_self_contained(page)) == 7
+    assert len(_assert_self_contained(page)) == 8
     assert _sphere_imgs(page) == [f"sphere {one.spheres[0].spec.id}"]
     assert [r[0] for r in _beta_table(page)[1:]] == [one.spheres[0].spec.id]
     assert "no warnings" in " ".join(page.text)
@@ -165,7 +165,7 @@ def test_one_sphere_session_rgb_and_no_warnings(sample_calibration, sample, tmp_
     rgb = calibrate_session(folder, CalibrationOptions(channels="rgb"))
     assert rgb.channel_names == ("R", "G", "B")
     page = _parse(write_report(rgb, build_products(rgb).built, tmp_path / "rgb.html"))
-    assert len(_assert_self_contained(page)) == len(rgb.spheres) + 6
+    assert len(_assert_self_contained(page)) == len(rgb.spheres) + 7
     assert "channels rgb" in " ".join(" ".join(page.text).split())
     # one falloff for all channels in this simulator: fitted per channel, shown, not used (the default)
     assert "not used (the default; --per-channel-falloff uses them beyond 3 standard errors)" in \
@@ -198,7 +198,7 @@ def test_per_channel_falloff_is_reported(chromatic_calibration, sample_calibrati
     a gray calibration has none."""
     result = chromatic_calibration
     page = _parse(write_report(result, build_products(result).built, tmp_path / "rgb.html"))
-    assert len(_assert_self_contained(page)) == len(result.spheres) + 6
+    assert len(_assert_self_contained(page)) == len(result.spheres) + 7
     text = " ".join(" ".join(page.text).split())
     assert "fresnel (eta = " in text and ") per channel, rms log" in text
     from calibrate.profiles import channel_spread_sigma
