@@ -887,13 +887,13 @@ def trust_section(result, built, figs: dict[str, bytes]) -> str:
              ["relative uncertainty of the flat row", _e(", ".join(_pct(x) for x in np.atleast_1d(flat.get("sigma_rel", []))) or "—")],
              ["the estimates, relative to the one used", _e(alt_text or "—")]]
     out = [head, '<p class="note">Every LUT cell carries a standard uncertainty σ (lut_sigma.exr), the root sum of '
-           'squares of the terms below. Figures are σ / value over the strong cells; per mask class as in the LUT\'s '
-           'mask. Left: σ / value over the LUT (same axes as the LUT image); right: each term\'s share of σ² per '
-           'class.</p>',
+           'squares of the terms in the table below (figures: σ / value over the strong cells, per mask class as in the '
+           'LUT\'s mask). The figure: left, σ / value over the LUT (the LUT image\'s axes); right, each term\'s '
+           'share of σ² per class.</p>',
+           str(_template().module.trust(said, advice)),
            _img(figs["trust"], "relative uncertainty map and budget shares"),
            '<div id="trust-budget">' + _table(header, rows, left=2) + "</div>",
-           '<div id="trust-flat">' + _table(["flat limit (κ = 0)", "value"], frows, left=1) + "</div>",
-           str(_template().module.trust(said, advice))]
+           '<div id="trust-flat">' + _table(["flat limit (κ = 0)", "value"], frows, left=1) + "</div>"]
     return "".join(out)
 
 
