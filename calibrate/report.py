@@ -6,7 +6,9 @@ One self-contained page that opens from disk: every figure is a PNG embedded as 
 1. the spheres: each shot with the fitted silhouette and the theta / phi iso-lines over it;
 2. theta profiles, raw and corrected to phi = 0, with error bands (paper Figs. 6, 9, 10, 12);
 3. the view falloff with the fitted models and the separability residual (paper Figs. 7, 8);
-4. the LUT as an image with its measured / filled / extrapolated mask (paper Fig. 13);
+4. the LUT as an image with its measured / filled / extrapolated mask (paper Fig. 13), and how far
+   it can be trusted: the uncertainty budget per term and mask class (``BuiltLut.sigma_terms``,
+   ``report["uncertainty"]``, ``report["flat_limit"]``), what it leaves out, and what would tighten it;
 5. beta per sphere from the fitted distance and from the apparent size, beside the paper's Table 1;
 6. the QA flags (warnings) with the numbers behind them;
 7. the settings: options, the view model chosen and both fits' residuals, the LUT build.
@@ -76,7 +78,8 @@ def render_report(result, built, *, dpi: int = DPI) -> str:
 
 def render_figures(result, built, *, dpi: int = DPI) -> dict[str, bytes]:
     """Every figure of the report as PNG bytes, keyed ``sphere_<id>``, ``profiles_overview``,
-    ``profiles_spheres``, ``falloff``, ``lut``, ``beta``."""
+    ``profiles_spheres``, ``falloff``, ``coverage``, ``lut``, ``beta`` and, where the build carries an
+    uncertainty budget, ``trust``."""
     out = {}
     for s in result.spheres:
         out[f"sphere_{s.spec.id}"] = _png(_sphere_figure(result, s), dpi)
@@ -727,8 +730,9 @@ def _trust_figure(result, built, budget):
     lo, hi = (float(np.percentile(fin, 1)), float(fin.max())) if fin.size else (1e-4, 1e-2)
     lo = min(max(lo, 1e-5), hi / 1.01) if hi > 0 else 1e-5
     ax.set_facecolor("0.85")
-    im = ax.imshow(100 * np.clip(rel, lo, None), cmap="magma_r", norm=LogNorm(vmin=100 * lo, vmax=100 * max(hi, lo * 1.01)),
-                   extent=extent, origin="lower", aspect="auto", interpolation="nearest")
+    norm = LogNorm(vmin=100 * lo, vmax=100 * max(hi, lo * 1.01))
+    im = ax.imshow(100 * np.clip(rel, lo, None), cmap="magma_r", norm=norm, extent=extent, origin="lower",
+                   aspect="auto", interpolation="nearest")
     cb = fig.colorbar(im, cax=cax)
     ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100) if 100 * lo <= t <= 100 * hi]
     if ticks:
@@ -816,13 +820,17 @@ def _trust_advice(result, built, budget) -> tuple[list[Markup], list[tuple[str, 
             SWEEP_COMMAND, _pct(vm_frac, ".0f"),
             Markup(" and hold most of the stated uncertainty") if most else "")))
     method = str(flat.get("method", "?"))
-    if method != "measured":
+    if method == "measured":
+        said.append(Markup("The flat limit κ = 0 was measured on a flat tile of the material: its uncertainty is "
+                           "that row's own (pixels and view model), not a guess from the spheres."))
+    else:
         srel = np.atleast_1d(np.asarray(flat.get("sigma_rel", [math.nan]), dtype=np.float64))
         how = {"trend": "from the trend of the spheres' total brightness across κ",
                "energy": "from the flattest sphere's total brightness, which reads high on real media"}.get(method)
         advice.append(("tile", Markup("<b>A flat tile of the material</b> (<code>{}</code>): κ = 0 was set {} "
                                       "(± {}); a tile measures that row instead.").format(
-            TILE_COMMAND, how or Markup("by <b>{}</b>").format(method), _pct(float(np.max(srel)) if srel.size else None))))
+            TILE_COMMAND, how or Markup("by <b>{}</b>").format(method),
+            _pct(float(np.max(srel)) if srel.size else None))))
     if share.get("pixel", 0.0) >= DOMINANT_SHARE:
         exps = sorted({float(s.exposure_s) for s in result.session.shots
                        if getattr(s, "kind", "light") == "light" and getattr(s, "exposure_s", None)})
@@ -877,14 +885,16 @@ def trust_section(result, built, figs: dict[str, bytes]) -> str:
     rows.append([Markup("<b>total</b>"), _e("root sum of squares of the terms (lut_sigma.exr)"),
                  _pct(st.get("median_rel")), _pct(st.get("p90_rel"))]
                 + [_pct(by_mask.get(k, {}).get("median_rel")) for k in keys])
-    rows.append(["cells", _e("strong cells (value ≥ 5 % of its row's maximum)"), _e(unc.get("strong_cells", "—")), ""]
+    rows.append(["cells", _e("strong cells (value ≥ 5 % of its row's maximum)"),
+                 _e(unc.get("strong_cells", "—")), ""]
                 + [_e(budget["classes"][k]["cells"]) for k in keys])
     flat = (built.report or {}).get("flat_limit") or {}
     alts = flat.get("alternatives_rel") or {}
     alt_text = ", ".join(f"{n}: {', '.join(_num(x, '.4f') for x in np.atleast_1d(a))}" for n, a in alts.items())
     frows = [["how κ = 0 was set", _e(flat.get("method", "—"))],
              ["checked against", _e(flat.get("checked_against") or "—")],
-             ["relative uncertainty of the flat row", _e(", ".join(_pct(x) for x in np.atleast_1d(flat.get("sigma_rel", []))) or "—")],
+             ["relative uncertainty of the flat row",
+              _e(", ".join(_pct(x) for x in np.atleast_1d(flat.get("sigma_rel", []))) or "—")],
              ["the estimates, relative to the one used", _e(alt_text or "—")]]
     out = [head, '<p class="note">Every LUT cell carries a standard uncertainty σ (lut_sigma.exr), the root sum of '
            'squares of the terms in the table below (figures: σ / value over the strong cells, per mask class as in the '

@@ -178,6 +178,8 @@ def test_measured_flat_limit_is_not_told_to_add_a_tile_and_energy_is(sample):
     sec = _section(result, measured)
     assert "tile" not in sec.advice() and TILE_COMMAND not in sec.words
     assert {r[0]: r[1] for r in sec.tables[1][1:]}["how κ = 0 was set"] == "measured"
+    assert "The flat limit κ = 0 was measured on a flat tile" in sec.words
+    assert "measured on a flat tile" not in _section(result, built).words
     energy = replace(built, report={**built.report, "flat_limit": {
         "method": "energy", "checked_against": "trend", "sigma_rel": [0.0985], "alternatives_rel": {}}})
     sec = _section(result, energy)
@@ -216,3 +218,11 @@ def test_hostile_text_stays_escaped(sample):
     assert "smaller" in sec.advice()
     text = "".join(sec.text)
     assert text.count(HOSTILE) >= 4          # the advice (sphere, flat method), the flat table (method, check, name)
+
+
+def test_a_build_without_a_budget_says_so(sample):
+    result, built = sample
+    bare = replace(built, sigma_terms={})
+    assert trust_budget(bare) is None
+    sec = _section(result, bare)
+    assert "This LUT build carries no uncertainty budget." in sec.words and not sec.tables
