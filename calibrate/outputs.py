@@ -16,7 +16,7 @@ import numpy as np
 
 from acquire import SOFTWARE
 from acquire.errors import UserError
-from acquire.fileio import write_json_atomic, write_text_atomic
+from acquire.fileio import fsync_dir, write_json_atomic, write_text_atomic
 from calibrate.pipeline import CalibrationResult
 
 CALIB_FORMAT = "cdrf-calibration/1"
@@ -223,17 +223,7 @@ def _fsync_tree(folder: Path) -> None:
     for p in folder.iterdir():
         with open(p, "rb") as fh:
             os.fsync(fh.fileno())
-    _fsync_dir(folder)
-
-
-def _fsync_dir(folder: Path) -> None:
-    import os
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    fsync_dir(folder)
 
 
 def _swap_in(staging: Path, out: Path) -> None:
@@ -242,7 +232,7 @@ def _swap_in(staging: Path, out: Path) -> None:
     import secrets
 
     if out.exists() and _rename_exchange(staging, out):
-        _fsync_dir(out.parent)
+        fsync_dir(out.parent)
         return
     if out.exists():
         aside = out.parent / f".{out.name}{ASIDE_MARK}{os.getpid()}-{secrets.token_hex(4)}"
@@ -251,7 +241,7 @@ def _swap_in(staging: Path, out: Path) -> None:
         os.rename(aside, staging)
     else:
         os.rename(staging, out)
-    _fsync_dir(out.parent)
+    fsync_dir(out.parent)
 
 
 def _rename_exchange(a: Path, b: Path) -> bool:

@@ -232,6 +232,19 @@ def single_scatter(n, l, v, medium: "Medium", g: float = 0.8) -> np.ndarray:
     return out
 
 
+def phi0_with_single_scatter(diffusion_phi0, theta_rad, medium: "Medium | None", g: float) -> np.ndarray:
+    """Radiance along the normal (..., 3): ``diffusion_phi0(theta)`` plus, with ``medium``, the single
+    scattering seen at v = n (the light at theta in a plane through n; at phi = 0 the azimuth does not matter)."""
+    t = np.asarray(theta_rad, dtype=np.float64)
+    out = diffusion_phi0(t)
+    if medium is not None:
+        n = np.zeros(t.shape + (3,))
+        n[..., 2] = 1.0
+        l = np.stack([np.sin(t), np.zeros_like(t), np.cos(t)], axis=-1)
+        out = out + single_scatter(n, l, n, medium, g)
+    return out
+
+
 @dataclass(frozen=True)
 class SphereRadiance:
     """Radiance of one lit sphere as a function of (theta, phi): what the simulated camera sees.
@@ -264,14 +277,7 @@ class SphereRadiance:
         With single scattering, the full model's value at v = n (the light at theta in a plane
         through n; at phi = 0 the azimuth does not matter).
         """
-        t = np.asarray(theta_rad, dtype=np.float64)
-        out = self.diffusion_phi0(t)
-        if self.medium is not None:
-            n = np.zeros(t.shape + (3,))
-            n[..., 2] = 1.0
-            l = np.stack([np.sin(t), np.zeros_like(t), np.cos(t)], axis=-1)
-            out = out + single_scatter(n, l, n, self.medium, self.g)
-        return out
+        return phi0_with_single_scatter(self.diffusion_phi0, theta_rad, self.medium, self.g)
 
     def diffusion_phi0(self, theta_rad) -> np.ndarray:
         t = np.asarray(theta_rad, dtype=np.float64)

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from acquire.optics import PinholeCamera
-from acquire.sim.scatter import Medium, SphereRadiance, flat_exitance, fresnel_transmittance, single_scatter
+from acquire.sim.scatter import (Medium, SphereRadiance, flat_exitance, fresnel_transmittance,
+                                 phi0_with_single_scatter, single_scatter)
 
 
 def face_normal(turntable_deg: float) -> np.ndarray:
@@ -62,14 +63,7 @@ class SlabRadiance:
 
     def profile_phi0(self, theta_rad) -> np.ndarray:
         """The true kappa = 0 row: radiance seen along the normal (phi = 0), per channel (..., 3)."""
-        t = np.asarray(theta_rad, dtype=np.float64)
-        out = self.diffusion_phi0(t)
-        if self.medium is not None:
-            n = np.zeros(t.shape + (3,))
-            n[..., 2] = 1.0
-            l = np.stack([np.sin(t), np.zeros_like(t), np.cos(t)], axis=-1)
-            out = out + single_scatter(n, l, n, self.medium, self.g)
-        return out
+        return phi0_with_single_scatter(self.diffusion_phi0, theta_rad, self.medium, self.g)
 
     def radiance_vectors(self, n, l, v) -> np.ndarray:
         """Radiance (..., 3) for unit normals n, the light direction l and view directions v."""
