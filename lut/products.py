@@ -138,7 +138,11 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     built = build_lut(cal.rows, method=method, view_falloff=cal.view_falloff, source=cal.source, **kw)
     comparison = compare_methods(cal.rows, **kw)
     files = write_lut_files(built, out_dir, half=half)
-    report = {"format": "cdrf-lut-build/1", "calibration": str(calib_dir), "channels": cal.channels,
+    import os
+    # the calibration folder relative to the output (never a local absolute path: the pair may move together)
+    report = {"format": "cdrf-lut-build/1",
+              "calibration": os.path.relpath(Path(calib_dir).resolve(), Path(out_dir).resolve()),
+              "channels": cal.channels,
               "size": [width, height], "report": built.report, "methods_vs_knot_aware": comparison}
     if choice is not None:
         report["size_search"] = {"max_error": choice.limit, "achieved": choice.max_error,
