@@ -478,6 +478,37 @@ def _fit_group(session: Session, spec: SphereSpec, frames, cam: PinholeCamera, l
                                  light_direction=ld, origin_px=(ox, oy), frame_shape=(rows, cols)), frame
 
 
+#: groups of one pose (turntable angle) from which a consensus silhouette is taken: with three or more,
+#: the median centre is robust to one group whose light makes a poor outline
+CONSENSUS_MIN_GROUPS = 3
+
+
+def consensus_fits(fits: list[tuple]) -> list:
+    """Each group's silhouette fit, replaced by its pose's consensus where one exists.
+
+    ``fits``: (turntable angle, SphereFit) per group. Groups that share a turntable angle photograph
+    the sphere where it stands (only the light moved), so they share one true outline: with
+    :data:`CONSENSUS_MIN_GROUPS` or more, every such group takes the fit whose centre lies nearest the
+    groups' component-wise median (one of the fits, not an average, so every field stays consistent).
+    A light that leaves most of the outline dim or lights the limb unlike the limb model can pull one
+    group's centre several mm off (on Monte Carlo wax with a sweep: the 15 mm sphere lit from 30 deg,
+    3.6 mm; the consensus 0.1 mm).
+    """
+    out = [f for _, f in fits]
+    by_pose: dict = {}
+    for i, (angle, _) in enumerate(fits):
+        by_pose.setdefault(angle, []).append(i)
+    for idx in by_pose.values():
+        if len(idx) < CONSENSUS_MIN_GROUPS:
+            continue
+        centres = np.array([np.asarray(out[i].centre_mm, dtype=np.float64) for i in idx])
+        median = np.median(centres, axis=0)
+        best = idx[int(np.argmin(np.linalg.norm(centres - median, axis=1)))]
+        for i in idx:
+            out[i] = out[best]
+    return out
+
+
 def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr: Corrections,
                     opts: CalibrationOptions, progress, parallel: list[Shot] = ()) -> SphereResult:
     """Decode a sphere's shots, fit it and sample every valid pixel, one (turntable angle, light) group at a time.
@@ -496,6 +527,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     beta_app = 0.0
     pol_check = None
     preview_offset = (0, 0)
+    fitted = []
     for gi, ((angle, light), group) in enumerate(groups.items()):
         ld = np.asarray(light or session.light.direction, dtype=np.float64)
         frames = _group_frames(session, group, opts, warnings, progress)
@@ -512,6 +544,10 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         except SilhouetteError as exc:
             raise UserError(str(frames[0][2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
+        fitted.append([gi, angle, light, group, ld, frames, cam, fit, pick])
+    for entry, fit in zip(fitted, consensus_fits([(e[1], e[7]) for e in fitted])):
+        entry[7] = fit
+    for gi, angle, light, group, ld, frames, cam, fit, pick in fitted:
         used += [shot.file for shot in group]
         fits.append(fit)
         half = cam.scaled(0.5)
@@ -574,6 +610,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
             pol_check = _polarization(session, spec, par, corr, box, inside, vals, geo, ld, pick, warnings, opts,
                                       k, fit)
         del frames
+        fitted[gi][5] = None                            # the group's shots are merged: let them go
         clipped = merged.all_clipped[inside]
         if corr.hot_quads is not None and corr.hot_quads.shape == (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
             # hot pixels (clipped in a dark too) are left out like clipped ones, but are no over-exposure
