@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import replace
-from html.parser import HTMLParser
 
 import numpy as np
 import pytest
@@ -13,41 +12,16 @@ import pytest
 from calibrate.report import (MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP, SWEEP_COMMAND, TILE_COMMAND,
                               render_report, trust_budget, trust_section)
 from lut.products import build_products
+from tests.calibrate.test_report import _Page
 
 HOSTILE = "<script>alert(\"x&y\")</script>'$x$<b>"
 CLASS_WORDS = {"measured": "measured", "view_model": "seen only obliquely (on the view model)",
                "filled": "filled", "extrapolated": "extrapolated"}
 
 
-class _Section(HTMLParser):
-    """The tables (rows of cell text), the tags with their attributes, and all text."""
-
-    def __init__(self):
-        super().__init__()
-        self.tables, self.tags, self.text = [], [], []
-        self._row = self._cell = None
-
-    def handle_starttag(self, tag, attrs):
-        self.tags.append((tag, dict(attrs)))
-        if tag == "table":
-            self.tables.append([])
-        elif tag == "tr":
-            self._row = []
-        elif tag in ("td", "th"):
-            self._cell = []
-
-    def handle_endtag(self, tag):
-        if tag in ("td", "th") and self._cell is not None:
-            self._row.append("".join(self._cell).strip())
-            self._cell = None
-        elif tag == "tr" and self._row is not None:
-            self.tables[-1].append(self._row)
-            self._row = None
-
-    def handle_data(self, data):
-        self.text.append(data)
-        if self._cell is not None:
-            self._cell.append(data)
+class _Section(_Page):
+    """The report page's parser (tables of cell text, tags with their attributes, all text), with
+    the section's words and advice."""
 
     @property
     def words(self) -> str:
