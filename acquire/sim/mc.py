@@ -139,6 +139,25 @@ def _hg_pdf(g, c):
 
 
 @_jit
+def _roulette(w, alive, capped, energy):
+    """Russian roulette below ``W_MIN`` (unbiased: the killed and the added weight are both tallied,
+    ``energy[4]`` and ``energy[5]``) and the collision cap (``energy[4]`` and ``energy[8]``, a cap that
+    never binds in practice); returns the new weight and whether the photon goes on."""
+    if w < W_MIN:
+        if np.random.random() < ROULETTE_P:
+            energy[5] += w * (1.0 / ROULETTE_P - 1.0)
+            w /= ROULETTE_P
+        else:
+            energy[4] += w
+            alive = False
+    if capped and alive:
+        energy[4] += w
+        energy[8] += w
+        alive = False
+    return w, alive
+
+
+@_jit
 def _sphere(n_photons, seed, albedo, g, eta, radius, n_theta, n_u, n_psi, n_batches, max_collisions,
            tab_l, tab_i, tab_l1, tab_n, energy):
     np.random.seed(seed)
@@ -196,17 +215,7 @@ def _sphere(n_photons, seed, albedo, g, eta, radius, n_theta, n_u, n_psi, n_batc
                     tab_n[b, n_theta - 1 - it1] += w * _hg_pdf(g, -cr) * math.exp(-(radius + rp)) * jac
                 ctg = _hg_cos(g, np.random.random())
                 dx, dy, dz = _scatter_dir(dx, dy, dz, ctg, 2.0 * pi * np.random.random())
-                if w < W_MIN:
-                    if np.random.random() < ROULETTE_P:
-                        energy[b, 5] += w * (1.0 / ROULETTE_P - 1.0)
-                        w /= ROULETTE_P
-                    else:
-                        energy[b, 4] += w
-                        alive = False
-                if n_coll >= max_collisions and alive:
-                    energy[b, 4] += w                  # a cap that never binds in practice; tallied
-                    energy[b, 8] += w
-                    alive = False
+                w, alive = _roulette(w, alive, n_coll >= max_collisions, energy[b])
                 continue
             # boundary
             px += tb * dx
@@ -294,17 +303,7 @@ def _slab(n_photons, seed, albedo, g, eta, thickness, cos_inc, n_u, n_psi, n_bat
                 n_coll += 1
                 ctg = _hg_cos(g, np.random.random())
                 dx, dy, dz = _scatter_dir(dx, dy, dz, ctg, 2.0 * pi * np.random.random())
-                if w < W_MIN:
-                    if np.random.random() < ROULETTE_P:
-                        energy[b, 5] += w * (1.0 / ROULETTE_P - 1.0)
-                        w /= ROULETTE_P
-                    else:
-                        energy[b, 4] += w
-                        alive = False
-                if n_coll >= max_collisions and alive:
-                    energy[b, 4] += w
-                    energy[b, 8] += w
-                    alive = False
+                w, alive = _roulette(w, alive, n_coll >= max_collisions, energy[b])
                 continue
             top = dz < 0.0
             z = 0.0 if top else thickness
