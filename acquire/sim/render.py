@@ -210,18 +210,42 @@ def disc_kernel(diameter_px: float, *, supersample: int = 8) -> np.ndarray:
     return k / k.sum()
 
 
-def defocus(radiance: np.ndarray, diameter_px: float, *, background: float = 0.0) -> np.ndarray:
+def motion_kernel(length_px: float, angle_deg: float, *, supersample: int = 8) -> np.ndarray:
+    """Motion blur: a uniform line segment of ``length_px`` at ``angle_deg`` (from the image's x axis
+    towards +y), area-sampled on the pixel grid (``supersample`` steps a pixel along it), summing to 1.
+
+    A straight edge across the motion rises from 0 to 1 over ``length_px`` times the sine of the
+    angle between edge and motion; an edge along it stays sharp.
+    """
+    n = int(np.ceil(0.5 * float(length_px) + 1.0))
+    t = (np.arange(int(np.ceil(length_px * supersample)) + 1) / max(np.ceil(length_px * supersample), 1) - 0.5) \
+        * float(length_px)
+    a = np.radians(angle_deg)
+    xs, ys = t * np.cos(a) + n, t * np.sin(a) + n
+    k = np.zeros((2 * n + 1, 2 * n + 1))
+    # bilinear splat of each sample point: the segment's light shared between its neighbouring pixels
+    x0, y0 = np.floor(xs).astype(int), np.floor(ys).astype(int)
+    fx, fy = xs - x0, ys - y0
+    for dy, wy in ((0, 1.0 - fy), (1, fy)):
+        for dx, wx in ((0, 1.0 - fx), (1, fx)):
+            np.add.at(k, (np.clip(y0 + dy, 0, 2 * n), np.clip(x0 + dx, 0, 2 * n)), wy * wx)
+    return k / k.sum()
+
+
+def defocus(radiance: np.ndarray, diameter_px: float, *, background: float = 0.0,
+            kernel: np.ndarray | None = None) -> np.ndarray:
     """``radiance`` (rows, cols, 3) seen through a defocused thin lens: each channel convolved with
     :func:`disc_kernel` (light is conserved; the frame's edge is padded with ``background``).
+    ``kernel``: another blur (odd square, summing to 1, e.g. :func:`motion_kernel`) instead.
 
     Only the part that differs from ``background`` is convolved (its bounding box, padded by the
     kernel), so a sphere in a 24 MP frame costs its own size, not the frame's.
     """
-    if diameter_px <= 1e-9:
+    if kernel is None and diameter_px <= 1e-9:
         return radiance
     from scipy.signal import fftconvolve
 
-    k = disc_kernel(diameter_px)
+    k = disc_kernel(diameter_px) if kernel is None else kernel
     n = k.shape[0] // 2
     diff = np.any(radiance != background, axis=2)
     if not diff.any():
@@ -253,7 +277,7 @@ def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None 
     light meets them: a background that is not black behind the sphere (``background_level``), a
     support hiding the bottom of the sphere (``support_cover``: the fraction of the outline's
     height a cup in front of it hides, at radiance ``support_level``), the lens' defocus
-    (``defocus_px``) and vignetting (``vignetting``: the fraction of light lost in the frame's
+    (``defocus_px``), motion blur (``motion_px`` long at ``motion_angle_deg``) and vignetting (``vignetting``: the fraction of light lost in the frame's
     corners, falling as the square of the distance from the centre). Returns ``radiance`` itself
     when all are off (the default: the clean world, bit for bit).
     """
@@ -271,6 +295,9 @@ def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None 
             radiance = radiance * (1.0 - cup[..., None]) + (getattr(config, "support_level", 0.0) * cup)[..., None]
     if getattr(config, "defocus_px", 0.0):
         radiance = defocus(radiance, config.defocus_px, background=config.ambient + bg)
+    if getattr(config, "motion_px", 0.0):       # the sphere (or the camera) moved during the exposure
+        radiance = defocus(radiance, 0.0, background=config.ambient + bg,
+                           kernel=motion_kernel(config.motion_px, getattr(config, "motion_angle_deg", 0.0)))
     vig = getattr(config, "vignetting", 0.0)
     if vig and camera is not None:
         ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)

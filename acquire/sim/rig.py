@@ -57,6 +57,8 @@ class SimConfig:
     support_level: float = 0.0           # the cup's radiance
     vignetting: float = 0.0              # light lost in the frame's corners (fraction)
     hot_pixels: int = 0                  # photosites stuck at the white level
+    motion_px: float = 0.0               # motion blur during the exposure: its length, px
+    motion_angle_deg: float = 0.0        # and its direction, from the image's x axis towards +y
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":

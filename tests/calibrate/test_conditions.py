@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from acquire.optics import PinholeCamera
-from acquire.sim.render import defocus, disc_kernel
+from acquire.sim.render import defocus, disc_kernel, motion_kernel
 from acquire.sim.truth import load_truth, row_errors
 from calibrate.pipeline import calibrate_session
 from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette
@@ -258,3 +258,32 @@ def test_linearization_table_is_applied_on_decode(tmp_path):
     got = open_raw(p).mosaic.astype(np.int64)
     step = np.diff(table.astype(np.int64))[np.minimum(np.searchsorted(table, linear), table.size - 2)]
     assert np.all(got >= linear) and np.all(got - linear <= step)
+
+
+def test_motion_kernel_is_a_segment_of_its_length():
+    """The line kernel conserves light, is centred, and spreads along its direction as a uniform
+    segment does (variance L^2 / 12, plus the bilinear splat's under a pixel: measured 9.35 for 9)."""
+    k = motion_kernel(12.0, 30.0)
+    ys, xs = np.mgrid[0:k.shape[0], 0:k.shape[1]] - k.shape[0] // 2
+    a = np.radians(30.0)
+    along = xs * np.cos(a) + ys * np.sin(a)
+    across = -xs * np.sin(a) + ys * np.cos(a)
+    assert abs(k.sum() - 1.0) < 1e-12 and abs((k * xs).sum()) < 1e-9 and abs((k * ys).sum()) < 1e-9
+    assert abs((k * along ** 2).sum() - 144.0 / 12.0) < 0.5
+    assert (k * across ** 2).sum() < 0.2
+
+
+def test_motion_blur_at_2000px(tmp_path):
+    """Motion blur of 4 px at 2000 px (12 px at 24 MP), 30 deg from the rows: the edges are soft on
+    part of the outline only. Geometry within 0.3 mm and rows within 1 point of the sharp session
+    (measured 0.007 / 0.092 mm, rows +0.11 / +0.01 points; at 24 MP, 12 px: 0.061 mm, -0.01 point)."""
+    sharp = clean_session(tmp_path / "sharp", 2000, "wax", (40, 25))
+    moved = clean_session(tmp_path / "moved", 2000, "wax", (40, 25), motion_px=4.0, motion_angle_deg=30.0)
+    r_sharp, r_moved = calibrate_session(sharp), calibrate_session(moved)
+    e_sharp, e_moved = row_errors(load_truth(sharp), r_sharp), row_errors(load_truth(moved), r_moved)
+    truth = load_truth(moved)
+    for s in r_moved.spheres:
+        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+        assert np.linalg.norm(np.asarray(s.fit.centre_mm) - np.asarray(t["centre_mm"])) < 0.3, s.spec.id
+        assert e_moved[s.spec.id] < e_sharp[s.spec.id] + 0.01, (s.spec.id, e_moved, e_sharp)
+    assert not r_moved.warnings
