@@ -34,6 +34,7 @@ CONDITIONS = {
     "defocus 12 px": {"defocus_px": 12.0},
     "defocus 16 px": {"defocus_px": 16.0},
     "motion blur 12 px at 30 deg": {"motion_px": 12.0, "motion_angle_deg": 30.0},
+    "dust, 60 specks": {"dust_spots": 60},
     "vignetting 30 %": {"vignetting": 0.3},
     "hot pixels 0.1 %": {"hot_pixels_fraction": 0.001},
     "grey background 1.5 %": {"background_level": 0.002},

@@ -277,7 +277,8 @@ def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None 
     light meets them: a background that is not black behind the sphere (``background_level``), a
     support hiding the bottom of the sphere (``support_cover``: the fraction of the outline's
     height a cup in front of it hides, at radiance ``support_level``), the lens' defocus
-    (``defocus_px``), motion blur (``motion_px`` long at ``motion_angle_deg``) and vignetting (``vignetting``: the fraction of light lost in the frame's
+    (``defocus_px``), motion blur (``motion_px`` long at ``motion_angle_deg``), dust on the sensor
+    (``dust_spots``: :func:`dust_transmission`) and vignetting (``vignetting``: the fraction of light lost in the frame's
     corners, falling as the square of the distance from the centre). Returns ``radiance`` itself
     when all are off (the default: the clean world, bit for bit).
     """
@@ -298,12 +299,31 @@ def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None 
     if getattr(config, "motion_px", 0.0):       # the sphere (or the camera) moved during the exposure
         radiance = defocus(radiance, 0.0, background=config.ambient + bg,
                            kernel=motion_kernel(config.motion_px, getattr(config, "motion_angle_deg", 0.0)))
+    n_dust = int(getattr(config, "dust_spots", 0))
+    if n_dust and camera is not None:
+        radiance = radiance * dust_transmission(camera.height_px, camera.width_px, n_dust, seed=config.seed)[..., None]
     vig = getattr(config, "vignetting", 0.0)
     if vig and camera is not None:
         ys, xs = np.mgrid[0:camera.height_px, 0:camera.width_px].astype(np.float64)
         rr = ((xs - camera.cx) ** 2 + (ys - camera.cy) ** 2) / (camera.cx ** 2 + camera.cy ** 2)
         radiance = radiance * (1.0 - vig * rr)[..., None]
     return radiance
+
+
+def dust_transmission(rows: int, cols: int, n_spots: int, *, seed: int) -> np.ndarray:
+    """Dust on the sensor's cover glass (rows, cols): ``n_spots`` soft dark discs, the same in every
+    shot (drawn from the session seed), each 0.3-1 % of the frame's width across and passing 60-90 %
+    of the light (out-of-focus shadows of specks a few tenths of a mm above the sensor)."""
+    rng = np.random.default_rng([seed, 13])
+    out = np.ones((rows, cols))
+    ys, xs = np.ogrid[0:rows, 0:cols]
+    for _ in range(int(n_spots)):
+        cy, cx = rng.uniform(0, rows), rng.uniform(0, cols)
+        r = rng.uniform(0.0015, 0.005) * cols
+        depth = rng.uniform(0.1, 0.4)
+        # full shadow within r / 2 of its centre, fading to none at 1.5 r
+        out *= 1.0 - depth * np.clip((1.5 * r - np.sqrt((ys - cy) ** 2 + (xs - cx) ** 2)) / r, 0.0, 1.0)
+    return out
 
 
 def sensor_defects(mosaic: np.ndarray, config, *, white_level_dn: int) -> np.ndarray:

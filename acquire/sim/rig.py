@@ -59,6 +59,7 @@ class SimConfig:
     hot_pixels: int = 0                  # photosites stuck at the white level
     motion_px: float = 0.0               # motion blur during the exposure: its length, px
     motion_angle_deg: float = 0.0        # and its direction, from the image's x axis towards +y
+    dust_spots: int = 0                  # soft dark specks on the sensor, the same in every shot
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":

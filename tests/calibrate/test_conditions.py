@@ -273,13 +273,19 @@ def test_motion_kernel_is_a_segment_of_its_length():
     assert (k * across ** 2).sum() < 0.2
 
 
-def test_motion_blur_at_2000px(tmp_path):
-    """Motion blur of 4 px at 2000 px (12 px at 24 MP), 30 deg from the rows: the edges are soft on
-    part of the outline only. Geometry within 0.3 mm and rows within 1 point of the sharp session
-    (measured 0.007 / 0.092 mm, rows +0.11 / +0.01 points; at 24 MP, 12 px: 0.061 mm, -0.01 point)."""
-    sharp = clean_session(tmp_path / "sharp", 2000, "wax", (40, 25))
-    moved = clean_session(tmp_path / "moved", 2000, "wax", (40, 25), motion_px=4.0, motion_angle_deg=30.0)
-    r_sharp, r_moved = calibrate_session(sharp), calibrate_session(moved)
+@pytest.mark.parametrize("condition", [
+    # measured: centres 0.007 / 0.092 mm, rows +0.11 / +0.01 points (at 24 MP, 12 px: 0.061 mm, -0.01 point)
+    {"motion_px": 4.0, "motion_angle_deg": 30.0},
+    # 60 specks over the frame, about 8 on the 40 mm sphere: centres 0.068 / 0.069 mm, rows +0.05 / +0.07 points
+    {"dust_spots": 60},
+], ids=["motion-blur", "dust"])
+def test_motion_blur_and_dust_at_2000px(sharp_2000, tmp_path, condition):
+    """Motion blur of 4 px at 2000 px (12 px at 24 MP), 30 deg from the rows (the edges soft on part
+    of the outline only), and dust on the sensor (soft dark specks, the same in every shot): geometry
+    within 0.3 mm and rows within 1 point of the sharp session, no warning."""
+    sharp, r_sharp = sharp_2000
+    moved = clean_session(tmp_path / "moved", 2000, "wax", (40, 25), **condition)
+    r_moved = calibrate_session(moved)
     e_sharp, e_moved = row_errors(load_truth(sharp), r_sharp), row_errors(load_truth(moved), r_moved)
     truth = load_truth(moved)
     for s in r_moved.spheres:
@@ -287,3 +293,9 @@ def test_motion_blur_at_2000px(tmp_path):
         assert np.linalg.norm(np.asarray(s.fit.centre_mm) - np.asarray(t["centre_mm"])) < 0.3, s.spec.id
         assert e_moved[s.spec.id] < e_sharp[s.spec.id] + 0.01, (s.spec.id, e_moved, e_sharp)
     assert not r_moved.warnings
+
+
+@pytest.fixture(scope="module")
+def sharp_2000(tmp_path_factory):
+    folder = clean_session(tmp_path_factory.mktemp("sharp2000") / "s", 2000, "wax", (40, 25))
+    return folder, calibrate_session(folder)
