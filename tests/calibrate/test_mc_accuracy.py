@@ -1,0 +1,119 @@
+"""calibrate against physics it does not assume: sessions rendered from the committed Monte Carlo wax
+tables (acquire/sim/mc.py, checked against adding-doubling in tests/acquire/test_mc.py).
+
+The full figures, every medium and both rigs, are bench/bench_mc_accuracy.py's; these tests hold the
+parts this version fixed against that truth, at the figures measured (issue 13): the flat limit from
+the rows' trend, the consensus outline of a light sweep, and a budget that covers more than the pixel
+statistics. The issue's targets that are not reached yet (rows within 4 % / 1.5 %, 90 % of strong cells
+within 2 sigma) are not asserted as if they were.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from acquire.engine import run_capture
+from acquire.plan import plan_session
+from acquire.session import read_session, write_session
+from acquire.sim.rig import SimConfig, make_sim_rig
+from calibrate.pipeline import calibrate_session
+from lut.build import ProfileRow, lut_function
+from lut.products import build_products, profile_rows
+
+RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
+
+
+def _mc_session(folder, radii, light_angles=None):
+    s = plan_session(folder, radii_mm=radii, darks=1, light_angles_deg=light_angles)
+    write_session(s)
+    s = read_session(folder)
+    rig = make_sim_rig(s, SimConfig(width_px=640, seed=2031, physics="mc", mc_medium="wax"))
+    assert run_capture(rig, s).status == "complete"
+    return folder, json.loads((folder / "truth.json").read_text())
+
+
+def _rel_rms(got, true):
+    m = true >= 0.05 * true.max()
+    return float(np.sqrt(np.mean((got[m] - true[m]) ** 2) / np.mean(true[m] ** 2)))
+
+
+def _truth_lut(truth):
+    tt = np.asarray(truth["theta_deg"], dtype=np.float64)
+    rows = []
+    for sp in list(truth["spheres"]) + list(truth["rows"]):
+        v = np.asarray(sp["profile_phi0"]["gray"], dtype=np.float64)[:, None]
+        rows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v, np.zeros_like(v), np.ones(tt.size, bool), (0.0, 180.0)))
+    return lut_function(rows)
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory):
+    folder, truth = _mc_session(tmp_path_factory.mktemp("mcwax") / "single", RADII_MM)
+    return truth, calibrate_session(folder)
+
+
+def _global_scale(truth, result):
+    tt = np.asarray(truth["theta_deg"])
+    num = den = 0.0
+    for s in result.spheres:
+        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+        true = np.interp(s.profile.theta_deg, tt, t["profile_phi0"]["gray"])
+        m = true >= 0.05 * true.max()
+        num += float(np.dot(true[m], s.profile.corrected[m, 0]))
+        den += float(np.dot(s.profile.corrected[m, 0], s.profile.corrected[m, 0]))
+    return num / den
+
+
+def test_the_flat_limit_follows_the_rows_trend_on_monte_carlo_wax(single):
+    """The 60 and 500 mm rows (no sphere photographed there) read from the LUT against the MC truth:
+    with the trend 1.76 / 2.94 % (held at 3.5 %); the flattest sphere's energy, this project's old
+    anchor, puts the 500 mm row 12.5 % off (held above 9 %: the test fails if it comes back)."""
+    truth, result = single
+    tt = np.asarray(truth["theta_deg"])
+    k = _global_scale(truth, result)
+    errs = {}
+    for limit in ("trend", "energy"):
+        f = lut_function(profile_rows(result), flat_limit=limit, anchor_eta=result.falloff.params.get("eta"))
+        amp = float(f.amplitude[0])
+        errs[limit] = {row["radius_mm"]: _rel_rms(f.raw(tt, [1.0 / row["radius_mm"]])[0, :, 0] * amp * k,
+                                                  np.asarray(row["profile_phi0"]["gray"]))
+                       for row in truth["rows"] if row["radius_mm"] in (60.0, 500.0)}
+    assert max(errs["trend"].values()) < 0.035, errs
+    assert errs["energy"][500.0] > 0.09, errs
+    built = build_products(result).built
+    assert built.report["flat_limit"]["method"] == "trend"
+
+
+def test_the_budget_covers_more_than_the_pixel_statistics(single):
+    """Strong cells whose MC truth lies within 2 lut_sigma: 26.1 % with the whole budget, against 7.6 %
+    with the pixel term alone (held: at least 20 %, and 3 times the pixel term's). With one light the
+    view model's tilt is not in the budget (docs/METHOD.md), so 90 % is not reached."""
+    truth, result = single
+    built = build_products(result).built
+    tf = _truth_lut(truth)
+    th = np.degrees(built.lut.theta_centres_rad())
+    ref = tf.raw(th, built.lut.kappa_centres_per_mm())[..., 0] * float(tf.amplitude[0])
+    got = built.lut.values[..., 0].astype(np.float64)
+    strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
+    k = float(np.sum(ref[strong] * got[strong]) / np.sum(got[strong] ** 2))
+
+    def cover(sigma):
+        return float(np.mean(np.abs(k * got[strong] - ref[strong]) <= 2.0 * k * sigma[strong]))
+
+    total = cover(built.sigma[..., 0].astype(np.float64))
+    pixel = cover(built.sigma_terms["pixel"][..., 0].astype(np.float64))
+    assert total >= 0.20 and total >= 3.0 * pixel, (total, pixel)
+
+
+def test_a_light_sweep_shares_one_outline_per_pose(tmp_path):
+    """With 5 light angles each group used to fit its own outline and the first was reported: the 15 mm
+    sphere lit from 30 deg was 3.6 mm off. The pose's consensus on these three spheres: 0.088, 0.089,
+    0.111 mm (held at the issue's 0.3 mm), beta within 0.002 deg (held at 0.05)."""
+    folder, truth = _mc_session(tmp_path / "sweep", (40, 25, 15), light_angles=(30.0, 60.0, 90.0, 120.0, 150.0))
+    result = calibrate_session(folder)
+    for s in result.spheres:
+        t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
+        assert np.linalg.norm(np.asarray(s.fit.centre_mm) - np.asarray(t["centre_mm"])) < 0.3, s.spec.id
+        assert abs(np.degrees(s.fit.beta_rad) - t["beta_deg"]) < 0.05, s.spec.id
