@@ -1,7 +1,9 @@
-"""Capture sessions: the session format, the rig abstraction, the simulated rig and the capture engine.
+"""Capture sessions: the session format, the rig abstraction, devices and the capture engine.
 
-This is the lowest layer of the product: ``calibrate``, ``lut`` and ``viewer`` may import from it,
-it imports from none of them.
+Stands on :mod:`core`; ``calibrate`` reads its session format. The simulator lives in
+``acquire.sim`` and is imported only by the composition of ``acquire run`` (:mod:`acquire.rigs`),
+tests, benchmarks and tools.
 """
-__version__ = "0.1.0"
-SOFTWARE = f"cdrf-lab {__version__}"
+from core import SOFTWARE, __version__
+
+__all__ = ["SOFTWARE", "__version__"]

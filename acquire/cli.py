@@ -6,8 +6,8 @@ import math
 import sys
 from pathlib import Path
 
-from acquire.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag
-from acquire.errors import UserError, run_cli
+from core.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag
+from core.errors import UserError, run_cli
 
 EPILOG = """\
 typical afternoon:

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.journal import JOURNAL_FILE, append_record, file_sha256, read_journal, repair_torn_tail
 from acquire.plan import Step, expand_plan, light_angle_from_direction, shot_light_direction
 from acquire.rig import Rig, StopRequested

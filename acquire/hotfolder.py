@@ -29,8 +29,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from acquire.errors import UserError
-from acquire.fileio import atomic_path
+from core.errors import UserError
+from core.fileio import atomic_path
 
 __all__ = ["HotFolderCamera", "IGNORED_SUFFIXES"]
 

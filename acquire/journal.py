@@ -19,8 +19,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from acquire.errors import UserError
-from acquire.fileio import append_jsonl_durable
+from core.errors import UserError
+from core.fileio import append_jsonl_durable
 
 JOURNAL_FILE = "journal.jsonl"
 
@@ -119,5 +119,5 @@ def repair_torn_tail(folder: Path) -> bool:
 
 
 def append_record(folder: Path, record: dict) -> None:
-    """Append ``record`` as one line and fsync it (``acquire.fileio.append_jsonl_durable``)."""
+    """Append ``record`` as one line and fsync it (``core.fileio.append_jsonl_durable``)."""
     append_jsonl_durable(Path(folder) / JOURNAL_FILE, record)

@@ -33,7 +33,7 @@ import math
 import re
 from typing import Any
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.serialline import SerialLine, open_serial_line
 
 __all__ = ["SerialLightController", "check_intensity", "verify_output", "INTENSITY_STEP"]

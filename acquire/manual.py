@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable
 from typing import TextIO
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.rig import StopRequested
 
 _STOP_WORDS = {"q", "quit", "stop"}

@@ -30,7 +30,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from acquire.errors import UserError, did_you_mean
+from core.errors import UserError, did_you_mean
 from acquire.rig import Rig
 
 RIGS = ("sim", "serial", "manual")
@@ -91,7 +91,7 @@ def read_rig_options(folder: Path) -> RigOptions | None:
 
 
 def write_rig_options(folder: Path, options: RigOptions) -> Path:
-    from acquire.fileio import write_json_atomic
+    from core.fileio import write_json_atomic
     path = Path(folder) / RIG_FILE
     write_json_atomic(path, asdict(options))
     return path

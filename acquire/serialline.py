@@ -2,7 +2,7 @@
 
 Drivers (:mod:`acquire.turntable`, :mod:`acquire.lightctl`) are thin classes over an injected
 :class:`SerialLine`; they do not inherit from it or from a pyserial port. Every failure of the link
-becomes a :class:`~acquire.errors.UserError` subclass whose message names the device, the port and
+becomes a :class:`~core.errors.UserError` subclass whose message names the device, the port and
 the command (``turntable on /dev/ttyUSB0: no reply to 'G0 A90' within 5.0 s``), never a traceback
 from pyserial.
 
@@ -37,7 +37,7 @@ from typing import Any
 
 import serial
 
-from acquire.errors import UserError
+from core.errors import UserError
 
 try:  # termios.error is not an OSError; pyserial lets it escape from reset_input_buffer()
     import termios as _termios

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from acquire.errors import UserError, did_you_mean
-from acquire.fileio import write_text_atomic
+from core.errors import UserError, did_you_mean
+from core.fileio import write_text_atomic
 
 FORMAT = "cdrf-session/1"
 SESSION_FILE = "session.toml"

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.lightctl import check_intensity, verify_output
 from acquire.turntable import check_setpoint, verify_position
 

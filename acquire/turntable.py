@@ -45,7 +45,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.serialline import ReplyTimeout, SerialLine, open_serial_line
 
 __all__ = ["GrblTurntable", "GrblStatus", "check_setpoint", "verify_position", "GRBL_ERRORS", "GRBL_ALARMS"]

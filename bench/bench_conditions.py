@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     width = args.width or (2000 if args.quick else 6000)
     names = list(CONDITIONS) if not args.only else ["clean"] + [n for n in args.only.split(",") if n != "clean"]
-    from acquire.errors import UserError
+    from core.errors import UserError
     from acquire.sim.truth import load_truth, row_errors
     from calibrate.pipeline import calibrate_session
 

@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calibrate.splines import METHODS  # noqa: E402
+from core.splines import METHODS  # noqa: E402
 from lut.build import STEP_8BIT, ProfileRow, build_lut, lut_function  # noqa: E402
 from lut.io import Lut, write_lut  # noqa: E402
 from lut.resolution import FULL_SIZE, choose_size, reconstruct  # noqa: E402

@@ -142,7 +142,7 @@ def evaluate(folder: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    from acquire.errors import UserError
+    from core.errors import UserError
     from acquire.sim.mctable import TABLE_DIR
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

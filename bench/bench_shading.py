@@ -22,7 +22,7 @@ from bench.bench_common import print_header, print_table  # noqa: E402
 
 
 def main() -> int:
-    from acquire.optics import PinholeCamera, intersect_sphere
+    from core.optics import PinholeCamera, intersect_sphere
     from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
     from lut.build import ProfileRow, build_lut
     from lut.shaders import shade_reference

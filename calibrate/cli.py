@@ -7,8 +7,8 @@ import sys
 import time
 from pathlib import Path
 
-from acquire.cliargs import add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
-from acquire.errors import UserError, run_cli
+from core.cliargs import add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
+from core.errors import UserError, run_cli
 
 EPILOG = """\
 what it does:
@@ -106,7 +106,7 @@ def keep_freed_memory() -> bool:
 
 
 def _run(args) -> int:
-    from acquire.cliargs import Progress
+    from core.cliargs import Progress
     from calibrate.pipeline import CalibrationOptions, calibrate_session
     from lut.products import build_products, write_products   # the CLI composes calibrate -> lut
 

@@ -25,7 +25,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.journal import JOURNAL_FILE, file_sha256, read_journal
 from acquire.session import Session
 

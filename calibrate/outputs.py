@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire import SOFTWARE
-from acquire.errors import UserError
-from acquire.fileio import fsync_dir, write_json_atomic, write_text_atomic
+from core import SOFTWARE
+from core.errors import UserError
+from core.fileio import fsync_dir, write_json_atomic, write_text_atomic
 from calibrate.pipeline import CalibrationResult
 
 CALIB_FORMAT = "cdrf-calibration/1"

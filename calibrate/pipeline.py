@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
-from acquire.optics import PinholeCamera, intersect_sphere
+from core.errors import UserError
+from core.optics import PinholeCamera, intersect_sphere
 from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
@@ -250,7 +250,7 @@ def _exposure(shot: Shot, where: str) -> float:
 def _to_full_plane(fit: SphereFit, cam: PinholeCamera, radius_mm: float) -> SphereFit:
     """A fit made on the half-size plane, its ellipse and edge points expressed on the full-resolution one."""
     from dataclasses import replace
-    from acquire.optics import conic_to_ellipse, sphere_conic
+    from core.optics import conic_to_ellipse, sphere_conic
     (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(cam, fit.centre_mm, radius_mm))
     return replace(fit, ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
                    rms_px=2 * fit.rms_px, edge_points_px=2 * fit.edge_points_px + 0.5,

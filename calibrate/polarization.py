@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.optics import angle_between
+from core.optics import angle_between
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from calibrate.splines import interpolate, interpolation_weights
+from core.splines import interpolate, interpolation_weights
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 
 
 class _Windowed:

@@ -15,7 +15,7 @@ One self-contained page that opens from disk: every figure is a PNG embedded as 
 
 The figures are drawn with matplotlib's object API on the Agg canvas (``matplotlib.figure.Figure``,
 no pyplot, no global backend state), imported lazily. Coordinates on the sphere images are
-full-resolution image pixels ``(x, y)``, x right, y down (``acquire.optics``); the half-resolution
+full-resolution image pixels ``(x, y)``, x right, y down (``core.optics``); the half-resolution
 preview's pixel ``j`` covers full-resolution pixels ``2j, 2j + 1`` (x_full = 2 x_half + 0.5).
 
 ``calibrate`` never imports ``lut``: ``built`` is used through the fields of ``lut.build.BuiltLut``
@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 from markupsafe import Markup, escape
 
-from acquire.fileio import write_text_atomic
-from acquire.optics import angle_between, intersect_sphere
+from core.fileio import write_text_atomic
+from core.optics import angle_between, intersect_sphere
 from calibrate.profiles import view_falloff
 
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
@@ -1028,7 +1028,7 @@ def _is_chosen(fit, chosen) -> bool:
 
 
 def _html_page(result, built, figs: dict[str, bytes]) -> str:
-    from acquire import SOFTWARE
+    from core import SOFTWARE
     session_w, per = _all_warnings(result)
     n_warn = len(session_w) + sum(len(v) for v in per.values())
     opts = result.options

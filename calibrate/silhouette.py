@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic
+from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic
 
 
 class SilhouetteError(ValueError):

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 from calibrate.profiles import ThetaProfile, fill_theta, view_falloff
 
 #: the part of the face used: face coordinates INNER_LO..INNER_HI along each side (see the module docstring)

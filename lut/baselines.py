@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from acquire.errors import UserError, did_you_mean, run_cli
+from core.errors import UserError, did_you_mean, run_cli
 from lut.io import Lut
 
 # --------------------------------------------------------------------------- tuning constants

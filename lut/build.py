@@ -7,7 +7,7 @@ Paper sections 3.5-3.6 with docs/METHOD.md's decisions:
 - across curvature, the measured rows (kappa = 1/r) are interpolated per column with a spline on
   the real kappa spacing (``knot-aware`` Catmull-Rom by default; ``uniform`` alias
   ``paper-literal`` is the index-uniform spline kept to show its error; ``centripetal`` and
-  ``pchip`` also offered; see :mod:`calibrate.splines`);
+  ``pchip`` also offered; see :mod:`core.splines`);
 - the flat limit kappa = 0 is the anchor row: A max(cos theta, 0) (times the entry Fresnel
   transmittance when the calibration fitted a refractive index), with A chosen so that the
   integral of P(theta) sin(theta) equals the value at kappa = 0 of the least-squares line through
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from calibrate.splines import METHODS, canonical_method, interpolate, interpolation_weights
+from core.splines import METHODS, canonical_method, interpolate, interpolation_weights
 from lut.io import Lut
 
 MASK_MEASURED, MASK_FILLED, MASK_EXTRAPOLATED, MASK_VIEW_MODEL = 0, 1, 2, 3
@@ -384,7 +384,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
         are merged (inverse-variance mean).
     width, height : int
         Columns along theta (>= 2) and rows along kappa (>= 1), texel centres (docs/FORMATS.md section 7).
-    method : one of ``calibrate.splines.METHODS`` (or ``"paper-literal"``)
+    method : one of ``core.splines.METHODS`` (or ``"paper-literal"``)
     gray : bool
         True for one gray channel (stored in R, G and B alike); three-channel rows are averaged
         into it (the paper's gray, section 3.2).

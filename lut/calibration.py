@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 from lut.build import ProfileRow
 
 CALIB_FORMAT = "cdrf-calibration/1"

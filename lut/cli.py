@@ -2,15 +2,15 @@
 
 Commands: ``build`` (calib folder -> LUT), ``export`` (LUT -> engine files), ``baseline``
 (formula LUTs), ``compare`` (two LUTs). Heavy libraries load inside the handlers, so ``--help``
-is instant; every user error is one message and exit status 1 (:func:`acquire.errors.run_cli`).
+is instant; every user error is one message and exit status 1 (:func:`core.errors.run_cli`).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 
-from acquire.cliargs import add_quiet_flag, add_version_flag, nonnegative, positive, size_type
-from acquire.errors import UserError, did_you_mean, run_cli
+from core.cliargs import add_quiet_flag, add_version_flag, nonnegative, positive, size_type
+from core.errors import UserError, did_you_mean, run_cli
 
 STEP = 1.0 / 255.0
 
@@ -21,7 +21,7 @@ _positive, _nonnegative = positive, nonnegative
 
 
 def _method_names() -> tuple[str, ...]:
-    from calibrate.splines import ALIASES, METHODS
+    from core.splines import ALIASES, METHODS
     return METHODS + tuple(ALIASES)
 
 
@@ -90,7 +90,7 @@ def run_build_command(args) -> int:
     def body() -> int:
         from lut.products import rebuild_from_calibration
 
-        from acquire.cliargs import Progress
+        from core.cliargs import Progress
 
         console = Progress(quiet=args.quiet)
         try:
@@ -139,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_export_command(sub)
     add_baseline_command(sub)
     add_compare_command(sub)
-    for command in sub.choices.values():           # one -q for every command (acquire.cliargs)
+    for command in sub.choices.values():           # one -q for every command (core.cliargs)
         add_quiet_flag(command)
     return p
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from acquire.errors import UserError, run_cli
+from core.errors import UserError, run_cli
 from lut.io import Lut, sample_lut, u_from_theta, v_from_kappa
 
 CHANNELS = ("R", "G", "B")
@@ -258,7 +258,7 @@ def write_difference_png(result: ComparisonResult, path, *, limit: float | None 
     """
     import cv2
 
-    from acquire.fileio import write_bytes_atomic
+    from core.fileio import write_bytes_atomic
 
     img, limit = difference_image(result, limit=limit, scale=scale)
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[:, :, ::-1]))  # OpenCV wants BGR

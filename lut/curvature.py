@@ -708,7 +708,7 @@ def cached_vertex_curvature(mesh_path, mesh: "Mesh", *, method: str = "rusinkiew
     ndarray, shape (V,), float64
         As :func:`vertex_mean_curvature` with ``signed=True``, ``smooth_iterations=0``.
     """
-    from acquire.fileio import atomic_path
+    from core.fileio import atomic_path
 
     if method not in _ESTIMATORS:
         raise ValueError(f"method: unknown {method!r}; choose one of {', '.join(map(repr, METHODS))}")

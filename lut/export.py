@@ -1,6 +1,6 @@
 """``lut export``: a LUT as engine files, resampled to the axis, range and size asked for.
 
-Writes into one folder, each file whole or not at all (:func:`acquire.fileio.atomic_path`):
+Writes into one folder, each file whole or not at all (:func:`core.fileio.atomic_path`):
 
 - ``lut.exr`` + ``lut.json`` exactly as docs/FORMATS.md section 7 (FLOAT, or HALF with ``half``);
 - ``lut_sigma.exr`` (+ json) and ``lut_mask.png`` when they lie beside the input;
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire import SOFTWARE
-from acquire.errors import UserError, run_cli
+from core import SOFTWARE
+from core.errors import UserError, run_cli
 from lut.io import Lut
 
 #: Error the scene-aware export keeps when none is asked for: half an 8-bit step.
@@ -139,7 +139,7 @@ def write_png16(lut: Lut, path, *, full_scale: float) -> Path:
     tagged linear (:func:`tag_png_linear`)."""
     import cv2
 
-    from acquire.fileio import write_bytes_atomic
+    from core.fileio import write_bytes_atomic
 
     q = np.clip(np.rint(lut.values.astype(np.float64) / full_scale * 65535.0), 0, 65535).astype(np.uint16)
     bgr = np.ascontiguousarray(q[:, :, ::-1])          # OpenCV's channel order, swapped here only
@@ -406,7 +406,7 @@ def write_manifest(out_dir: Path, files, *, preset: str) -> Path:
     """``manifest.json``: name, bytes and sha256 of every file written (read back from disk), written last."""
     import hashlib
 
-    from acquire.fileio import write_json_atomic
+    from core.fileio import write_json_atomic
 
     entries = []
     for f in files:
@@ -554,7 +554,7 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
                                              for m in scene_range.per_mesh]}
     out = replace(out, extra={**out.extra, "companions": companions, "export": export_meta})
     try:
-        from acquire.fileio import write_json_atomic, write_text_atomic
+        from core.fileio import write_json_atomic, write_text_atomic
 
         files.append(write_lut(out, out_dir / "lut.exr", half=half))
         files.append(out_dir / "lut.json")
@@ -681,7 +681,7 @@ def add_export_command(subparsers):
 def run_export_command(args) -> int:
     """Handler of ``lut export``."""
     def body() -> int:
-        from acquire.cliargs import Progress
+        from core.cliargs import Progress
 
         console = Progress(quiet=getattr(args, "quiet", False))
         searching = args.size is None and (args.max_error is not None or bool(args.scene))

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire import SOFTWARE
-from acquire.errors import UserError
-from acquire.fileio import atomic_path, write_json_atomic
+from core import SOFTWARE
+from core.errors import UserError
+from core.fileio import atomic_path, write_json_atomic
 
 FORMAT = "cdrf-lut/1"
 REQUIRED_KEYS = ("format", "width", "height", "channels", "u_axis", "v_axis", "kappa_min_per_mm",

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 from lut.curvature import degenerate_face_mask, edge_face_counts, vertex_normals
 
 #: Largest mesh :func:`load_mesh` accepts (faces): beyond it memory (about 1 kB per face while

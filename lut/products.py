@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.fileio import atomic_path
+from core.fileio import atomic_path
 from calibrate.outputs import write_summary
 from calibrate.pipeline import CalibrationResult
 from lut.build import DEFAULT_METHOD, BuiltLut, ProfileRow, anchor_eta_from, build_lut
@@ -114,8 +114,8 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     Writes lut.exr + lut.json, lut_sigma.exr, lut_mask.png and build_report.json (the size search
     and what every interpolation method changes against ``knot-aware``).
     """
-    from acquire.errors import UserError
-    from acquire.fileio import write_json_atomic
+    from core.errors import UserError
+    from core.fileio import write_json_atomic
     from lut.build import anchor_eta_from, compare_methods, lut_function
     from lut.calibration import read_calibration
     from lut.resolution import FULL_SIZE, choose_size

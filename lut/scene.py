@@ -85,7 +85,7 @@ def mesh_curvature(vertices, faces, *, scale_mm_per_unit: float, name: str = "me
 
 def load_scene_curvature(paths, *, scale_mm_per_unit: float, method: str = "rusinkiewicz") -> list[MeshCurvature]:
     """Load each mesh file (:func:`lut.mesh.load_mesh`: UserError for bad files) and measure its curvature."""
-    from acquire.errors import UserError
+    from core.errors import UserError
     from lut.mesh import load_mesh
 
     out = []

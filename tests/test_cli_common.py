@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from acquire.cliargs import Progress
+from core.cliargs import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMANDS = {"acquire": "acquire.cli", "calibrate": "calibrate.cli", "lut": "lut.cli", "viewer": "viewer.cli"}

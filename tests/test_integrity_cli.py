@@ -3,7 +3,7 @@
 Each case is what a careful user could type or have on disk (an extreme number in session.toml, an
 option out of range, an output folder that is a file, an image claiming a huge size); each ran into a
 traceback before. The commands are called in-process through their ``main`` (the same boundary,
-``acquire.errors.run_cli``, as the console scripts); one subprocess case checks the real interpreter.
+``core.errors.run_cli``, as the console scripts); one subprocess case checks the real interpreter.
 """
 from __future__ import annotations
 

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from acquire.errors import UserError
-from acquire.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
+from core.errors import UserError
+from core.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
 from acquire.plan import light_direction_from_angle
 from acquire.sim.truth import row_errors
 from calibrate.cli import main as calibrate_main

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquire.errors import UserError
-from acquire.optics import angle_between
+from core.errors import UserError
+from core.optics import angle_between
 from lut import baselines as B
 from lut.build import ProfileRow, build_lut, compare_methods, lut_function
 from tests.conftest import load_truth, make_sim_session
@@ -182,7 +182,7 @@ def test_half_float_export_keeps_denormals(tmp_path):
 def test_half_float_export_refuses_values_it_cannot_hold(tmp_path):
     """Above the float16 range (65504) write_lut refuses with a UserError naming the range (one line at
     the command line, issue 14), instead of writing Inf texels."""
-    from acquire.errors import UserError
+    from core.errors import UserError
     from lut.io import Lut, write_lut
 
     v = np.ones((2, 4, 3), np.float32)
@@ -282,7 +282,7 @@ def test_a_block_of_nan_pixels_is_named(tmp_path):
 @pytest.fixture(scope="module")
 def green_frame(tmp_path_factory):
     """The full-resolution green plane of a simulated 30 mm sphere, its camera and truth."""
-    from acquire.optics import PinholeCamera
+    from core.optics import PinholeCamera
     from calibrate.rawio import full_green, load_raw
 
     folder = make_sim_session(tmp_path_factory.mktemp("green") / "s", radii=(30,), width_px=480, darks=0)
@@ -536,7 +536,7 @@ def test_catmull_rom_overshoot_along_theta_is_reported():
     no anchor is involved): the theta spline rings below 0 between the 1-degree knots.
 
     Must give: the clamped cells counted in the build report (or no negative value to clamp)."""
-    from calibrate.splines import interpolate
+    from core.splines import interpolate
 
     step = np.where(TH < 30, 1.0, 0.0)
     rows = [_row(0.0, step), _row(1 / 15, step)]

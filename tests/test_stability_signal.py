@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.sim.truth import row_errors
 from calibrate.pipeline import CalibrationOptions, CalibrationResult, calibrate_session
 from lut.build import MASK_EXTRAPOLATED, ProfileRow, build_lut, lut_function

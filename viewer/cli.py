@@ -11,8 +11,8 @@ import argparse
 import math
 import sys
 
-from acquire.cliargs import Progress, add_quiet_flag, add_version_flag, positive, size_type
-from acquire.errors import UserError, did_you_mean, run_cli
+from core.cliargs import Progress, add_quiet_flag, add_version_flag, positive, size_type
+from core.errors import UserError, did_you_mean, run_cli
 from viewer.modes import GRID_DEFAULT, MODES
 
 BUILTIN_NAMES = ("sphere", "torus", "blobby")

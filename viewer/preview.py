@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def write_png(path: Path, image: np.ndarray) -> Path:
     from PIL import Image
     from PIL.PngImagePlugin import PngInfo
 
-    from acquire.fileio import atomic_path
+    from core.fileio import atomic_path
 
     path = Path(path)
     info = PngInfo()

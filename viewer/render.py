@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 from viewer.camera import Camera
 from viewer.shading import MODES, VERTEX_SHADER, fragment_shader
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError, did_you_mean
+from core.errors import UserError, did_you_mean
 
 #: Built-in meshes (generated at run time, z up as lut.mesh makes them), sized in millimetres at
 #: 1 mm per unit so that their curvature spans a measured LUT's 0..0.07 /mm and beyond.

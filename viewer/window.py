@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 
-from acquire.errors import UserError
+from core.errors import UserError
 
 _DISPLAY_VERTEX = """
 #version 330

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.fileio import atomic_path
+from core.fileio import atomic_path
 
 # XYZ (D65) -> camera RGB, a plausible matrix of a typical APS-C sensor (rows R, G, B).
 DEFAULT_COLOR_MATRIX = ((0.6722, -0.0635, -0.0963), (-0.4287, 1.2460, 0.2028), (-0.0908, 0.2162, 0.5668))

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.sim.scatter import fresnel_transmittance
 
 TABLE_DIR = Path(__file__).parent / "mc_tables"

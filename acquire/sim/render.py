@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from acquire.optics import PinholeCamera, angle_between, intersect_sphere
+from core.optics import PinholeCamera, angle_between, intersect_sphere
 from acquire.sim.scatter import SphereRadiance, fresnel_reflectance
 
 

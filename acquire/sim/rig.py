@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from acquire.errors import UserError
-from acquire.fileio import write_json_atomic
-from acquire.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_half_angle_rad
+from core.errors import UserError
+from core.fileio import write_json_atomic
+from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_half_angle_rad
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
@@ -133,7 +133,7 @@ class SimWorld:
         if self.config.physics not in PHYSICS:
             raise UserError(SIM_FILE, f"physics {self.config.physics!r}: expected one of {', '.join(PHYSICS)}")
         if self.config.physics == "mc":
-            from acquire.errors import did_you_mean
+            from core.errors import did_you_mean
             from acquire.sim.media import MEDIA
             if self.config.mc_medium not in MEDIA:
                 raise UserError(SIM_FILE, f"mc_medium {self.config.mc_medium!r} is not in acquire.sim.media",

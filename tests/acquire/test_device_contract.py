@@ -11,7 +11,7 @@ import math
 import pytest
 
 from acquire.devsim import FakeGrbl, FakeLightController
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.lightctl import SerialLightController
 from acquire.rig import LightController, Turntable
 from acquire.simdevices import SimLightController, SimTurntable

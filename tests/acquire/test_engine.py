@@ -95,7 +95,7 @@ def test_an_unterminated_last_line_is_never_a_record_even_if_it_parses(tmp_path)
 
 
 def test_a_corrupt_line_inside_the_journal_is_an_error_naming_it(tmp_path):
-    from acquire.errors import UserError
+    from core.errors import UserError
     s = _session(tmp_path)
     run_capture(make_sim_rig(s, SimConfig(width_px=160)), s)
     lines = (tmp_path / "journal.jsonl").read_text().splitlines(keepends=True)

@@ -25,7 +25,7 @@ import pytest
 from acquire.cli import main
 from acquire.devsim import FakeGrbl, FakeLightController
 from acquire.engine import leftover_temporaries, run_capture
-from acquire.fileio import atomic_path
+from core.fileio import atomic_path
 from acquire.journal import read_journal
 from acquire.rig import Rig
 from acquire.session import read_session

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.hotfolder import HotFolderCamera
 from acquire.rig import Camera
 

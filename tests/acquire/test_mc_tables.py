@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from acquire.engine import run_capture
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.plan import plan_session
 from acquire.session import read_session, write_session
 from acquire.sim import mc, mctable

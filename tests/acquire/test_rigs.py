@@ -17,7 +17,7 @@ import pytest
 from acquire.cli import main
 from acquire.devsim import FakeGrbl, FakeLightController
 from acquire.engine import run_capture
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.journal import read_journal
 from acquire.manual import TerminalOperator
 from acquire.plan import plan_session

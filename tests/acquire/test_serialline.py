@@ -7,7 +7,7 @@ import pytest
 import serial
 
 from acquire.devsim import FakeGrbl, FakeLightController
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.serialline import GarbledReply, LinkLost, ReplyTimeout, SerialLine, open_serial_line
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.plan import plan_session
 from acquire.session import read_session, session_to_toml, write_session
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from acquire.cli import main
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.plan import default_tile_shots, expand_plan, plan_session, tile_theta_phi_deg
 from acquire.session import read_session, write_session
 from tests.conftest import user_error_line

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from acquire.devsim import FakeGrbl, FakeLightController
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.rig import Turntable
 from acquire.serialline import GarbledReply, LinkLost, ReplyTimeout
 from acquire.turntable import GrblTurntable

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acquire.optics import PinholeCamera
+from core.optics import PinholeCamera
 from acquire.sim.render import defocus, disc_kernel, motion_kernel
 from acquire.sim.truth import load_truth, row_errors
 from calibrate.pipeline import calibrate_session

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from acquire.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
+from core.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
 from calibrate.pipeline import calibrate_session
 from tests.conftest import load_truth
 

@@ -148,7 +148,7 @@ def test_readers_get_a_consistent_pair_while_the_folder_is_swapped(tmp_path):
 def test_a_lut_json_of_another_write_is_refused(tmp_path):
     """Outside calib/ (lut export, lut build write lut.exr then lut.json): a kill between the two renames
     leaves a new EXR beside the old JSON; the pair id written into both tells the reader."""
-    from acquire.errors import UserError
+    from core.errors import UserError
     from lut.io import Lut, read_lut, write_lut
     old, new = tmp_path / "old" / "lut.exr", tmp_path / "new" / "lut.exr"
     write_lut(Lut(values=np.full((2, 4, 3), 1.0, np.float32)), old)

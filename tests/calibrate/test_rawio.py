@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.sim.dng import write_dng
 from calibrate.rawio import full_green, load_raw, open_raw, superpixels
 from tests.conftest import REALDATA

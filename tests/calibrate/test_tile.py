@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from acquire.engine import run_capture
-from acquire.errors import UserError
+from core.errors import UserError
 from acquire.plan import plan_session
 from acquire.session import read_session, write_session
 from acquire.sim.rig import SimConfig, make_sim_rig
@@ -121,7 +121,7 @@ def test_summary_csv_and_lut_build_carry_the_tile(calibrated, tmp_path):
 
 
 def test_face_corners_and_inner_part_on_a_rendered_tile():
-    from acquire.optics import PinholeCamera
+    from core.optics import PinholeCamera
     from acquire.sim.tile import face_corners_mm, render_tile, slab_model
     from acquire.sim.scatter import Medium, SphereRadiance
     from calibrate.tile import find_face, homography, inner_mask

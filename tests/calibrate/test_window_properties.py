@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from acquire.optics import PinholeCamera, angle_between
+from core.optics import PinholeCamera, angle_between
 from calibrate.rawio import RawFrame, RawMosaic, superpixels
 from calibrate.silhouette import SphereFit, _ransac_circle
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibrate.splines import METHODS
+from core.splines import METHODS
 from lut.build import (MASK_EXTRAPOLATED, MASK_FILLED, MASK_MEASURED, STEP_8BIT, ProfileRow, build_lut,
                        compare_methods, lut_function)
 from lut.io import Lut, sample_lut, sample_uv
@@ -270,7 +270,7 @@ def test_max_error_size_meets_its_limit_through_sample_lut(sim):
     print("2-step LUT of the simulated wax:", c.describe())
 
 
-@pytest.mark.parametrize("name", ["calibrate.splines", "calibrate.profiles", "lut.build", "lut.resolution",
+@pytest.mark.parametrize("name", ["core.splines", "calibrate.profiles", "lut.build", "lut.resolution",
                                   "lut.fits", "lut.scene", "lut.export", "lut.shaders"])
 def test_docstring_examples(name):
     import doctest

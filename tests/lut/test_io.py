@@ -16,7 +16,7 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from acquire.errors import UserError
+from core.errors import UserError
 from lut.io import FORMAT, REQUIRED_KEYS, Lut, read_lut, write_lut
 
 CASES = [("theta", False), ("theta", True), ("ndotl", False), ("ndotl", True)]

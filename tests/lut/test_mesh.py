@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from acquire.errors import UserError, run_cli
+from core.errors import UserError, run_cli
 from lut import mesh as mesh_module
 from lut.curvature import edge_face_counts, vertex_mean_curvature, vertex_normals
 from lut.mesh import Mesh, blobby, icosphere, load_mesh, mesh_from_arrays, torus, uv_ellipsoid

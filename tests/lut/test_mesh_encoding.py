@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acquire.errors import UserError
+from core.errors import UserError
 from lut.mesh import load_mesh
 
 TETRA = (b"# tetrahedron, caf\xe9 (Latin-1)\n"

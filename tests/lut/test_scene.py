@@ -101,7 +101,7 @@ def test_partial_fraction_out_of_range():
 
 
 def test_scene_and_kappa_range_exclude_each_other(source, tmp_path):
-    from acquire.errors import UserError
+    from core.errors import UserError
 
     mesh = _write_mesh(icosphere(20.0, 2), tmp_path / "s.obj")
     with pytest.raises(UserError, match="not both"):

@@ -1,4 +1,4 @@
-"""calibrate/splines.py: every interpolation method on known shapes, and properties (hypothesis).
+"""core/splines.py: every interpolation method on known shapes, and properties (hypothesis).
 
 Knots are the paper's: the flat anchor at kappa = 0 and the 8 spheres of radius 50, 45, .., 15 mm,
 whose gaps differ 7.5-fold (2.2e-3 to 1.67e-2 /mm between spheres).
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from calibrate.splines import (ALIASES, LINEAR_METHODS, METHODS, canonical_method, interpolate,
+from core.splines import (ALIASES, LINEAR_METHODS, METHODS, canonical_method, interpolate,
                                interpolation_weights, knot_aware_tangents)
 
 PAPER_KAPPA = np.array([0.0] + [1.0 / r for r in (50, 45, 40, 35, 30, 25, 20, 15)])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from acquire.errors import run_cli
+from core.errors import run_cli
 from lut.io import write_lut
 from tests.viewer.helpers import measured_like_lut
 from viewer.cli import main

@@ -61,7 +61,7 @@ def package_version() -> str:
     try:
         return version("cdrf-lab")
     except PackageNotFoundError:
-        from acquire import SOFTWARE
+        from core import SOFTWARE
         return SOFTWARE.split()[-1]
 
 
