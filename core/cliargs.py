@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from core import __version__
+
 
 def size_type(*, min_width: int = 1, min_height: int = 1, max_side: int | None = None):
     """A ``WIDTHxHEIGHT`` type, e.g. ``181x64``, with the limits a command needs."""
@@ -61,8 +63,7 @@ def package_version() -> str:
     try:
         return version("cdrf-lab")
     except PackageNotFoundError:
-        from core import SOFTWARE
-        return SOFTWARE.split()[-1]
+        return __version__
 
 
 def add_version_flag(parser: argparse.ArgumentParser) -> None:

@@ -54,7 +54,8 @@ def os_error_message(exc: OSError) -> UserError:
              errno.ENOTDIR: "a file of that name is in the way where a folder is expected; choose another path",
              errno.EISDIR: "expected a file name, got a folder",
              errno.ENOENT: "check the path"}
-    return UserError(where, text, hints.get(exc.errno, "check the path and that the disk is readable and writable"))
+    hint = hints.get(exc.errno) if exc.errno is not None else None
+    return UserError(where, text, hint or "check the path and that the disk is readable and writable")
 
 
 def run_cli(body: Callable[[], int]) -> int:

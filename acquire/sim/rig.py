@@ -12,14 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
-from core.errors import UserError
+from core.errors import UserError, did_you_mean
 from core.fileio import write_json_atomic
 from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_half_angle_rad
+from acquire.journal import read_journal
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
+from acquire.sim.mctable import load_radiance
+from acquire.sim.media import MEDIA
 from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere, sensor_defects
 from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
+from acquire.sim.tile import place_tiles, render_world_tile, tile_truth
 
 SIM_FILE = "simulation.json"
 PHYSICS = ("dipole", "mc")
@@ -113,7 +117,6 @@ def place_spheres(session: Session, config: SimConfig) -> SimConfig:
                             hint="increase distance_mm or reduce off_axis_mm")
         centres[s.id] = [float(v) for v in c]
     if session.tiles:
-        from acquire.sim.tile import place_tiles
         centres = place_tiles(session, config, cam, centres)
     return replace(config, centres_mm=centres)
 
@@ -133,8 +136,6 @@ class SimWorld:
         if self.config.physics not in PHYSICS:
             raise UserError(SIM_FILE, f"physics {self.config.physics!r}: expected one of {', '.join(PHYSICS)}")
         if self.config.physics == "mc":
-            from core.errors import did_you_mean
-            from acquire.sim.media import MEDIA
             if self.config.mc_medium not in MEDIA:
                 raise UserError(SIM_FILE, f"mc_medium {self.config.mc_medium!r} is not in acquire.sim.media",
                                 hint=did_you_mean(self.config.mc_medium, MEDIA) or f"one of {', '.join(sorted(MEDIA))}")
@@ -152,7 +153,6 @@ class SimWorld:
         return self._models[sphere_id]
 
     def _mc_model(self, radius_mm: float):
-        from acquire.sim.mctable import load_radiance
         return load_radiance(self.config.mc_medium, radius_mm, self.config.mc_tables_dir)
 
     def radiance_image(self, light_direction=None, turntable_deg=None) -> np.ndarray:
@@ -162,7 +162,6 @@ class SimWorld:
             return np.full((cam.height_px, cam.width_px, 3), self.config.ambient if self.state["on"] else 0.0)
         ld = light_direction if light_direction is not None else self.session.light.direction
         if any(t.id == sid for t in self.session.tiles):
-            from acquire.sim.tile import render_world_tile
             angle = turntable_deg if turntable_deg is not None else self.state.get("angle_deg", 0.0)
             return render_world_tile(self, sid, angle, ld)
         img = render_sphere(cam, centre_mm=self.config.centres_mm[sid], radius_mm=self.session.sphere(sid).radius_mm,
@@ -210,7 +209,6 @@ class SimWorld:
                 out["eta"] = model.eta
             out["rows"] = extra
         if self.session.tiles:
-            from acquire.sim.tile import tile_truth
             out["tiles"] = tile_truth(self, theta_deg)
         return out
 
@@ -268,7 +266,6 @@ _FLAGS = {"width_px": "--width", "seed": "--seed", "view_model": "--view-model"}
 def _refuse_change_after_shots(folder: Path, cfg: SimConfig, changed: dict) -> None:
     """Options that shape the simulated images are fixed once a shot is recorded: a resumed session
     with another width or seed would mix images of two worlds and call itself complete."""
-    from acquire.journal import read_journal
 
     if not read_journal(folder).records:
         return

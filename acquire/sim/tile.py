@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.errors import UserError
 from core.optics import PinholeCamera
 from acquire.sim.scatter import (Medium, SphereRadiance, flat_exitance, fresnel_transmittance,
                                  phi0_with_single_scatter, single_scatter)
@@ -119,7 +120,6 @@ def place_tiles(session, config, cam: PinholeCamera, centres: dict) -> dict:
 
     The face must stay in the frame, 4 px clear, at every turntable angle of the tile's shots.
     """
-    from core.errors import UserError
 
     rng = np.random.default_rng([config.seed, 11])
     centres = dict(centres)
