@@ -4,7 +4,7 @@ A rig is a camera, optionally a turntable, a light controller and a light arm (a
 stage that carries the collimated light around the sphere, for light-angle sweeps), and an operator
 for the steps no device can do (placing a sphere, turning the polarizer, moving a turntable or the
 light by hand when no device is attached). Devices know nothing of sessions; the capture engine
-(``acquire.engine``) drives them. ``acquire.rigs`` assembles a rig from command-line options.
+(``acquire.engine``) drives them. ``app.rigs`` assembles a rig from command-line options.
 """
 from __future__ import annotations
 

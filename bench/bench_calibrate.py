@@ -14,7 +14,7 @@
 3. Each speed setting runs ``calibrate_session`` + ``build_products`` in its own child process,
    ``--repeat`` times (default 3, interleaved with the other settings; the median run is reported
    with the range)
-   (with the allocator setting of the ``calibrate`` command, ``calibrate.cli.keep_freed_memory``):
+   (with the allocator setting of the ``calibrate`` command, ``app.calibrate_cli.keep_freed_memory``):
    wall time (inside the child, imports excluded), its peak RSS (``ru_maxrss`` of that child via
    ``os.wait4``), a stage breakdown from the progress callback, and the error against the
    simulator's truth (``truth.json``):
@@ -184,9 +184,9 @@ def child_calibrate(folder: Path, setting: str, out_json: Path, *, profile: bool
     from acquire.sim.truth import row_errors
     from calibrate.pipeline import CalibrationOptions, calibrate_session
     from lut.build import MASK_MEASURED, build_lut
-    from lut.products import build_products
+    from app.calibrate_job import build_products
 
-    from calibrate.cli import keep_freed_memory
+    from app.calibrate_cli import keep_freed_memory
 
     keep_freed_memory()                 # as the calibrate command does
     kwargs, _ = SETTINGS[setting]

@@ -153,7 +153,7 @@ def method_table(label, rows, kappa, truth, flat_rows) -> None:
 def sample_rows():
     """The bundled sample session calibrated (the default options), as builder rows."""
     from calibrate.pipeline import calibrate_session
-    from lut.products import profile_rows
+    from app.calibrate_job import profile_rows
 
     root = Path(__file__).resolve().parents[1]
     tmp = Path(tempfile.mkdtemp(prefix="bench_lut_"))

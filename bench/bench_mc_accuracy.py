@@ -76,7 +76,7 @@ def evaluate(folder: Path) -> dict:
     from acquire.sim.truth import row_errors
     from calibrate.pipeline import calibrate_session
     from lut.build import ProfileRow, anchor_eta_from, lut_function
-    from lut.products import build_products, profile_rows
+    from app.calibrate_job import build_products, profile_rows
 
     truth = json.loads((folder / "truth.json").read_text())
     t0 = time.perf_counter()

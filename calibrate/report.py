@@ -56,7 +56,7 @@ def write_report(result, built, path) -> Path:
     ----------
     result : calibrate.pipeline.CalibrationResult
     built : lut.build.BuiltLut
-        The LUT built from ``result`` (``lut.products.build_products(result).built``).
+        The LUT built from ``result`` (``app.calibrate_job.build_products(result).built``).
     path : str or PathLike
         Usually ``SESSION/calib/report.html``; its folder is created if missing.
 

@@ -16,14 +16,13 @@ and one dispatcher, :func:`baseline_lut`, that tabulates any of them on a LUT gr
 """
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from core.errors import UserError, did_you_mean, run_cli
+from core.errors import did_you_mean
 from lut.io import Lut
 
 # --------------------------------------------------------------------------- tuning constants
@@ -498,73 +497,7 @@ def baseline_lut(name: str, *, width: int, height: int, kappa_max_per_mm: float 
                    source={"baseline": name, "params": clean})
 
 
-# --------------------------------------------------------------------------- CLI
-def _parse_param(text: str) -> tuple[str, Any]:
-    key, sep, raw = text.partition("=")
-    key, raw = key.strip(), raw.strip()
-    if not sep or not key or not raw:
-        raise UserError("--param", f"expected KEY=VALUE, got {text!r}", hint="e.g. --param l_d_mm=10")
-    parts = [p.strip() for p in raw.split(",")]
-    try:
-        nums = [float(p) for p in parts]
-    except ValueError:
-        return key, raw
-    return key, nums[0] if len(nums) == 1 else tuple(nums)
-
-
+# --------------------------------------------------------------------------- defaults
 #: Parameters a baseline takes when none are given (the viewer's too): w = 0.5 (Fernando's example),
 #: l_d = 8 mm (inside the 7-12 mm diffusion lengths of the rig's wax, docs/METHOD.md).
 DEFAULT_PARAMS = {"wrap": {"w": 0.5}, "cdrf": {"l_d_mm": 8.0}, "preintegrated": {}}
-
-
-def add_baseline_command(subparsers):
-    """Register ``lut baseline NAME --out lut.exr [--width --height --kappa-max --param k=v ...]``.
-
-    Returns the sub-parser; its ``func`` default is :func:`run_baseline_command`.
-    """
-    lines = "\n".join(f"  {n}: {entry[3]}" for n, entry in BASELINES.items())
-    p = subparsers.add_parser("baseline", help="write a baseline LUT (lambert, wrap, cdrf, preintegrated)",
-                              description=f"Write a baseline LUT in the cdrf-lut/1 format.\n{lines}",
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("name", help=", ".join(BASELINES))
-    p.add_argument("--out", required=True, help="output EXR path (lut.json is written beside it)")
-    p.add_argument("--width", type=int, default=181, help="columns along theta or N.L (default 181)")
-    p.add_argument("--height", type=int, default=64, help="rows along kappa (default 64)")
-    p.add_argument("--kappa-max", type=float, default=0.07, help="largest curvature, 1/mm (default 0.07)")
-    p.add_argument("--u-axis", choices=("theta", "ndotl"), default="theta", help="column axis (default theta)")
-    p.add_argument("--half", action="store_true", help="store HALF floats instead of FLOAT")
-    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                   help="formula parameter, repeatable: w=0.5, l_d_mm=10, profile=gaussian, sigma_mm=1,0.5,0.25 "
-                        "(defaults: wrap w=0.5, cdrf l_d_mm=8, as the viewer)")
-    p.set_defaults(func=run_baseline_command)
-    return p
-
-
-def run_baseline_command(args) -> int:
-    """Handler of ``lut baseline``: exit status 0, or 1 with one message for a user error."""
-    def body() -> int:
-        from lut.io import write_lut
-
-        if args.name not in BASELINES:
-            raise UserError("lut baseline", f"unknown baseline {args.name!r}, expected one of "
-                            f"{', '.join(BASELINES)}", hint=did_you_mean(args.name, BASELINES))
-        params = {**DEFAULT_PARAMS.get(args.name, {}), **dict(_parse_param(t) for t in args.param)}
-        for flag, value, lo in (("--width", args.width, 2), ("--height", args.height, 1)):
-            if not lo <= value <= 16384:
-                raise UserError(flag, f"expected {lo}..16384 texels, got {value}")
-        try:
-            lut = baseline_lut(args.name, width=args.width, height=args.height,
-                               kappa_max_per_mm=args.kappa_max, u_axis=args.u_axis, **params)
-        except ValueError as exc:  # every input here came from the command line
-            raise UserError(f"lut baseline {args.name}", str(exc), hint="see 'lut baseline --help'") from None
-        try:
-            out = write_lut(lut, args.out, half=args.half)
-        except OSError as exc:
-            raise UserError(args.out, f"cannot write the LUT ({exc.strerror or exc})",
-                            hint="check that the folder exists and is writable") from None
-        shown = ", ".join(f"{k}={v}" for k, v in params.items())
-        print(f"wrote {out} ({lut.width}x{lut.height}, {args.name}{' ' + shown if shown else ''}, "
-              f"kappa 0..{lut.kappa_max_per_mm:g} /mm, u axis {lut.u_axis})")
-        return 0
-
-    return run_cli(body)

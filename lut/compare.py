@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.errors import UserError, run_cli
+from core.fileio import write_bytes_atomic
 from lut.io import Lut, sample_lut, u_from_theta, v_from_kappa
 
 CHANNELS = ("R", "G", "B")
@@ -258,48 +258,9 @@ def write_difference_png(result: ComparisonResult, path, *, limit: float | None 
     """
     import cv2
 
-    from core.fileio import write_bytes_atomic
-
     img, limit = difference_image(result, limit=limit, scale=scale)
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(img[:, :, ::-1]))  # OpenCV wants BGR
     if not ok:
         raise RuntimeError("cv2.imencode failed to encode the difference PNG")
     write_bytes_atomic(path, buf.tobytes())
     return limit
-
-
-# --------------------------------------------------------------------------- CLI
-def add_compare_command(subparsers):
-    """Register ``lut compare A.exr B.exr [--diff diff.png]``; ``func`` is :func:`run_compare_command`."""
-    p = subparsers.add_parser("compare", help="compare two LUTs (A - B on A's grid)",
-                              description="Compare two cdrf-lut/1 LUTs: B is resampled onto A's texel grid "
-                                          "as a shader would read it, and A - B is summarised.")
-    p.add_argument("a", metavar="A.exr", help="reference LUT (its grid and measured range are used)")
-    p.add_argument("b", metavar="B.exr", help="LUT to compare with A")
-    p.add_argument("--diff", metavar="PNG", help="write the signed difference A - B as a PNG (blue < 0 < red)")
-    p.add_argument("--limit", type=float, help="|A - B| at full colour in the PNG (default: the largest)")
-    p.set_defaults(func=run_compare_command)
-    return p
-
-
-def run_compare_command(args) -> int:
-    """Handler of ``lut compare``: prints the table, exit status 0 (1 for a user error)."""
-    def body() -> int:
-        from lut.io import read_lut
-
-        a, b = read_lut(args.a), read_lut(args.b)
-        result = compare_luts(a, b)
-        print(format_comparison(result, labels=(str(args.a), str(args.b))))
-        if args.diff:
-            limit = getattr(args, "limit", None)
-            if limit is not None and not (math.isfinite(limit) and limit > 0):
-                raise UserError("--limit", f"expected a positive number, got {limit}")
-            try:
-                used = write_difference_png(result, args.diff, limit=limit)
-            except OSError as exc:
-                raise UserError(args.diff, f"cannot write the PNG ({exc.strerror or exc})",
-                                hint="check that the folder exists and is writable") from None
-            print(f"wrote {args.diff} (A - B, full colour at +/-{used:.4g})")
-        return 0
-
-    return run_cli(body)

@@ -85,7 +85,7 @@ def sample_calibration(tmp_path_factory):
 @pytest.fixture(scope="session")
 def sample_calib_folder(sample_calibration, tmp_path_factory):
     """The sample session's calib folder, as ``calibrate`` writes it (read-only for tests)."""
-    from lut.products import build_products, write_products
+    from app.calibrate_job import build_products, write_products
 
     _, result = sample_calibration
     out = tmp_path_factory.mktemp("calib") / "calib"

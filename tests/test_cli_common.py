@@ -21,7 +21,7 @@ import pytest
 from core.cliargs import Progress
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = {"acquire": "acquire.cli", "calibrate": "calibrate.cli", "lut": "lut.cli", "viewer": "viewer.cli"}
+COMMANDS = {"acquire": "app.acquire_cli", "calibrate": "app.calibrate_cli", "lut": "app.lut_cli", "viewer": "app.viewer_cli"}
 
 
 def _run(module: str, argv: list[str], *, stderr_tty: bool = False, timeout: float = 120.0):
@@ -98,13 +98,13 @@ def _viewer_argv(lut, out):
 
 
 def test_progress_bar_on_a_terminal_and_not_in_a_pipe(measured_lut, tmp_path):
-    rc, out, err = _run("viewer.cli", _viewer_argv(measured_lut, tmp_path / "a.png"), stderr_tty=True)
+    rc, out, err = _run("app.viewer_cli", _viewer_argv(measured_lut, tmp_path / "a.png"), stderr_tty=True)
     assert rc == 0, err
     assert "rendering" in err and "tile/s" in err and "\r" in err and "/4 [" in err  # tqdm's bar, redrawn
     assert "rendering" not in out and "1 frame(s)" in out                             # results on stdout
-    rc, out, err = _run("viewer.cli", _viewer_argv(measured_lut, tmp_path / "b.png"))
+    rc, out, err = _run("app.viewer_cli", _viewer_argv(measured_lut, tmp_path / "b.png"))
     assert rc == 0 and err == "" and "1 frame(s)" in out                               # a pipe: no bar at all
-    rc, out, err = _run("viewer.cli", [*_viewer_argv(measured_lut, tmp_path / "c.png"), "-q"], stderr_tty=True)
+    rc, out, err = _run("app.viewer_cli", [*_viewer_argv(measured_lut, tmp_path / "c.png"), "-q"], stderr_tty=True)
     assert rc == 0 and "rendering" not in err and "\r" not in err                      # -q: none on a terminal
 
 
@@ -116,13 +116,13 @@ def test_calibrate_json_and_its_sphere_bar(tmp_path):
     from tests.conftest import make_sim_session
 
     session = make_sim_session(tmp_path / "s", radii=(40, 20), width_px=320, seed=3)
-    rc, out, err = _run("calibrate.cli", [str(session), "--no-report", "--json", "--workers", "2"], stderr_tty=True)
+    rc, out, err = _run("app.calibrate_cli", [str(session), "--no-report", "--json", "--workers", "2"], stderr_tty=True)
     assert rc == 0, err
     summary = json.loads(out)
     assert summary == json.loads((session / "calib" / "summary.json").read_text())
     assert summary["format"] == "cdrf-calibration/1" and [s["id"] for s in summary["spheres"]] == ["r40", "r20"]
     assert "spheres" in err and "2/2" in err and "\r" in err
-    rc, out, err = _run("calibrate.cli", [str(session), "--no-report", "--workers", "2"])
+    rc, out, err = _run("app.calibrate_cli", [str(session), "--no-report", "--workers", "2"])
     assert rc == 0 and "\r" not in err and "sphere r40: fitted" in err and "r40" in out
     for line in err.splitlines():                  # every progress line whole: "[   t s] message"
         assert (line.startswith("[") and " s] " in line) or line.startswith("warning: "), line

@@ -179,9 +179,9 @@ def _legit_session(folder: Path, what: str) -> None:
 
 
 def test_fuzz(inputs, tmp_path):
-    from acquire.cli import main as acquire_main
-    from calibrate.cli import main as calibrate_main
-    from lut.cli import main as lut_main
+    from app.acquire_cli import main as acquire_main
+    from app.calibrate_cli import main as calibrate_main
+    from app.lut_cli import main as lut_main
     from lut.io import read_lut
 
     rng = random.Random(SEED)
@@ -251,6 +251,6 @@ def test_fuzz_through_the_real_interpreter(inputs, tmp_path):
         (s / "session.toml").write_bytes(mutate_text(rng, text))
         if i % 2:
             raw.write_bytes(mutate_bytes(rng, data))
-        for argv in (["calibrate.cli", str(s), "-q", "--check-only"], ["acquire.cli", "status", str(s)]):
+        for argv in (["app.calibrate_cli", str(s), "-q", "--check-only"], ["app.acquire_cli", "status", str(s)]):
             res = subprocess.run([sys.executable, "-m", *argv], cwd=ROOT, capture_output=True, text=True, timeout=60)
             assert res.returncode in (0, 1) and "Traceback" not in res.stderr, res.stderr

@@ -76,22 +76,22 @@ def _huge_tiff(path: Path, width: int, height: int) -> None:
 
 
 def _calibrate(*argv):
-    from calibrate.cli import main
+    from app.calibrate_cli import main
     return main([*argv, "-q"])
 
 
 def _acquire(*argv):
-    from acquire.cli import main
+    from app.acquire_cli import main
     return main(list(argv))
 
 
 def _lut(*argv):
-    from lut.cli import main
+    from app.lut_cli import main
     return main(list(argv))
 
 
 def _viewer(*argv):
-    from viewer.cli import main
+    from app.viewer_cli import main
     return main(list(argv))
 
 
@@ -241,9 +241,9 @@ def test_usage_errors_keep_exit_2(tmp_path, capsys):
 
 
 def test_the_console_script_prints_no_traceback(tiny):
-    """The real interpreter: an extreme number in session.toml through ``python -m calibrate.cli``."""
+    """The real interpreter: an extreme number in session.toml through ``python -m app.calibrate_cli``."""
     _edit_toml(tiny, "radius_mm = 30.0", f"radius_mm = {BIG_INT}")
-    res = subprocess.run([sys.executable, "-m", "calibrate.cli", str(tiny)], cwd=ROOT, capture_output=True,
+    res = subprocess.run([sys.executable, "-m", "app.calibrate_cli", str(tiny)], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert re.match(r".*session\.toml: key 'spheres\[0\]\.radius_mm'", res.stderr.splitlines()[0])
@@ -259,7 +259,7 @@ def test_a_huge_tiff_header_is_refused_before_any_allocation(tiny):
 
     def limit():
         resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30))
-    res = subprocess.run([sys.executable, "-m", "calibrate.cli", str(tiny), "-q", "--check-only"], cwd=ROOT,
+    res = subprocess.run([sys.executable, "-m", "app.calibrate_cli", str(tiny), "-q", "--check-only"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60, preexec_fn=limit)
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert res.stderr.startswith(f"{tiny / 'raw' / 'big.tif'}: the header claims 60000 x 60000 px"), res.stderr

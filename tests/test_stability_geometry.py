@@ -21,7 +21,7 @@ from core.errors import UserError
 from core.optics import PinholeCamera, angle_between, conic_to_ellipse, intersect_sphere, sphere_conic
 from acquire.plan import light_direction_from_angle
 from acquire.sim.truth import row_errors
-from calibrate.cli import main as calibrate_main
+from app.calibrate_cli import main as calibrate_main
 from calibrate.pipeline import CalibrationResult, calibrate_session
 from tests.conftest import load_truth, make_sim_session, user_error_line
 
@@ -310,7 +310,7 @@ def test_light_behind_the_sphere(tmp_path):
     the unseen lit side as filled, not measured.
     """
     from lut.build import MASK_MEASURED
-    from lut.products import build_products
+    from app.calibrate_job import build_products
 
     folder = make_sim_session(tmp_path / "s", radii=(50, 30), width_px=640, darks=0,
                               light_direction=light_direction_from_angle(150.0))

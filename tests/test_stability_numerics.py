@@ -236,7 +236,7 @@ def test_nan_and_inf_pixels_in_float_input_are_left_out(tmp_path):
     """
     from acquire.sim.truth import row_errors
     from calibrate.pipeline import calibrate_session
-    from lut.products import build_products
+    from app.calibrate_job import build_products
 
     from calibrate.pipeline import CalibrationOptions
 

@@ -20,7 +20,7 @@ from core.errors import UserError
 from acquire.sim.truth import row_errors
 from calibrate.pipeline import CalibrationOptions, CalibrationResult, calibrate_session
 from lut.build import MASK_EXTRAPOLATED, ProfileRow, build_lut, lut_function
-from lut.products import build_products
+from app.calibrate_job import build_products
 from tests.conftest import load_truth, make_sim_session
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from acquire.cli import main
+from app.acquire_cli import main
 from acquire.devsim import FakeGrbl, FakeLightController
 from acquire.journal import read_journal
 
@@ -29,7 +29,7 @@ def one_line(err: str) -> str:
 
 
 def test_help_is_instant_it_imports_nothing_heavy():
-    code = ("import sys\nfrom acquire.cli import main\n"
+    code = ("import sys\nfrom app.acquire_cli import main\n"
             "for argv in (['--help'], ['plan', '--help'], ['run', '--help'], ['status', '--help']):\n"
             "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
             "print('heavy:', sorted(m for m in ('numpy', 'rawpy', 'serial', 'tifffile', 'scipy', 'cv2', 'colour')"

@@ -262,7 +262,7 @@ def cached_physics(monkeypatch):
 
 def _lut(folder):
     from calibrate.pipeline import calibrate_session
-    from lut.products import build_products
+    from app.calibrate_job import build_products
     built = build_products(calibrate_session(folder)).built
     return built.lut.values, built.sigma
 
@@ -287,7 +287,7 @@ class Interrupting:
 
 
 def test_96_shot_session_interrupted_twice_resumes_and_calibrates_to_the_same_lut(tmp_path, cached_physics, capsys):
-    from acquire.cli import main
+    from app.acquire_cli import main
     from acquire.devsim import FakeGrbl, FakeLightController
 
     plan = ["--radii", "50", "45", "40", "35", "30", "25", "20", "15", "--turntable", "0", "120", "240",

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from acquire.cli import main
+from app.acquire_cli import main
 from acquire.devsim import FakeGrbl, FakeLightController
 from acquire.engine import leftover_temporaries, run_capture
 from core.fileio import atomic_path
@@ -169,7 +169,7 @@ def hook(event, args):
         if seen[0] == int(n):
             os.kill(os.getpid(), signal.SIGKILL)
 sys.addaudithook(hook)
-from acquire.cli import main
+from app.acquire_cli import main
 sys.exit(main(sys.argv[2:]))
 """
 
@@ -237,7 +237,7 @@ def test_sigkill_at_random_points_never_corrupts_and_the_session_completes(tmp_p
                 assert state["temporaries"] >= 1                           # a half-written temporary was left...
             if what == "self:journal":
                 assert state["orphans"] == 1                               # ...a renamed but unrecorded RAW
-        status = subprocess.run([sys.executable, "-m", "acquire.cli", "status", str(folder)], cwd=ROOT,
+        status = subprocess.run([sys.executable, "-m", "app.acquire_cli", "status", str(folder)], cwd=ROOT,
                                 capture_output=True, text=True, timeout=60)
         assert status.returncode == 0 and "shots recorded" in status.stdout
         proc = _child(folder, table.port, light.port)
@@ -384,7 +384,7 @@ def test_a_hot_folder_file_that_is_not_raw_is_refused_and_left_in_place(tmp_path
     assert main(["plan", str(folder), "--radii", "15", "--darks", "0"]) == 0
     hot = tmp_path / "hot"
     hot.mkdir()
-    proc = subprocess.Popen([sys.executable, "-m", "acquire.cli", "run", str(folder), "--rig", "manual",
+    proc = subprocess.Popen([sys.executable, "-m", "app.acquire_cli", "run", str(folder), "--rig", "manual",
                              "--camera", f"hotfolder:{hot}", "--camera-settle", "0.05", "--camera-timeout", "30"],
                             cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     with proc:

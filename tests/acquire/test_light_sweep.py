@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import acquire.plan
-from acquire.cli import main
+from app.acquire_cli import main
 from acquire.devsim import FakeGrbl
 from acquire.engine import run_capture
 from acquire.journal import read_journal
 from acquire.plan import expand_plan, light_angle_from_direction, light_direction_from_angle, plan_session
-from acquire.rigs import RigOptions, build_rig
+from app.rigs import RigOptions, build_rig
 from acquire.session import read_session, session_to_toml, write_session
 
 ANGLES = ["30", "60", "90", "120", "150"]

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquire.cli import main
+from app.acquire_cli import main
 from acquire.devsim import FakeGrbl, FakeLightController
 from acquire.engine import run_capture
 from core.errors import UserError
@@ -22,7 +22,7 @@ from acquire.journal import read_journal
 from acquire.manual import TerminalOperator
 from acquire.plan import plan_session
 from acquire.rig import LightController, Rig, StopRequested, Turntable
-from acquire.rigs import RigOptions, build_rig, check_rig_options, parse_camera
+from app.rigs import RigOptions, build_rig, check_rig_options, parse_camera
 from acquire.session import read_session, write_session
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -118,7 +118,7 @@ def test_terminal_operator_with_no_one_at_the_terminal_fails_in_one_line(monkeyp
 def test_manual_rig_with_no_stdin_fails_cleanly(tmp_path):
     folder = tmp_path / "s"
     _session(folder)
-    res = subprocess.run([sys.executable, "-m", "acquire.cli", "run", str(folder), "--rig", "manual",
+    res = subprocess.run([sys.executable, "-m", "app.acquire_cli", "run", str(folder), "--rig", "manual",
                           "--camera", "sim", "--width", "160"], cwd=ROOT, stdin=subprocess.DEVNULL,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 1
@@ -180,7 +180,7 @@ class Terminal:
 def test_manual_rig_on_a_real_terminal_prompts_each_step_and_ctrl_c_at_a_prompt_stops(tmp_path):
     folder = tmp_path / "s"
     s = _session(folder, turntable_deg=(0.0, 90.0), darks=0)
-    argv = [sys.executable, "-m", "acquire.cli", "run", str(folder), "--rig", "manual", "--camera", "sim",
+    argv = [sys.executable, "-m", "app.acquire_cli", "run", str(folder), "--rig", "manual", "--camera", "sim",
             "--width", "160"]
     term = Terminal(argv)
     term.expect("place sphere r15 (15 mm) on the turntable, press Enter (q to stop): ")
@@ -219,7 +219,7 @@ def test_manual_rig_with_a_hot_folder_camera_takes_each_photo_the_tethering_soft
     folder, hot = tmp_path / "s", tmp_path / "hot"
     hot.mkdir()
     _session(folder, exposures_s=(0.1, 0.2), darks=0)
-    proc = subprocess.Popen([sys.executable, "-m", "acquire.cli", "run", str(folder), "--rig", "manual",
+    proc = subprocess.Popen([sys.executable, "-m", "app.acquire_cli", "run", str(folder), "--rig", "manual",
                              "--camera", f"hotfolder:{hot}", "--camera-settle", "0.05", "--camera-timeout", "30"],
                             cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     with proc:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from acquire.cli import main
+from app.acquire_cli import main
 from acquire.engine import session_lock
 
 SMALL = ["--radii", "15", "10", "--exposures", "0.1", "--darks", "0"]

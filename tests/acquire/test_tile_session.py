@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from acquire.cli import main
+from app.acquire_cli import main
 from core.errors import UserError
 from acquire.plan import default_tile_shots, expand_plan, plan_session, tile_theta_phi_deg
 from acquire.session import read_session, write_session

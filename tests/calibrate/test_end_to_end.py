@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from calibrate.cli import main as calibrate_main
+from app.calibrate_cli import main as calibrate_main
 from lut.io import read_lut, sample_lut
 from tests.conftest import load_truth, row_errors, user_error_line
 

@@ -7,7 +7,7 @@ import pytest
 from acquire.plan import plan_session
 from acquire.session import read_session, write_session
 from acquire.sim.rig import SimConfig, SimWorld
-from calibrate.cli import main as calibrate_main
+from app.calibrate_cli import main as calibrate_main
 from calibrate.pipeline import CalibrationOptions, calibrate_session
 from tests.conftest import load_truth, row_errors
 

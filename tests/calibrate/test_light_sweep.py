@@ -75,7 +75,7 @@ def test_sweep_observes_near_normal_and_says_how_much_rests_on_the_model(session
 
 def test_lut_mask_marks_cells_on_the_view_model(sessions):
     from lut.build import MASK_VIEW_MODEL
-    from lut.products import build_products
+    from app.calibrate_job import build_products
     single, sweep = sessions
     n_single = int((build_products(calibrate_session(single)).built.mask == MASK_VIEW_MODEL).sum())
     n_sweep = int((build_products(calibrate_session(sweep)).built.mask == MASK_VIEW_MODEL).sum())

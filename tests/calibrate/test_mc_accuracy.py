@@ -20,7 +20,7 @@ from acquire.session import read_session, write_session
 from acquire.sim.rig import SimConfig, make_sim_rig
 from calibrate.pipeline import calibrate_session
 from lut.build import ProfileRow, lut_function
-from lut.products import build_products, profile_rows
+from app.calibrate_job import build_products, profile_rows
 
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibrate.cli import main
+from app.calibrate_cli import main
 from tests.conftest import user_error_line
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,12 +54,12 @@ def _consistent(calib: Path) -> None:
 
 
 def test_an_interrupted_calibrate_leaves_the_old_set_whole(s, monkeypatch, capsys):
-    import lut.products
+    import lut.writers
     old = _digest(s / "calib")
 
     def killed(*a, **k):                    # after lut.exr, lut.json and lut_sigma.exr are written
         raise KeyboardInterrupt
-    monkeypatch.setattr(lut.products, "write_mask_png", killed)
+    monkeypatch.setattr(lut.writers, "write_mask_png", killed)
     assert main([str(s), "-q", "--lut-size", "91x32"]) == 130
     assert _digest(s / "calib") == old
     assert not [p for p in s.iterdir() if p.name.startswith("calib.tmp-")]
@@ -68,10 +68,10 @@ def test_an_interrupted_calibrate_leaves_the_old_set_whole(s, monkeypatch, capsy
 def test_a_sigkilled_calibrate_leaves_the_old_set_and_its_leftover_is_reported_then_removed(s, capsys):
     old = _digest(s / "calib")
     code = ("import os, signal, sys\n"
-            "import lut.products\n"
+            "import lut.writers\n"
             "def die(*a, **k):\n    os.kill(os.getpid(), signal.SIGKILL)\n"
-            "lut.products.write_mask_png = die\n"
-            "from calibrate.cli import main\n"
+            "lut.writers.write_mask_png = die\n"
+            "from app.calibrate_cli import main\n"
             f"main([{str(s)!r}, '-q', '--lut-size', '91x32'])\n")
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == -signal.SIGKILL, res.stderr
@@ -79,7 +79,7 @@ def test_a_sigkilled_calibrate_leaves_the_old_set_and_its_leftover_is_reported_t
     (left,) = [p for p in s.iterdir() if p.name.startswith("calib.tmp-")]
     assert {p.name for p in left.iterdir()} >= {"lut.exr", "lut.json"}   # the half-written new set, beside
 
-    from acquire.cli import main as acquire_main
+    from app.acquire_cli import main as acquire_main
     assert acquire_main(["status", str(s)]) == 0
     assert f"warning: {left}: leftover of an interrupted calibrate" in capsys.readouterr().err  # a warning: stderr
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from calibrate.cli import main as calibrate_main
+from app.calibrate_cli import main as calibrate_main
 from calibrate.pipeline import CalibrationOptions, calibrate_session
 from calibrate.polarization import fresnel_polarization_leak
 from tests.conftest import make_sim_session

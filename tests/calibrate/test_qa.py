@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from calibrate import qa
-from calibrate.cli import main as calibrate_main
+from app.calibrate_cli import main as calibrate_main
 from calibrate.pipeline import calibrate_session
 from tests.conftest import make_sim_session
 

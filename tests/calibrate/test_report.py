@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from calibrate.report import PAPER_TABLE1, render_figures, write_report
-from lut.products import build_products
+from app.calibrate_job import build_products
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SECTIONS = ("spheres", "profiles", "falloff", "lut", "trust", "beta", "qa", "settings")

@@ -11,7 +11,7 @@ import pytest
 
 from calibrate.report import (MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP, SWEEP_COMMAND, TILE_COMMAND,
                               render_report, trust_budget, trust_section)
-from lut.products import build_products
+from app.calibrate_job import build_products
 from tests.calibrate.test_report import _Page
 
 HOSTILE = "<script>alert(\"x&y\")</script>'$x$<b>"

@@ -30,7 +30,7 @@ def master(tmp_path_factory) -> Path:
 
 
 def test_hostile_sphere_id_and_name_are_escaped_everywhere(master, tmp_path, capsys):
-    from calibrate.cli import main
+    from app.calibrate_cli import main
     s = tmp_path / "s"
     shutil.copytree(master, s)
     toml_id = HOSTILE.replace("\\", "\\\\").replace('"', '\\"')

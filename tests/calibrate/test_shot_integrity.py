@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibrate.cli import main
+from app.calibrate_cli import main
 from tests.conftest import user_error_line
 
 

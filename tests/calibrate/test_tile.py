@@ -81,7 +81,7 @@ def test_tile_row_matches_the_flat_truth(calibrated):
 
 def test_lut_takes_the_tile_as_the_measured_flat_row(calibrated):
     from lut.build import MASK_FILLED, MASK_MEASURED, MASK_VIEW_MODEL
-    from lut.products import build_products
+    from app.calibrate_job import build_products
 
     folder, res = calibrated
     b = build_products(res).built
@@ -188,7 +188,7 @@ def test_a_clipped_or_cut_face_is_refused_with_one_line(tmp_path):
 
 
 def test_calibrate_refuses_a_tile_half_out_of_the_frame(tmp_path, capsys):
-    from calibrate.cli import main as calibrate_main
+    from app.calibrate_cli import main as calibrate_main
     from tests.conftest import user_error_line
 
     folder = tmp_path / "cut"

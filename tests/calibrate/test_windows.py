@@ -146,7 +146,7 @@ def test_auto_stride():
     ("--pixel-stride", "two", "expected an integer"),
 ])
 def test_cli_rejects_bad_speed_settings(sample_session, capsys, flag, value, expected):
-    from calibrate.cli import main
+    from app.calibrate_cli import main
     with pytest.raises(SystemExit) as e:
         main([str(sample_session), flag, value])
     assert e.value.code == 2

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 from scipy import integrate
 from scipy.special import ive
 
+import app.lut_cli as lut_cli
 import lut.baselines as bl
 from lut.baselines import (SKIN_VARIANCES_MM2, SKIN_WEIGHTS_RGB, baseline_lut, blur_clamped_cosine, cdrf, lambert,
                            preintegrated, ring_blur_clamped_cosine, ring_kernel_norm, wrap)
@@ -394,7 +395,7 @@ def test_baseline_lut_errors():
 def _parser():
     parser = argparse.ArgumentParser(prog="lut")
     sub = parser.add_subparsers(dest="command", required=True)
-    bl.add_baseline_command(sub)
+    lut_cli.add_baseline_command(sub)
     return parser
 
 

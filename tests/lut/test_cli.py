@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from lut.cli import main
+from app.lut_cli import main
 from lut.io import Lut, read_lut, sample_lut
 from tests.conftest import user_error_line
 
@@ -31,15 +31,15 @@ def _fails(capsys, argv, *expected):
 
 # --------------------------------------------------------------------------- help
 def test_help_is_instant_and_imports_nothing_heavy():
-    code = ("import sys, lut.cli\n"
-            "p = lut.cli.build_parser()\n"
+    code = ("import sys, app.lut_cli\n"
+            "p = app.lut_cli.build_parser()\n"
             "heavy = [m for m in ('cv2', 'OpenEXR', 'scipy', 'moderngl', 'trimesh', 'matplotlib', 'skimage') "
             "if m in sys.modules]\n"
             "print(heavy)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
     for sub in ([], ["build"], ["export"], ["baseline"], ["compare"]):
-        r = subprocess.run([sys.executable, "-m", "lut.cli", *sub, "--help"], capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-m", "app.lut_cli", *sub, "--help"], capture_output=True, text=True)
         assert r.returncode == 0 and "usage: lut" in r.stdout
 
 
@@ -150,7 +150,7 @@ def _with_per_channel(calib, tmp_path, edit=None):
 def test_build_keeps_the_per_channel_falloff(chromatic_calibration, tmp_path, capsys):
     """summary.json -> lut build -> lut.json: the per-channel parameters, their statistics dropped."""
     from lut.calibration import read_calibration
-    from lut.products import build_products, write_products
+    from app.calibrate_job import build_products, write_products
 
     write_products(chromatic_calibration, build_products(chromatic_calibration), tmp_path / "calib")
     summary = json.loads((tmp_path / "calib" / "summary.json").read_text())["view_falloff"]

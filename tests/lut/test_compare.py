@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+import app.lut_cli as lut_cli
 import lut.compare as cmp
 from lut.baselines import baseline_lut
 from lut.compare import compare_luts, difference_image, format_comparison, write_difference_png
@@ -196,7 +197,7 @@ def test_diverging_colours_endpoints():
 def _parser():
     parser = argparse.ArgumentParser(prog="lut")
     sub = parser.add_subparsers(dest="command", required=True)
-    cmp.add_compare_command(sub)
+    lut_cli.add_compare_command(sub)
     return parser
 
 

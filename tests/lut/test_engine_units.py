@@ -18,12 +18,12 @@ import numpy as np
 import pytest
 
 from lut.build import ProfileRow, build_lut
-from lut.cli import main
+from app.lut_cli import main
 from lut.curvature import vertex_mean_curvature
 from lut.export import export_lut
 from lut.io import read_lut, sample_lut
 from lut.mesh import torus
-from lut.products import write_lut_files
+from lut.writers import write_lut_files
 from lut.shaders import ROW_ORDER_NOTE
 
 THETA = np.arange(0.5, 180.0, 1.0)

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from lut.build import ProfileRow, build_lut
-from lut.cli import main
-from lut.export import export_lut, resample_lut, unity_hlsl
+from app.lut_cli import main
+from lut.export import export_lut, resample_lut
+from lut.writers import unity_hlsl
 from lut.io import read_lut, sample_lut, validate_lut_metadata
-from lut.products import write_lut_files
+from lut.writers import write_lut_files
 from lut.shaders import hlsl_snippet, shade_reference
 
 THETA = np.arange(0.5, 180.0, 1.0)

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from lut.build import ProfileRow, build_lut
-from lut.cli import main
+from app.lut_cli import main
 from lut.export import export_lut
 from lut.io import read_lut
 from lut.mesh import icosphere, torus
-from lut.products import write_lut_files
+from lut.writers import write_lut_files
 from lut.scene import MeshCurvature, mesh_curvature, scene_kappa_range
 
 THETA = np.arange(0.5, 180.0, 1.0)

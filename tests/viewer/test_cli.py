@@ -12,7 +12,7 @@ from PIL import Image
 from core.errors import run_cli
 from lut.io import write_lut
 from tests.viewer.helpers import measured_like_lut
-from viewer.cli import main
+from app.viewer_cli import main
 
 SMALL = ["--size", "40x32", "--ssaa", "1"]
 
@@ -54,7 +54,7 @@ def fails(capsys, argv, *expected):
 
 
 def test_help_is_instant_and_imports_nothing_heavy():
-    code = ("import sys\nfrom viewer.cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+    code = ("import sys\nfrom app.viewer_cli import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
             "heavy = [m for m in ('moderngl', 'trimesh', 'OpenEXR', 'PIL', 'glfw', 'numpy') if m in sys.modules]\n"
             "print('HEAVY', heavy)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True).stdout

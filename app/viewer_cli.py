@@ -15,6 +15,9 @@ from core.cliargs import Progress, add_quiet_flag, add_version_flag, positive, s
 from core.errors import UserError, did_you_mean, run_cli
 from viewer.modes import GRID_DEFAULT, MODES
 
+# viewer.scene, viewer.preview and viewer.window stand on numpy (and load moderngl, trimesh, PIL, glfw
+# where they use them): the handlers load them when they run, so --help imports nothing heavy.
+
 BUILTIN_NAMES = ("sphere", "torus", "blobby")
 
 

@@ -26,12 +26,19 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
-from core.errors import UserError, did_you_mean
+from acquire.hotfolder import HotFolderCamera
+from acquire.manual import TerminalOperator
 from acquire.rig import Rig
+from core.errors import UserError, did_you_mean
+from core.fileio import write_json_atomic
+
+# The serial drivers (pyserial) and the simulator (numpy) load only when a run opens them, so
+# ``acquire --help`` imports nothing heavy.
 
 RIGS = ("sim", "serial", "manual")
 RIG_FILE = "rig.json"
@@ -91,7 +98,6 @@ def read_rig_options(folder: Path) -> RigOptions | None:
 
 
 def write_rig_options(folder: Path, options: RigOptions) -> Path:
-    from core.fileio import write_json_atomic
     path = Path(folder) / RIG_FILE
     write_json_atomic(path, asdict(options))
     return path
@@ -142,7 +148,6 @@ def check_rig_options(options: RigOptions) -> RigOptions:
         for key, flag in _SIM_OPTIONS:
             if getattr(options, key) is not None:
                 raise UserError(flag, "applies to the simulated camera only (--camera sim)")
-    import math
     for key, lo, hi in (("serial_timeout_s", 1e-3, 3600.0), ("camera_timeout_s", 1e-3, 86400.0),
                         ("camera_settle_s", 0.0, 3600.0), ("light_arm_zero_deg", -360.0, 360.0)):
         v = getattr(options, key)
@@ -230,7 +235,6 @@ def build_rig(session, options: RigOptions, *, say: Callable[[str], None] = prin
             stack.callback(light_arm.close)
         person = None
         if options.rig != "sim":
-            from acquire.manual import TerminalOperator
             person = TerminalOperator(input, output, prefix=prefix)
         if kind == "sim":
             from acquire.sim.rig import load_sim_config, make_sim_rig
@@ -244,8 +248,6 @@ def build_rig(session, options: RigOptions, *, say: Callable[[str], None] = prin
             if light is not None:
                 light = _MirroredLight(light, world)
         else:
-            from acquire.hotfolder import HotFolderCamera
-
             def on_waiting(exposure_s: float) -> None:
                 say(f"{prefix() if prefix else ''}take the photo now ({exposure_s:g} s); waiting for it in {hot_dir}")
 

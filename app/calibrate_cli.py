@@ -2,12 +2,16 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import functools
+import json
+import math
 import sys
 import time
 from pathlib import Path
 
-from core.cliargs import add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
+from core.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
 from core.errors import UserError, run_cli
 
 EPILOG = """\
@@ -94,8 +98,6 @@ def keep_freed_memory() -> bool:
     system time against 0.8 s with this, about 10 % of the wall time). The process is short-lived,
     so memory not returned to the system until exit costs nothing. A no-op (False) off glibc.
     """
-    import ctypes
-    import ctypes.util
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
         mallopt = libc.mallopt
@@ -106,9 +108,12 @@ def keep_freed_memory() -> bool:
 
 
 def _run(args) -> int:
-    from core.cliargs import Progress
-    from calibrate.pipeline import CalibrationOptions, calibrate_session
-    from lut.products import build_products, write_products   # the CLI composes calibrate -> lut
+    # the work, and numpy under it, loads when the command runs (so --help imports nothing heavy)
+    from acquire.session import read_session
+    from app.calibrate_job import build_products, write_products   # the command composes calibrate -> lut
+    from calibrate.outputs import output_set
+    from calibrate.pipeline import CalibrationOptions, calibrate_session, check_session
+    from calibrate.report import write_report
 
     width, height = args.lut_size
     t0 = time.perf_counter()
@@ -124,11 +129,7 @@ def _run(args) -> int:
                               accept_metadata_mismatch=args.accept_metadata_mismatch,
                               accept_changed_files=args.accept_changed_files,
                               accept_nonfinite_pixels=args.accept_nonfinite_pixels)
-    from acquire.session import read_session
-    from calibrate.outputs import output_set
-
     if args.check_only:
-        from calibrate.pipeline import check_session
         session, checks = check_session(args.session, opts)
         for w in checks.warnings:
             console.warn(w)
@@ -152,7 +153,6 @@ def _run(args) -> int:
                             f"{result.warnings[0]}")
         files = write_products(result, products, staging, half=args.half_float)
         if not args.no_report:
-            from calibrate.report import write_report
             progress("writing the report")
             with console.bar(None, "writing report.html", unit="s"):
                 files.append(write_report(result, products.built, staging / "report.html"))
@@ -160,7 +160,6 @@ def _run(args) -> int:
     for w in result.warnings:
         console.warn(w)
     if args.json:
-        import json
         print(json.dumps(json.loads((out / "summary.json").read_text(encoding="utf-8")), indent=2))
     else:
         print(format_summary(result, products, files))
@@ -168,13 +167,13 @@ def _run(args) -> int:
 
 
 def format_summary(result, products, files) -> str:
-    import math
+    from calibrate.profiles import describe_falloff
+
     lines = [f"{'sphere':<8}{'r mm':>6}{'pixels':>9}{'beta deg':>10}{'theta measured':>17}  warnings"]
     for s in result.spheres:
         lo, hi = s.theta_measured_deg
         lines.append(f"{s.spec.id:<8}{s.spec.radius_mm:>6g}{s.pixels_used:>9d}{math.degrees(s.fit.beta_rad):>10.3f}"
                      f"{lo:>8.1f}-{hi:<7.1f}  {len(s.warnings) or '-'}")
-    from calibrate.profiles import describe_falloff
     vf = result.falloff.params
     desc = describe_falloff(vf)
     lines.append(f"view falloff: {vf['model']} ({desc}), log rms {result.falloff.rms_log:.4f}")

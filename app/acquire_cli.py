@@ -2,12 +2,19 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+from acquire.journal import read_journal
+from app.rigs import RIG_FILE, RigOptions, build_rig, check_rig_options, read_rig_options, write_rig_options
 from core.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag
 from core.errors import UserError, run_cli
+
+# acquire.plan, acquire.session and acquire.engine stand on numpy: each command loads them when it
+# runs (so --help imports nothing heavy).
 
 EPILOG = """\
 typical afternoon:
@@ -127,7 +134,6 @@ def main(argv=None) -> int:
 
 
 def _plan(args) -> int:
-    from acquire.journal import read_journal
     from acquire.plan import plan_session
     from acquire.session import SESSION_FILE, write_session
 
@@ -180,10 +186,6 @@ def _check_numbers(option: str, values, lo: float, hi: float, what: str) -> None
 
 
 def _rig_options(args):
-    from dataclasses import replace
-
-    from acquire.rigs import RIG_FILE, RigOptions, read_rig_options
-
     given = {"camera": args.camera, "turntable": args.turntable, "light": args.light, "light_arm": args.light_arm,
              "light_arm_zero_deg": args.light_arm_zero, "serial_timeout_s": args.serial_timeout,
              "camera_timeout_s": args.camera_timeout, "camera_settle_s": args.camera_settle,
@@ -201,7 +203,6 @@ def _rig_options(args):
 
 def _run(args) -> int:
     from acquire.engine import session_lock
-    from acquire.rigs import check_rig_options
     from acquire.session import read_session
 
     console = Progress(quiet=args.quiet)
@@ -214,12 +215,9 @@ def _run(args) -> int:
 
 
 def _run_locked(args, session, options) -> int:
-    from dataclasses import replace
+    from acquire.engine import run_capture, session_progress
 
     console = Progress(quiet=args.quiet)
-
-    from acquire.engine import run_capture, session_progress
-    from acquire.rigs import build_rig, write_rig_options
 
     before = session_progress(session)
     counter = {"done": len(before.done), "total": len(session.shots)}
@@ -313,8 +311,6 @@ def _status(args) -> int:
         g[1] += 1
     warnings = [*session.warnings, *prog.warnings]
     if args.json:
-        import json
-
         print(json.dumps({"session": session.name, "recorded": len(prog.done),
                           "total": total, "complete": not prog.missing, "to_take": list(prog.missing),
                           "groups": {k: {"recorded": d, "planned": n} for k, (d, n) in groups.items()},

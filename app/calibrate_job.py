@@ -1,0 +1,58 @@
+"""The composition of the ``calibrate`` command: a ``CalibrationResult`` to profile rows, the LUT
+built from them, and every product written whole.
+
+This is where calibration (images to profiles) hands over to the LUT (profile rows to tables to
+files); calibrate never imports lut, and lut never sees a calibration result, only its rows.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from calibrate.outputs import write_summary
+from calibrate.pipeline import CalibrationResult
+from lut.build import DEFAULT_METHOD, BuiltLut, ProfileRow, anchor_eta_from, build_lut
+from lut.writers import write_lut_files
+
+
+@dataclass(frozen=True)
+class Products:
+    built: BuiltLut
+    rows: list
+
+
+def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
+    rows = []
+    for s in sorted(result.spheres, key=lambda s: 1.0 / s.spec.radius_mm):
+        p = s.profile
+        rows.append(ProfileRow(kappa_per_mm=1.0 / s.spec.radius_mm, theta_deg=p.theta_deg, values=p.corrected,
+                               stderr=p.stderr, measured=p.measured, theta_measured_deg=s.theta_measured_deg,
+                               modelled=p.modelled, model_stderr=p.model_stderr))
+    for t in getattr(result, "tiles", ()):       # a flat tile: the kappa = 0 row, measured (the builder's anchor)
+        p = t.profile
+        rows.insert(0, ProfileRow(kappa_per_mm=0.0, theta_deg=p.theta_deg, values=p.corrected, stderr=p.stderr,
+                                  measured=p.measured, theta_measured_deg=t.theta_measured_deg, modelled=p.modelled,
+                                  model_stderr=p.model_stderr))
+    return rows
+
+
+def build_products(result: CalibrationResult, *, width: int = 181, height: int = 64,
+                   kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD) -> Products:
+    rows = profile_rows(result)
+    vf = {k: v for k, v in result.falloff.params.items()}
+    built = build_lut(rows, width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, method=method,
+                      gray=result.options.channels != "rgb", view_falloff=vf, anchor_eta=anchor_eta_from(vf),
+                      source={"session": result.session.name, "material": result.session.material})
+    if getattr(result, "tiles", None):
+        built.report["notes"].append(f"kappa = 0: measured on tile {', '.join(t.id for t in result.tiles)} "
+                                     "(the flat limit is not derived from the spheres)")
+    return Products(built=built, rows=rows)
+
+
+def write_products(result: CalibrationResult, products: Products, out_dir: Path, *, half: bool = False) -> list[Path]:
+    """Write summary.json, profiles.csv, lut.exr + lut.json, lut_sigma.exr, lut_mask.png into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = write_summary(result, out_dir, lut_report=products.built.report)
+    files += write_lut_files(products.built, out_dir, half=half)
+    return files
