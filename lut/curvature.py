@@ -21,12 +21,17 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from lut.mesh import Mesh
+from core.fileio import atomic_path
+
+class MeshArrays(Protocol):
+    """What this module reads of a mesh (:class:`lut.mesh.Mesh` has it; lut.mesh stands on this module)."""
+    vertices: np.ndarray
+    faces: np.ndarray
+
 
 METHODS = ("rusinkiewicz", "cotangent")
 #: Bump when an estimator changes, so that cached curvature from older code is recomputed.
@@ -518,9 +523,9 @@ def vertex_mean_curvature(vertices, faces, *, method: str = "rusinkiewicz", sign
 
     Examples
     --------
-    >>> from lut.mesh import icosphere
-    >>> m = icosphere(2.0, 3)
-    >>> h = vertex_mean_curvature(m.vertices, m.faces)
+    >>> v = 2.0 * np.vstack([np.eye(3), -np.eye(3)])     # an octahedron inscribed in a sphere of radius 2
+    >>> f = np.array([(0, 1, 2), (1, 3, 2), (3, 4, 2), (4, 0, 2), (1, 0, 5), (3, 1, 5), (4, 3, 5), (0, 4, 5)])
+    >>> h = vertex_mean_curvature(v, f)
     >>> bool(abs(h - 0.5).max() < 1e-9)
     True
     """
@@ -689,7 +694,7 @@ def _read_cache(path: Path, key: str, n_vertices: int) -> np.ndarray | None:
     return kappa
 
 
-def cached_vertex_curvature(mesh_path, mesh: "Mesh", *, method: str = "rusinkiewicz") -> np.ndarray:
+def cached_vertex_curvature(mesh_path, mesh: MeshArrays, *, method: str = "rusinkiewicz") -> np.ndarray:
     """Signed mean curvature of ``mesh``, cached in ``<mesh file>.curvature.npz`` beside the file.
 
     The cache is keyed by a hash of ``mesh.vertices``, ``mesh.faces``, ``method`` and
@@ -700,7 +705,8 @@ def cached_vertex_curvature(mesh_path, mesh: "Mesh", *, method: str = "rusinkiew
     ----------
     mesh_path : str or os.PathLike
         The file ``mesh`` was loaded from.
-    mesh : lut.mesh.Mesh
+    mesh : MeshArrays
+        A :class:`lut.mesh.Mesh`, or anything with ``vertices`` (V, 3) and ``faces`` (F, 3).
     method : {"rusinkiewicz", "cotangent"}
 
     Returns
@@ -708,8 +714,6 @@ def cached_vertex_curvature(mesh_path, mesh: "Mesh", *, method: str = "rusinkiew
     ndarray, shape (V,), float64
         As :func:`vertex_mean_curvature` with ``signed=True``, ``smooth_iterations=0``.
     """
-    from core.fileio import atomic_path
-
     if method not in _ESTIMATORS:
         raise ValueError(f"method: unknown {method!r}; choose one of {', '.join(map(repr, METHODS))}")
     path = curvature_cache_path(mesh_path)
@@ -727,7 +731,7 @@ def cached_vertex_curvature(mesh_path, mesh: "Mesh", *, method: str = "rusinkiew
 
 
 __all__ = [
-    "METHODS", "ALGORITHM_VERSION", "CurvatureStats", "boundary_vertex_mask", "cached_vertex_curvature",
+    "METHODS", "ALGORITHM_VERSION", "CurvatureStats", "MeshArrays", "boundary_vertex_mask", "cached_vertex_curvature",
     "count_unused_vertices", "curvature_cache_path", "degenerate_face_mask", "curvature_stats", "edge_face_counts",
     "vertex_areas", "vertex_mean_curvature", "vertex_normals", "weighted_quantiles",
 ]

@@ -7,7 +7,7 @@ those switches are, which float format the importer keeps, and where texture coo
 - Unreal and Godot put v = 0 at the image's top row, as D3D does: the file's row 0 (kappa_min)
   is at v = 0 and the snippets' coordinates are right as they are.
 - Unity puts v = 0 at the bottom row (its textures follow OpenGL's origin): the file's top row
-  is at v = 1, so the HLSL written for Unity flips v where it samples (``lut.export.unity_hlsl``).
+  is at v = 1, so the HLSL written for Unity flips v where it samples (``lut.writers.unity_hlsl``).
 
 The presets default to the N.L axis (u = 0.5 N.L + 0.5), the convention of the pre-integrated
 skin LUTs engines already ship (Penner & Borshukov 2011); ``raw`` keeps the LUT's own axis.

@@ -16,7 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.errors import UserError
 from lut.curvature import vertex_areas, vertex_mean_curvature, weighted_quantiles
+from lut.mesh import load_mesh
 
 #: Area quantiles that bound the exported range (the rest reads the edge rows, clamped).
 QUANTILES = (0.005, 0.995)
@@ -85,9 +87,6 @@ def mesh_curvature(vertices, faces, *, scale_mm_per_unit: float, name: str = "me
 
 def load_scene_curvature(paths, *, scale_mm_per_unit: float, method: str = "rusinkiewicz") -> list[MeshCurvature]:
     """Load each mesh file (:func:`lut.mesh.load_mesh`: UserError for bad files) and measure its curvature."""
-    from core.errors import UserError
-    from lut.mesh import load_mesh
-
     out = []
     for p in paths:
         mesh = load_mesh(p)

@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 FALLOFF_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "none")
-#: The header's line on the image's row order (``lut.export.unity_hlsl`` replaces it for Unity).
+#: The header's line on the image's row order (``lut.writers.unity_hlsl`` replaces it for Unity).
 ROW_ORDER_NOTE = "//     // no sRGB decode, loaded without a vertical flip (EXR row 0 = kappa_min must be at v = 0)."
 CHANNELS = ("R", "G", "B")
 FALLOFF_PREFIXES = ("CDRF_FALLOFF_", "CDRF_FRESNEL_", "CDRF_TILT_")
