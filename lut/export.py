@@ -27,7 +27,7 @@ from lut.io import Lut, read_lut, sample_lut, u_from_theta, v_from_kappa, write_
 from lut.presets import preset as get_preset
 from lut.resolution import choose_size
 from lut.scene import load_scene_curvature, scene_kappa_range
-from lut.writers import (EXPORT_FILE_NAMES, MANIFEST, mask_states, import_notes, lut_csv_text, ndotl_error_text,
+from lut.writers import (EXPORT_FILE_NAMES, MANIFEST, import_notes, lut_csv_text, mask_states, ndotl_error_text,
                          project_docs, read_manifest_names, remove_stale, unity_hlsl, write_manifest, write_mask_png,
                          write_png16)
 

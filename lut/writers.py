@@ -38,6 +38,15 @@ def write_mask_png(mask: np.ndarray, path: Path) -> Path:
     return Path(path)
 
 
+def mask_states(gray: np.ndarray) -> np.ndarray:
+    """lut_mask.png's gray levels back to the states of :func:`write_mask_png`: 0 measured,
+    1 filled (128), 2 extrapolated (255), 3 measured only obliquely (64)."""
+    levels = np.array([0, 64, 128, 255])
+    states = np.array([MASK_MEASURED, MASK_VIEW_MODEL, MASK_FILLED, MASK_EXTRAPOLATED], dtype=np.uint8)
+    nearest = np.abs(np.asarray(gray, dtype=np.int32)[..., None] - levels).argmin(axis=-1)
+    return states[nearest]
+
+
 def sigma_lut(built: BuiltLut) -> Lut:
     """``lut_sigma.exr``'s table: the per-cell standard error in the layout of ``built.lut``."""
     b = built.lut
@@ -327,12 +336,3 @@ def write_manifest(out_dir: Path, files, *, preset: str) -> Path:
     path = Path(out_dir) / MANIFEST
     write_json_atomic(path, {"format": MANIFEST_FORMAT, "software": SOFTWARE, "preset": preset, "files": entries})
     return path
-
-
-def mask_states(gray: np.ndarray) -> np.ndarray:
-    """lut_mask.png's gray levels back to the states of :func:`write_mask_png`: 0 measured,
-    1 filled (128), 2 extrapolated (255), 3 measured only obliquely (64)."""
-    levels = np.array([0, 64, 128, 255])
-    states = np.array([MASK_MEASURED, MASK_VIEW_MODEL, MASK_FILLED, MASK_EXTRAPOLATED], dtype=np.uint8)
-    nearest = np.abs(np.asarray(gray, dtype=np.int32)[..., None] - levels).argmin(axis=-1)
-    return states[nearest]
