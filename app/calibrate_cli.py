@@ -11,6 +11,12 @@ import sys
 import time
 from pathlib import Path
 
+from acquire.session import read_session
+from app.calibrate_job import build_products, write_products   # the command composes calibrate -> lut
+from calibrate.outputs import output_set
+from calibrate.pipeline import CalibrationOptions, calibrate_session, check_session
+from calibrate.profiles import describe_falloff
+from calibrate.report import write_report
 from core.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
 from core.errors import UserError, run_cli
 
@@ -108,13 +114,6 @@ def keep_freed_memory() -> bool:
 
 
 def _run(args) -> int:
-    # the work, and numpy under it, loads when the command runs (so --help imports nothing heavy)
-    from acquire.session import read_session
-    from app.calibrate_job import build_products, write_products   # the command composes calibrate -> lut
-    from calibrate.outputs import output_set
-    from calibrate.pipeline import CalibrationOptions, calibrate_session, check_session
-    from calibrate.report import write_report
-
     width, height = args.lut_size
     t0 = time.perf_counter()
     console = Progress(quiet=args.quiet)
@@ -167,8 +166,6 @@ def _run(args) -> int:
 
 
 def format_summary(result, products, files) -> str:
-    from calibrate.profiles import describe_falloff
-
     lines = [f"{'sphere':<8}{'r mm':>6}{'pixels':>9}{'beta deg':>10}{'theta measured':>17}  warnings"]
     for s in result.spheres:
         lo, hi = s.theta_measured_deg
