@@ -1,5 +1,5 @@
-"""The application layer (app/) stands on top: the commands' argparse lives only there, nothing
-imports app, and of acquire, lut and viewer only the simulator itself imports the simulator."""
+"""The application layer (app/) stands on top: nothing imports it, and the console scripts are its
+commands (the rest of the layering, argparse and the simulator included, is tests/test_layering.py)."""
 from __future__ import annotations
 
 import ast
@@ -27,26 +27,10 @@ def _modules(*packages):
             yield p.relative_to(ROOT).as_posix(), _imports(p)
 
 
-def test_argparse_only_in_the_commands():
-    bad = [f for f, names in _modules("core", "acquire", "calibrate", "lut", "viewer")
-           if "argparse" in names and f != "core/cliargs.py"]
-    assert bad == []
-
-
 def test_nothing_imports_app():
     bad = [f for f, names in _modules("core", "acquire", "calibrate", "lut", "viewer")
            if any(n == "app" or n.startswith("app.") for n in names)]
     assert bad == []
-
-
-def test_the_simulator_is_imported_by_app_not_by_acquire_lut_viewer():
-    bad = [f for f, names in _modules("core", "acquire", "lut", "viewer")
-           if not f.startswith("acquire/sim/") and any(n.startswith("acquire.sim") for n in names)]
-    assert bad == []
-
-
-def test_curvature_does_not_import_mesh():
-    assert not any(n.startswith("lut.mesh") for n in _imports(ROOT / "lut" / "curvature.py"))
 
 
 def test_console_scripts_are_the_app_commands():
