@@ -156,9 +156,9 @@ def _top_level_libraries(path: Path) -> set[str]:
     return out
 
 
-def _heavy_modules() -> set[str]:
-    """Our modules whose import loads a heavy library, directly or through our own top-level imports."""
-    heavy = {n for n, p in MODULES.items() if _top_level_libraries(p) & HEAVY_LIBRARIES}
+def _heavy_modules(libraries: set[str]) -> set[str]:
+    """Our modules whose import loads one of ``libraries``, directly or through our own top-level imports."""
+    heavy = {n for n, p in MODULES.items() if _top_level_libraries(p) & libraries}
     while True:
         more = {n for n, edges in EDGES.items() if n not in heavy
                 and any(t in heavy and not inner for t, _, inner, _ in edges)}
@@ -170,11 +170,14 @@ def _heavy_modules() -> set[str]:
 def test_own_modules_are_imported_inside_functions_only_to_defer_a_heavy_library():
     # An import inside a function is how a cycle hides (the cycle test counts them anyway); the one
     # honest reason for it is demand 3: `lut --help` must not load OpenCV, numba or OpenGL. So a
-    # function may import one of our modules only when importing that module loads a heavy library.
-    heavy = _heavy_modules()
-    assert {"acquire.sim.mc", "calibrate.rawio"} <= heavy      # the classification sees numba and rawpy
+    # function may import one of our modules only when importing that module loads a heavy library;
+    # for the commands (app) numpy counts too, since `acquire --help` and `viewer --help` load none.
+    heavy = _heavy_modules(HEAVY_LIBRARIES)
+    heavy_for_commands = _heavy_modules(HEAVY_LIBRARIES | {"numpy"})
+    assert {"acquire.sim.mc"} <= heavy and "acquire.session" in heavy_for_commands - heavy
     bad = [f"{name}:{line} imports {target} inside a function, and {target} loads no heavy library"
-           for name, edges in EDGES.items() for target, line, inner, _ in edges if inner and target not in heavy]
+           for name, edges in EDGES.items() for target, line, inner, _ in edges
+           if inner and target not in (heavy_for_commands if _layer(name) == "app" else heavy)]
     assert not bad, "\n".join(bad)
 
 
