@@ -31,7 +31,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from markupsafe import Markup, escape
 
 from core.fileio import write_text_atomic
 from core.optics import angle_between, intersect_sphere
@@ -71,9 +70,10 @@ def write_report(result, built, path) -> Path:
 
 
 def render_report(result, built, *, dpi: int = DPI) -> str:
-    """The report's HTML text (see the module docstring for its sections)."""
+    """The report's HTML text (see the module docstring for its sections): the figures, and the page
+    template rendered from :func:`report_context`."""
     figs = render_figures(result, built, dpi=dpi)
-    return _html_page(result, built, figs)
+    return render_page(report_context(result, built, figs))
 
 
 def render_figures(result, built, *, dpi: int = DPI) -> dict[str, bytes]:
@@ -633,14 +633,8 @@ def _lut_figure(result, built):
 
 
 # --------------------------------------------------------------------------- 4c. how far the LUT can be trusted
-#: The budget's terms (``lut.build.BuiltLut.sigma_terms``), in the order shown, with what each is in plain words.
-BUDGET_TERMS = {
-    "pixel": "pixel noise: the photographs' shot and read noise, averaged over the pixels of each θ bin",
-    "view_model_and_fill": "the view model (where a θ was seen only obliquely, its φ = 0 value is inferred) and "
-                           "the spline that fills the θ ends no sphere showed",
-    "flat_limit": "the flat limit κ = 0: how the flat row's brightness was set",
-    "interpolation": "interpolation across κ between the measured spheres (two splines' disagreement)",
-}
+#: The budget's terms (``lut.build.BuiltLut.sigma_terms``) in the order shown (their words: trust.html.j2).
+BUDGET_TERMS = ("pixel", "view_model_and_fill", "flat_limit", "interpolation")
 BUDGET_COLOURS = {"pixel": "#4c72b0", "view_model_and_fill": "#dd8452", "flat_limit": "#8172b3",
                   "interpolation": "#55a868"}
 #: Mask classes as ``lut.build.uncertainty_budget`` names them (its ``by_mask`` keys) -> (code, words)
@@ -771,74 +765,56 @@ def _trust_figure(result, built, budget):
     return fig
 
 
-def _trust_advice(result, built, budget) -> tuple[list[Markup], list[tuple[str, Markup]]]:
-    """(what the numbers say, [(kind, what would tighten it)]), every sentence derived from ``budget``,
-    the flat limit of ``built.report`` and the session (light directions, exposures); values escaped."""
+def _trust_said(result, built, budget) -> dict:
+    """What the numbers say (the template's sentences), from ``budget``, the flat limit of
+    ``built.report`` and the session's light directions."""
     unc = budget["uncertainty"]
     tot = (unc.get("terms") or {}).get("total") or {}
     classes, share, cvs = budget["classes"], budget["share"], budget["class_variance_share"]
     flat = (built.report or {}).get("flat_limit") or {}
-    one_light = all(int(getattr(s, "light_directions", 1)) <= 1 for s in result.spheres)
     n_strong = int(unc.get("strong_cells", 0))
-    said, advice = [], []
-    said.append(Markup("Over the {} strong cells (value at least {} % of its row's maximum) the stated relative "
-                       "uncertainty (1 σ) is <b>{}</b> at the median; 90 % of them are within <b>{}</b>.").format(
-        n_strong, f"{100 * STRONG_FRACTION:g}", _pct(tot.get("median_rel")), _pct(tot.get("p90_rel"))))
+    worst = top = None
     if cvs:
-        worst = max(cvs, key=cvs.get)
-        c = classes[worst]
-        said.append(Markup("Most of it ({} of the variance) sits in the <b>{}</b> cells ({} cells, median {}).").format(
-            _pct(cvs[worst], ".0f"), BUDGET_CLASSES[worst][1], c["cells"],
-            _pct((unc.get("by_mask") or {}).get(worst, {}).get("median_rel"))))
+        w = max(cvs, key=cvs.get)
+        worst = {"share": cvs[w], "words": BUDGET_CLASSES[w][1], "cells": classes[w]["cells"],
+                 "median_rel": (unc.get("by_mask") or {}).get(w, {}).get("median_rel")}
     if share:
-        top = max(share, key=share.get)
-        said.append(Markup("The largest term is <b>{}</b>, {} of the variance over the strong cells.").format(
-            top.replace("_", " "), _pct(share[top], ".0f")))
+        t = max(share, key=share.get)
+        top = {"name": t.replace("_", " "), "share": share[t]}
     vm = classes.get("view_model")
-    vm_frac = vm["cells"] / n_strong if vm and n_strong else 0.0
-    if one_light:
-        said.append(Markup('<b class="bad">Not in the budget:</b> this session has one light direction, so {} of the '
-                           "strong cells ({} cells) rest on the view model, and the view model's tilt part (the view "
-                           "leaning towards or away from the light, not a function of φ alone; it darkens the back of "
-                           "small spheres by up to 20–25 % seen obliquely) cannot be measured with one light and is "
-                           "not in σ. Cells on the view model may be off by more than stated: on Monte Carlo wax "
-                           "(bench/bench_mc_accuracy.py) the truth lay within 2 σ in only {} of the strong cells "
-                           "with one light, and {} with a 5-angle sweep (the aim is 90 %).").format(
-            _pct(vm_frac, ".0f"), vm["cells"] if vm else 0, _pct(MC_WITHIN_2SIGMA_ONE_LIGHT, ".0f"),
-            _pct(MC_WITHIN_2SIGMA_SWEEP, ".0f")))
-    else:
-        said.append(Markup("This session has a light-angle sweep, so the view model's tilt part is measured. Even so, "
-                           "on Monte Carlo wax (bench/bench_mc_accuracy.py) the truth lay within 2 σ in {} of the strong "
-                           "cells with a 5-angle sweep (the aim is 90 %): read σ as a lower bound.").format(
-            _pct(MC_WITHIN_2SIGMA_SWEEP, ".0f")))
-    # what would tighten it, in the order of what it would gain
-    if one_light and vm:
-        most = cvs and max(cvs, key=cvs.get) == "view_model"
-        advice.append(("sweep", Markup("<b>A light-angle sweep</b> (<code>{}</code>): {} of the strong cells were "
-                                       "seen only obliquely{}; a sweep sees every θ near the normal and measures the "
-                                       "view model's tilt part that this budget leaves out.").format(
-            SWEEP_COMMAND, _pct(vm_frac, ".0f"),
-            Markup(" and hold most of the stated uncertainty") if most else "")))
+    return {"strong_cells": n_strong, "strong_fraction": STRONG_FRACTION, "median_rel": tot.get("median_rel"),
+            "p90_rel": tot.get("p90_rel"), "worst": worst, "top": top, "one_light": _one_light(result),
+            "view_model_fraction": vm["cells"] / n_strong if vm and n_strong else 0.0,
+            "view_model_cells": vm["cells"] if vm else 0,
+            "mc_within_2sigma_one_light": MC_WITHIN_2SIGMA_ONE_LIGHT, "mc_within_2sigma_sweep": MC_WITHIN_2SIGMA_SWEEP,
+            "flat_measured": str(flat.get("method", "?")) == "measured"}
+
+
+def _one_light(result) -> bool:
+    return all(int(getattr(s, "light_directions", 1)) <= 1 for s in result.spheres)
+
+
+def _trust_advice(result, built, budget) -> list[dict]:
+    """What would tighten the budget, in the order of what it would gain: one dict per advice, its
+    ``kind`` (``sweep``, ``tile``, ``exposure``, ``sphere``, ``smaller``) and the numbers its sentence cites."""
+    n_strong = int(budget["uncertainty"].get("strong_cells", 0))
+    classes, share, cvs = budget["classes"], budget["share"], budget["class_variance_share"]
+    flat = (built.report or {}).get("flat_limit") or {}
+    vm = classes.get("view_model")
+    advice = []
+    if _one_light(result) and vm:
+        advice.append({"kind": "sweep", "command": SWEEP_COMMAND, "view_model_fraction": vm["cells"] / n_strong
+                       if n_strong else 0.0, "most": bool(cvs) and max(cvs, key=cvs.get) == "view_model"})
     method = str(flat.get("method", "?"))
-    if method == "measured":
-        said.append(Markup("The flat limit κ = 0 was measured on a flat tile of the material: its uncertainty is "
-                           "that row's own (pixels and view model), not a guess from the spheres."))
-    else:
+    if method != "measured":
         srel = np.atleast_1d(np.asarray(flat.get("sigma_rel", [math.nan]), dtype=np.float64))
-        how = {"trend": "from the trend of the spheres' total brightness across κ",
-               "energy": "from the flattest sphere's total brightness, which reads high on real media"}.get(method)
-        advice.append(("tile", Markup("<b>A flat tile of the material</b> (<code>{}</code>): κ = 0 was set {} "
-                                      "(± {}); a tile measures that row instead.").format(
-            TILE_COMMAND, how or Markup("by <b>{}</b>").format(method),
-            _pct(float(np.max(srel)) if srel.size else None))))
+        advice.append({"kind": "tile", "command": TILE_COMMAND, "method": method,
+                       "sigma_rel": float(np.max(srel)) if srel.size else None})
     if share.get("pixel", 0.0) >= DOMINANT_SHARE:
         exps = sorted({float(s.exposure_s) for s in result.session.shots
                        if getattr(s, "kind", "light") == "light" and getattr(s, "exposure_s", None)})
-        now = ", ".join(f"{e:g}" for e in exps) or "?"
-        longer = " ".join(f"{e:g}" for e in ([exps[-1], 4 * exps[-1], 16 * exps[-1]] if exps else [0.25, 1, 4]))
-        advice.append(("exposure", Markup("<b>Longer exposures or a bracket</b> (<code>acquire plan --exposures {}"
-                                          "</code>; now {} s): pixel noise holds {} of the variance.").format(
-            longer, now, _pct(share["pixel"], ".0f"))))
+        advice.append({"kind": "exposure", "now_s": exps, "share": share["pixel"],
+                       "longer_s": [exps[-1], 4 * exps[-1], 16 * exps[-1]] if exps else [0.25, 1, 4]})
     if share.get("interpolation", 0.0) >= DOMINANT_SHARE:
         k = np.sort(np.asarray(built.lut.measured_kappa_per_mm, dtype=np.float64))
         k = np.concatenate([[0.0], k]) if k.size and k[0] > 0 else k
@@ -848,63 +824,47 @@ def _trust_advice(result, built, budget) -> tuple[list[Markup], list[tuple[str, 
             kap = np.asarray(built.lut.kappa_centres_per_mm(), dtype=np.float64)
             gap = np.clip(np.searchsorted(k, kap, side="right") - 1, 0, k.size - 2)
             i = int(np.argmax([np.nansum(t[gap == g]) for g in range(k.size - 1)]))
-            r_mid = 2.0 / (k[i] + k[i + 1])
-            advice.append(("sphere", Markup("<b>Another sphere</b> of about r = {} mm (κ midway between {} and {} /mm, "
-                                            "the gap where the interpolation across κ, {} of the variance, is "
-                                            "largest){}.").format(
-                f"{r_mid:.0f}", f"{k[i]:.4f}", f"{k[i + 1]:.4f}", _pct(share["interpolation"], ".0f"),
-                Markup(": the gap next to the flat limit, where two splines through the same rows disagree most")
-                if k[i] == 0.0 else "")))
+            advice.append({"kind": "sphere", "radius_mm": 2.0 / (k[i] + k[i + 1]), "kappa_lo_per_mm": k[i],
+                           "kappa_hi_per_mm": k[i + 1], "share": share["interpolation"], "next_to_flat": k[i] == 0.0})
     ext = classes.get("extrapolated")
     if ext and cvs.get("extrapolated", 0.0) >= 0.25:
         small = min(result.spheres, key=lambda s: s.spec.radius_mm)
-        advice.append(("smaller", Markup("<b>A smaller sphere</b> than {} (r = {} mm): the {} extrapolated cells above "
-                                         "it hold {} of the variance.").format(
-            small.spec.id, f"{small.spec.radius_mm:g}", ext["cells"], _pct(cvs["extrapolated"], ".0f"))))
-    return said, advice
+        advice.append({"kind": "smaller", "id": small.spec.id, "radius_mm": small.spec.radius_mm,
+                       "cells": ext["cells"], "share": cvs["extrapolated"]})
+    return advice
+
+
+def trust_data(result, built) -> dict | None:
+    """The data of the section "How far the LUT can be trusted" (``trust.html.j2``), None where the build
+    carries no uncertainty budget."""
+    budget = trust_budget(built)
+    if budget is None:
+        return None
+    unc = budget["uncertainty"]
+    keys = [k for k in BUDGET_CLASSES if k in budget["classes"]]
+    by_mask = unc.get("by_mask") or {}
+    terms = unc.get("terms") or {}
+    total = terms.get("total") or {}
+    flat = (built.report or {}).get("flat_limit") or {}
+    return {
+        "said": _trust_said(result, built, budget), "advice": _trust_advice(result, built, budget),
+        "classes": [{"key": k, "words": BUDGET_CLASSES[k][1], "cells": budget["classes"][k]["cells"]} for k in keys],
+        "terms": [{"name": n, "median_rel": (terms.get(n) or {}).get("median_rel"),
+                   "p90_rel": (terms.get(n) or {}).get("p90_rel"),
+                   "by_class": [budget["classes"][k]["median_rel"][n] for k in keys]} for n in budget["names"]],
+        "total": {"median_rel": total.get("median_rel"), "p90_rel": total.get("p90_rel"),
+                  "by_class": [by_mask.get(k, {}).get("median_rel") for k in keys]},
+        "strong_cells": unc.get("strong_cells", "—"),
+        "flat": {"method": flat.get("method", "—"), "checked_against": flat.get("checked_against"),
+                 "sigma_rel": list(np.atleast_1d(flat.get("sigma_rel", []))),
+                 "alternatives": [(n, list(np.atleast_1d(a))) for n, a in (flat.get("alternatives_rel") or {}).items()]},
+    }
 
 
 def trust_section(result, built, figs: dict[str, bytes]) -> str:
-    """The report's section "How far the LUT can be trusted" (HTML text, every value escaped)."""
-    budget = trust_budget(built)
-    head = '<h2 id="trust">How far the LUT can be trusted</h2>'
-    if budget is None:
-        return head + '<p class="note">This LUT build carries no uncertainty budget.</p>'
-    unc = budget["uncertainty"]
-    said, advice = _trust_advice(result, built, budget)
-    keys = [k for k in BUDGET_CLASSES if k in budget["classes"]]
-    by_mask = unc.get("by_mask") or {}
-    header = (["term", "what it is", "median σ / value", "90th percentile"]
-              + [f"median: {BUDGET_CLASSES[k][1]}" for k in keys])
-    rows = []
-    for n in budget["names"]:
-        st = (unc.get("terms") or {}).get(n) or {}
-        rows.append([_e(n), _e(BUDGET_TERMS.get(n, "—")), _pct(st.get("median_rel")), _pct(st.get("p90_rel"))]
-                    + [_pct(budget["classes"][k]["median_rel"][n]) for k in keys])
-    st = (unc.get("terms") or {}).get("total") or {}
-    rows.append([Markup("<b>total</b>"), _e("root sum of squares of the terms (lut_sigma.exr)"),
-                 _pct(st.get("median_rel")), _pct(st.get("p90_rel"))]
-                + [_pct(by_mask.get(k, {}).get("median_rel")) for k in keys])
-    rows.append(["cells", _e("strong cells (value ≥ 5 % of its row's maximum)"),
-                 _e(unc.get("strong_cells", "—")), ""]
-                + [_e(budget["classes"][k]["cells"]) for k in keys])
-    flat = (built.report or {}).get("flat_limit") or {}
-    alts = flat.get("alternatives_rel") or {}
-    alt_text = ", ".join(f"{n}: {', '.join(_num(x, '.4f') for x in np.atleast_1d(a))}" for n, a in alts.items())
-    frows = [["how κ = 0 was set", _e(flat.get("method", "—"))],
-             ["checked against", _e(flat.get("checked_against") or "—")],
-             ["relative uncertainty of the flat row",
-              _e(", ".join(_pct(x) for x in np.atleast_1d(flat.get("sigma_rel", []))) or "—")],
-             ["the estimates, relative to the one used", _e(alt_text or "—")]]
-    out = [head, '<p class="note">Every LUT cell carries a standard uncertainty σ (lut_sigma.exr), the root sum of '
-           'squares of the terms in the table below (figures: σ / value over the strong cells, per mask class as in the '
-           'LUT\'s mask). The figure: left, σ / value over the LUT (the LUT image\'s axes); right, each term\'s '
-           'share of σ² per class.</p>',
-           str(_template().module.trust(said, advice)),
-           _img(figs["trust"], "relative uncertainty map and budget shares"),
-           '<div id="trust-budget">' + _table(header, rows, left=2) + "</div>",
-           '<div id="trust-flat">' + _table(["flat limit (κ = 0)", "value"], frows, left=1) + "</div>"]
-    return "".join(out)
+    """The report's section "How far the LUT can be trusted" alone (HTML text, every value escaped);
+    ``figs["trust"]``: its figure's PNG bytes."""
+    return render_section("trust", trust=trust_data(result, built), figs={"trust": _data_uri(figs["trust"])})
 
 
 # --------------------------------------------------------------------------- 5. beta
@@ -941,68 +901,172 @@ def _beta_figure(result):
     return fig
 
 
-# --------------------------------------------------------------------------- HTML
-CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:0 auto;max-width:1280px;
- padding:0 18px 40px;color:#222;background:#fff}
-h1{font-size:1.5em;margin:18px 0 4px}
-h2{font-size:1.2em;border-bottom:1px solid #ccc;padding-bottom:3px;margin-top:30px}
-p.note{color:#555;font-size:.9em;max-width:960px;margin:4px 0 10px}
-nav a{margin-right:14px} .strip{display:flex;gap:12px;flex-wrap:wrap;margin:10px 0}
-.badge{padding:6px 10px;border-radius:6px;background:#f2f2f2;font-size:.92em}
-.badge.warn{background:#fde2c8;color:#7a3600} .badge.ok{background:#d9f2dc;color:#1b5e20}
-.cards{display:flex;flex-wrap:wrap;gap:10px} .card{border:1px solid #ddd;border-radius:6px;padding:6px;max-width:300px}
-.card img{max-width:100%;display:block} .card .w{font-size:.8em;margin:4px 2px;overflow-wrap:anywhere}
-.key span{font-weight:600} .ok{color:#1b7837} .bad{color:#b35806}
-img.fig{max-width:100%;display:block;margin:6px 0}
-table{border-collapse:collapse;font-size:.88em;margin:6px 0 12px}
-th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
-th{background:#f5f5f5} td.l,th.l{text-align:left} tr.chosen td{background:#eef6ff;font-weight:600}
-ul.warn li{margin:3px 0;color:#7a3600} code{font-size:.92em}
-.flex{display:flex;gap:18px;flex-wrap:wrap;align-items:flex-start}
-"""
+# --------------------------------------------------------------------------- HTML: data for the templates
+# The page is calibrate/templates/report.html.j2 with one include per section; every piece of HTML and
+# prose is there. Here: the data each section shows, plain numbers and strings (the templates format
+# them with the filters below and escape every value: autoescape).
+
+def report_context(result, built, figs: dict[str, bytes]) -> dict:
+    """Everything ``report.html.j2`` shows, one entry per section, from ``result`` and ``built`` and the
+    figures' PNG bytes (``render_figures``)."""
+    from core import SOFTWARE
+    session_w, per = _all_warnings(result)
+    n_warn = len(session_w) + sum(len(v) for v in per.values())
+    opts = result.options
+    chosen = result.falloff
+    sess = result.session
+    lut = built.lut
+    return {
+        "name": sess.name, "material": sess.material, "n_spheres": len(result.spheres), "channels": opts.channels,
+        "software": SOFTWARE,
+        "figs": {k: _data_uri(v) for k, v in figs.items()},
+        "strip": {"n_warn": n_warn, "model": chosen.params.get("model", "?"), "params": _params(chosen),
+                  "per_channel": "per_channel" in chosen.params, "rms_log": chosen.rms_log,
+                  "lut_width": lut.width, "lut_height": lut.height, "kappa_min_per_mm": lut.kappa_min_per_mm,
+                  "kappa_max_per_mm": lut.kappa_max_per_mm, "method": built.report.get("method", "?")},
+        "spheres": {"phi_max_deg": float(getattr(opts, "phi_max_deg", 80.0)), "silhouette_colour": SILHOUETTE_COLOUR,
+                    "theta_colour": ISO_THETA,
+                    "cards": [{"id": s.spec.id, "src": _data_uri(figs[f"sphere_{s.spec.id}"]), "warnings": per[s.spec.id]}
+                              for s in result.spheres]},
+        "falloff": falloff_data(result),
+        "coverage": coverage_data(result),
+        "lut": lut_data(built),
+        "trust": trust_data(result, built),
+        "beta": _beta_rows(result),
+        "qa": qa_data(result, session_w, per),
+        "settings": settings_data(result, n_warn),
+    }
 
 
-def _e(x) -> Markup:
-    """``x`` as HTML text: escaped (``<``, ``&``, quotes), unless it is already :class:`Markup`."""
-    return escape(x)
+def _data_uri(png: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
+def _warning_text(w) -> str:
+    """A warning as the report prints it: a typed record by its ``str()`` (the message), a string as it is."""
+    return w if isinstance(w, str) else str(w)
+
+
+def _all_warnings(result) -> tuple[list[str], dict[str, list[str]]]:
+    """(warnings not attributed to a sphere, {sphere id: its warnings}) as text; duplicates removed, order kept."""
+    per = {s.spec.id: list(dict.fromkeys(_warning_text(w) for w in s.warnings)) for s in result.spheres}
+    attributed = {w for ws in per.values() for w in ws}
+    session = [w for w in dict.fromkeys(_warning_text(w) for w in result.warnings) if w not in attributed]
+    return session, per
+
+
+def _params(fit) -> list[tuple[str, float, float | None]]:
+    """A view-model fit's parameters as (name, value, standard error or None), ``model`` left out."""
+    return [(k, v, fit.stderr.get(f"{k}_stderr")) for k, v in fit.params.items() if k not in ("model", "per_channel")]
+
+
+def _is_chosen(fit, chosen) -> bool:
+    """``fit`` (an alternative) is the chosen model, whether or not that went per channel."""
+    shared = {k: v for k, v in chosen.params.items() if k != "per_channel"}
+    return fit is chosen or fit.params == shared
+
+
+def _fit_row(name: str, fit, chosen: bool) -> dict:
+    rb = fit.residual_by_phi or []
+    return {"name": name, "chosen": chosen, "params": _params(fit), "rms_log": fit.rms_log,
+            "worst_rms_log": max((r["rms_log"] for r in rb), default=None),
+            "worst_mean_log": max((abs(r["mean_log"]) for r in rb), default=None),
+            "n_rows": fit.n_rows, "n_bins": fit.n_bins}
+
+
+def falloff_data(result) -> dict:
+    """The view-model fits (the table under the falloff figure and in the settings) and, where the
+    chosen model was fitted per channel, those fits and whether the correction used them."""
+    from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma
+
+    chosen = result.falloff
+    fits = [_fit_row(name, fit, _is_chosen(fit, chosen)) for name, fit in result.falloff_alternatives.items()]
+    channels = None
+    if chosen.channels:
+        spread = channel_spread_sigma(chosen)
+        used = "per_channel" in chosen.params
+        rows = []
+        for name, fit in [("R, G, B averaged", chosen)] + list(zip(RGB, chosen.channels)):
+            row = _fit_row(name, fit, (name in RGB) == used)
+            row["notes"] = "; ".join(_warning_text(w) for w in (*fit.warnings, *fit.at_bounds)) or "—"
+            rows.append(row)
+        channels = {"model": chosen.params.get("model", "?"), "used": used,
+                    "asked": bool(result.options.per_channel_falloff), "min_sigma": PER_CHANNEL_MIN_SIGMA,
+                    "worst_sigma": max(spread.values(), default=0.0), "spread_sigma": list(spread.items()),
+                    "fits": rows}
+    return {"fits": fits, "paper_c_deg": PAPER_C_DEG, "channels": channels}
+
+
+def coverage_data(result) -> dict:
+    """Per sphere, the share of its measured theta bins whose phi = 0 value rests on the view model."""
+    total = sum(int(s.profile.modelled.sum()) for s in result.spheres)
+    meas = max(sum(int(s.profile.measured.sum()) for s in result.spheres), 1)
+    return {"near_normal_deg": result.options.near_normal_deg, "modelled_pct": 100 * total / meas,
+            "spheres": [{"id": s.spec.id, "radius_mm": s.spec.radius_mm, "light_directions": s.light_directions,
+                         "modelled_pct": 100 * s.profile.modelled.sum() / max(int(s.profile.measured.sum()), 1)}
+                        for s in result.spheres]}
+
+
+def lut_data(built) -> dict:
+    """The LUT build's numbers (``lut.build.BuiltLut``: its report, size, knots, anchor, sigma)."""
+    rep = built.report
+    sig = np.asarray(built.sigma, dtype=np.float64)
+    vals = np.asarray(built.lut.values, dtype=np.float64)
+    mask = np.asarray(built.mask)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = sig / np.maximum(vals, 1e-12)
+    meas_rel = rel[(mask == 0)[..., None].repeat(rel.shape[2], axis=2) & (vals > 0.05)]
+    return {"method": rep.get("method", "?"), "width": built.lut.width, "height": built.lut.height,
+            "kappa_max_per_mm": built.lut.kappa_max_per_mm,
+            "measured_kappa_per_mm": list(built.lut.measured_kappa_per_mm),
+            "anchor_amplitude": list(np.atleast_1d(built.anchor_amplitude)),
+            "clamped_negative_cells": rep.get("clamped_negative_cells", "—"),
+            "max_negative_clamped": rep.get("max_negative_clamped"), "extrapolated_rows": rep.get("extrapolated_rows", "—"),
+            "median_rel_measured": float(np.median(meas_rel)) if meas_rel.size else None,
+            "notes": list(rep.get("notes", []))}
+
+
+def qa_data(result, session_w: list[str], per: dict[str, list[str]]) -> dict:
+    """The warnings, and per sphere the numbers the checks look at."""
+    spheres = []
+    for s in result.spheres:
+        f = s.fit
+        nb = getattr(s.profile, "count", None)
+        meas = getattr(s.profile, "measured", None)
+        spheres.append({"id": s.spec.id, "rms_px": f.rms_px, "arc_fraction": getattr(f, "arc_fraction", None),
+                        "edge_points": len(np.asarray(f.edge_points_px).reshape(-1, 2)), "pixels_used": s.pixels_used,
+                        "pixel_stride": getattr(s, "pixel_stride", 1),
+                        "fewest_in_bin": int(np.min(nb[meas])) if nb is not None and meas is not None and np.any(meas)
+                        else None, "shots": len(s.shots), "n_warnings": len(per[s.spec.id])})
+    return {"n_warn": len(session_w) + sum(len(v) for v in per.values()), "session_warnings": session_w,
+            "sphere_warnings": [(sid, w) for sid, ws in per.items() for w in ws], "spheres": spheres}
+
+
+def settings_data(result, n_warn: int) -> dict:
+    """The options as given, the session, the camera and the view model chosen."""
+    cam = result.camera
+    return {"options": list(vars(result.options).items()), "name": result.session.name,
+            "material": result.session.material, "light_direction": list(result.session.light.direction),
+            "camera_width_px": cam.width_px, "camera_height_px": cam.height_px, "focal_px": cam.focal_px,
+            "cx": cam.cx, "cy": cam.cy, "view_model": result.falloff.params.get("model", "?"),
+            "view_model_auto": getattr(result.options, "view_model", "") == "auto", "n_warn": n_warn}
+
+
+# --------------------------------------------------------------------------- HTML: rendering
 def _mpl(text) -> str:
     """A sphere id or other session text for a matplotlib label: ``$`` would start mathtext."""
     return str(text).replace("$", r"\$")
 
 
-def _img(png: bytes, alt: str, cls: str = "fig") -> str:
-    """An ``<img>`` with the PNG inline, as HTML text (``alt`` escaped). A plain str, so that adding
-    literal HTML to it does not escape that (``Markup + str`` would)."""
-    return str(Markup('<img class="{}" alt="{}" src="data:image/png;base64,{}">').format(
-        cls, alt, base64.b64encode(png).decode("ascii")))
-
-
 def _num(x, fmt: str = ".2f", none: str = "—") -> str:
+    """A number in ``fmt``; ``none`` where there is none or it is not finite; text as it is."""
     if x is None:
         return none
     try:
         xf = float(x)
     except (TypeError, ValueError):
-        return _e(x)
+        return str(x)
     return format(xf, fmt) if math.isfinite(xf) else none
-
-
-def _table(header: list[str], rows: list[list[str]], *, left: int = 1, row_class=None) -> str:
-    """A table from the ``table`` macro of the report template: every header and cell is escaped
-    unless it is :class:`Markup` (HTML this module built, its inserted values escaped). Returned as
-    HTML text, a plain str (``str + Markup`` would escape the str)."""
-    return str(_template().module.table(header, rows, left, row_class or [""] * len(rows)))
-
-
-def _all_warnings(result) -> tuple[list[str], dict[str, list[str]]]:
-    """(warnings not attributed to a sphere, {sphere id: its warnings}); duplicates removed, order kept."""
-    per = {s.spec.id: list(dict.fromkeys(s.warnings)) for s in result.spheres}
-    attributed = {w for ws in per.values() for w in ws}
-    session = [w for w in dict.fromkeys(result.warnings) if w not in attributed]
-    return session, per
 
 
 def _pm(value, stderr) -> str:
@@ -1015,242 +1079,24 @@ def _pm(value, stderr) -> str:
     return f"{v:.{dec}f} ± {se:.{dec}f}"
 
 
-def _param_text(fit) -> Markup:
-    parts = [Markup("{} = {}").format(k, _pm(v, fit.stderr.get(f"{k}_stderr"))) for k, v in fit.params.items()
-             if k not in ("model", "per_channel")]
-    return Markup(", ").join(parts) or Markup("—")
-
-
-def _is_chosen(fit, chosen) -> bool:
-    """``fit`` (an alternative) is the chosen model, whether or not that went per channel."""
-    shared = {k: v for k, v in chosen.params.items() if k != "per_channel"}
-    return fit is chosen or fit.params == shared
-
-
-def _html_page(result, built, figs: dict[str, bytes]) -> str:
-    from core import SOFTWARE
-    session_w, per = _all_warnings(result)
-    n_warn = len(session_w) + sum(len(v) for v in per.values())
-    opts = result.options
-    chosen = result.falloff
-    chosen_name = chosen.params.get("model", "?")
-    sess = result.session
-    out = []
-    out.append(str(_template().module.strip(
-        n_warn, chosen_name, _param_text(chosen), "per_channel" in chosen.params, _num(chosen.rms_log, ".4f"),
-        built.lut.width, built.lut.height, _num(built.lut.kappa_min_per_mm, "g"), _num(built.lut.kappa_max_per_mm, "g"),
-        built.report.get("method", "?"))))
-    out.append('<nav><a href="#spheres">Spheres</a><a href="#profiles">θ profiles</a>'
-               '<a href="#falloff">View falloff</a><a href="#lut">LUT</a><a href="#trust">Trust</a><a href="#beta">β (Table 1)</a>'
-               '<a href="#qa">QA flags</a><a href="#settings">Settings</a></nav>')
-
-    # 1. spheres
-    phi_max = float(getattr(opts, "phi_max_deg", 80.0))
-    out.append('<h2 id="spheres">Spheres: silhouette fit and angles</h2><p class="note key">Each sphere\'s shot '
-               '(half resolution; log scale from twice the background noise to the brightest pixel) with the '
-               f'<span style="color:{SILHOUETTE_COLOUR}">fitted silhouette</span> through the detected '
-               f'<span style="color:#b8a600">edge points</span>. <span style="color:{ISO_THETA}">θ</span>: the '
-               'angle between the surface normal and the direction to the light, every 30° (thick: the '
-               f'terminator, θ = 90°). <span style="color:#1a9ac0">φ</span>: the angle between the normal and '
-               f'the view ray, at 20°, 40°, 60° and, dashed, φ max = {phi_max:g}° (pixels beyond it are not '
-               'used). The lines come from the fitted 3D sphere and the camera model: where they sit on the '
-               'picture is the geometry check.</p><div class="cards">')
-    out.append(str(_template().module.sphere_cards(
-        [(s.spec.id, Markup(_img(figs[f"sphere_{s.spec.id}"], f"sphere {s.spec.id}", cls="sphere")), per[s.spec.id])
-         for s in result.spheres])))
-    out.append("</div>")
-
-    # 2. profiles
-    out.append('<h2 id="profiles">θ profiles</h2><p class="note">Brightness against θ. <b>Raw</b> is the mean over '
-               'all view angles, as photographed: it peaks near θ = 30° because the lit side is seen at grazing '
-               'angles (paper Fig. 6). <b>Corrected</b> divides every (θ, φ) bin by the fitted view falloff '
-               'V(φ), as if seen along the normal (Figs. 9, 10); the unmeasured ends are filled by a Catmull-Rom '
-               'spline with mirrored end knots (Fig. 12). Units: the LUT\'s, where a flat Lambertian surface of '
-               'the same albedo at θ = 0 is 1; all spheres share one scale.</p>')
-    out.append(_img(figs["profiles_overview"], "theta profiles, all spheres"))
-    out.append('<p class="note">Per sphere; the band is ± 1 standard error (pixel statistics propagated through '
-               'the correction and the fill). Grey: θ outside the measured range; dotted: the geometric limits '
-               'β and 180° − β (paper eq. 2).</p>')
-    out.append(_img(figs["profiles_spheres"], "theta profiles per sphere"))
-
-    # 3. falloff
-    out.append('<h2 id="falloff">View falloff V(φ)</h2><p class="note">Left: brightness against φ, each (sphere, θ) '
-               'row divided by its own fitted amplitude; dots are the paper\'s ring at θ = 90° (Fig. 7), the '
-               'grey band all rows the fit used; lines are the fitted models and the paper\'s Gaussian (Fig. 8). '
-               'Right: how far the separable model P(θ)·V(φ) misses, by φ (rms and mean of log(data / model)); '
-               'a mean drifting from 0 means the falloff is not a function of φ alone.</p>')
-    out.append(_img(figs["falloff"], "view falloff"))
-    out.append(_view_model_table(result))
-    out.append(_channel_falloff_table(result))
-
-    # 3b. coverage
-    near = result.options.near_normal_deg
-    rows = [[s.spec.id, f"{s.spec.radius_mm:g}", str(s.light_directions),
-             f"{100 * s.profile.modelled.sum() / max(int(s.profile.measured.sum()), 1):.0f} %"] for s in result.spheres]
-    total = sum(int(s.profile.modelled.sum()) for s in result.spheres)
-    meas = max(sum(int(s.profile.measured.sum()) for s in result.spheres), 1)
-    out.append('<h2 id="coverage">Coverage: what was seen near the normal</h2><p class="note">The LUT holds '
-               'brightness seen along the normal (φ = 0). Where a θ was only seen obliquely, that value comes from '
-               'the view model. With one light at 90° to the camera the lit pole is only ever seen at grazing '
-               f'angles; a sweep of light angles fixes that. <b>{100 * total / meas:.0f} % of the measured θ bins '
-               f'rest on the view model</b> (smallest φ above {near:g}°).</p>')
-    out.append(_img(figs["coverage"], "coverage: smallest phi per theta"))
-    out.append(_table(["sphere", "r mm", "light directions", "θ on the view model"], rows))
-
-    # 4. LUT
-    rep = built.report
-    out.append('<h2 id="lut">The LUT</h2><p class="note">Rows κ = 1/r from 0 (flat, the max(cos θ, 0) anchor) to '
-               f'{_num(built.lut.kappa_max_per_mm, "g")} /mm, columns θ 0–180°. Dotted: the measured spheres\' '
-               'curvatures. <b>Measured</b>: between two measured rows, inside both measured θ ranges; '
-               '<b>filled</b>: resting on a θ fill or on the flat anchor; <b>extrapolated</b>: above the most '
-               'curved sphere (that sphere\'s row held).</p>')
-    out.append(_img(figs["lut"], "LUT image and mask"))
-    sig = np.asarray(built.sigma, dtype=np.float64)
-    vals = np.asarray(built.lut.values, dtype=np.float64)
-    mask = np.asarray(built.mask)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel = sig / np.maximum(vals, 1e-12)
-    meas_rel = rel[(mask == 0)[..., None].repeat(rel.shape[2], axis=2) & (vals > 0.05)]
-    out.append(_table(["LUT build", "value"], [
-        ["interpolation across κ", _e(rep.get("method", "?"))],
-        ["size (θ columns × κ rows)", f"{built.lut.width} × {built.lut.height}"],
-        ["measured κ (1/mm)", ", ".join(_num(k, ".4f") for k in built.lut.measured_kappa_per_mm)],
-        ["flat-anchor amplitude (DN/s)", ", ".join(_num(a, ".5g") for a in np.atleast_1d(built.anchor_amplitude))],
-        ["cells clamped from negative", _e(rep.get("clamped_negative_cells", "—"))
-         + f" (largest {_num(rep.get('max_negative_clamped'), '.2g')})"],
-        ["extrapolated rows", _e(rep.get("extrapolated_rows", "—"))],
-        ["median σ / value, measured cells with value > 0.05",
-         f"{_num(100 * np.median(meas_rel), '.2g')} %" if meas_rel.size else "—"],
-        ["notes", _e("; ".join(rep.get("notes", [])) or "—")],
-    ], left=1))
-
-    # 4c. how far the LUT can be trusted
-    out.append(trust_section(result, built, figs))
-
-    # 5. beta
-    out.append('<h2 id="beta">β per sphere (Table 1)</h2><p class="note">β is the half-angle the sphere subtends '
-               'at the camera; only β ≤ θ ≤ 180° − β is measurable (paper eq. 2). '
-               '<b>From the fitted distance</b>: β = asin(r / d), d from the camera\'s centre of projection to '
-               'the fitted sphere centre. <b>From the apparent size</b>: β = atan(a / f), a the silhouette\'s '
-               'semi-major axis and f the focal length in pixels (the image-plane version of the paper\'s '
-               'graph-paper reading). The paper\'s Table 1 '
-               'values stand beside the spheres of its radii.</p><div class="flex">')
-    rows = []
-    for x in _beta_rows(result):
-        pb = x["paper_beta_deg"]
-        lo, hi = x["theta_measured_deg"]
-        rows.append([_e(x["id"]), _num(x["radius_mm"], "g"), _num(x["nominal_mm"], "g"), _num(x["distance_mm"], ".1f"),
-                     _num(x["beta_fit_deg"], ".2f"), _num(x["beta_app_deg"], ".2f"),
-                     _num(x["paper_alpha_cm"], "g"), _num(pb, ".2f"),
-                     _num(None if pb is None else x["beta_fit_deg"] - pb, "+.2f"),
-                     f"{_num(x['beta_fit_deg'], '.1f')}–{_num(180 - x['beta_fit_deg'], '.1f')}",
-                     f"{_num(lo, '.0f')}–{_num(hi, '.0f')}"])
-    out.append(_table(["sphere", "r (mm)", "d nominal (mm)", "d fitted (mm)", "β fitted d (°)", "β apparent (°)",
-                       "paper α (cm)", "paper β (°)", "β fitted − paper (°)", "measurable θ (°)",
-                       "measured θ (°)"], rows))
-    out.append(_img(figs["beta"], "beta against radius") + "</div>")
-
-    # 6. QA
-    out.append('<h2 id="qa">QA flags</h2>')
-    if n_warn == 0:
-        out.append('<p class="ok">✓ No warnings: every check passed.</p>')
-    out.append(str(_template().module.warnings(session_w, [(sid, w) for sid, ws in per.items() for w in ws])))
-    out.append('<p class="note">The numbers the checks look at, per sphere:</p>')
-    qa = []
-    for s in result.spheres:
-        f = s.fit
-        nb = getattr(s.profile, "count", None)
-        meas = getattr(s.profile, "measured", None)
-        min_n = int(np.min(nb[meas])) if nb is not None and meas is not None and np.any(meas) else None
-        ws = per[s.spec.id]
-        qa.append([_e(s.spec.id), _num(f.rms_px, ".3f"), _num(getattr(f, "arc_fraction", None), ".2f"),
-                   _e(len(np.asarray(f.edge_points_px).reshape(-1, 2))),
-                   _e(s.pixels_used if getattr(s, "pixel_stride", 1) == 1
-                      else f"{s.pixels_used} (1 in {s.pixel_stride}x{s.pixel_stride})"),
-                   _num(min_n, ".0f"), _e(len(s.shots)),
-                   Markup('<span class="bad">{}</span>').format(len(ws)) if ws else Markup('<span class="ok">0</span>')])
-    out.append(_table(["sphere", "silhouette rms (px)", "arc fraction", "edge points", "quads used",
-                       "fewest pixels in a measured θ bin", "shots", "warnings"], qa))
-
-    # 7. settings
-    out.append('<h2 id="settings">Settings</h2><div class="flex">')
-    orows = [[_e(k), _e(v)] for k, v in vars(opts).items()]
-    out.append(_table(["option", "value"], orows, left=2))
-    cam = result.camera
-    ld = result.session.light.direction
-    out.append(_table(["session", "value"], [
-        ["name", _e(sess.name)], ["material", _e(sess.material)],
-        ["light direction (camera frame, towards the light)", _e(", ".join(f"{v:.4g}" for v in ld))],
-        ["camera image (px)", f"{cam.width_px} × {cam.height_px}"],
-        ["focal length (px)", _num(cam.focal_px, ".2f")],
-        ["principal point (px)", f"{cam.cx:.2f}, {cam.cy:.2f}"],
-        ["view model chosen", _e(chosen_name)
-         + (" (auto: smaller residual)" if getattr(opts, "view_model", "") == "auto" else " (as asked)")],
-        ["warnings", _e(n_warn)],
-    ], left=2))
-    out.append("</div>")
-    out.append(_view_model_table(result, title=False))
-    body = Markup("\n").join(Markup(x) for x in out)      # fragments built here, their values escaped
-    return str(_template().module.page(sess.name, sess.material, len(result.spheres), opts.channels, SOFTWARE,
-                                       Markup(CSS), body)) + "\n"
-
-
 @functools.cache
-def _template():
-    """The report's Jinja2 template (package data ``calibrate/templates/report.html.j2``), autoescaping."""
+def _environment():
+    """The templates' environment (package data ``calibrate/templates/*.j2``): autoescaping, strict
+    about undefined names, with the number formats as filters: ``num`` (``_num``), ``pct`` (``_pct``),
+    ``pm`` (``_pm``), ``fmt`` (``format``) and ``prefix`` (each item of a list after a prefix)."""
     import jinja2
     env = jinja2.Environment(loader=jinja2.PackageLoader("calibrate", "templates"), autoescape=True,
-                             undefined=jinja2.StrictUndefined, trim_blocks=False)
-    return env.get_template("report.html.j2")
+                             undefined=jinja2.StrictUndefined)
+    env.filters.update(num=_num, pct=_pct, pm=_pm, fmt=format, prefix=lambda xs, p: [p + str(x) for x in xs])
+    return env
 
 
-def _channel_falloff_table(result) -> str:
-    """The chosen model fitted to R, G and B on their own, and whether the correction used them."""
-    from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma
-
-    chosen = result.falloff
-    if not chosen.channels:
-        return ""
-    spread = channel_spread_sigma(chosen)
-    worst = max(spread.values(), default=0.0)
-    used = "per_channel" in chosen.params
-    verdict = (f"<b>used</b>: the channels differ by up to {worst:.1f} standard errors (more than "
-               f"{PER_CHANNEL_MIN_SIGMA:g}), so each channel is divided by its own V(φ), and the LUT's shader "
-               "snippets carry one V per channel" if used else
-               (f"<b>not used</b>: the channels differ by up to {worst:.1f} standard errors (limit "
-                f"{PER_CHANNEL_MIN_SIGMA:g}, and every channel's fit clean), so the channel-averaged fit "
-                "corrects all three" if result.options.per_channel_falloff else
-                f"<b>not used</b> (the default; --per-channel-falloff uses them beyond {PER_CHANNEL_MIN_SIGMA:g} "
-                "standard errors): on simulated waxes the per-channel fits differ mostly by the fit's own bias, "
-                "and correcting with them made the rows no closer to the truth"))
-    rows, cls = [], []
-    for name, fit in [("R, G, B averaged", chosen)] + list(zip(RGB, chosen.channels)):
-        rb = fit.residual_by_phi or []
-        rows.append([_e(name), _param_text(fit), _num(fit.rms_log, ".4f"),
-                     _num(max((r["rms_log"] for r in rb), default=None), ".4f"),
-                     _num(max((abs(r["mean_log"]) for r in rb), default=None), ".4f"),
-                     _e(fit.n_rows), _e(fit.n_bins), _e("; ".join(fit.warnings + fit.at_bounds) or "—")])
-        cls.append("chosen" if (name in RGB) == used else "")
-    spread_text = ", ".join(f"{_e(k)} {v:.1f}" for k, v in spread.items()) or "—"
-    return (f'<p class="note" id="falloff-channels">The {_e(chosen.params.get("model", "?"))} model fitted to each '
-            f"channel on its own ({verdict}). Largest difference between two channels, in standard errors: "
-            f"{spread_text}.</p>"
-            + _table(["channel", "parameters ± standard error", "rms log residual", "worst rms by φ",
-                      "worst |mean| by φ", "rows", "bins", "notes"], rows, row_class=cls))
+def render_page(context: dict) -> str:
+    """``report.html.j2`` rendered from ``context`` (``report_context``'s dict, or one made by hand)."""
+    return _environment().get_template("report.html.j2").render(context)
 
 
-def _view_model_table(result, *, title: bool = True) -> str:
-    chosen = result.falloff
-    rows, cls = [], []
-    for name, fit in result.falloff_alternatives.items():
-        is_chosen = _is_chosen(fit, chosen)
-        rows.append([_e(name) + (" ✓ chosen" if is_chosen else ""), _param_text(fit), _num(fit.rms_log, ".4f"),
-                     _num(max((r["rms_log"] for r in fit.residual_by_phi), default=None), ".4f"),
-                     _num(max((abs(r["mean_log"]) for r in fit.residual_by_phi), default=None), ".4f"),
-                     _e(fit.n_rows), _e(fit.n_bins)])
-        cls.append("chosen" if is_chosen else "")
-    rows.append(["paper (section 3.3)", f"c_deg = {PAPER_C_DEG}, a = 0", "—", "—", "—", "—", "—"])
-    cls.append("")
-    t = _table(["view model", "parameters ± standard error", "rms log residual", "worst rms by φ",
-                "worst |mean| by φ", "rows", "bins"], rows, row_class=cls)
-    return t if title else "<p class=\"note\">View-model fits:</p>" + t
+def render_section(name: str, **data) -> str:
+    """One section's template (``calibrate/templates/NAME.html.j2``) rendered from its data alone, e.g.
+    ``render_section("coverage", coverage=..., figs={"coverage": uri})``."""
+    return _environment().get_template(f"{name}.html.j2").render(data)
