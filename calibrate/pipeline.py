@@ -107,6 +107,9 @@ class SphereResult:
     preview_offset: tuple[int, int] = (0, 0)           # (row, col) of image_preview's first quad
     light_directions: int = 1                          # distinct light directions among its shots
     pixel_stride: int = 1                              # every n-th quad along each axis was sampled
+    # the first group's sampled angles, for the report: {"origin_quad": (row, col), "stride": n, "theta_rad",
+    # "phi_rad": (rows, cols) over its box of quads, every n-th; NaN where no quad was sampled}
+    angle_map: dict | None = None
 
 
 @dataclass
@@ -527,6 +530,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     beta_app = 0.0
     pol_check = None
     preview_offset = (0, 0)
+    angle_map = None
     fitted = []
     for gi, ((angle, light), group) in enumerate(groups.items()):
         ld = np.asarray(light or session.light.direction, dtype=np.float64)
@@ -630,6 +634,9 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         group_ids.append(np.full(theta.size, gi))
         if gi == 0:
             beta_app = float(np.arctan(fit.ellipse_axes_px[0] / cam.focal_px))
+            maps = np.full((2, *inside.shape), np.nan)
+            maps[:, inside] = theta, phi
+            angle_map = {"origin_quad": (y0, x0), "stride": k, "theta_rad": maps[0], "phi_rad": maps[1]}
     theta = np.concatenate(thetas)
     phi = np.concatenate(phis)
     vals = np.concatenate(values)
@@ -654,7 +661,7 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
     return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
                         pixels_used=used_px, shots=used, warnings=warnings,
                         image_preview=preview, group_binned=per_group, fits=fits, polarization=pol_check,
-                        camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
+                        camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset, angle_map=angle_map,
                         light_directions=len({s.light_direction for s in shots}), pixel_stride=max(strides))
 
 

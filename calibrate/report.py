@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 
 from core.fileio import write_text_atomic
-from core.optics import angle_between, intersect_sphere
 from calibrate.profiles import view_falloff
 
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
@@ -152,15 +151,19 @@ def _levels_in(values: np.ndarray, levels) -> list[float]:
     return [float(x) for x in levels if lo < x < hi]
 
 
-def _sphere_angles(result, s, x_full: np.ndarray, y_full: np.ndarray):
-    """theta and phi (degrees) of the fitted sphere at full-resolution image points; NaN off the sphere."""
-    rays = result.camera.rays(x_full, y_full)
-    _, n = intersect_sphere(rays, s.fit.centre_mm, s.spec.radius_mm)
-    ld = np.asarray(result.session.light.direction, dtype=np.float64)
-    ld = ld / np.linalg.norm(ld)
-    theta = np.degrees(angle_between(n, np.broadcast_to(ld, n.shape)))
-    phi = np.degrees(angle_between(n, -rays))
-    return theta, phi
+def _angle_grid(s):
+    """The angles calibrate gave the sphere's sampled quads (``SphereResult.angle_map``), in degrees, with
+    the full-resolution image points of those quads: (x (cols,), y (rows,), theta (rows, cols), phi), NaN
+    where no quad was sampled; None where the result carries no map."""
+    am = getattr(s, "angle_map", None)
+    if am is None:
+        return None
+    (qy, qx), k = am["origin_quad"], am["stride"]
+    theta, phi = np.degrees(am["theta_rad"]), np.degrees(am["phi_rad"])
+    # quad j of the half-resolution plane covers full-resolution pixels 2j, 2j + 1: x_full = 2 x_half + 0.5
+    x = 2.0 * (qx + k * np.arange(theta.shape[1])) + 0.5
+    y = 2.0 * (qy + k * np.arange(theta.shape[0])) + 0.5
+    return x, y, theta, phi
 
 
 # --------------------------------------------------------------------------- 1. sphere images
@@ -214,21 +217,21 @@ def _sphere_figure(result, s):
             ax.imshow(show, extent=ext, origin="upper", cmap="gray", norm=LogNorm(vmin=vmin, vmax=vmax),
                       interpolation="nearest")
     ax.set_facecolor("black")
-    # iso-lines on a fine grid over the crop (geometry of the fitted sphere, full-res camera)
-    g = 160
-    X, Y = np.meshgrid(np.linspace(extent[0], extent[1], g), np.linspace(extent[3], extent[2], g))
-    theta, phi = _sphere_angles(result, s, X, Y)
+    # iso-lines of the angles calibrate gave the sampled quads (the fitted sphere, the sphere's camera and light)
+    grid = _angle_grid(s)
     phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
-    tl = _levels_in(theta, range(30, 180, 30))
-    if tl:
-        cs = ax.contour(X, Y, np.ma.masked_invalid(theta), levels=tl, colors=ISO_THETA,
-                        linewidths=[1.7 if abs(v - 90) < 1e-9 else 0.8 for v in tl])
-        ax.clabel(cs, fmt=lambda v: f"θ{v:.0f}°", fontsize=6, inline=True, inline_spacing=1)
-    pl = _levels_in(phi, [20.0, 40.0, 60.0, phi_max])
-    if pl:
-        cs = ax.contour(X, Y, np.ma.masked_invalid(phi), levels=pl, colors=ISO_PHI,
-                        linewidths=0.8, linestyles=["--" if abs(v - phi_max) < 1e-9 else "-" for v in pl])
-        ax.clabel(cs, fmt=lambda v: f"φ{v:.0f}°", fontsize=6, inline=True, inline_spacing=1)
+    if grid is not None:
+        X, Y, theta, phi = grid
+        tl = _levels_in(theta, range(30, 180, 30))
+        if tl:
+            cs = ax.contour(X, Y, np.ma.masked_invalid(theta), levels=tl, colors=ISO_THETA,
+                            linewidths=[1.7 if abs(v - 90) < 1e-9 else 0.8 for v in tl])
+            ax.clabel(cs, fmt=lambda v: f"θ{v:.0f}°", fontsize=6, inline=True, inline_spacing=1)
+        pl = _levels_in(phi, [20.0, 40.0, 60.0, phi_max])
+        if pl:
+            cs = ax.contour(X, Y, np.ma.masked_invalid(phi), levels=pl, colors=ISO_PHI,
+                            linewidths=0.8, linestyles=["--" if abs(v - phi_max) < 1e-9 else "-" for v in pl])
+            ax.clabel(cs, fmt=lambda v: f"φ{v:.0f}°", fontsize=6, inline=True, inline_spacing=1)
     pts = np.asarray(fit.edge_points_px, dtype=np.float64).reshape(-1, 2)
     if pts.size:
         step = max(1, len(pts) // 90)
