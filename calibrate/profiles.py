@@ -219,6 +219,9 @@ class FalloffFit:
     warnings: tuple[str, ...] = ()
     at_bounds: tuple[str, ...] = ()
     channels: tuple = ()
+    # the bins the fit used, for the report: arrays "phi_rad", "theta_rad", "tilt" (bin means), "weight", "source"
+    # (index of the bin's BinnedSamples in the fit's input) and "log_residual", log(data / (P_row V(phi)))
+    fitted_bins: dict | None = field(default=None, compare=False)
 
 
 RGB = ("R", "G", "B")
@@ -226,12 +229,13 @@ RGB = ("R", "G", "B")
 
 def _falloff_rows(binned: list[BinnedSamples], channel: int | None, *, phi_max_deg: float, min_count: int,
                   min_phi_span_deg: float, noise_floor: float, min_snr: float) -> list[tuple]:
-    """(log y, phi, weight, mean theta, tilt) of every (sphere, theta) row at which phi varies enough.
+    """(log y, phi, weight, mean theta, tilt, index in ``binned``) of every (sphere, theta) row at which
+    phi varies enough.
 
     ``channel``: the index of the channel to use, or None for the mean of all channels.
     """
     rows = []
-    for b in binned:
+    for src, b in enumerate(binned):
         if channel is None:
             y = b.mean.mean(axis=2)
             se = np.sqrt((b.stderr ** 2).mean(axis=2) / b.mean.shape[2])
@@ -247,7 +251,7 @@ def _falloff_rows(binned: list[BinnedSamples], channel: int | None, *, phi_max_d
             if np.degrees(ph.max() - ph.min()) < min_phi_span_deg:
                 continue
             tl = b.tilt_mean[i][ok] if b.tilt_mean is not None else np.zeros(ok.sum())
-            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64), b.theta_mean_rad[i][ok], tl))
+            rows.append((np.log(y[i][ok]), ph, b.count[i][ok].astype(np.float64), b.theta_mean_rad[i][ok], tl, src))
     return rows
 
 
@@ -393,7 +397,8 @@ def _fit_falloff_rows(rows: list[tuple], *, model: str, phi_max_deg: float, fit_
                       if min(abs(v - a), abs(v - b)) < 1e-6 * max(1.0, abs(v)))
     return FalloffFit(params=params, stderr=stderr, rms_log=float(np.sqrt(np.average(res_unw ** 2, weights=w))),
                       residual_by_phi=by_phi, n_rows=len(rows), n_bins=int(r.size), warnings=tuple(warnings),
-                      at_bounds=at_bounds)
+                      at_bounds=at_bounds, fitted_bins={"phi_rad": ph, "theta_rad": th, "tilt": tilt, "weight": w, "log_residual": res_unw,
+                                                        "source": np.concatenate([np.full(r[0].size, r[5]) for r in rows])})
 
 
 

@@ -394,40 +394,29 @@ def _profiles_grid_figure(result, built):
 
 
 # --------------------------------------------------------------------------- 3. view falloff
-def _normalised_rows(result, params: dict, *, theta_window_deg: tuple[float, float] | None = None):
-    """Per (sphere, theta row): y / A with A the row's count-weighted geometric mean of y / V(phi).
+def _normalised_rows(result, fit, *, theta_window_deg: tuple[float, float] | None = None):
+    """The bins the view-falloff fit used (``FalloffFit.fitted_bins``), each its data over the row's fitted
+    P(theta) and V(0): y / (P_row V(0)) = V(phi, tilt) / V(0) * exp(the fit's log residual).
 
-    Returns a list of (sphere, phi_deg (n,), y_norm (n,), count (n,)) for each row, channels
-    averaged (the falloff is geometric). With ``theta_window_deg`` the rows inside it are pooled
-    per phi bin first (the paper's ring at theta = 90 deg).
+    Returns (sphere, phi_deg (n,), y_norm (n,), count (n,)) per sphere with bins, channels averaged as the
+    fit averaged them; with ``theta_window_deg`` only the bins whose mean theta lies inside it (the paper's
+    ring at theta = 90 deg).
     """
-    phi_max = float(getattr(result.options, "phi_max_deg", 80.0))
-    min_count = int(getattr(result.options, "min_count_fit", 3))
+    fb = getattr(fit, "fitted_bins", None)
+    if not fb:
+        return []
+    phi, src = np.asarray(fb["phi_rad"], dtype=np.float64), np.asarray(fb["source"])
+    v0 = float(np.asarray(view_falloff(np.zeros(1), fit.params))[0])
+    yn = np.exp(fb["log_residual"]) * np.asarray(view_falloff(phi, fit.params, fb["tilt"])) / (v0 if v0 > 0 else 1.0)
+    keep = np.ones(phi.size, dtype=bool)
+    if theta_window_deg is not None:
+        th = np.degrees(fb["theta_rad"])
+        keep = (th >= theta_window_deg[0]) & (th <= theta_window_deg[1])
     out = []
-    for s in result.spheres:
-        b = s.binned
-        y = np.asarray(b.mean, dtype=np.float64).mean(axis=2)
-        cnt = np.asarray(b.count, dtype=np.float64)
-        ph = np.asarray(b.phi_mean_rad, dtype=np.float64)
-        if theta_window_deg is not None:
-            tc = b.theta_centres_deg
-            rows = (tc >= theta_window_deg[0]) & (tc <= theta_window_deg[1])
-            if not rows.any():
-                continue
-            w = np.where(np.isfinite(y[rows]) & np.isfinite(ph[rows]), cnt[rows], 0.0)
-            n = w.sum(axis=0)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                y = (np.nan_to_num(y[rows]) * w).sum(axis=0, keepdims=True) / n
-                ph = (np.nan_to_num(ph[rows]) * w).sum(axis=0, keepdims=True) / n
-            cnt = n[None, :]
-        for i in range(y.shape[0]):
-            ok = (cnt[i] >= min_count) & np.isfinite(y[i]) & (np.nan_to_num(y[i]) > 0) & np.isfinite(ph[i])
-            fit_ok = ok & (ph[i] <= np.radians(phi_max))
-            if fit_ok.sum() < 3:
-                continue
-            v = np.maximum(_shape(ph[i][fit_ok], params), 1e-12)
-            log_a = np.average(np.log(y[i][fit_ok]) - np.log(v), weights=cnt[i][fit_ok])
-            out.append((s, np.degrees(ph[i][ok]), y[i][ok] / math.exp(log_a), cnt[i][ok]))
+    for i, s in enumerate(result.spheres):
+        m = keep & (src == i)
+        if m.any():
+            out.append((s, np.degrees(phi[m]), yn[m], np.asarray(fb["weight"], dtype=np.float64)[m]))
     return out
 
 
@@ -459,7 +448,7 @@ def _falloff_figure(result):
     ax, axr = fig.subplots(1, 2, width_ratios=[1.35, 1])
     fig.subplots_adjust(left=0.06, right=0.99, bottom=0.13, top=0.92, wspace=0.18)
     # all (sphere, theta) rows, normalised, as a 16-84 % band per 2-degree phi bin
-    rows = _normalised_rows(result, chosen.params)
+    rows = _normalised_rows(result, chosen)
     if rows:
         ph = np.concatenate([r[1] for r in rows])
         yn = np.concatenate([r[2] for r in rows])
@@ -479,7 +468,7 @@ def _falloff_figure(result):
         if cen:
             ax.fill_between(cen, q16, q84, color="0.75", alpha=0.6, lw=0, label="all θ rows: 16–84 %")
             ax.plot(cen, q50, color="0.45", lw=1.0, label="all θ rows: median")
-    ring = _normalised_rows(result, chosen.params, theta_window_deg=(88.0, 92.0))
+    ring = _normalised_rows(result, chosen, theta_window_deg=(88.0, 92.0))
     for s, ph, yn, _ in sorted(ring, key=lambda r: -r[0].spec.radius_mm):
         ax.plot(ph, yn, "o", ms=3.0, color=colours[s.spec.id], alpha=0.85, mew=0)
     if ring:
