@@ -13,6 +13,14 @@ One self-contained page that opens from disk: every figure is a PNG embedded as 
 6. the QA flags (warnings) with the numbers behind them;
 7. the settings: options, the view model chosen and both fits' residuals, the LUT build.
 
+The page is rendered from the Jinja2 templates ``calibrate/templates/*.j2`` (``report.html.j2``, one
+include per section, shared macros in ``_macros.j2``), autoescaped: all of its HTML and prose is there.
+This module prepares their data, plain numbers and strings (:func:`report_context`, one dict per section:
+``falloff_data``, ``coverage_data``, ``lut_data``, ``trust_data``, ``qa_data``, ``settings_data``), and
+draws the figures. The figures draw the numbers calibrate computed: the iso-lines are the angles it gave
+the sampled quads (``SphereResult.angle_map``), the falloff's data the bins its fit used over each row's
+fitted P(theta) (``FalloffFit.fitted_bins``). Warnings are shown by their text (``str()`` of a record).
+
 The figures are drawn with matplotlib's object API on the Agg canvas (``matplotlib.figure.Figure``,
 no pyplot, no global backend state), imported lazily. Coordinates on the sphere images are
 full-resolution image pixels ``(x, y)``, x right, y down (``core.optics``); the half-resolution
@@ -32,8 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
+from core import SOFTWARE
 from core.fileio import write_text_atomic
-from calibrate.profiles import view_falloff
+from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma, view_falloff
 
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
 PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0: (9.53, 6.32),
@@ -901,7 +910,6 @@ def _beta_figure(result):
 def report_context(result, built, figs: dict[str, bytes]) -> dict:
     """Everything ``report.html.j2`` shows, one entry per section, from ``result`` and ``built`` and the
     figures' PNG bytes (``render_figures``)."""
-    from core import SOFTWARE
     session_w, per = _all_warnings(result)
     n_warn = len(session_w) + sum(len(v) for v in per.values())
     opts = result.options
@@ -969,8 +977,6 @@ def _fit_row(name: str, fit, chosen: bool) -> dict:
 def falloff_data(result) -> dict:
     """The view-model fits (the table under the falloff figure and in the settings) and, where the
     chosen model was fitted per channel, those fits and whether the correction used them."""
-    from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma
-
     chosen = result.falloff
     fits = [_fit_row(name, fit, _is_chosen(fit, chosen)) for name, fit in result.falloff_alternatives.items()]
     channels = None
