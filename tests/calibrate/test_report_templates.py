@@ -100,3 +100,28 @@ def test_hostile_sphere_id_and_file_name_in_the_whole_page(sample):
     assert f"{name}: <ambient> light & more" in text
     assert f"{name}: 1.3% of sphere pixels clipped" in text
     assert "2 warnings" in text             # the sphere's warning counted once (attributed), the session's once
+
+
+def test_figures_draw_the_calibrations_numbers(sample):
+    """The falloff figure's points are the bins the fit used, each on the fitted curve times its own
+    residual; the iso-lines are drawn from the angles calibrate gave the sampled quads."""
+    import numpy as np
+    from calibrate.report import _angle_grid, _normalised_rows, _shape
+    result, _ = sample
+    fit = result.falloff
+    rows = _normalised_rows(result, fit)
+    assert sum(r[1].size for r in rows) == fit.n_bins
+    fb = fit.fitted_bins
+    yn = np.concatenate([r[2] for r in rows])
+    order = np.argsort(fb["source"], kind="stable")          # rows come sphere by sphere
+    expect = np.exp(fb["log_residual"]) * _shape(fb["phi_rad"], fit.params)
+    np.testing.assert_allclose(yn, expect[order], rtol=1e-12)
+    ring = _normalised_rows(result, fit, theta_window_deg=(88.0, 92.0))
+    assert ring and all(r[1].size for r in ring)
+    for s in result.spheres:
+        x, y, theta, phi = _angle_grid(s)
+        assert theta.shape == (y.size, x.size)
+        sampled = np.isfinite(theta)
+        assert sampled.sum() >= s.pixels_used // s.pixel_stride ** 2
+        np.testing.assert_allclose(np.radians(theta[sampled]), s.angle_map["theta_rad"][sampled], rtol=1e-15)
+        assert np.nanmax(phi) < 90.0 and np.nanmin(theta) > 0.0
