@@ -28,6 +28,8 @@ from pathlib import Path
 from core.errors import UserError
 from acquire.journal import JOURNAL_FILE, file_sha256, read_journal
 from acquire.session import Session
+from calibrate.rawio import shot_metadata
+from calibrate.warnings import QaWarning
 
 #: The camera's rounding of an exposure time: cameras set and record times in 1/3-stop steps and
 #: round their display (1/60 s is 0.0167 or 0.0166); half a third of a stop covers both.
@@ -39,7 +41,7 @@ ISO_TOLERANCE_STOPS = 1.0 / 6.0
 @dataclass
 class ShotChecks:
     """The outcome of :func:`start_shot_checks`: warnings, waived checks, and the pending sha256s."""
-    warnings: list[str] = field(default_factory=list)
+    warnings: list[QaWarning] = field(default_factory=list)
     waived: list[dict] = field(default_factory=list)
     _thread: threading.Thread | None = None
     _errors: list[UserError] = field(default_factory=list)
@@ -58,7 +60,7 @@ class ShotChecks:
 
     def _waive(self, check: str, err: UserError, flag: str) -> None:
         self.waived.append({"check": check, "where": err.where, "what": err.what, "accepted_by": flag})
-        self.warnings.append(f"{err.where}: {err.what} (accepted by {flag})")
+        self.warnings.append(QaWarning(code=check, where=err.where, message=f"{err.where}: {err.what} (accepted by {flag})"))
 
 
 def start_shot_checks(session: Session, *, accept_metadata_mismatch: bool = False,
@@ -71,8 +73,6 @@ def start_shot_checks(session: Session, *, accept_metadata_mismatch: bool = Fals
         For the first contradiction not accepted by an option; :meth:`ShotChecks.finish` raises a
         sha256 mismatch.
     """
-    from calibrate.rawio import shot_metadata
-
     checks = ShotChecks(_accept_changed=accept_changed_files)
 
     def metadata_problem(err: UserError) -> None:

@@ -17,7 +17,10 @@ import numpy as np
 from core import SOFTWARE
 from core.errors import UserError
 from core.fileio import fsync_dir, write_json_atomic, write_text_atomic
-from calibrate.pipeline import CalibrationResult
+from calibrate.profiles import RGB, channel_spread_sigma
+from calibrate.results import CalibrationResult
+from calibrate.tile import tile_summary
+from calibrate.warnings import messages
 
 CALIB_FORMAT = "cdrf-calibration/1"
 
@@ -37,7 +40,6 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
     vf["residual_by_phi"] = f.residual_by_phi
     vf["paper_c_deg"] = 93.32
     if f.channels:                      # fitted per channel: how far apart, and the fits where used
-        from calibrate.profiles import RGB, channel_spread_sigma
         vf["channel_spread_sigma"] = channel_spread_sigma(f)
         if "per_channel" in vf:
             vf["per_channel"] = {ch: {**vf["per_channel"][ch], **c.stderr, "rms_log": _r(c.rms_log, 5)}
@@ -57,7 +59,7 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
                            "axes_px": [_r(v, 3) for v in fit.ellipse_axes_px],
                            "angle_deg": _r(fit.ellipse_angle_deg, 2), "rms_px": _r(fit.rms_px, 4),
                            "edge_points": int(len(fit.edge_points_px)), "arc_fraction": _r(fit.arc_fraction, 3)},
-            "pixels_used": s.pixels_used, "pixel_stride": s.pixel_stride, "shots": s.shots, "warnings": s.warnings,
+            "pixels_used": s.pixels_used, "pixel_stride": s.pixel_stride, "shots": list(s.shots), "warnings": messages(s.warnings),
             "light_directions": s.light_directions,
             "theta_on_view_model_fraction": _r(float(s.profile.modelled.sum()) / max(int(s.profile.measured.sum()), 1), 4),
             "turntable_spread_rel": None if s.spread_rel is None else _r(s.spread_rel, 5),
@@ -80,11 +82,10 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
         "channels": result.options.channels,
         "options": {k: v for k, v in vars(result.options).items()},
         "spheres": spheres,
-        "warnings": result.warnings,
+        "warnings": messages(result.warnings),
         "waived_checks": list(result.waived_checks),
     }
     if getattr(result, "tiles", None):
-        from calibrate.tile import tile_summary
         out["tiles"] = [tile_summary(t) for t in result.tiles]
     if lut_report:
         out["lut"] = lut_report

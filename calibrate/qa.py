@@ -1,4 +1,4 @@
-"""Quality checks a technician relies on: each returns warnings with the number behind them (core).
+"""Quality checks a technician relies on: each returns warnings (``calibrate.warnings.QaWarning``) with the number behind them (core).
 
 Limits are keyword arguments with the defaults used by ``calibrate``; every message names the
 measured value against its limit, so a warning can be acted on without reading code, and says
@@ -13,9 +13,11 @@ import math
 
 import numpy as np
 
+from calibrate.warnings import QaWarning
+
 
 def check_exposure(peak_dn: float, white_dn: float, *, where: str, min_fraction: float = 0.1,
-                   peak_stderr_dn: float = 0.0, clipped: bool = False) -> list[str]:
+                   peak_stderr_dn: float = 0.0, clipped: bool = False, sphere: str | None = None) -> list[QaWarning]:
     """Under-exposure: the sphere's brightest unclipped signal, as a fraction of the white level.
 
     Warned when it is below ``min_fraction`` by more than 3 of its standard errors
@@ -24,16 +26,17 @@ def check_exposure(peak_dn: float, white_dn: float, *, where: str, min_fraction:
     frac = peak_dn / white_dn if white_dn > 0 else 0.0
     se = peak_stderr_dn / white_dn if white_dn > 0 else 0.0
     if not clipped and frac + 3.0 * se < min_fraction:
-        return [f"{where}: under-exposed, brightest sphere pixel at {100 * frac:.1f}% of the white level "
+        return [QaWarning(code="under_exposed", sphere=sphere, value=frac, limit=min_fraction, where=where, message=
+                f"{where}: under-exposed, brightest sphere pixel at {100 * frac:.1f}% of the white level "
                 f"(limit {100 * min_fraction:.0f}%); the back of the sphere will be noise: lengthen the "
-                "exposure or add a longer one to the bracket"]
+                "exposure or add a longer one to the bracket")]
     return []
 
 
 def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tuple[float, float], *, where: str,
                          sector_deg: float = 10.0, min_pixels: int = 30, values: np.ndarray | None = None,
                          stderr: np.ndarray | None = None, max_error_of_peak: float = 0.02,
-                         min_count: int = 3) -> list[str]:
+                         min_count: int = 3, sphere: str | None = None) -> list[QaWarning]:
     """Too few pixels in a theta sector (whole sectors inside the measured range).
 
     With the profile's ``values`` and ``stderr`` (per theta bin), a thin sector is warned about only
@@ -62,9 +65,10 @@ def check_theta_coverage(theta_deg: np.ndarray, count: np.ndarray, measured: tup
         err = "" if math.isnan(worst[2]) else (f", {worst[3]} of its {worst[4]} theta bins measured, the profile "
                                               f"uncertain there by {100 * worst[2]:.1f}% of its peak "
                                               f"(limits: half the bins, {100 * max_error_of_peak:g}%)")
-        return [f"{where}: too few pixels in {len(thin)} theta sector(s) of {sector_deg:g} deg, fewest "
+        return [QaWarning(code="theta_coverage", sphere=sphere, value=worst[1], limit=min_pixels, where=where, message=
+                f"{where}: too few pixels in {len(thin)} theta sector(s) of {sector_deg:g} deg, fewest "
                 f"{worst[1]} px at {worst[0]:g}-{worst[0] + sector_deg:g} deg (limit {min_pixels}){err}: photograph "
-                "the sphere larger (closer, longer lens) or add light angles"]
+                "the sphere larger (closer, longer lens) or add light angles")]
     return []
 
 
@@ -97,7 +101,7 @@ def outline_stretch(points_px: np.ndarray, centre_px, axes_px, angle_deg: float)
 def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: float, *, where: str,
                    max_distance_error: float = 0.15, max_off_axis_deg: float = 15.0,
                    distance_stderr_mm: float = 0.0, stretch_px: tuple[float, float] | None = None,
-                   max_stretch_px: float = 0.1) -> list[str]:
+                   max_stretch_px: float = 0.1, sphere: str | None = None) -> list[QaWarning]:
     """A sphere far from where the session says it should be (beyond the tolerance on the nominal
     distance and 3 standard errors of the fitted one), or far off the optical axis.
 
@@ -108,9 +112,10 @@ def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: f
     if nominal_mm:
         err = distance_mm / nominal_mm - 1.0
         if abs(err) > max_distance_error + 3.0 * distance_stderr_mm / nominal_mm:
-            out.append(f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
+            out.append(QaWarning(code="distance", sphere=sphere, value=err, limit=max_distance_error, where=where,
+                                 message=f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
                        f"{nominal_mm:g} mm (limit {100 * max_distance_error:.0f}%): wrong radius in session.toml "
-                       "or the sphere moved?")
+                       "or the sphere moved?"))
     bent = stretch_px is None or stretch_px[0] > max(max_stretch_px, 3.0 * stretch_px[1])
     if off_axis_deg > max_off_axis_deg and (bent or not OFF_AXIS_NEEDS_BEND):
         if stretch_px is None:
@@ -121,28 +126,31 @@ def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: f
         else:
             why = (f"; its outline matches the perspective ellipse to {stretch_px[0]:.2f} +- {stretch_px[1]:.2f} px "
                    "(no distortion seen)")
-        out.append(f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)"
+        out.append(QaWarning(code="off_axis", sphere=sphere, value=off_axis_deg, limit=max_off_axis_deg, where=where,
+                             message=f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)"
                    f"{why}: give the lens' distortion in session.toml [camera], or move the sphere towards the "
-                   "image centre")
+                   "image centre"))
     return out
 
 
 def check_ambient(background: float, peak: float, *, where: str, max_fraction: float = 0.005,
-                  background_stderr: float = 0.0) -> list[str]:
+                  background_stderr: float = 0.0, sphere: str | None = None) -> list[QaWarning]:
     """Signal where neither direct nor scattered light can reach (the background around the sphere):
     above ``max_fraction`` of the sphere's peak (unclipped, or the white level where it clipped) and
     above 5 standard errors of the background's level (``background_stderr``)."""
     frac = background / peak if peak > 0 else 0.0
     if frac > max_fraction and background > 5.0 * background_stderr:
-        return [f"{where}: ambient light, background at {100 * frac:.2f}% of the sphere's peak "
+        return [QaWarning(code="ambient", sphere=sphere, value=frac, limit=max_fraction, where=where, message=
+                f"{where}: ambient light, background at {100 * frac:.2f}% of the sphere's peak "
                 f"(limit {100 * max_fraction:.1f}%): stray light, or a background that is not black (a grey cloth, "
                 "a visible turntable)? close the box and black out what the camera sees behind the sphere: stray "
-                "light adds to the sphere's own signal too, and the two cannot be told apart here"]
+                "light adds to the sphere's own signal too, and the two cannot be told apart here")]
     return []
 
 
 def check_profile_plausible(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, measured: np.ndarray,
-                            *, where: str, min_rise_sigma: float = 4.0, min_rise_rel: float = 0.02) -> list[str]:
+                            *, where: str, min_rise_sigma: float = 4.0, min_rise_rel: float = 0.02,
+                            sphere: str | None = None) -> list[QaWarning]:
     """A profile that rises with theta past 90 deg (no light reaches there directly: it must fall)."""
     m = measured & (theta_deg > 95) & (theta_deg < 175)
     if m.sum() < 10:
@@ -157,13 +165,15 @@ def check_profile_plausible(theta_deg: np.ndarray, values: np.ndarray, stderr: n
     bad = (rise > min_rise_sigma * ss * np.sqrt(2)) & (rise > min_rise_rel * peak)
     if bad.any():
         i = int(np.argmax(np.where(bad, rise, -np.inf)))
-        return [f"{where}: profile rises by {100 * rise[i] / peak:.1f}% of its peak past theta 90 deg "
+        return [QaWarning(code="profile_rises", sphere=sphere, value=float(rise[i] / peak), limit=min_rise_rel,
+                          where=where, message=
+                f"{where}: profile rises by {100 * rise[i] / peak:.1f}% of its peak past theta 90 deg "
                 f"(near {t[i + k // 2]:.0f} deg, {rise[i] / max(ss[i], 1e-300):.0f} sigma): stray light, a "
-                "reflection, or the wrong light direction?"]
+                "reflection, or the wrong light direction?")]
     return []
 
 
-def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05, sigma: float = 4.0) -> list[str]:
+def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05, sigma: float = 4.0) -> list[QaWarning]:
     """Where the separable model P(theta) V(phi) misses the data by more than a few percent, per phi bin,
     and by more than ``sigma`` standard errors of that bin's mean residual (its RMS over the square
     root of its bins: a phi bin of a few noisy rows can miss by 5 % by chance)."""
@@ -173,8 +183,9 @@ def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.0
     bad = [r for r in residual_by_phi if abs(r["mean_log"]) > max(max_mean_log, sigma * se(r)) and r["bins"] >= 10]
     if bad:
         worst = max(bad, key=lambda r: abs(r["mean_log"]))
-        return [f"view falloff: the separable model misses the data by {100 * (math.exp(worst['mean_log']) - 1):+.0f}% "
+        return [QaWarning(code="separability", value=abs(worst["mean_log"]), limit=max_mean_log, message=
+                f"view falloff: the separable model misses the data by {100 * (math.exp(worst['mean_log']) - 1):+.0f}% "
                 f"at phi {worst['phi_deg']:g} deg ({abs(worst['mean_log']) / max(se(worst), 1e-300):.0f} sigma; "
                 f"{len(bad)} phi bins over {100 * max_mean_log:.0f}% and {sigma:g} sigma): a stray reflection or "
-                "a second light? else try --view-model fresnel-tilt with a light-angle sweep"]
+                "a second light? else try --view-model fresnel-tilt with a light-angle sweep")]
     return []

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
+from calibrate.color import colour_science
+from calibrate.warnings import QaWarning
 
 
 class _Windowed:
@@ -374,7 +376,7 @@ def check_image_size(path: Path, max_pixels: int = MAX_SHOT_PIXELS) -> None:
 
 
 def load_frame(path: str | Path, *, allow_srgb: bool = False,
-               allow_nonfinite: bool = False) -> tuple[RawFrame, list[str]]:
+               allow_nonfinite: bool = False) -> tuple[RawFrame, list[QaWarning]]:
     """Decode a shot: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB with ``allow_srgb``.
 
     Returns the whole frame, linearised, and warnings; see :func:`open_frame`.
@@ -384,7 +386,7 @@ def load_frame(path: str | Path, *, allow_srgb: bool = False,
 
 
 def open_frame(path: str | Path, *, allow_srgb: bool = False,
-               allow_nonfinite: bool = False) -> tuple[RawMosaic, list[str]]:
+               allow_nonfinite: bool = False) -> tuple[RawMosaic, list[QaWarning]]:
     """Decode a shot, not yet linearised: camera RAW (rawpy), linear 16-bit/float TIFF, OpenEXR, or 8-bit sRGB.
 
     Returns the mosaic and warnings. Non-RAW input is taken as already white-balanced linear RGB.
@@ -427,10 +429,10 @@ def open_frame(path: str | Path, *, allow_srgb: bool = False,
         if not allow_srgb:
             raise UserError(str(path), "8-bit image: its values are sRGB-encoded, not linear",
                             hint="shoot RAW; or pass --allow-srgb to decode it (with less dynamic range)")
-        from calibrate.color import colour_science
         img = np.asarray(colour_science().cctf_decoding(img.astype(np.float64) / 255.0, function="sRGB")) * 65535.0
-        warnings.append(f"{path}: 8-bit sRGB input decoded with the sRGB transfer function: 8 bits leave "
-                        "little signal on the dark side; calibrate from RAW where you can")
+        warnings.append(QaWarning(code="srgb_input", where=str(path),
+                                  message=f"{path}: 8-bit sRGB input decoded with the sRGB transfer function: 8 bits "
+                                          "leave little signal on the dark side; calibrate from RAW where you can"))
         white = 65535.0 * 0.999
     elif img.dtype == np.uint16:
         white = 65535.0
@@ -544,11 +546,11 @@ def check_levels(path: Path, black, white: float) -> None:
 NONFINITE_FLAG = "--accept-nonfinite-pixels"
 
 
-def nonfinite_note(path: Path, img: np.ndarray) -> list[str]:
+def nonfinite_note(path: Path, img: np.ndarray) -> list[QaWarning]:
     """With :data:`NONFINITE_FLAG`: NaN and Inf are read as saturated (left out), and said so."""
     bad = int(img.size - np.count_nonzero(np.isfinite(img)))
-    return [f"{path}: {bad} NaN or Inf values read as saturated and left out (accepted by {NONFINITE_FLAG})"] \
-        if bad else []
+    return [QaWarning(code="nonfinite_pixels", where=str(path), value=bad, message=f"{path}: {bad} NaN or Inf values "
+                      f"read as saturated and left out (accepted by {NONFINITE_FLAG})")] if bad else []
 
 
 def check_finite(path: Path, img: np.ndarray) -> None:

@@ -16,7 +16,7 @@ its sides, and pixels there straddle the edge. Each pixel's phi comes from its o
 A shot whose face touches the frame's border, or whose inner part is clipped in every exposure, is
 refused with one line.
 
-After the view model is chosen (``calibrate.pipeline.calibrate_session``), :func:`tile_profile`
+After the view model is chosen (``calibrate.steps.choose_view_model``), :func:`tile_profile`
 divides every pixel by V(phi) and takes the 4-sigma clipped mean per channel: P_0(theta) with its
 standard error, at each measured theta. theta >= 90 deg is 0 (the unlit face of a slab emits
 nothing: taken as measured, with no error); between the measured angles the row is filled along theta
@@ -28,12 +28,17 @@ replaces the chosen one, ``fill`` the largest change when another spline fills t
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from core.errors import UserError
-from calibrate.profiles import ThetaProfile, fill_theta, view_falloff
+from acquire.plan import light_direction_from_angle
+from calibrate.frames import camera_for, channel_values, exposure_of, linear_frame
+from calibrate.hdr import Exposure, merge_exposures
+from calibrate.profiles import ThetaProfile, channel_falloffs, fill_theta, fresnel_falloff, view_falloff
+from calibrate.rawio import open_frame, superpixels
+from calibrate.warnings import QaWarning
 
 #: the part of the face used: face coordinates INNER_LO..INNER_HI along each side (see the module docstring)
 INNER_LO, INNER_HI = 0.25, 0.75
@@ -52,7 +57,7 @@ class FaceFit:
     quads: int
 
 
-@dataclass
+@dataclass(frozen=True)
 class TileSamples:
     """One (turntable angle, light) group of a tile: its inner pixels' values (N, C), phi and tilt (N,)."""
     turntable_deg: float
@@ -61,7 +66,7 @@ class TileSamples:
     phi_rad: np.ndarray
     tilt: np.ndarray
     values: np.ndarray
-    shots: list
+    shots: tuple
     face: FaceFit
     radius: np.ndarray | None = None     # (N,) max(|u - 1/2|, |v - 1/2|) in face coordinates: 0 centre, 1/4 rim
 
@@ -71,17 +76,27 @@ class TileSamples:
 UNIFORMITY_LIMIT = 0.01
 
 
-@dataclass
+@dataclass(frozen=True)
+class TileRow:
+    """A tile's kappa = 0 row (:func:`tile_profile`): ``profile``, a ThetaProfile on the spheres' theta
+    grid, its ``model_terms`` set; ``knots``, per measured angle: theta_deg, phi_deg, value, stderr,
+    view-model term; the measured theta range."""
+    profile: ThetaProfile
+    knots: tuple[dict, ...]
+    theta_measured_deg: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class TileResult:
     """A tile's kappa = 0 row (``profile``: a ThetaProfile on the spheres' theta grid, its ``model_terms``
     set) and what it rests on."""
     id: str
     size_mm: float
-    samples: list
+    samples: tuple[TileSamples, ...]
     profile: ThetaProfile | None = None
-    knots: list = field(default_factory=list)      # per group: theta_deg, phi_deg, value, stderr, view-model term
+    knots: tuple[dict, ...] = ()       # per group: theta_deg, phi_deg, value, stderr, view-model term
     theta_measured_deg: tuple[float, float] = (math.nan, 180.0)
-    warnings: list = field(default_factory=list)
+    warnings: tuple[QaWarning, ...] = ()
 
 
 # --------------------------------------------------------------------------- finding the face
@@ -93,7 +108,7 @@ def find_face(gray: np.ndarray, *, where: str) -> FaceFit:
     UserError
         No bright region, too small a one, or a face touching the image border (out of frame).
     """
-    from scipy import ndimage
+    from scipy import ndimage             # heavy: only where a tile is measured
 
     img = np.asarray(gray, dtype=np.float64)
     fin = np.isfinite(img)
@@ -201,11 +216,6 @@ def inner_mask(shape: tuple[int, int], corners_px: np.ndarray, lo: float = INNER
 # --------------------------------------------------------------------------- measuring the shots
 def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples]:
     """The inner pixels of every (turntable angle, light) group of a tile's cross-polarized shots."""
-    from acquire.plan import light_direction_from_angle
-    from calibrate.hdr import Exposure, merge_exposures
-    from calibrate.pipeline import _camera_for, _channel_values, _exposure, _linear
-    from calibrate.rawio import open_frame, superpixels
-
     groups: dict[tuple, list] = {}
     for s in shots:
         groups.setdefault((s.turntable_deg, s.light_direction), []).append(s)
@@ -221,12 +231,12 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
         for shot in sorted(group, key=lambda s: -(s.exposure_s or 0.0)):
             w = str(session.shot_path(shot))
             mos, notes = open_frame(session.shot_path(shot), allow_srgb=opts.allow_srgb)
-            frame = _linear(session, shot, mos, corr)
+            frame = linear_frame(session, shot, mos, corr)
             if frame0 is not None and frame.frame_shape != frame0.frame_shape:
                 raise UserError(w, f"tile {tile.id}: the shots of one turntable angle differ in size")
             frame0 = frame0 or frame
             rgb, sat = superpixels(frame, centre_rb=opts.channels == "rgb")
-            exps.append(Exposure(rgb, sat, _exposure(shot, w)))
+            exps.append(Exposure(rgb, sat, exposure_of(shot, w)))
             progress(f"decoded {shot.file}")
         merged = merge_exposures(exps, white_dn=frame0.white_dn * frame0.wb, read_noise_dn=corr.read_noise_dn)
         rad = merged.radiance
@@ -241,7 +251,7 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
         if clipped > opts.clip_limit:
             raise UserError(where, f"tile {tile.id}: {100 * clipped:.1f}% of the face's inner part is clipped in "
                             f"every exposure (limit {100 * opts.clip_limit:.1f}%)", hint="add a shorter exposure")
-        half = _camera_for(session, frame0).scaled(0.5)
+        half = camera_for(session, frame0).scaled(0.5)
         ys, xs = np.nonzero(inner)
         v = -half.rays(xs.astype(np.float64), ys.astype(np.float64))
         n = np.asarray(light_direction_from_angle(angle), dtype=np.float64)
@@ -249,14 +259,14 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
         cos_p = np.clip(v @ n, -1.0, 1.0)
         norm = np.sqrt(max(1.0 - cos_t ** 2, 0.0) * np.maximum(1.0 - cos_p ** 2, 0.0))
         tilt = np.clip(np.where(norm > 1e-9, (v @ ld - cos_t * cos_p) / np.maximum(norm, 1e-300), 0.0), -1.0, 1.0)
-        vals = _channel_values(rad[inner], opts.channels, frame0)
+        vals = channel_values(rad[inner], opts.channels, frame0)
         keep = np.all(np.isfinite(vals), axis=1)
         if cos_t <= 0:
             raise UserError(where, f"tile {tile.id}: turntable {angle:g} deg leaves the face unlit "
                             f"(theta {math.degrees(math.acos(cos_t)):.1f} deg)", hint="take the tile at theta < 90 deg")
         out.append(TileSamples(turntable_deg=float(angle), light_direction=tuple(ld), theta_rad=math.acos(cos_t),
                                phi_rad=np.arccos(cos_p)[keep], tilt=tilt[keep], values=vals[keep],
-                               shots=[s.file for s in group], face=face, radius=radius[keep]))
+                               shots=tuple(s.file for s in group), face=face, radius=radius[keep]))
     return out
 
 
@@ -264,8 +274,6 @@ def tile_samples(session, tile, shots, corr, opts, progress) -> list[TileSamples
 def uniformity(s: TileSamples, falloff: dict) -> tuple[float, float] | None:
     """(relative difference rim - centre, its standard error) of one group's view-corrected inner part,
     channels averaged; None without face coordinates or with too few pixels in either part."""
-    from calibrate.profiles import channel_falloffs
-
     if s.radius is None:
         return None
     v = np.stack([view_falloff(s.phi_rad, f, s.tilt) for f in channel_falloffs(falloff, s.values.shape[1])], axis=1)
@@ -291,8 +299,6 @@ def _clipped_mean(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def group_value(s: TileSamples, falloff: dict) -> tuple[np.ndarray, np.ndarray]:
     """P_0(theta) of one group: its inner pixels divided by V(phi) (the chosen model), clipped mean and stderr."""
-    from calibrate.profiles import channel_falloffs
-
     c = s.values.shape[1]
     v = np.stack([view_falloff(s.phi_rad, f, s.tilt) for f in channel_falloffs(falloff, c)], axis=1)
     return _clipped_mean(s.values / np.maximum(v, 1e-12))
@@ -302,8 +308,6 @@ def flat_shape(theta_deg, eta: float | None) -> np.ndarray:
     """A lit slab's profile to first order, 1 at theta = 0: max(cos theta, 0), times the entry Fresnel
     transmittance T(theta) / T(0) where a refractive index is known (the light it lets in; the LUT's
     anchor shape, ``lut.build.LutFunction.anchor_shape``)."""
-    from calibrate.profiles import fresnel_falloff
-
     c = np.cos(np.radians(np.asarray(theta_deg, dtype=np.float64)))
     out = np.maximum(c, 0.0)
     if eta is not None:
@@ -349,16 +353,16 @@ def fit_variants(falloff: dict, stderr: dict) -> list[dict]:
     return out
 
 
-def tile_profile(result: TileResult, falloff: dict, alternatives: list[dict], theta_grid_deg: np.ndarray, *,
-                 near_normal_deg: float = 25.0, falloff_stderr: dict | None = None) -> None:
-    """Set ``result.profile`` (the kappa = 0 row on the bin centres ``theta_grid_deg``) and ``result.knots``.
+def tile_profile(samples, falloff: dict, alternatives: list[dict], theta_grid_deg: np.ndarray, *,
+                 near_normal_deg: float = 25.0, falloff_stderr: dict | None = None) -> TileRow:
+    """A tile's groups of samples -> its row: the kappa = 0 row on the bin centres ``theta_grid_deg`` and its knots.
 
     Model terms (name -> (T, C)): ``view_model`` (the other fitted view models), ``view_fit`` (the
     chosen model's parameters one standard error off, ``falloff_stderr``), ``fill`` (other splines
     between the measured angles)."""
-    if not result.samples:
-        raise ValueError("result.samples: expected at least one group")
-    groups = sorted(result.samples, key=lambda s: s.theta_rad)
+    if not samples:
+        raise ValueError("samples: expected at least one group")
+    groups = sorted(samples, key=lambda s: s.theta_rad)
     th = np.degrees([s.theta_rad for s in groups])
     vals, ses = zip(*(group_value(s, falloff) for s in groups))
     vals, ses = np.array(vals), np.array(ses)
@@ -412,48 +416,54 @@ def tile_profile(result: TileResult, falloff: dict, alternatives: list[dict], th
     raw = np.full_like(filled, np.nan)
     for k, m in enumerate(members):
         raw[in_bin[k]] = np.mean([groups[i].values.mean(axis=0) for i in m], axis=0)
-    result.profile = ThetaProfile(theta_deg=grid, raw=raw, corrected=filled, stderr=err, count=count,
-                                  measured=measured, min_phi_deg=min_phi, modelled=modelled,
-                                  model_terms={**terms, "fill": fill_term})
-    result.theta_measured_deg = (float(kt.min()), 180.0)
-    result.knots = [{"theta_deg": float(kt[k]), "turntable_deg": [groups[i].turntable_deg for i in m],
-                     "phi_deg": float(np.mean([np.degrees(groups[i].phi_rad.mean()) for i in m])),
-                     "pixels": int(sum(groups[i].values.shape[0] for i in m)),
-                     "value": kv[k].tolist(), "stderr": ks[k].tolist(), "view_model_stderr": knot_view[k].tolist()}
-                    for k, m in enumerate(members)]
+    profile = ThetaProfile(theta_deg=grid, raw=raw, corrected=filled, stderr=err, count=count,
+                           measured=measured, min_phi_deg=min_phi, modelled=modelled,
+                           model_terms={**terms, "fill": fill_term})
+    knots = tuple({"theta_deg": float(kt[k]), "turntable_deg": [groups[i].turntable_deg for i in m],
+                   "phi_deg": float(np.mean([np.degrees(groups[i].phi_rad.mean()) for i in m])),
+                   "pixels": int(sum(groups[i].values.shape[0] for i in m)),
+                   "value": kv[k].tolist(), "stderr": ks[k].tolist(), "view_model_stderr": knot_view[k].tolist()}
+                  for k, m in enumerate(members))
+    return TileRow(profile=profile, knots=knots, theta_measured_deg=(float(kt.min()), 180.0))
 
 
-def calibrate_tiles(session, corr, opts, falloff, alternatives: list[dict], theta_grid_deg, progress,
-                    warnings: list) -> list[TileResult]:
-    """Every tile of the session with cross-polarized shots: its samples and its kappa = 0 row.
+def calibrate_tiles(session, corr, opts, falloff, alternatives: list[dict], theta_grid_deg, progress
+                    ) -> tuple[list[TileResult], list[QaWarning]]:
+    """Every tile of the session with cross-polarized shots: its samples and its kappa = 0 row; and
+    the warnings, in the order found.
 
     ``falloff``: the chosen view model's ``calibrate.profiles.FalloffFit``; ``alternatives``: the
     other usable models' parameter dicts."""
-    out = []
+    out, warnings = [], []
     for tile in session.tiles:
         shots = [s for s in session.tile_shots(tile.id) if s.polarization == "cross"]
         if not shots:
-            warnings.append(f"tile {tile.id}: no cross-polarized light shot; left out")
+            warnings.append(QaWarning(code="no_cross_shot", sphere=tile.id,
+                                      message=f"tile {tile.id}: no cross-polarized light shot; left out"))
             continue
-        res = TileResult(id=tile.id, size_mm=tile.size_mm, samples=tile_samples(session, tile, shots, corr, opts,
-                                                                                progress))
-        tile_profile(res, falloff.params, alternatives, theta_grid_deg, near_normal_deg=opts.near_normal_deg,
-                     falloff_stderr=falloff.stderr)
-        for smp in res.samples:                    # edge losses reaching the inner part: too small a tile
+        samples = tuple(tile_samples(session, tile, shots, corr, opts, progress))
+        row = tile_profile(samples, falloff.params, alternatives, theta_grid_deg, near_normal_deg=opts.near_normal_deg,
+                           falloff_stderr=falloff.stderr)
+        found = []
+        for smp in samples:                        # edge losses reaching the inner part: too small a tile
             u = uniformity(smp, falloff.params)
             if u is not None and abs(u[0]) > max(UNIFORMITY_LIMIT, 4.0 * u[1]):
-                res.warnings.append(f"tile {tile.id}: at turntable {smp.turntable_deg:g} deg the inner part's rim "
-                                    f"reads {100 * u[0]:+.1f}% against its centre (limit {100 * UNIFORMITY_LIMIT:g}%): "
-                                    "light lost out of the sides reaches it; use a tile several diffusion lengths "
-                                    "wider")
-        lo = res.theta_measured_deg[0]
+                found.append(QaWarning(
+                    code="tile_uniformity", sphere=tile.id, value=u[0], limit=UNIFORMITY_LIMIT,
+                    message=f"tile {tile.id}: at turntable {smp.turntable_deg:g} deg the inner part's rim "
+                            f"reads {100 * u[0]:+.1f}% against its centre (limit {100 * UNIFORMITY_LIMIT:g}%): "
+                            "light lost out of the sides reaches it; use a tile several diffusion lengths wider"))
+        lo = row.theta_measured_deg[0]
         if lo > 30.0:
-            res.warnings.append(f"tile {tile.id}: measured from theta {lo:.1f} deg only; below it the row is filled "
-                                "(take the tile nearer the light: acquire plan --tile-angles)")
-        progress(f"tile {tile.id}: {len(res.knots)} angles, theta {lo:.1f}-90 deg measured")
-        warnings += res.warnings
-        out.append(res)
-    return out
+            found.append(QaWarning(
+                code="tile_theta_low", sphere=tile.id, value=lo, limit=30.0,
+                message=f"tile {tile.id}: measured from theta {lo:.1f} deg only; below it the row is filled "
+                        "(take the tile nearer the light: acquire plan --tile-angles)"))
+        progress(f"tile {tile.id}: {len(row.knots)} angles, theta {lo:.1f}-90 deg measured")
+        warnings += found
+        out.append(TileResult(id=tile.id, size_mm=tile.size_mm, samples=samples, profile=row.profile,
+                              knots=row.knots, theta_measured_deg=row.theta_measured_deg, warnings=tuple(found)))
+    return out, warnings
 
 
 def tile_summary(t: TileResult) -> dict:
@@ -474,4 +484,4 @@ def tile_summary(t: TileResult) -> dict:
             "shots": [f for s in t.samples for f in s.shots],
             "uncertainty_rel_max": {"pixel": rel(p.stderr),
                                     **{name: rel(term) for name, term in (p.model_terms or {}).items()}},
-            "warnings": list(t.warnings)}
+            "warnings": [str(w) for w in t.warnings]}

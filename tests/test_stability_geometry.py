@@ -216,7 +216,7 @@ def test_partial_occlusion_is_not_a_silent_wrong_profile(occluded):
     (occlusion / outline / silhouette / background inside the sphere)."""
     folder, res = occluded
     err = _row_errors(folder, res)["r50"]
-    named = [w for w in res.warnings if "r50" in w and any(k in w.lower() for k in
+    named = [w for w in res.warnings if "r50" in w and any(k in str(w).lower() for k in
                                                            ("occlu", "outline", "silhouette", "background"))]
     assert err < 0.02 or named, (err, res.warnings)
 

@@ -44,7 +44,7 @@ def test_soft_edges_12px_at_24mp_calibrate_like_sharp(tmp_path, sharp_24mp):
     soft_err = row_errors(load_truth(folder), res)["r25"]
     sharp_err = row_errors(load_truth(sharp_folder), sharp)["r25"]
     assert soft_err < sharp_err + 0.01, (soft_err, sharp_err)
-    assert res.warnings == [], res.warnings
+    assert res.warnings == (), res.warnings
 
 
 def _outline_errors_px(folder, res):
@@ -115,7 +115,7 @@ def test_vignetting_within_tolerance(tmp_path, clean_640):
     assert max(_centre_errors_mm(folder, res).values()) < 0.3
     e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
     assert all(e[k] < e0[k] + 0.01 for k in e), (e, e0)
-    assert res.warnings == [], res.warnings
+    assert res.warnings == (), res.warnings
 
 
 def test_hot_pixels_left_out(tmp_path, clean_640):
@@ -123,7 +123,7 @@ def test_hot_pixels_left_out(tmp_path, clean_640):
     clipped ones, but not counted as over-exposure (before: "0.5 % of sphere pixels clipped in every
     exposure"); measured centres 0.10, 0.21 mm, rows 0.98, 0.76 % (clean 0.96, 0.89 %)."""
     folder, res = _calibrated(tmp_path, hot_pixels=300)
-    assert res.warnings == [], res.warnings
+    assert res.warnings == (), res.warnings
     c, c0 = _centre_errors_mm(folder, res), _centre_errors_mm(*clean_640)
     assert all(c[k] < c0[k] + 0.3 for k in c), (c, c0)
     e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
@@ -186,7 +186,7 @@ def test_sensor_layouts_give_the_same_profiles(tmp_path, clean_640, layout):
     assert max(_centre_errors_mm(folder, res).values()) < 0.3
     e, e0 = row_errors(load_truth(folder), res), row_errors(load_truth(clean_640[0]), clean_640[1])
     assert all(abs(e[k] - e0[k]) < 0.005 for k in e), (e, e0)
-    assert res.warnings == [], res.warnings
+    assert res.warnings == (), res.warnings
 
 
 def test_off_axis_sphere_calibrates_and_warns_only_when_the_lens_bends_it(tmp_path):

@@ -36,13 +36,12 @@ def _row_errors_by_channel(folder, result, falloff: dict | None = None) -> dict[
     profiles re-corrected with that model dict instead of the one the calibration chose."""
     from dataclasses import replace
 
-    from calibrate.pipeline import _profile
+    from calibrate.pipeline import with_profile
     from tests.conftest import load_truth, row_errors
 
     if falloff is not None:
-        result = replace(result, spheres=[replace(s, warnings=[]) for s in result.spheres])
-        for s in result.spheres:
-            _profile(s, falloff, result.options)
+        result = replace(result, spheres=[with_profile(replace(s, warnings=()), falloff, result.options)
+                                          for s in result.spheres])
     truth = load_truth(folder)
     return {ch: row_errors(truth, result, channel=ch) for ch in "RGB"}
 

@@ -54,7 +54,7 @@ def _worst_row_error(folder, result):
 def test_linear_rgb_images(tmp_path, kind):
     folder = _rgb_session(tmp_path, kind)
     res = calibrate_session(folder)
-    assert res.warnings == []
+    assert res.warnings == ()
     assert _worst_row_error(folder, res) < 0.02          # measured about 0.5 %
 
 

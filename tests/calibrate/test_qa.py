@@ -11,8 +11,8 @@ from tests.conftest import make_sim_session
 
 def test_clean_sample_is_quiet(sample_calibration):
     _, result = sample_calibration
-    assert result.warnings == []
-    assert all(s.warnings == [] for s in result.spheres)
+    assert result.warnings == ()
+    assert all(s.warnings == () for s in result.spheres)
 
 
 def _warnings(folder):

@@ -32,7 +32,7 @@ CASES = [
 def test_clean_session_is_silent(tmp_path, case):
     folder = clean_session(tmp_path / "s", *case[1:])
     res = calibrate_session(folder, CalibrationOptions())
-    assert res.warnings == [], res.warnings
+    assert res.warnings == (), res.warnings
     for s in res.spheres:
         if s.polarization is not None:            # the highlight agrees with the session within its error
             assert s.polarization.light_disagreement_deg < 3 * s.polarization.light_stderr_deg, s.spec.id
@@ -40,7 +40,7 @@ def test_clean_session_is_silent(tmp_path, case):
 
 def test_clean_24mp_is_silent(sharp_24mp):
     _, res = sharp_24mp
-    assert res.warnings == [], res.warnings
+    assert res.warnings == (), res.warnings
 
 
 def test_first_case_highlight_now_within_a_fraction_of_a_degree(tmp_path):

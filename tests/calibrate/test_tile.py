@@ -168,9 +168,9 @@ def test_a_face_out_of_frame_or_too_small_is_refused():
 
 def _tile_only(folder):
     """The session's tile shots and corrections, for calibrate.tile.tile_samples alone."""
-    from calibrate.pipeline import _corrections
+    from calibrate.frames import read_corrections
     s = read_session(folder)
-    return s, s.tiles[0], s.tile_shots("tile"), _corrections(s)
+    return s, s.tiles[0], s.tile_shots("tile"), read_corrections(s)
 
 
 def test_a_clipped_or_cut_face_is_refused_with_one_line(tmp_path):

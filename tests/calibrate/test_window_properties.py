@@ -99,7 +99,7 @@ def test_ransac_on_a_whole_jittered_circle(r):
 def test_pixel_angles_match_the_robust_angle_formula(x, y, z, r, la, lb, stride):
     """The per-quad theta and phi (arccos of clipped dot products) agree with atan2(|a x b|, a . b)
     within 1e-7 rad, and the tilt stays a cosine, for any sphere in view and any light."""
-    from calibrate.pipeline import _pixel_angles
+    from calibrate.steps import pixel_angles
     assume(np.hypot(x, y) / z <= 0.6 and r < 0.5 * np.linalg.norm([x, y, z]))
     half = PinholeCamera(320, 240, 400.0, 159.5, 119.5)
     c = np.array([x, y, z])
@@ -112,17 +112,19 @@ def test_pixel_angles_match_the_robust_angle_formula(x, y, z, r, la, lb, stride)
                     ellipse_axes_px=(a, a), ellipse_angle_deg=0.0, rms_px=0.0, edge_points_px=np.zeros((0, 2)),
                     arc_fraction=1.0, background=0.0, noise=1.0)
     ld = np.array([np.sin(la) * np.cos(lb), np.sin(la) * np.sin(lb), -np.cos(la)])
-    inside, theta, phi, geo = _pixel_angles(half, fit, box, r, ld, 1.0 / half.focal_px, stride=stride)
-    assume(inside.sum() >= 10)
-    n = geo["normals"]
-    assert np.allclose(theta, angle_between(n, np.broadcast_to(ld, n.shape)), atol=1e-7, rtol=0)
-    assert np.allclose(phi, angle_between(n, geo["views"]), atol=1e-7, rtol=0)
-    assert np.all(np.abs(geo["tilt"]) <= 1.0) and np.all(np.isfinite(geo["tilt"]))
-    assert np.all(phi <= np.pi / 2 + 1e-9)                     # every sampled quad faces the camera
+    a = pixel_angles(camera=half, fit=fit, box=box, radius_mm=r, light_direction=ld, margin_rad=1.0 / half.focal_px,
+                     stride=stride)
+    assume(a.inside.sum() >= 10)
+    n = a.normals
+    assert np.allclose(a.theta, angle_between(n, np.broadcast_to(ld, n.shape)), atol=1e-7, rtol=0)
+    assert np.allclose(a.phi, angle_between(n, a.views), atol=1e-7, rtol=0)
+    assert np.all(np.abs(a.tilt) <= 1.0) and np.all(np.isfinite(a.tilt))
+    assert np.all(a.phi <= np.pi / 2 + 1e-9)                   # every sampled quad faces the camera
     # a stride samples exactly the every-quad grid's every k-th quad, masks and positions alike
-    inside1, theta1, _, geo1 = _pixel_angles(half, fit, box, r, ld, 1.0 / half.focal_px, stride=1)
-    assert np.array_equal(inside, inside1[::stride, ::stride])
-    keep = np.zeros(inside1.shape, bool)
+    a1 = pixel_angles(camera=half, fit=fit, box=box, radius_mm=r, light_direction=ld, margin_rad=1.0 / half.focal_px,
+                      stride=1)
+    assert np.array_equal(a.inside, a1.inside[::stride, ::stride])
+    keep = np.zeros(a1.inside.shape, bool)
     keep[::stride, ::stride] = True
-    sel = keep[inside1]
-    assert np.array_equal(geo["xy"], geo1["xy"][sel]) and np.array_equal(theta, theta1[sel])
+    sel = keep[a1.inside]
+    assert np.array_equal(a.xy, a1.xy[sel]) and np.array_equal(a.theta, a1.theta[sel])

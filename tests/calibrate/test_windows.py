@@ -51,15 +51,15 @@ def test_a_window_that_cuts_the_sphere_falls_back_to_the_whole_frame(hires_sessi
 
 
 def test_fit_on_a_window_rejects_an_outline_at_its_inner_side(hires_session):
-    from calibrate.pipeline import _camera_for, _linear, _corrections
+    from calibrate.frames import camera_for, linear_frame, read_corrections
     from calibrate.rawio import full_green, open_frame
     from acquire.session import read_session
 
     s = read_session(hires_session)
     shot = next(x for x in s.shots if x.kind == "light")
     mos, _ = open_frame(s.shot_path(shot))
-    frame = _linear(s, shot, mos, _corrections(s))
-    cam = _camera_for(s, frame)
+    frame = linear_frame(s, shot, mos, read_corrections(s))
+    cam = camera_for(s, frame)
     spec = s.sphere(shot.sphere)
     fit = fit_sphere_silhouette(full_green(frame), cam, spec.radius_mm)
     (ex, ey), a = fit.ellipse_centre_px, fit.ellipse_axes_px[0]

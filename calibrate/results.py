@@ -1,0 +1,57 @@
+"""What a calibration gives: per sphere and for the session, built once with their values (core).
+
+Frozen: a step that adds to a result makes a new one (``dataclasses.replace``). Warnings are
+:class:`calibrate.warnings.QaWarning` records; the collections are tuples.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.optics import PinholeCamera
+from acquire.session import Session, SphereSpec
+from calibrate.options import CalibrationOptions
+from calibrate.profiles import BinnedSamples, FalloffFit, ThetaProfile
+from calibrate.silhouette import SphereFit
+
+
+@dataclass(frozen=True)
+class SphereResult:
+    spec: SphereSpec
+    fit: SphereFit
+    binned: BinnedSamples
+    profile: ThetaProfile | None = None
+    beta_apparent_rad: float = 0.0
+    pixels_used: int = 0
+    shots: tuple[str, ...] = ()
+    warnings: tuple = ()                               # calibrate.warnings.QaWarning
+    theta_measured_deg: tuple[float, float] = (math.nan, math.nan)
+    image_preview: np.ndarray | None = None     # half-size gray of the silhouette shot, for the report
+    group_binned: tuple = ()                           # per (turntable angle, light) group, when several
+    fits: tuple = ()                                   # the silhouette fit of each group
+    spread_rel: float | None = None                    # RMS relative spread between the groups' profiles
+    polarization: object | None = None                 # calibrate.polarization.PolarizationCheck
+    camera: PinholeCamera | None = None                # full-resolution intrinsics of the sphere's shots
+    binned_tilt: BinnedSamples | None = None           # the same samples, phi bins split by tilt class
+    preview_offset: tuple[int, int] = (0, 0)           # (row, col) of image_preview's first quad
+    light_directions: int = 1                          # distinct light directions among its shots
+    pixel_stride: int = 1                              # every n-th quad along each axis was sampled
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    session: Session
+    options: CalibrationOptions
+    spheres: tuple[SphereResult, ...]
+    falloff: FalloffFit
+    falloff_alternatives: dict
+    camera: PinholeCamera
+    warnings: tuple = ()                               # calibrate.warnings.QaWarning
+    waived_checks: tuple[dict, ...] = ()               # shot checks an option accepted (integrity)
+    tiles: tuple = ()                                  # calibrate.tile.TileResult: the measured kappa = 0 rows
+
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        return {"gray": ("gray",), "luminance": ("Y",)}.get(self.options.channels, ("R", "G", "B"))
