@@ -236,7 +236,7 @@ def child_calibrate(folder: Path, setting: str, out_json: Path, *, profile: bool
         "lut_rms": float(np.sqrt(np.mean(d ** 2))), "lut_max": float(d.max()),
         "lut_rms_measured": float(np.sqrt(np.mean(d[meas] ** 2) / np.mean(ref.max(axis=2)[meas] ** 2)))
         if meas.any() else None,
-        "lut_scale": k, "lut_finite": finite, "warnings": list(result.warnings),
+        "lut_scale": k, "lut_finite": finite, "warnings": [str(w) for w in result.warnings],
         "falloff": result.falloff.params, "peak_bytes_self": bc.self_maxrss_bytes(),
         "commit": bc.git_revision(),
     }

@@ -100,8 +100,8 @@ def main(argv=None) -> int:
             clean_rows = err
         diff = max(err[k] - clean_rows[k] for k in err) if clean_rows else float("nan")
         rows.append([name, f"{dc:.3f}", f"{100 * np.mean(list(err.values())):.2f}", f"{100 * max(err.values()):.2f}",
-                     f"{100 * diff:+.2f}", str(len(res.warnings)), f"{wall:.1f}", "; ".join(res.warnings)[:80]])
-        data[name] = {"centre_error_mm": dc, "row_error": err, "rows_minus_clean": diff, "warnings": res.warnings,
+                     f"{100 * diff:+.2f}", str(len(res.warnings)), f"{wall:.1f}", "; ".join(map(str, res.warnings))[:80]])
+        data[name] = {"centre_error_mm": dc, "row_error": err, "rows_minus_clean": diff, "warnings": [str(w) for w in res.warnings],
                       "wall_s": wall}
     print_table(["condition", "centre mm", "rows mean %", "worst %", "vs clean pt", "warnings", "time s", "note"],
                 rows, right={1, 2, 3, 4, 5, 6})

@@ -7,11 +7,10 @@ compute (``calibrate.steps``: each alone and pure) in order, and builds the resu
 """
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,6 @@ import numpy as np
 from core.errors import UserError
 from core.optics import PinholeCamera
 from acquire.session import Session, Shot, SphereSpec, read_session
-from calibrate import qa
 from calibrate.color import camera_to_xyz_matrix, d65_xy
 from calibrate.frames import Corrections, camera_for, exposure_of, linear_frame, read_corrections
 from calibrate.hdr import Exposure, merge_exposures
@@ -30,7 +28,7 @@ from calibrate.rawio import NONFINITE_FLAG, RawMosaic, full_green, open_frame, s
 from calibrate.results import CalibrationResult, SphereResult
 from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette, rough_outline
 from calibrate.steps import (MIN_STRIDED_PIXELS, PolarizationInputs, auto_stride, build_profile, centred_stderr,
-                             check_clipped, check_leak, check_sphere_polarization, check_view_model,
+                             check_clipped, check_leak, check_shot, check_sphere_polarization, check_view_model,
                              choose_view_model, consensus_fits, pick_silhouette_frame, quad_window, sample_sphere,
                              sphere_box, to_full_plane)
 from calibrate.tile import calibrate_tiles
@@ -145,25 +143,38 @@ def _parallel_radiance(session: Session, shots: list[Shot], *, corr: Corrections
     return par_vals
 
 
-def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr: Corrections,
-                    opts: CalibrationOptions, progress, parallel: list[Shot] = ()) -> SphereResult:
-    """Decode a sphere's shots, fit it and sample every valid pixel, one (turntable angle, light) group at a time.
+@dataclass
+class _GroupFit:
+    """One (turntable angle, light) group of a sphere's shots, fitted; its ``frames`` are let go once merged."""
+    index: int
+    angle: float | None
+    light: tuple | None
+    shots: list[Shot]
+    light_direction: np.ndarray
+    frames: list | None
+    camera: PinholeCamera
+    fit: object
+    pick: object
 
-    Within a group the exposures are merged (``calibrate.hdr``); groups are fitted separately (the
-    sphere may move when turned) and their samples binned together. Only a window about the
-    sphere of each shot is linearised and kept, so time and memory follow the sphere, not the frame.
-    The result has no profile yet (:func:`with_profile`).
-    """
-    groups: dict[tuple, list[Shot]] = {}
-    for s in shots:
-        groups.setdefault((s.turntable_deg, s.light_direction), []).append(s)
-    thetas, phis, values, group_ids, tilts = [], [], [], [], []
-    warnings: list[QaWarning] = []
-    fits, used, strides = [], [], []
-    preview = None
-    beta_app = 0.0
-    pol_check = None
-    preview_offset = (0, 0)
+
+@dataclass(frozen=True)
+class _GroupSamples:
+    """What one group gives: its pixels' theta, phi, tilt and values, the stride it was sampled at,
+    the preview (where asked), its polarization check (where made)."""
+    theta: np.ndarray
+    phi: np.ndarray
+    tilt: np.ndarray
+    values: np.ndarray
+    stride: int
+    preview: np.ndarray | None = None
+    preview_offset: tuple[int, int] = (0, 0)
+    polarization: object | None = None
+
+
+def _fit_groups(session: Session, spec: SphereSpec, groups: dict, corr: Corrections, opts: CalibrationOptions,
+                progress, warnings: list[QaWarning]) -> list[_GroupFit]:
+    """Every group's shots decoded (a window about the sphere) and its silhouette fitted (the whole
+    frames read again where the window was too tight), each fit replaced by its pose's consensus."""
     fitted = []
     for gi, ((angle, light), group) in enumerate(groups.items()):
         ld = np.asarray(light or session.light.direction, dtype=np.float64)
@@ -181,101 +192,113 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
         except SilhouetteError as exc:
             raise UserError(str(frames[0][2].path), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
-        fitted.append([gi, angle, light, group, ld, frames, cam, fit, pick])
-    for entry, fit in zip(fitted, consensus_fits([(e[1], e[7]) for e in fitted])):
-        entry[7] = fit
-    for gi, angle, light, group, ld, frames, cam, fit, pick in fitted:
-        used += [shot.file for shot in group]
-        fits.append(fit)
-        half = cam.scaled(0.5)
-        box = sphere_box(half, fit, pick)
-        y0, y1, x0, x1 = box
-        win = quad_window(box)
-        # everything after the fit works on the sphere's box of quads
-        k = opts.pixel_stride or auto_stride(box)
-        strides.append(k)
-        ip = [f[2].path for f in frames].index(pick.path)
-        # the picked shot is linear already; the others are linearised over the box alone
-        quads = [superpixels(pick.crop(*win) if i == ip else linear_frame(session, shot, mos, corr, win),
-                             centre_rb=opts.channels == "rgb") for i, (shot, _, mos) in enumerate(frames)]
-        green = quads[ip][0][..., 1]
-        sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
-        if preview is None and k > 1:     # the silhouette shot's own quads (the merge is strided)
-            rgb = quads[ip][0]
-            preview = np.where(np.all(np.isfinite(rgb), axis=2), np.nan_to_num(rgb).mean(axis=2), np.nan) / frames[ip][1]
-            preview_offset = (y0, x0)
-        if k > 1:
-            quads = [(rgb[::k, ::k], sat[::k, ::k]) for rgb, sat in quads]
-        # the brightest unclipped signal (clipped quads are NaN in ``green``); where some clipped, the
-        # sphere's peak is at least the white level
-        peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
-        n_clipped = int(np.count_nonzero(quads[ip][1]))
-        where = str(pick.path)
-        gain = 1.0                                      # DN per electron is not known here: shot noise at 1 e/DN
-        warnings += qa.check_exposure(peak, pick.white_dn, where=where, clipped=n_clipped > 0, sphere=spec.id,
-                                      peak_stderr_dn=math.sqrt(max(peak, 0.0) / gain + corr.read_noise_dn ** 2))
-        warnings += qa.check_ambient(fit.background, max(peak, pick.white_dn) if n_clipped else peak, where=where,
-                                     background_stderr=fit.background_stderr, sphere=spec.id)
-        off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
-        # the distance is known as well as the outline's radius: to about the edge points' RMS
-        d_se = fit.distance_mm * fit.rms_px / max(float(fit.ellipse_axes_px[0]), 1.0)
-        stretch = None
-        if cam.distortion is None:      # the outline should be the perspective ellipse: is it bent?
-            stretch = qa.outline_stretch(fit.edge_points_px, fit.ellipse_centre_px, fit.ellipse_axes_px,
-                                         fit.ellipse_angle_deg)
-        warnings += qa.check_position(fit.distance_mm, spec.nominal_distance_mm, off_axis, where=where,
-                                      distance_stderr_mm=d_se, stretch_px=stretch, sphere=spec.id)
-        exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
-        del quads
-        merged = merge_exposures(exps, white_dn=pick.white_dn * pick.wb, read_noise_dn=corr.read_noise_dn)
-        del exps
-        rad = merged.radiance
-        if corr.flat is not None:
-            if corr.flat.shape != (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
-                raise UserError(str(pick.path), "flat field and shot differ in size")
-            rad = rad / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][..., None]
-        if preview is None:
-            preview = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
-            preview_offset = (y0, x0)
-        # a soft edge mixes the background into the pixels within half its width: those are left out too
-        margin_px = opts.edge_margin_px + 0.5 * fit.edge_width_px
-        samples = sample_sphere(rad, fit=fit, camera=half, box=box, radius_mm=spec.radius_mm, light_direction=ld,
-                                margin_rad=margin_px / cam.focal_px, stride=k, channels=opts.channels, frame=pick,
-                                where=f"{pick.path}: sphere {spec.id}", sphere=spec.id)
-        inside = samples.angles.inside
-        par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (angle, light)]
-        if par and pol_check is None:
-            par_vals = _parallel_radiance(session, par, corr=corr, opts=opts, box=box, stride=k, inside=inside,
-                                          frame0=pick, warnings=warnings)
-            pol_check, found = check_sphere_polarization(
-                PolarizationInputs(cross=samples.radiance, parallel=par_vals, angles=samples.angles,
-                                   light_direction=ld, to_xyz=camera_to_xyz_matrix(pick.color_matrix, pick.wb),
-                                   fit=fit, illuminant_xy=d65_xy()),
-                sphere=spec.id, light_limit_deg=opts.light_disagreement_limit_deg)
-            warnings += found
-        del frames
-        fitted[gi][5] = None                            # the group's shots are merged: let them go
-        clipped = merged.all_clipped[inside]
-        if corr.hot_quads is not None and corr.hot_quads.shape == (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
-            # hot pixels (clipped in a dark too) are left out like clipped ones, but are no over-exposure
-            clipped = clipped & ~corr.hot_quads[y0:y1 + 1:k, x0:x1 + 1:k][inside]
-        warnings += check_clipped(clipped, limit=opts.clip_limit, where=str(pick.path), sphere=spec.id)
-        warnings += samples.warnings
-        theta = samples.angles.theta
-        thetas.append(theta)
-        tilts.append(samples.angles.tilt)
-        phis.append(samples.angles.phi)
-        values.append(samples.values)
-        group_ids.append(np.full(theta.size, gi))
-        if gi == 0:
-            beta_app = float(np.arctan(fit.ellipse_axes_px[0] / cam.focal_px))
-    theta = np.concatenate(thetas)
-    phi = np.concatenate(phis)
-    vals = np.concatenate(values)
-    gid = np.concatenate(group_ids)
+        fitted.append(_GroupFit(index=gi, angle=angle, light=light, shots=group, light_direction=ld, frames=frames,
+                                camera=cam, fit=fit, pick=pick))
+    for g, fit in zip(fitted, consensus_fits([(g.angle, g.fit) for g in fitted])):
+        g.fit = fit
+    return fitted
+
+
+def _sample_group(session: Session, spec: SphereSpec, g: _GroupFit, corr: Corrections, opts: CalibrationOptions,
+                  parallel: list[Shot], warnings: list[QaWarning], *, preview: bool) -> _GroupSamples:
+    """One fitted group: its exposures merged over the sphere's box of quads, its shot checked, its
+    pixels sampled (``calibrate.steps.sample_sphere``) and, with ``parallel`` shots, compared with them."""
+    frames, fit, pick, cam, ld = g.frames, g.fit, g.pick, g.camera, g.light_direction
+    half = cam.scaled(0.5)
+    box = sphere_box(half, fit, pick)
+    y0, y1, x0, x1 = box
+    win = quad_window(box)
+    # everything after the fit works on the sphere's box of quads
+    k = opts.pixel_stride or auto_stride(box)
+    ip = [f[2].path for f in frames].index(pick.path)
+    # the picked shot is linear already; the others are linearised over the box alone
+    quads = [superpixels(pick.crop(*win) if i == ip else linear_frame(session, shot, mos, corr, win),
+                         centre_rb=opts.channels == "rgb") for i, (shot, _, mos) in enumerate(frames)]
+    green = quads[ip][0][..., 1]
+    sphere_px = green[np.isfinite(green) & (green > fit.background + 8 * fit.noise)]
+    image = None
+    if preview and k > 1:     # the silhouette shot's own quads (the merge is strided)
+        rgb = quads[ip][0]
+        image = np.where(np.all(np.isfinite(rgb), axis=2), np.nan_to_num(rgb).mean(axis=2), np.nan) / frames[ip][1]
+    if k > 1:
+        quads = [(rgb[::k, ::k], sat[::k, ::k]) for rgb, sat in quads]
+    # the brightest unclipped signal (clipped quads are NaN in ``green``); where some clipped, the
+    # sphere's peak is at least the white level
+    peak = float(np.percentile(sphere_px, 99.9)) if sphere_px.size else 0.0
+    warnings += check_shot(peak_dn=peak, white_dn=pick.white_dn, clipped=bool(np.count_nonzero(quads[ip][1])),
+                           read_noise_dn=corr.read_noise_dn, fit=fit, distortion=cam.distortion,
+                           nominal_distance_mm=spec.nominal_distance_mm, where=str(pick.path), sphere=spec.id)
+    exps = [Exposure(rgb, sat, t) for (rgb, sat), (_, t, _) in zip(quads, frames)]
+    del quads
+    merged = merge_exposures(exps, white_dn=pick.white_dn * pick.wb, read_noise_dn=corr.read_noise_dn)
+    del exps
+    rad = merged.radiance
+    if corr.flat is not None:
+        if corr.flat.shape != (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
+            raise UserError(str(pick.path), "flat field and shot differ in size")
+        rad = rad / corr.flat[y0:y1 + 1:k, x0:x1 + 1:k][..., None]
+    if preview and image is None:
+        image = np.where(np.all(np.isfinite(rad), axis=2), np.nan_to_num(rad).mean(axis=2), np.nan)
+    # a soft edge mixes the background into the pixels within half its width: those are left out too
+    margin_px = opts.edge_margin_px + 0.5 * fit.edge_width_px
+    samples = sample_sphere(rad, fit=fit, camera=half, box=box, radius_mm=spec.radius_mm, light_direction=ld,
+                            margin_rad=margin_px / cam.focal_px, stride=k, channels=opts.channels, frame=pick,
+                            where=f"{pick.path}: sphere {spec.id}", sphere=spec.id)
+    inside = samples.angles.inside
+    pol_check = None
+    if parallel:
+        par_vals = _parallel_radiance(session, parallel, corr=corr, opts=opts, box=box, stride=k, inside=inside,
+                                      frame0=pick, warnings=warnings)
+        pol_check, found = check_sphere_polarization(
+            PolarizationInputs(cross=samples.radiance, parallel=par_vals, angles=samples.angles,
+                               light_direction=ld, to_xyz=camera_to_xyz_matrix(pick.color_matrix, pick.wb),
+                               fit=fit, illuminant_xy=d65_xy()),
+            sphere=spec.id, light_limit_deg=opts.light_disagreement_limit_deg)
+        warnings += found
+    del frames
+    g.frames = None                                     # the group's shots are merged: let them go
+    clipped = merged.all_clipped[inside]
+    if corr.hot_quads is not None and corr.hot_quads.shape == (pick.frame_shape[0] // 2, pick.frame_shape[1] // 2):
+        # hot pixels (clipped in a dark too) are left out like clipped ones, but are no over-exposure
+        clipped = clipped & ~corr.hot_quads[y0:y1 + 1:k, x0:x1 + 1:k][inside]
+    warnings += check_clipped(clipped, limit=opts.clip_limit, where=str(pick.path), sphere=spec.id)
+    warnings += samples.warnings
+    a = samples.angles
+    return _GroupSamples(theta=a.theta, phi=a.phi, tilt=a.tilt, values=samples.values, stride=k, preview=image,
+                         preview_offset=(y0, x0), polarization=pol_check)
+
+
+def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr: Corrections,
+                    opts: CalibrationOptions, progress, parallel: list[Shot] = ()) -> SphereResult:
+    """Decode a sphere's shots, fit it and sample every valid pixel, one (turntable angle, light) group at a time.
+
+    Within a group the exposures are merged (``calibrate.hdr``); groups are fitted separately (the
+    sphere may move when turned) and their samples binned together. Only a window about the
+    sphere of each shot is linearised and kept, so time and memory follow the sphere, not the frame.
+    The result has no profile yet (:func:`with_profile`).
+    """
+    groups: dict[tuple, list[Shot]] = {}
+    for s in shots:
+        groups.setdefault((s.turntable_deg, s.light_direction), []).append(s)
+    warnings: list[QaWarning] = []
+    fitted = _fit_groups(session, spec, groups, corr, opts, progress, warnings)
+    sampled: list[_GroupSamples] = []
+    pol_check = None
+    for g in fitted:
+        par = [p for p in parallel if (p.turntable_deg, p.light_direction) == (g.angle, g.light)]
+        gs = _sample_group(session, spec, g, corr, opts, par if pol_check is None else [], warnings,
+                           preview=not sampled)
+        if gs.polarization is not None:             # the first group with parallel shots whose check was made
+            pol_check = gs.polarization
+        sampled.append(gs)
+    theta = np.concatenate([gs.theta for gs in sampled])
+    phi = np.concatenate([gs.phi for gs in sampled])
+    vals = np.concatenate([gs.values for gs in sampled])
+    gid = np.concatenate([np.full(gs.theta.size, gi) for gi, gs in enumerate(sampled)])
+    strides = [gs.stride for gs in sampled]
     binned = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg)
     binned_tilt = bin_samples(theta, phi, vals, theta_bin_deg=opts.theta_bin_deg, phi_bin_deg=opts.phi_bin_deg,
-                              tilt=np.concatenate(tilts), n_tilt=3)
+                              tilt=np.concatenate([gs.tilt for gs in sampled]), n_tilt=3)
     # the spread between turntable angles (a sphere's inhomogeneity), when the light stayed put
     same_light = len({light for _, light in groups}) == 1
     per_group = [bin_samples(theta[gid == g], phi[gid == g], vals[gid == g], theta_bin_deg=opts.theta_bin_deg,
@@ -292,10 +315,13 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
             code="few_strided_pixels", sphere=spec.id, value=used_px, limit=MIN_STRIDED_PIXELS,
             message=f"sphere {spec.id}: pixel stride {max(strides)} leaves {used_px} pixels (fewer than "
                     f"{MIN_STRIDED_PIXELS}): its profile and its errors rest on too few; use --pixel-stride 1"))
-    return SphereResult(spec=spec, fit=fits[0], binned=binned, beta_apparent_rad=beta_app,
-                        pixels_used=used_px, shots=tuple(used), warnings=tuple(warnings),
-                        image_preview=preview, group_binned=tuple(per_group), fits=tuple(fits),
-                        polarization=pol_check, camera=cam, binned_tilt=binned_tilt, preview_offset=preview_offset,
+    first = fitted[0]
+    return SphereResult(spec=spec, fit=first.fit, binned=binned,
+                        beta_apparent_rad=float(np.arctan(first.fit.ellipse_axes_px[0] / first.camera.focal_px)),
+                        pixels_used=used_px, shots=tuple(shot.file for g in fitted for shot in g.shots),
+                        warnings=tuple(warnings), image_preview=sampled[0].preview, group_binned=tuple(per_group),
+                        fits=tuple(g.fit for g in fitted), polarization=pol_check, camera=fitted[-1].camera,
+                        binned_tilt=binned_tilt, preview_offset=sampled[0].preview_offset,
                         light_directions=len({s.light_direction for s in shots}), pixel_stride=max(strides))
 
 

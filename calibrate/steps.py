@@ -7,7 +7,7 @@ the shots and calls them in order:
 
 1. where the sphere is: :func:`sphere_box`, :func:`auto_stride`, :func:`consensus_fits`;
 2. its pixels' angles and values: :func:`pixel_angles`, :func:`sample_sphere` (image + fit ->
-   samples), :func:`check_clipped`, :func:`check_sphere_polarization`;
+   samples), :func:`check_shot`, :func:`check_clipped`, :func:`check_sphere_polarization`;
 3. the view model: :func:`choose_view_model` (every sphere's binned samples -> the chosen model and
    the others fitted), :func:`check_leak`, :func:`check_view_model`;
 4. each sphere's profile: :func:`build_profile` (its binned samples and the view model -> the
@@ -233,6 +233,29 @@ def sample_sphere(radiance: np.ndarray, *, fit: SphereFit, camera: PinholeCamera
     vals, warnings = occlusion(rad, ang.theta, ang.xy, where=where, sphere=sphere)
     return SphereSamples(angles=ang, radiance=rad, values=channel_values(vals, channels, frame),
                          warnings=tuple(warnings))
+
+
+def check_shot(*, peak_dn: float, white_dn: float, clipped: bool, read_noise_dn: float, fit: SphereFit,
+               distortion, nominal_distance_mm: float | None, where: str, sphere: str) -> list[QaWarning]:
+    """The silhouette shot of a group checked (``calibrate.qa``): exposure (its brightest unclipped
+    sphere signal ``peak_dn``; ``clipped``: some sphere quads clipped), ambient light (the fit's
+    background), the sphere's position (its fitted distance and how far off the axis; without lens
+    ``distortion``, whether its outline is bent)."""
+    gain = 1.0                                      # DN per electron is not known here: shot noise at 1 e/DN
+    out = qa.check_exposure(peak_dn, white_dn, where=where, clipped=clipped, sphere=sphere,
+                            peak_stderr_dn=math.sqrt(max(peak_dn, 0.0) / gain + read_noise_dn ** 2))
+    out += qa.check_ambient(fit.background, max(peak_dn, white_dn) if clipped else peak_dn, where=where,
+                            background_stderr=fit.background_stderr, sphere=sphere)
+    off_axis = float(np.degrees(np.arccos(fit.centre_mm[2] / np.linalg.norm(fit.centre_mm))))
+    # the distance is known as well as the outline's radius: to about the edge points' RMS
+    d_se = fit.distance_mm * fit.rms_px / max(float(fit.ellipse_axes_px[0]), 1.0)
+    stretch = None
+    if distortion is None:          # the outline should be the perspective ellipse: is it bent?
+        stretch = qa.outline_stretch(fit.edge_points_px, fit.ellipse_centre_px, fit.ellipse_axes_px,
+                                     fit.ellipse_angle_deg)
+    out += qa.check_position(fit.distance_mm, nominal_distance_mm, off_axis, where=where,
+                             distance_stderr_mm=d_se, stretch_px=stretch, sphere=sphere)
+    return out
 
 
 def check_clipped(clipped: np.ndarray, *, limit: float, where: str, sphere: str) -> list[QaWarning]:

@@ -162,7 +162,7 @@ def test_one_shot_session_without_darks(tmp_path):
     folder = make_sim_session(tmp_path / "s", radii=(50, 30, 15), width_px=640, darks=0, exposures=(0.25,))
     res = calibrate_session(folder)
     _assert_finite(res)
-    assert res.warnings == []
+    assert res.warnings == ()
     for sid, e in _row_errors(folder, res).items():
         assert e < 0.02, (sid, e)
     rms_all, rms, worst = _lut_error(folder, build_products(res).built)
