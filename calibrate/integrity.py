@@ -60,7 +60,8 @@ class ShotChecks:
 
     def _waive(self, check: str, err: UserError, flag: str) -> None:
         self.waived.append({"check": check, "where": err.where, "what": err.what, "accepted_by": flag})
-        self.warnings.append(QaWarning(code=check, where=err.where, message=f"{err.where}: {err.what} (accepted by {flag})"))
+        self.warnings.append(QaWarning(code=check, where=err.where,
+                                       message=f"{err.where}: {err.what} (accepted by {flag})"))
 
 
 def start_shot_checks(session: Session, *, accept_metadata_mismatch: bool = False,

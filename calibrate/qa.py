@@ -1,4 +1,7 @@
-"""Quality checks a technician relies on: each returns warnings (``calibrate.warnings.QaWarning``) with the number behind them (core).
+"""Quality checks a technician relies on: each returns warnings with the number behind them (core).
+
+Warnings are records (``calibrate.warnings.QaWarning``): the check's code, the sphere, the value
+against its limit, and the message.
 
 Limits are keyword arguments with the defaults used by ``calibrate``; every message names the
 measured value against its limit, so a warning can be acted on without reading code, and says
@@ -112,8 +115,9 @@ def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: f
     if nominal_mm:
         err = distance_mm / nominal_mm - 1.0
         if abs(err) > max_distance_error + 3.0 * distance_stderr_mm / nominal_mm:
-            out.append(QaWarning(code="distance", sphere=sphere, value=err, limit=max_distance_error, where=where,
-                                 message=f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
+            out.append(QaWarning(
+                code="distance", sphere=sphere, value=err, limit=max_distance_error, where=where,
+                message=f"{where}: fitted distance {distance_mm:.1f} mm is {100 * err:+.0f}% from the nominal "
                        f"{nominal_mm:g} mm (limit {100 * max_distance_error:.0f}%): wrong radius in session.toml "
                        "or the sphere moved?"))
     bent = stretch_px is None or stretch_px[0] > max(max_stretch_px, 3.0 * stretch_px[1])
@@ -126,8 +130,9 @@ def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: f
         else:
             why = (f"; its outline matches the perspective ellipse to {stretch_px[0]:.2f} +- {stretch_px[1]:.2f} px "
                    "(no distortion seen)")
-        out.append(QaWarning(code="off_axis", sphere=sphere, value=off_axis_deg, limit=max_off_axis_deg, where=where,
-                             message=f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)"
+        out.append(QaWarning(
+            code="off_axis", sphere=sphere, value=off_axis_deg, limit=max_off_axis_deg, where=where,
+            message=f"{where}: sphere {off_axis_deg:.1f} deg off the optical axis (limit {max_off_axis_deg:g} deg)"
                    f"{why}: give the lens' distortion in session.toml [camera], or move the sphere towards the "
                    "image centre"))
     return out
@@ -173,7 +178,8 @@ def check_profile_plausible(theta_deg: np.ndarray, values: np.ndarray, stderr: n
     return []
 
 
-def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05, sigma: float = 4.0) -> list[QaWarning]:
+def check_separability(residual_by_phi: list[dict], *, max_mean_log: float = 0.05,
+                       sigma: float = 4.0) -> list[QaWarning]:
     """Where the separable model P(theta) V(phi) misses the data by more than a few percent, per phi bin,
     and by more than ``sigma`` standard errors of that bin's mean residual (its RMS over the square
     root of its bins: a phi bin of a few noisy rows can miss by 5 % by chance)."""
