@@ -328,7 +328,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
                         warnings=tuple(warnings), image_preview=sampled[0].preview, group_binned=tuple(per_group),
                         fits=tuple(g.fit for g in fitted), polarization=pol_check, camera=fitted[-1].camera,
                         binned_tilt=binned_tilt, preview_offset=sampled[0].preview_offset,
-                        angle_map=sampled[0].angle_map, light_directions=len({s.light_direction for s in shots}), pixel_stride=max(strides))
+                        angle_map=sampled[0].angle_map, light_directions=len({s.light_direction for s in shots}),
+                        pixel_stride=max(strides))
 
 
 def with_profile(sphere: SphereResult, falloff: dict, options: CalibrationOptions,
