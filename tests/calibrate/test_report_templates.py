@@ -73,7 +73,7 @@ class _Warning:
 
 @pytest.fixture(scope="module")
 def sample(sample_calibration):
-    from lut.products import build_products
+    from app.calibrate_job import build_products
     _, result = sample_calibration
     return result, build_products(result).built
 
