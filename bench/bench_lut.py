@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     ap.add_argument("--truth-rows", type=int, default=48, help="curvatures of the truth LUT (default 48)")
     ap.add_argument("--skip-sample", action="store_true", help="leave out the calibrated sample session")
     args = ap.parse_args(argv)
-    from acquire.sim.scatter import Medium
+    from core.radiance import Medium
 
     header()
     medium = Medium.from_lengths()

@@ -23,7 +23,8 @@ from bench.bench_common import print_header, print_table  # noqa: E402
 
 def main() -> int:
     from core.optics import PinholeCamera, intersect_sphere
-    from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
+    from acquire.sim.scatter import exitance_profile
+    from core.radiance import Medium, SphereRadiance
     from lut.build import ProfileRow, build_lut
     from lut.shaders import shade_reference
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from core.errors import UserError
 from core.optics import PinholeCamera, intersect_sphere
+from core.stats import MAD_SIGMA
 from acquire.session import Session, Shot, SphereSpec, read_session
 from calibrate import qa
 from calibrate.hdr import Exposure, merge_exposures
@@ -181,7 +182,7 @@ def _corrections(session: Session) -> Corrections:
         y0, x0 = max(rows // 2 - 512, 0) // 2 * 2, max(cols // 2 - 512, 0) // 2 * 2
         sig = one.frame((y0, min(y0 + 1024, rows), x0, min(x0 + 1024, cols))).signal_dn
         med = float(np.median(sig))
-        read_noise = max(float(np.median(np.abs(sig - med))) * 1.4826, 0.5)
+        read_noise = max(float(np.median(np.abs(sig - med))) * MAD_SIGMA, 0.5)
     flats = [s for s in session.shots if s.kind == "flat"]
     flat = None
     if flats:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.optics import angle_between
+from core.stats import MAD_SIGMA
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,7 @@ def check_polarization(cross: np.ndarray, parallel: np.ndarray, xy: np.ndarray, 
     g_p = parallel.mean(axis=1)
     excess = g_p - g_c
     peak = float(np.percentile(excess, 99.9)) if excess.size else 0.0
-    noise = 1.4826 * float(np.median(np.abs(excess - np.median(excess)))) + 1e-300
+    noise = MAD_SIGMA * float(np.median(np.abs(excess - np.median(excess)))) + 1e-300
     if excess.size < 50 or peak < 10 * noise:
         raise ValueError(f"no specular highlight in the parallel shot (peak excess {peak:.3g}, noise {noise:.3g})")
     core = excess > 0.5 * peak

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from core.falloff import (CHANNELS, PAPER_C_DEG, Falloff, FresnelFalloff, FresnelTiltFalloff, GaussianFalloff,
+                          PerChannelFalloff, describe_falloff, from_mapping)  # noqa: F401 - describe_falloff re-exported
 from core.splines import interpolate, interpolation_weights
 
 
@@ -158,46 +160,42 @@ def coarsen(b: BinnedSamples, theta_factor: int, phi_factor: int) -> BinnedSampl
 
 # --------------------------------------------------------------------------- view falloff
 VIEW_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "paper")
-PAPER_C_DEG = 93.32          # paper section 3.3: y = a + exp(-x^2 / c^2), a = 0, c = 93.32 deg
+# PAPER_C_DEG (paper section 3.3: y = a + exp(-x^2 / c^2), a = 0, c = 93.32 deg) is core.falloff's
+
+
+def _falloff(params) -> Falloff:
+    """The typed model of a falloff mapping (or the model itself), checked (core.falloff.from_mapping)."""
+    return from_mapping(params, "view_falloff")
 
 
 def gaussian_falloff(phi_rad, *, c_deg: float, a: float = 0.0) -> np.ndarray:
     """The paper's view falloff y = a + exp(-phi^2 / c^2), phi in degrees (section 3.3)."""
-    phi_deg = np.degrees(np.asarray(phi_rad, dtype=np.float64))
-    return a + np.exp(-(phi_deg / c_deg) ** 2)
+    return GaussianFalloff(c_deg=c_deg, a=a).evaluate(phi_rad)
 
 
 def fresnel_falloff(phi_rad, *, eta: float) -> np.ndarray:
     """Exit Fresnel transmittance of a dielectric of index eta, T(phi) / T(0) (unpolarised)."""
-    from acquire.sim.scatter import fresnel_transmittance
-    return fresnel_transmittance(np.cos(np.asarray(phi_rad, dtype=np.float64)), eta) / fresnel_transmittance(1.0, eta)
+    return FresnelFalloff(eta=eta).evaluate(phi_rad)
 
 
 def tilt_factor(phi_rad, tilt, *, b2: float, b4: float) -> np.ndarray:
     """exp(tilt (b2 phi^2 + b4 phi^4)), phi in radians: the view's tilt towards (+1) or away (-1) from the light."""
-    p2 = np.asarray(phi_rad, dtype=np.float64) ** 2
-    return np.exp(np.asarray(tilt, dtype=np.float64) * (b2 * p2 + b4 * p2 * p2))
+    return FresnelTiltFalloff(b2=b2, b4=b4).tilt_factor(phi_rad, tilt)
 
 
-def view_falloff(phi_rad, params: dict, tilt=None) -> np.ndarray:
-    """V(phi) for a fitted model dict.
+def view_falloff(phi_rad, params, tilt=None) -> np.ndarray:
+    """V(phi) for a fitted model dict (or a :class:`core.falloff.Falloff`); with ``per_channel``,
+    the shared (channel-averaged) model's.
 
     Models: {"model": "gaussian", "c_deg", "a"} (the paper), {"model": "fresnel", "eta"} (the exit
     Fresnel transmittance of a dielectric) and {"model": "fresnel-tilt", "eta", "b2", "b4"}: Fresnel
     times ``tilt_factor``, which depends on ``tilt`` (the cosine of the azimuth between the light's
     and the view's tangential directions; 0 where not given), so V is no longer a function of phi alone.
     """
-    m = params.get("model")
-    if m == "gaussian":
-        return gaussian_falloff(phi_rad, c_deg=params["c_deg"], a=params.get("a", 0.0))
-    if m == "fresnel":
-        return fresnel_falloff(phi_rad, eta=params["eta"])
-    if m == "fresnel-tilt":
-        t = np.zeros_like(np.asarray(phi_rad, dtype=np.float64)) if tilt is None else tilt
-        return fresnel_falloff(phi_rad, eta=params["eta"]) * tilt_factor(phi_rad, t, b2=params["b2"], b4=params["b4"])
-    if m == "none":
-        return np.ones_like(np.asarray(phi_rad, dtype=np.float64))
-    raise ValueError(f"params['model']: expected gaussian, fresnel or none, got {m!r}")
+    f = _falloff(params)
+    if isinstance(f, PerChannelFalloff):
+        f = f.shared
+    return f.evaluate(phi_rad, tilt)
 
 
 @dataclass(frozen=True)
@@ -221,7 +219,7 @@ class FalloffFit:
     channels: tuple = ()
 
 
-RGB = ("R", "G", "B")
+RGB = CHANNELS
 
 
 def _falloff_rows(binned: list[BinnedSamples], channel: int | None, *, phi_max_deg: float, min_count: int,
@@ -314,16 +312,14 @@ def _fit_falloff_rows(rows: list[tuple], *, model: str, phi_max_deg: float, fit_
 
     def logv(p, ph=ph, tilt=tilt):
         if model == "gaussian":
-            c = p[0]
-            a = p[1] if fit_a else 0.0
-            v = a + np.exp(-(np.degrees(ph) / c) ** 2)
+            f = GaussianFalloff(c_deg=p[0], a=p[1] if fit_a else 0.0)
         elif model == "paper":
-            v = np.exp(-(np.degrees(ph) / PAPER_C_DEG) ** 2)
+            f = GaussianFalloff(c_deg=PAPER_C_DEG, a=0.0)
         elif model == "fresnel":
-            v = fresnel_falloff(ph, eta=p[0])
+            f = FresnelFalloff(eta=p[0])
         else:
-            v = fresnel_falloff(ph, eta=p[0]) * tilt_factor(ph, tilt, b2=p[1], b4=p[2])
-        return np.log(np.maximum(v, 1e-12))
+            f = FresnelTiltFalloff(eta=p[0], b2=p[1], b4=p[2])
+        return np.log(np.maximum(f.evaluate(ph, tilt), 1e-12))
 
     def resid(p):
         # each row's log P is profiled out as a line in theta (its bins' mean theta differ with phi)
@@ -431,8 +427,7 @@ def with_channels(fit: FalloffFit) -> dict:
     what ``summary.json`` and ``lut.json`` store (docs/FORMATS.md allows the extra key)."""
     if len(fit.channels) != 3:
         raise ValueError(f"fit.channels: expected the R, G, B fits, got {len(fit.channels)}")
-    return {**fit.params, "per_channel": {ch: {k: v for k, v in f.params.items() if k != "model"}
-                                          for ch, f in zip(RGB, fit.channels)}}
+    return PerChannelFalloff(shared=_falloff(fit.params), rgb=tuple(_falloff(f.params) for f in fit.channels)).to_mapping()
 
 
 #: per-channel falloffs are used when two channels' parameters differ by more than this many standard errors
@@ -464,34 +459,10 @@ def adopt_per_channel(fit: FalloffFit, *, min_sigma: float = PER_CHANNEL_MIN_SIG
     return replace(fit, params=with_channels(fit))
 
 
-def channel_falloffs(params: dict, n_channels: int) -> list[dict]:
+def channel_falloffs(params, n_channels: int) -> list[dict]:
     """One model dict per channel: the shared model with each ``per_channel`` entry's parameters
     (the entry alone, as the shader snippets read it), or the shared dict for every channel."""
-    per = params.get("per_channel")
-    if not per:
-        return [params] * n_channels
-    if n_channels != 3:
-        raise ValueError(f"params['per_channel']: R, G, B falloffs for {n_channels}-channel data")
-    return [{**per[ch], "model": params["model"]} for ch in RGB]
-
-
-
-def describe_falloff(params: dict) -> str:
-    """The parameters of a falloff model dict in one line, per channel too (for summaries on screen).
-
-    Examples
-    --------
-    >>> describe_falloff({"model": "fresnel", "eta": 1.414, "per_channel": {"R": {"eta": 1.441},
-    ...                   "G": {"eta": 1.375}, "B": {"eta": 1.291}}})
-    'eta=1.414; per channel R eta=1.441, G eta=1.375, B eta=1.291'
-    """
-    def numbers(d):
-        return " ".join(f"{k}={v:.4g}" for k, v in d.items() if k != "model" and isinstance(v, (int, float)))
-    text = ", ".join(f"{k}={v:.4g}" for k, v in params.items() if k != "model" and isinstance(v, (int, float)))
-    per = params.get("per_channel")
-    if per:
-        text += "; per channel " + ", ".join(f"{ch} {numbers(per[ch])}" for ch in RGB)
-    return text
+    return [f.to_mapping() for f in _falloff(params).channels(n_channels)]
 
 
 # --------------------------------------------------------------------------- profile along theta
@@ -588,7 +559,7 @@ def correct_profile(b: BinnedSamples, falloff: dict, *, phi_max_deg: float = 80.
     """
     tilt = None if b.tilt_mean is None else np.nan_to_num(b.tilt_mean, nan=0.0)
     phi = np.nan_to_num(b.phi_mean_rad, nan=0.0)
-    v = np.stack([view_falloff(phi, f, tilt) for f in channel_falloffs(falloff, b.mean.shape[2])], axis=-1)
+    v = np.stack([f.evaluate(phi, tilt) for f in _falloff(falloff).channels(b.mean.shape[2])], axis=-1)
     ok = (b.count >= 1) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
     ok &= np.all(np.isfinite(b.mean), axis=2)
     n = np.where(ok, b.count, 0).astype(np.float64)

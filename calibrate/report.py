@@ -35,6 +35,7 @@ from markupsafe import Markup, escape
 
 from core.fileio import write_text_atomic
 from core.optics import angle_between, intersect_sphere
+from core.stats import MAD_SIGMA
 from calibrate.profiles import view_falloff
 
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
@@ -208,7 +209,7 @@ def _sphere_figure(result, s):
             bg = crop[fin & (rr > 1.08 * max(ea, eb))]
             vmax = float(np.percentile(crop[inside], 99.5)) if inside.any() else 1.0
             vmax = vmax if vmax > 0 else 1.0
-            noise = float(1.4826 * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
+            noise = float(MAD_SIGMA * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
             vmin = min(max(2.0 * noise, vmax * 1e-4), vmax * 0.5)
             show = np.clip(np.where(fin, crop, vmin), vmin, vmax)
             ax.imshow(show, extent=ext, origin="upper", cmap="gray", norm=LogNorm(vmin=vmin, vmax=vmax),

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic
+from core.stats import MAD_SIGMA
 
 
 class SilhouetteError(ValueError):
@@ -76,7 +77,7 @@ def _border_stats(img: np.ndarray) -> tuple[float, float]:
     if border.size > 500_000:                          # a large window's border: a subsample will do
         border = border[::-(-border.size // 250_000)]
     med = float(np.median(border))
-    mad = float(np.median(np.abs(border - med))) * 1.4826
+    mad = float(np.median(np.abs(border - med))) * MAD_SIGMA
     return med, max(mad, 1e-6 * max(abs(med), 1.0), 1e-12)
 
 
@@ -412,8 +413,8 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     the dim limb then sits below the background, and the step's moment moves outwards).
     Returns (delta_direction (3,), delta_beta_rad).
     """
-    from acquire.sim.render import render_pixels
-    from acquire.sim.scatter import SphereRadiance
+    from core.radiance import SphereRadiance
+    from core.render import render_pixels
 
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
@@ -544,7 +545,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                                   + _why_few_edges(radius, best_step, min_step_sigma, soft_px, invalid))
         centre, radius = _kasa_circle(pts)
     c_dir, beta, res = _fit_cone(cam, pts)
-    inl = np.abs(res) < max(4.0 * 1.4826 * np.median(np.abs(res)), 0.05)
+    inl = np.abs(res) < max(4.0 * MAD_SIGMA * np.median(np.abs(res)), 0.05)
     pts = pts[inl]
     keep = keep.copy()
     keep[np.nonzero(keep)[0][~inl]] = False
@@ -627,7 +628,7 @@ def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, lit: np
         return out
     med = float(np.median(res))
     up = res[res > med] - med
-    sigma = max(1.4826 * float(np.median(up)) / 0.6745 * 0.6745, 1e-6) if up.size else 1e-6
+    sigma = max(MAD_SIGMA * float(np.median(up)) / 0.6745 * 0.6745, 1e-6) if up.size else 1e-6
     gaps = (np.diff(np.concatenate([angles, [angles[0] + n_angles]])) > min_gap)     # a gap after point i
     n = len(angles)
     for i in np.nonzero(gaps)[0]:

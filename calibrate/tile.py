@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.errors import UserError
+from core.stats import MAD_SIGMA
 from calibrate.profiles import ThetaProfile, fill_theta, view_falloff
 
 #: the part of the face used: face coordinates INNER_LO..INNER_HI along each side (see the module docstring)
@@ -100,7 +101,7 @@ def find_face(gray: np.ndarray, *, where: str) -> FaceFit:
     vals = img[fin]
     if vals.size == 0 or not np.any(vals > 0):
         raise UserError(where, "no face found (the frame is dark)", hint="check the tile is lit and in view")
-    noise = 1.4826 * float(np.median(np.abs(vals - np.median(vals))))
+    noise = MAD_SIGMA * float(np.median(np.abs(vals - np.median(vals))))
     peak = float(np.percentile(vals, 99.9))
     level = peak
     mask = None

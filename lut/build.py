@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.falloff import FresnelFalloff
 from core.splines import METHODS, canonical_method, interpolate, interpolation_weights
 from lut.io import Lut
 
@@ -275,8 +276,8 @@ class LutFunction:
         c = np.cos(np.radians(np.asarray(theta_deg, dtype=np.float64)))
         shape = np.maximum(c, 0.0)
         if self.anchor_eta is not None:
-            from calibrate.profiles import fresnel_falloff
-            shape = shape * np.where(c > 0, fresnel_falloff(np.arccos(np.clip(c, 0.0, 1.0)), eta=self.anchor_eta), 0.0)
+            shape = shape * np.where(c > 0, FresnelFalloff(eta=self.anchor_eta).evaluate(np.arccos(np.clip(c, 0.0, 1.0))),
+                                     0.0)
         return shape
 
     @property

@@ -18,15 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
+from core.falloff import MODELS, STATISTICS, from_mapping
 from lut.build import ProfileRow
 
 CALIB_FORMAT = "cdrf-calibration/1"
 CSV_COLUMNS = ("sphere_id", "radius_mm", "theta_deg", "radiance_corrected", "stderr", "state")
 #: Keys of a summary's view_falloff that describe the fit, not the model (left out of the LUT).
-FALLOFF_STATISTICS = ("rms_log", "paper_c_deg", "residual_by_phi", "alternatives", "channel_spread_sigma")
+FALLOFF_STATISTICS = STATISTICS
 CHANNEL_SETS = {"gray": ("gray",), "rgb": ("R", "G", "B")}
 #: The parameters of each view-falloff model (a non-number there is an error, not an extra key).
-FALLOFF_PARAMETERS = {"gaussian": ("c_deg", "a"), "fresnel": ("eta",), "fresnel-tilt": ("eta", "b2", "b4"), "none": ()}
+FALLOFF_PARAMETERS = {name: cls.PARAMETERS for name, cls in MODELS.items()}
 
 
 @dataclass(frozen=True)
@@ -60,62 +61,15 @@ def _number(where: str, key: str, value, *, positive: bool = False) -> float:
     return float(value)
 
 
-def _falloff_numbers(vf: dict, model: str, where: str, key: str) -> dict:
-    """The numeric parameters of a falloff object, statistics (``*_stderr``, rms ...) dropped."""
-    out = {}
-    for name, value in vf.items():
-        if name in ("model", "per_channel") or "stderr" in name or name in FALLOFF_STATISTICS:
-            continue
-        if (isinstance(value, (int, float)) and not isinstance(value, bool)) or name in FALLOFF_PARAMETERS[model]:
-            out[name] = _number(where, f"{key}.{name}", value)
-    return out
-
-
-def _per_channel(per, model: str, where: str) -> dict:
-    """``view_falloff.per_channel``: ``{"R": {...}, "G": {...}, "B": {...}}``, each the shared
-    model's parameters for that channel (numbers; statistics dropped)."""
-    key = "view_falloff.per_channel"
-    if model == "none":
-        raise UserError(where, f"key '{key}': the none model has no parameters to differ per channel")
-    if not isinstance(per, dict) or set(per) != set(CHANNEL_SETS["rgb"]):
-        got = sorted(per) if isinstance(per, dict) else per
-        raise UserError(where, f"key '{key}': expected an object with R, G and B, got {got!r}")
-    for ch in CHANNEL_SETS["rgb"]:
-        if not isinstance(per[ch], dict):
-            raise UserError(where, f"key '{key}.{ch}': expected an object of {model} parameters, got {per[ch]!r}")
-        if per[ch].get("model", model) != model:
-            raise UserError(where, f"key '{key}.{ch}.model': {per[ch]['model']!r}, but view_falloff.model is "
-                            f"{model!r} (one model for all channels)")
-    return {ch: _falloff_numbers(per[ch], model, where, f"{key}.{ch}") for ch in CHANNEL_SETS["rgb"]}
-
-
 def read_view_falloff(vf, where: str) -> dict:
     """The model and its parameters from a summary's ``view_falloff``: statistics dropped, checked
-    against what the shader snippets accept (:func:`lut.shaders.shader_constants`).
+    (:func:`core.falloff.from_mapping`, the one validation, which the shader snippets use too).
 
     An optional ``per_channel`` (``calibrate --channels rgb`` where R, G and B differ) holds
     ``{"R": {...}, "G": {...}, "B": {...}}``, each the same model's parameters for one channel;
     the scalar keys beside it stay the channel-averaged fit (what older readers use).
     """
-    from lut.shaders import FALLOFF_MODELS, shader_constants
-
-    if not isinstance(vf, dict) or "model" not in vf:
-        raise UserError(where, f"key 'view_falloff': expected an object with a 'model', got {vf!r}")
-    model = vf["model"]
-    if model not in FALLOFF_MODELS:
-        raise UserError(where, f"key 'view_falloff.model': expected one of {', '.join(FALLOFF_MODELS)}, got {model!r}")
-    out: dict = {"model": model, **_falloff_numbers(vf, model, where, "view_falloff")}
-    if "per_channel" in vf:
-        out["per_channel"] = _per_channel(vf["per_channel"], model, where)
-    probe = {"width": 2, "height": 1, "u_axis": "ndotl", "kappa_min_per_mm": 0.0, "kappa_max_per_mm": 1.0,
-             "view_falloff": out}
-    try:
-        shader_constants(probe)
-    except KeyError as exc:
-        raise UserError(where, f"key 'view_falloff.{exc.args[0]}': missing (required by the {model} model)") from None
-    except ValueError as exc:
-        raise UserError(where, f"key 'view_falloff': {str(exc).removeprefix('lut_meta: ')}") from None
-    return out
+    return from_mapping(vf, where).to_mapping()
 
 
 def read_summary(path: Path) -> dict:

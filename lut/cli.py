@@ -103,7 +103,7 @@ def run_build_command(args) -> int:
                             hint="check that the folder is writable") from None
         cal, b, rep = res.calibration, res.built, res.built.report
         ks = [r.kappa_per_mm for r in cal.rows]
-        from calibrate.profiles import describe_falloff
+        from core.falloff import describe_falloff
         vf = describe_falloff(cal.view_falloff)
         print(f"read {args.calib_dir}: {len(cal.rows)} spheres (kappa {min(ks):.4g}..{max(ks):.4g} /mm), "
               f"{cal.channels}, view falloff {cal.view_falloff['model']}{' (' + vf + ')' if vf else ''}")

@@ -17,6 +17,7 @@ import numpy as np
 
 from core import SOFTWARE
 from core.errors import UserError
+from core.falloff import from_mapping
 from core.fileio import atomic_path, write_json_atomic
 
 FORMAT = "cdrf-lut/1"
@@ -238,8 +239,7 @@ def validate_lut_metadata(meta: dict, where: Path) -> list[str]:
                               f"got {lo} and {hi}")
     if not isinstance(meta["view_falloff"], dict) or "model" not in meta["view_falloff"]:
         raise _meta_error(where, "view_falloff", f"expected an object with a 'model', got {meta['view_falloff']!r}")
-    from lut.calibration import read_view_falloff        # the model, its numbers and per_channel, checked
-    read_view_falloff(meta["view_falloff"], str(where))
+    from_mapping(meta["view_falloff"], str(where))        # the model, its numbers and per_channel, checked
     mk = meta.get("measured_kappa_per_mm", [])
     if not isinstance(mk, list) or not all(isinstance(k, (int, float)) and not isinstance(k, bool) for k in mk):
         raise _meta_error(where, "measured_kappa_per_mm", f"expected a list of numbers, got {mk!r}")

@@ -39,20 +39,14 @@ import math
 
 import numpy as np
 
-FALLOFF_MODELS = ("gaussian", "fresnel", "fresnel-tilt", "none")
+from core.falloff import MODEL_NAMES, SHADER_PREFIXES, Falloff, float_literal, from_mapping
+from lut.io import sample_lut
+
+#: the view-falloff models the snippets know: :mod:`core.falloff`'s registry
+FALLOFF_MODELS = MODEL_NAMES
 #: The header's line on the image's row order (``lut.export.unity_hlsl`` replaces it for Unity).
 ROW_ORDER_NOTE = "//     // no sRGB decode, loaded without a vertical flip (EXR row 0 = kappa_min must be at v = 0)."
-CHANNELS = ("R", "G", "B")
-FALLOFF_PREFIXES = ("CDRF_FALLOFF_", "CDRF_FRESNEL_", "CDRF_TILT_")
-
-
-def _fresnel_t(cos_i, eta: float):
-    """1 - unpolarised Fresnel reflectance, air to a medium of index ``eta`` (numpy mirror of cdrf_fresnel_t)."""
-    c = np.clip(np.asarray(cos_i, dtype=np.float64), 0.0, 1.0)
-    ct = np.sqrt(np.maximum(1.0 - (1.0 - c * c) / (eta * eta), 0.0))
-    rs = (c - eta * ct) / np.maximum(c + eta * ct, 1e-30)
-    rp = (eta * c - ct) / np.maximum(eta * c + ct, 1e-30)
-    return 1.0 - 0.5 * (rs * rs + rp * rp)
+FALLOFF_PREFIXES = SHADER_PREFIXES
 
 
 def _meta_dict(lut_meta) -> dict:
@@ -62,16 +56,6 @@ def _meta_dict(lut_meta) -> dict:
     if not isinstance(lut_meta, dict):
         raise ValueError(f"lut_meta: expected a lut.json dict or a Lut, got {type(lut_meta).__name__}")
     return lut_meta
-
-
-def _float_literal(x: float) -> str:
-    """A float literal both GLSL and HLSL read as the same float32 (9 significant digits)."""
-    if not math.isfinite(x):
-        raise ValueError(f"non-finite shader constant {x!r}")
-    text = format(float(x), ".9g")
-    if "e" not in text and "." not in text:
-        text += ".0"
-    return text
 
 
 def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
@@ -87,7 +71,8 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
     Raises
     ------
     ValueError
-        A key is missing or out of range, or the falloff model is unknown.
+        A key is missing or out of range, or the falloff model is unknown (for the falloff:
+        :class:`core.falloff.FalloffError`, a ValueError; a missing model parameter is also a KeyError).
 
     Examples
     --------
@@ -101,7 +86,7 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
         width, height = int(meta["width"]), int(meta["height"])
         u_axis = meta["u_axis"]
         kmin, kmax = float(meta["kappa_min_per_mm"]), float(meta["kappa_max_per_mm"])
-        falloff = dict(meta["view_falloff"])
+        falloff_mapping = meta["view_falloff"]
     except KeyError as exc:
         raise ValueError(f"lut_meta: missing key {exc.args[0]!r}") from None
     scale = float(meta.get("scene_scale_mm_per_unit", 1.0))
@@ -113,71 +98,21 @@ def shader_constants(lut_meta) -> list[tuple[str, str, str]]:
         raise ValueError(f"lut_meta: scene_scale_mm_per_unit must be > 0, got {scale}")
     if u_axis not in ("theta", "ndotl"):
         raise ValueError(f"lut_meta: u_axis must be 'theta' or 'ndotl', got {u_axis!r}")
-    model = falloff.get("model")
-    if model not in FALLOFF_MODELS:
-        raise ValueError(f"lut_meta: view_falloff.model must be one of {FALLOFF_MODELS}, got {model!r}")
+    falloff = from_mapping(falloff_mapping, "lut_meta")
     out = [
-        ("CDRF_LUT_WIDTH", _float_literal(width), "texels along u"),
-        ("CDRF_LUT_HEIGHT", _float_literal(height), "texels along v"),
-        ("CDRF_KAPPA_MIN_PER_MM", _float_literal(kmin), "v = 0 (row 0, top of the EXR)"),
-        ("CDRF_KAPPA_MAX_PER_MM", _float_literal(kmax), "v = 1"),
-        ("CDRF_SCALE_MM_PER_UNIT", _float_literal(scale), "millimetres per scene unit"),
+        ("CDRF_LUT_WIDTH", float_literal(width), "texels along u"),
+        ("CDRF_LUT_HEIGHT", float_literal(height), "texels along v"),
+        ("CDRF_KAPPA_MIN_PER_MM", float_literal(kmin), "v = 0 (row 0, top of the EXR)"),
+        ("CDRF_KAPPA_MAX_PER_MM", float_literal(kmax), "v = 1"),
+        ("CDRF_SCALE_MM_PER_UNIT", float_literal(scale), "millimetres per scene unit"),
     ]
     if u_axis == "theta":
         tmin, tmax = math.radians(float(meta["theta_min_deg"])), math.radians(float(meta["theta_max_deg"]))
         if not tmax > tmin:
             raise ValueError("lut_meta: expected theta_min_deg < theta_max_deg")
-        out += [("CDRF_THETA_MIN_RAD", _float_literal(tmin), f"u = 0 ({float(meta['theta_min_deg']):g} deg)"),
-                ("CDRF_THETA_MAX_RAD", _float_literal(tmax), f"u = 1 ({float(meta['theta_max_deg']):g} deg)")]
-    if "per_channel" not in falloff:
-        return out + _falloff_constants(falloff, "view_falloff", "")
-    groups = [_falloff_constants(f, f"view_falloff.per_channel.{ch}", f"_{ch}")
-              for ch, f in zip(CHANNELS, _channel_falloffs(falloff))]
-    return out + [c for same in zip(*groups) for c in same]       # R, G, B of each constant together
-
-
-def _channel_falloffs(falloff: dict) -> list[dict]:
-    """The R, G, B model dicts of a ``view_falloff`` with ``per_channel`` (checked: ValueError)."""
-    per, model = falloff["per_channel"], falloff.get("model")
-    if model == "none":
-        raise ValueError("lut_meta: view_falloff.per_channel: the none model has no parameters to differ")
-    if not isinstance(per, dict) or set(per) != set(CHANNELS) or not all(isinstance(per[c], dict) for c in CHANNELS):
-        raise ValueError(f"lut_meta: view_falloff.per_channel must map R, G and B to parameter objects, got {per!r}")
-    return [{**per[ch], "model": model} for ch in CHANNELS]
-
-
-def _falloff_constants(falloff: dict, key: str, suffix: str) -> list[tuple[str, str, str]]:
-    """The constants of one falloff model dict; ``key`` names it in errors, ``suffix`` ends each name.
-
-    A missing parameter is a KeyError naming it below ``view_falloff`` (``"eta"``, ``"per_channel.R.eta"``).
-    """
-    where = key.removeprefix("view_falloff").lstrip(".")
-
-    def get(name, default=None):
-        if name not in falloff and default is None:
-            raise KeyError(f"{where}.{name}" if where else name)
-        return float(falloff.get(name, default))
-
-    model = falloff.get("model")
-    tag = f"{suffix[1:]}: " if suffix else ""
-    out = []
-    if model == "gaussian":
-        c_deg, a = get("c_deg"), get("a", 0.0)
-        if not c_deg > 0:
-            raise ValueError(f"lut_meta: {key}.c_deg must be > 0, got {c_deg}")
-        out += [(f"CDRF_FALLOFF_C_RAD{suffix}", _float_literal(math.radians(c_deg)), f"{tag}c = {c_deg:g} deg"),
-                (f"CDRF_FALLOFF_A{suffix}", _float_literal(a), f"{tag}offset a")]
-    if model in ("fresnel", "fresnel-tilt"):
-        eta = get("eta")
-        if not 1.0 < eta < 4.0:
-            raise ValueError(f"lut_meta: {key}.eta must be in (1, 4), got {eta}")
-        out += [(f"CDRF_FRESNEL_ETA{suffix}", _float_literal(eta), f"{tag}refractive index of the exit Fresnel law"),
-                (f"CDRF_FRESNEL_T_NORMAL{suffix}", _float_literal(float(_fresnel_t(1.0, eta))),
-                 f"{tag}T(phi = 0), normalises V to 1")]
-    if model == "fresnel-tilt":
-        out += [(f"CDRF_TILT_QUADRATIC{suffix}", _float_literal(get("b2")), f"{tag}tilt term, phi^2 (rad^2)"),
-                (f"CDRF_TILT_QUARTIC{suffix}", _float_literal(get("b4")), f"{tag}tilt term, phi^4 (rad^4)")]
-    return out
+        out += [("CDRF_THETA_MIN_RAD", float_literal(tmin), f"u = 0 ({float(meta['theta_min_deg']):g} deg)"),
+                ("CDRF_THETA_MAX_RAD", float_literal(tmax), f"u = 1 ({float(meta['theta_max_deg']):g} deg)")]
+    return out + falloff.shader_constants()
 
 
 def _snippet(lut_meta, lang: str, unit: str | None = None) -> str:
@@ -186,18 +121,19 @@ def _snippet(lut_meta, lang: str, unit: str | None = None) -> str:
     if unit is not None:
         meta = {**meta, "_unit": unit}
     consts = shader_constants(meta)
+    falloff = from_mapping(meta["view_falloff"], "lut_meta")
     glsl = lang == "glsl"
     const = "const float" if glsl else "static const float"
     vec3 = "vec3" if glsl else "float3"
     # per channel, each falloff parameter is the vec3 of its R, G, B constants, and so is V
-    per_channel = "per_channel" in meta["view_falloff"]
+    per_channel = falloff.per_channel
     vectors = [n[:-2] for n, _, _ in consts if per_channel and n.startswith(FALLOFF_PREFIXES) and n.endswith("_R")]
     names = {n for n, _, _ in consts} | set(vectors)
     ftype = vec3 if per_channel else "float"
     tex, tex_args, fetch = (("sampler2D lut", "lut", "textureLod(lut, ") if glsl else
                             ("Texture2D lut, SamplerState lut_sampler", "lut, lut_sampler",
                              "lut.SampleLevel(lut_sampler, "))
-    lines = [_header(meta, lang), ""]
+    lines = [_header(meta, falloff, lang), ""]
     lines += [f"{const} {n} = {v};  // {c}" for n, v, c in consts]
     lines += [f"{const.replace('float', vec3)} {n} = {vec3}({n}_R, {n}_G, {n}_B);  // R, G, B" for n in vectors]
     lines.append("")
@@ -206,9 +142,9 @@ def _snippet(lut_meta, lang: str, unit: str | None = None) -> str:
               f"    return {fetch}cdrf_lut_uv(kappa_per_mm, cos_theta), 0.0).rgb;",
               "}",
               ""]
-    if "CDRF_FRESNEL_ETA" in names:
+    if falloff.uses_fresnel:
         lines += _fresnel_lines(ftype)
-    lines += _falloff_lines(names, vec3, ftype)
+    lines += _falloff_lines(falloff, names, vec3, ftype)
     lines += ["// the one place the scene's unit enters: 1/scene unit -> 1/mm (sign ignored)",
               "float cdrf_kappa_per_mm(float kappa_per_unit) {",
               "    return abs(kappa_per_unit) / CDRF_SCALE_MM_PER_UNIT;",
@@ -263,28 +199,15 @@ def _angle_and_uv_lines(names: set, lang: str) -> list[str]:
     ]
 
 
-def _falloff_lines(names: set, vec: str, ftype: str = "float") -> list[str]:
+def _falloff_lines(falloff: Falloff, names: set, vec: str, ftype: str = "float") -> list[str]:
     """``cdrf_view_falloff(n, l, v)`` in GLSL (vec = "vec3") or HLSL ("float3"): the same text but the type.
 
     ``ftype``: what it returns, "float", or ``vec`` with per-channel constants (V of R, G, B).
+    The body is the model's own (:meth:`core.falloff.Falloff.shader_body`).
     """
     out = [f"{ftype} cdrf_view_falloff({vec} n, {vec} l, {vec} v) {{",
            "    float cos_phi = dot(n, v);"]
-    if "CDRF_FALLOFF_C_RAD" in names:
-        out += ["    float phi2 = cdrf_angle_squared(clamp(cos_phi, 0.0, 1.0));  // phi^2, rad^2",
-                "    return exp(-phi2 / (CDRF_FALLOFF_C_RAD * CDRF_FALLOFF_C_RAD)) + CDRF_FALLOFF_A;"]
-    elif "CDRF_TILT_QUADRATIC" in names:
-        out += [f"    {vec} lt = l - dot(n, l) * n;",
-                f"    {vec} vt = v - cos_phi * n;",
-                "    float d = sqrt(dot(lt, lt) * dot(vt, vt));",
-                "    float tilt = d > 1e-9 ? dot(lt, vt) / d : 0.0;  // +1: the view tilts towards the light",
-                "    float p2 = cdrf_angle_squared(clamp(cos_phi, 0.0, 1.0));  // phi^2, rad^2",
-                "    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL"
-                " * exp(tilt * (CDRF_TILT_QUADRATIC * p2 + CDRF_TILT_QUARTIC * p2 * p2));"]
-    elif "CDRF_FRESNEL_ETA" in names:
-        out.append("    return cdrf_fresnel_t(cos_phi) / CDRF_FRESNEL_T_NORMAL;")
-    else:
-        out.append("    return 1.0;")
+    out += falloff.shader_body(names, vec)
     return out + ["}", ""]
 
 
@@ -304,15 +227,13 @@ def _fresnel_lines(ftype: str = "float") -> list[str]:
     ]
 
 
-def _header(meta: dict, lang: str) -> str:
-    fall = meta["view_falloff"]
-    if "per_channel" in fall:
-        fall_text = f"{fall['model']} per channel (R, G, B): " + "; ".join(
-            f"{ch} {_falloff_params_text(f)}" for ch, f in zip(CHANNELS, _channel_falloffs(fall)))
-    elif fall.get("model") == "none":
+def _header(meta: dict, fall: Falloff, lang: str) -> str:
+    if fall.per_channel:
+        fall_text = f"{fall.model} per channel (R, G, B): {fall.header_text()}"
+    elif fall.model == "none":
         fall_text = "none (V = 1)"
     else:
-        fall_text = f"{fall['model']}, {_falloff_params_text(fall)}"
+        fall_text = f"{fall.model}, {fall.header_text()}"
     u_text = ("theta = acos(N.L), " f"{float(meta['theta_min_deg']):g}..{float(meta['theta_max_deg']):g} deg"
               if meta["u_axis"] == "theta" else "N.L, u = 0.5 * N.L + 0.5")
     source = meta.get("source", {}) or {}
@@ -337,16 +258,6 @@ def _header(meta: dict, lang: str) -> str:
         "//     cdrf_kappa_per_mm divides it by CDRF_SCALE_MM_PER_UNIT, once: do not convert it before.",
         "//   Shade in linear light; encode to sRGB once, at display.",
     ])
-
-
-def _falloff_params_text(fall: dict) -> str:
-    """``eta = 1.44`` or ``c = 93.3 deg, a = 0``: a falloff model's parameters for the header."""
-    if fall.get("model") == "gaussian":
-        return f"c = {float(fall['c_deg']):g} deg, a = {float(fall.get('a', 0.0)):g}"
-    text = f"eta = {float(fall['eta']):g}"
-    if fall.get("model") == "fresnel-tilt":
-        text += f", b2 = {float(fall['b2']):g}, b4 = {float(fall['b4']):g}"
-    return text
 
 
 def glsl_snippet(lut_meta, *, unit: str | None = None) -> str:
@@ -421,25 +332,7 @@ def view_falloff_reference(view_falloff: dict, cos_phi, tilt=None) -> np.ndarray
     ...                         "G": {"eta": 1.5}, "B": {"eta": 1.6}}}, [1.0, 0.5]).shape
     (2, 3)
     """
-    if "per_channel" in view_falloff:
-        return np.stack([view_falloff_reference(f, cos_phi, tilt) for f in _channel_falloffs(view_falloff)], axis=-1)
-    cos_phi = np.asarray(cos_phi, dtype=np.float64)
-    model = view_falloff.get("model")
-    if model == "none":
-        return np.ones_like(cos_phi)
-    if model in ("fresnel", "fresnel-tilt"):
-        eta = float(view_falloff["eta"])
-        v = _fresnel_t(cos_phi, eta) / _fresnel_t(1.0, eta)
-        if model == "fresnel-tilt":
-            p2 = np.arccos(np.clip(cos_phi, 0.0, 1.0)) ** 2
-            t = np.zeros_like(cos_phi) if tilt is None else np.asarray(tilt, dtype=np.float64)
-            v = v * np.exp(t * (float(view_falloff["b2"]) * p2 + float(view_falloff["b4"]) * p2 * p2))
-        return v
-    if model != "gaussian":
-        raise ValueError(f"view_falloff: model must be one of {FALLOFF_MODELS}, got {model!r}")
-    phi = np.arccos(np.clip(cos_phi, 0.0, 1.0))
-    c = math.radians(float(view_falloff["c_deg"]))
-    return np.exp(-(phi * phi) / (c * c)) + float(view_falloff.get("a", 0.0))
+    return from_mapping(view_falloff, "view_falloff").evaluate_cos(cos_phi, tilt)
 
 
 def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: float | None = None) -> np.ndarray:
@@ -457,8 +350,6 @@ def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: fl
     scene_scale_mm_per_unit : float, optional
         Defaults to ``lut.scene_scale_mm_per_unit``.
     """
-    from lut.io import sample_lut
-
     scale = lut.scene_scale_mm_per_unit if scene_scale_mm_per_unit is None else scene_scale_mm_per_unit
     n, l, v = (np.asarray(a, dtype=np.float64) for a in (n, l, v))
     cos_theta = np.clip(np.sum(n * l, axis=-1), -1.0, 1.0)
@@ -469,5 +360,6 @@ def shade_reference(lut, n, l, v, kappa_per_unit, *, scene_scale_mm_per_unit: fl
     vt = v - cos_phi[..., None] * n
     d = np.linalg.norm(lt, axis=-1) * np.linalg.norm(vt, axis=-1)
     tilt = np.where(d > 1e-9, np.sum(lt * vt, axis=-1) / np.maximum(d, 1e-300), 0.0)
-    falloff = view_falloff_reference(lut.view_falloff, cos_phi, tilt)
-    return value * (falloff if "per_channel" in lut.view_falloff else falloff[..., None])
+    model = from_mapping(lut.view_falloff, "view_falloff")
+    falloff = model.evaluate_cos(cos_phi, tilt)
+    return value * (falloff if model.per_channel else falloff[..., None])

@@ -86,7 +86,7 @@ def main(argv=None) -> int:
               "sigma_s_prime_per_mm": list(spec.sigma_s_prime_per_mm), "sigma_a_per_mm": list(spec.sigma_a_per_mm),
               "bins": BINS, "version": mc.VERSION, "radii_mm": radii, "runs": runs,
               "slab_incidence_deg": list(SLAB_INCIDENCE_DEG), "slab_photons": args.slab_photons,
-              "units": "radiance for unit collimated irradiance E0 = 1 (as acquire.sim.scatter.SphereRadiance)"}
+              "units": "radiance for unit collimated irradiance E0 = 1 (as core.radiance.SphereRadiance)"}
     write_tables_atomic(path, header, arrays)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0

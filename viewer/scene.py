@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError, did_you_mean
+from core.falloff import from_mapping
 
 #: Built-in meshes (generated at run time, z up as lut.mesh makes them), sized in millimetres at
 #: 1 mm per unit so that their curvature spans a measured LUT's 0..0.07 /mm and beyond.
@@ -170,22 +171,9 @@ def load_scene(source: str, *, up: str | None = None, curvature_method: str = "r
 
 
 def check_view_falloff(lut, where: str) -> None:
-    """UserError unless the LUT's view falloff is one the shader knows (per channel too)."""
-    from lut.shaders import FALLOFF_MODELS
-
-    fall = lut.view_falloff
-    model = fall.get("model") if isinstance(fall, dict) else None
-    if model not in FALLOFF_MODELS:
-        raise UserError(where, f"key 'view_falloff.model': expected one of {', '.join(FALLOFF_MODELS)}, got {model!r}")
-    if model == "gaussian":
-        c = fall.get("c_deg")
-        if not isinstance(c, (int, float)) or not c > 0:
-            raise UserError(where, f"key 'view_falloff.c_deg': expected a number > 0, got {c!r}")
-        if not isinstance(fall.get("a", 0.0), (int, float)):
-            raise UserError(where, f"key 'view_falloff.a': expected a number, got {fall.get('a')!r}")
-    if "per_channel" in fall:                    # R, G, B parameters: the shader's V is a vec3
-        from lut.calibration import read_view_falloff
-        read_view_falloff(fall, where)
+    """UserError unless the LUT's view falloff is one the shader knows (per channel too):
+    :func:`core.falloff.from_mapping`, the one validation."""
+    from_mapping(lut.view_falloff, where)
 
 
 def baselines_available() -> bool:

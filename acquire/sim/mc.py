@@ -23,7 +23,7 @@ Optical scaling: with lengths in mean free paths (1/sigma_t) the result depends 
 any sigma_t with the same optical radius.
 
 Sphere tally (:func:`simulate_sphere`): the outgoing radiance L(theta, phi, psi) for unit incident
-irradiance, in the units of :class:`acquire.sim.scatter.SphereRadiance` (E0 = 1):
+irradiance, in the units of :class:`core.radiance.SphereRadiance` (E0 = 1):
 
 - theta: angle between the exit point's outward normal and the direction to the light, 0..pi,
   uniform bins;

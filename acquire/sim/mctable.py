@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
-from acquire.sim.scatter import fresnel_transmittance
+from core.fresnel import fresnel_transmittance
 
 TABLE_DIR = Path(__file__).parent / "mc_tables"
 FORMAT = "cdrf-mc-tables/1"

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from acquire.sim.scatter import Medium
+from core.radiance import Medium
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,7 @@ class MediumSpec:
         return ss / st, st
 
     def scatter_medium(self) -> Medium:
-        """The same medium as :class:`acquire.sim.scatter.Medium` (for the dipole cross-check)."""
+        """The same medium as :class:`core.radiance.Medium` (for the dipole cross-check)."""
         return Medium(sigma_s_prime_per_mm=self.sigma_s_prime_per_mm, sigma_a_per_mm=self.sigma_a_per_mm,
                       eta=self.eta)
 

@@ -18,8 +18,10 @@ from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_ha
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
-from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere, sensor_defects
-from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
+from core.radiance import Medium, SphereRadiance
+from core.render import Specular, render_sphere
+from acquire.sim.render import Sensor, apply_conditions, expose, sensor_defects
+from acquire.sim.scatter import exitance_profile
 
 SIM_FILE = "simulation.json"
 PHYSICS = ("dipole", "mc")

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.optics import PinholeCamera
-from acquire.sim.scatter import (Medium, SphereRadiance, flat_exitance, fresnel_transmittance,
-                                 phi0_with_single_scatter, single_scatter)
+from core.fresnel import fresnel_transmittance
+from core.radiance import Medium, SphereRadiance, phi0_with_single_scatter, single_scatter
+from acquire.sim.scatter import flat_exitance
 
 
 def face_normal(turntable_deg: float) -> np.ndarray:

@@ -16,7 +16,7 @@ from acquire.sim import mc, mctable
 from acquire.sim.media import MEDIA, medium
 from acquire.sim.mctable import TABLE_DIR, load_radiance, read_tables
 from acquire.sim.rig import MC_TRUTH_RADII_MM, SIM_FILE, SimConfig, load_sim_config, make_sim_rig
-from acquire.sim.scatter import fresnel_transmittance
+from core.fresnel import fresnel_transmittance
 from tools import make_mc_tables
 
 
@@ -198,7 +198,8 @@ def test_wax_tables_follow_the_dipole_in_trend():
     0-30 % above the dipole at every radius (flat limit included), and the back lighter on
     smaller spheres in both.
     """
-    from acquire.sim.scatter import SphereRadiance, exitance_profile
+    from acquire.sim.scatter import exitance_profile
+    from core.radiance import SphereRadiance
 
     w = medium("wax").scatter_medium()
     th = np.radians(np.arange(2.0, 180.0, 4.0))

@@ -123,7 +123,7 @@ def test_summary_csv_and_lut_build_carry_the_tile(calibrated, tmp_path):
 def test_face_corners_and_inner_part_on_a_rendered_tile():
     from core.optics import PinholeCamera
     from acquire.sim.tile import face_corners_mm, render_tile, slab_model
-    from acquire.sim.scatter import Medium, SphereRadiance
+    from core.radiance import Medium, SphereRadiance
     from calibrate.tile import find_face, homography, inner_mask
 
     cam = PinholeCamera.from_sensor(width_px=640, height_px=456, sensor_width_mm=23.4, focal_length_mm=34.0)

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from acquire.sim.scatter import Medium, exitance_profile, flat_exitance
+from acquire.sim.scatter import exitance_profile, flat_exitance
+from core.radiance import Medium
 from lut.build import ProfileRow, anchor_eta_from, lut_function
 
 

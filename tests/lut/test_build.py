@@ -31,7 +31,8 @@ def _row(kappa, values, *, stderr=None, span=(0.0, 180.0), theta=THETA):
 @pytest.fixture(scope="module")
 def sim():
     """Gray phi = 0 profiles of the simulated wax at the 8 paper radii and at 9 radii in between."""
-    from acquire.sim.scatter import Medium, exitance_profile
+    from acquire.sim.scatter import exitance_profile
+    from core.radiance import Medium
 
     medium = Medium.from_lengths()
 
