@@ -16,6 +16,7 @@ import numpy as np
 
 from core import SOFTWARE
 from core.errors import UserError
+from core.falloff import PAPER_C_DEG
 from core.fileio import fsync_dir, write_json_atomic, write_text_atomic
 from calibrate.pipeline import CalibrationResult
 
@@ -35,7 +36,7 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
     vf.update(f.stderr)
     vf["rms_log"] = _r(f.rms_log, 5)
     vf["residual_by_phi"] = f.residual_by_phi
-    vf["paper_c_deg"] = 93.32
+    vf["paper_c_deg"] = PAPER_C_DEG
     if f.channels:                      # fitted per channel: how far apart, and the fits where used
         from calibrate.profiles import RGB, channel_spread_sigma
         vf["channel_spread_sigma"] = channel_spread_sigma(f)

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from markupsafe import Markup, escape
 
+from core.falloff import PAPER_C_DEG          # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
 from core.fileio import write_text_atomic
 from core.optics import angle_between, intersect_sphere
 from core.stats import MAD_SIGMA
@@ -41,7 +42,6 @@ from calibrate.profiles import view_falloff
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
 PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0: (9.53, 6.32),
                 30.0: (8.15, 5.41), 25.0: (6.62, 4.40), 20.0: (5.45, 3.63), 15.0: (3.92, 2.61)}
-PAPER_C_DEG = 93.32                      # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
 MASK_NAMES = ("measured", "filled", "extrapolated", "on the view model")   # lut.build: MASK_MEASURED, ...
 MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d", "#7fbf7b")
 ISO_THETA, ISO_PHI, SILHOUETTE_COLOUR, EDGE_COLOUR = "#ff9f1c", "#4cc9f0", "#ff2a2a", "#ffe600"

@@ -39,6 +39,7 @@ import math
 
 import numpy as np
 
+from core.falloff import PAPER_C_DEG  # noqa: F401 - the doctests' paper Gaussian
 from core.falloff import MODEL_NAMES, SHADER_PREFIXES, Falloff, float_literal, from_mapping
 from lut.io import sample_lut
 
@@ -280,7 +281,7 @@ def glsl_snippet(lut_meta, *, unit: str | None = None) -> str:
     --------
     >>> meta = {"width": 181, "height": 64, "u_axis": "theta", "theta_min_deg": 0.0,
     ...         "theta_max_deg": 180.0, "kappa_min_per_mm": 0.0, "kappa_max_per_mm": 0.07,
-    ...         "view_falloff": {"model": "gaussian", "c_deg": 93.32, "a": 0.0}}
+    ...         "view_falloff": {"model": "gaussian", "c_deg": PAPER_C_DEG, "a": 0.0}}
     >>> "vec3 cdrf_shade(sampler2D lut" in glsl_snippet(meta)
     True
     """

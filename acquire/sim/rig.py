@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
+from core.falloff import PAPER_C_DEG
 from core.fileio import write_json_atomic
 from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_half_angle_rad
 from acquire.rig import Rig
@@ -38,7 +39,7 @@ class SimConfig:
     diffusion_length_mm: tuple[float, float, float] = (12.0, 9.0, 7.0)
     eta: float = 1.44
     view_model: str = "fresnel"
-    view_c_deg: float = 93.32
+    view_c_deg: float = PAPER_C_DEG
     single_scatter: bool = True          # add first-order scattering (non-separable in theta, phi)
     phase_g: float = 0.5                 # its Henyey-Greenstein anisotropy
     distance_mm: float = 320.0
