@@ -377,8 +377,8 @@ def from_mapping(mapping, where: str, key: str = "view_falloff") -> Falloff:
         raise FalloffError(where, f"key '{pkey}': the none model has no parameters to differ per channel")
     if not isinstance(per, dict) or set(per) != set(CHANNELS):
         got = sorted(per) if isinstance(per, dict) else per
-        raise FalloffError(where, f"key '{pkey}': expected an object with R, G and B "
-                           f"(per_channel must map R, G and B to parameter objects), got {got!r}")
+        raise FalloffError(where, f"key '{pkey}': per_channel must map R, G and B to parameter objects, "
+                           f"got {got!r}")
     for ch in CHANNELS:
         if not isinstance(per[ch], dict):
             raise FalloffError(where, f"key '{pkey}.{ch}': expected an object of {model} parameters "

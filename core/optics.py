@@ -3,10 +3,17 @@
 Conventions (OpenCV): camera at the origin, x right, y down, z forward, millimetres. Images are
 ``(rows, cols)``; the centre of pixel ``[i, j]`` sits at image coordinates ``(x, y) = (j, i)``.
 The default principal point is the image centre ``((W - 1) / 2, (H - 1) / 2)``.
+
+Units: every point in the image is a pair named ``x``/``y`` (or ``..._xy``), x the column and y the
+row, in pixels; arrays of them end in ``(..., 2)`` ordered (x, y). Array indices are ``[row, col]``.
+Angles are radians, with the unit in the name where they are returned (``sphere_half_angle_rad``,
+:func:`angle_between` returns radians); degrees appear only at the edges, named ``_deg``
+(``Ellipse.angle_deg``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,7 +29,7 @@ class PinholeCamera:
     focal_px : float
         Focal length in pixels (square pixels).
     cx, cy : float
-        Principal point in pixels.
+        Principal point in pixels: x (column), y (row).
     distortion : tuple of float or None
         OpenCV distortion coefficients (k1, k2, p1, p2[, k3, ...]) in normalised coordinates;
         ``rays`` undistorts and ``project`` distorts with them (cv2.undistortPoints / projectPoints).
@@ -37,7 +44,9 @@ class PinholeCamera:
     @classmethod
     def from_sensor(cls, *, width_px: int, height_px: int, sensor_width_mm: float, focal_length_mm: float,
                     principal_point_px=None, distortion=None) -> "PinholeCamera":
-        """Intrinsics from the sensor width and focal length (pixel pitch = sensor width / columns)."""
+        """Intrinsics from the sensor width and focal length (pixel pitch = sensor width / columns).
+
+        ``principal_point_px``: (x, y) = (cx, cy), default the image centre."""
         if width_px < 2 or height_px < 2:
             raise ValueError(f"width_px, height_px: expected at least 2, got {width_px}x{height_px}")
         focal_px = focal_length_mm * width_px / sensor_width_mm
@@ -67,7 +76,7 @@ class PinholeCamera:
         return np.array([[self.focal_px, 0.0, self.cx], [0.0, self.focal_px, self.cy], [0.0, 0.0, 1.0]])
 
     def rays(self, x, y) -> np.ndarray:
-        """Unit view rays (..., 3) through image points ``x``, ``y`` (pixels)."""
+        """Unit view rays (..., 3) through image points ``x`` (column), ``y`` (row), in pixels."""
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         if self.distortion is None:
@@ -82,7 +91,7 @@ class PinholeCamera:
         return np.stack([nx * inv, ny * inv, inv], axis=-1)
 
     def project(self, points_mm) -> np.ndarray:
-        """Image coordinates (..., 2) of camera-frame points (..., 3), z > 0."""
+        """Image coordinates (..., 2), ordered (x, y) = (column, row), of camera-frame points (..., 3), z > 0."""
         p = np.asarray(points_mm, dtype=np.float64)
         if self.distortion is None:
             return np.stack([self.cx + self.focal_px * p[..., 0] / p[..., 2],
@@ -144,8 +153,17 @@ def sphere_conic(camera: PinholeCamera, centre_mm, radius_mm) -> np.ndarray:
     return a.T @ m @ a
 
 
-def conic_to_ellipse(q: np.ndarray) -> tuple[tuple[float, float], tuple[float, float], float]:
-    """Centre (x, y), semi-axes (major, minor) and the angle (degrees, of the major axis from +x) of a conic."""
+class Ellipse(NamedTuple):
+    """An image ellipse: a tuple ``(centre_xy_px, axes_px, angle_deg)``."""
+    centre_xy_px: tuple[float, float]       # (x, y) = (column, row)
+    axes_px: tuple[float, float]            # semi-axes (major, minor)
+    angle_deg: float                        # of the major axis from +x (towards +y), in [0, 180)
+
+
+def conic_to_ellipse(q: np.ndarray) -> Ellipse:
+    """Centre (x, y), semi-axes (major, minor) and the angle (degrees, of the major axis from +x) of a conic.
+
+    An :class:`Ellipse` (a plain tuple of the three, so ``centre, axes, angle = ...`` still reads it)."""
     q = np.asarray(q, dtype=np.float64)
     q = q / np.max(np.abs(q))
     a2 = q[:2, :2]
@@ -157,4 +175,4 @@ def conic_to_ellipse(q: np.ndarray) -> tuple[tuple[float, float], tuple[float, f
     axes = axes[order]
     major = v[:, order[0]]
     angle = float(np.degrees(np.arctan2(major[1], major[0]))) % 180.0
-    return (float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])), angle
+    return Ellipse((float(centre[0]), float(centre[1])), (float(axes[0]), float(axes[1])), angle)
