@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.fresnel import fresnel_polarized_reflectance
 from core.optics import angle_between
 from core.stats import MAD_SIGMA
 
@@ -52,11 +53,7 @@ class PolarizationCheck:
 
 def fresnel_polarization_leak(incidence_rad: float, eta: float) -> float:
     """Fraction of a specular reflection a lens-only analyzer passes when set to block s: Rp / (Rs + Rp)."""
-    c = math.cos(incidence_rad)
-    s = math.sin(incidence_rad)
-    ct = math.sqrt(max(1 - (s / eta) ** 2, 0.0))
-    rs = ((c - eta * ct) / (c + eta * ct)) ** 2
-    rp = ((eta * c - ct) / (eta * c + ct)) ** 2
+    rs, rp = fresnel_polarized_reflectance(incidence_rad, eta)
     return rp / (rs + rp) if rs + rp > 0 else 0.0
 
 

@@ -7,6 +7,8 @@ polarization check, the LUT builder's flat-limit anchor and the shaders' numpy r
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -32,3 +34,14 @@ def fresnel_transmittance(cos_i, eta: float) -> np.ndarray:
 def diffuse_fresnel_reflectance(eta: float) -> float:
     """F_dr, the diffuse Fresnel reflectance fit of Egan and Hilgeman used by Jensen et al. (2001)."""
     return -1.440 / eta ** 2 + 0.710 / eta + 0.668 + 0.0636 * eta
+
+
+def fresnel_polarized_reflectance(incidence_rad: float, eta: float) -> tuple[float, float]:
+    """(Rs, Rp): the reflectances of s- and p-polarised light from air at ``incidence_rad`` onto
+    index ``eta`` (scalars); their mean is :func:`fresnel_reflectance`. Rp = 0 at Brewster's angle."""
+    c = math.cos(incidence_rad)
+    s = math.sin(incidence_rad)
+    ct = math.sqrt(max(1 - (s / eta) ** 2, 0.0))
+    rs = ((c - eta * ct) / (c + eta * ct)) ** 2
+    rp = ((eta * c - ct) / (eta * c + ct)) ** 2
+    return rs, rp

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
+from core.falloff import FresnelFalloff
 from core.fresnel import fresnel_transmittance
 
 TABLE_DIR = Path(__file__).parent / "mc_tables"
@@ -91,8 +92,7 @@ class TabulatedRadiance:
 
     def view_factor(self, phi_rad) -> np.ndarray:
         """The exit transmittance T(phi) / T(0) (what the tabulated L / T is multiplied by)."""
-        phi = np.asarray(phi_rad, dtype=np.float64)
-        return fresnel_transmittance(np.cos(phi), self.eta) / fresnel_transmittance(1.0, self.eta)
+        return FresnelFalloff(eta=self.eta).evaluate(phi_rad)
 
     def profile_phi0(self, theta_rad) -> np.ndarray:
         """Truth L(theta, phi = 0) per channel (..., 3), linear between bin centres, flat beyond the end ones."""

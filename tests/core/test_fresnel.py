@@ -52,3 +52,12 @@ def test_numba_copies_agree(eta):
     # beyond the critical angle inside: total internal reflection
     cos_crit = math.sqrt(1 - 1 / eta ** 2)
     assert mc._fresnel_out(0.9 * cos_crit, eta) == (1.0, 0.0)
+
+
+@pytest.mark.parametrize("deg", [0.0, 20.0, 45.0, 70.0, 89.0])
+def test_polarized_components_average_to_the_unpolarised_law(deg):
+    from core.fresnel import fresnel_polarized_reflectance
+    rs, rp = fresnel_polarized_reflectance(math.radians(deg), 1.44)
+    assert 0.5 * (rs + rp) == pytest.approx(float(fresnel_reflectance(math.cos(math.radians(deg)), 1.44)), rel=1e-9)
+    assert rp <= rs
+    assert fresnel_polarized_reflectance(math.atan(1.44), 1.44)[1] == pytest.approx(0.0, abs=1e-12)
