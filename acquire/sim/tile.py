@@ -21,8 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.optics import PinholeCamera
+from core.errors import UserError
 from core.fresnel import fresnel_transmittance
+from core.optics import PinholeCamera
 from core.radiance import Medium, SphereRadiance, phi0_with_single_scatter, single_scatter
 from acquire.sim.scatter import flat_exitance
 
@@ -120,7 +121,6 @@ def place_tiles(session, config, cam: PinholeCamera, centres: dict) -> dict:
 
     The face must stay in the frame, 4 px clear, at every turntable angle of the tile's shots.
     """
-    from core.errors import UserError
 
     rng = np.random.default_rng([config.seed, 11])
     centres = dict(centres)
