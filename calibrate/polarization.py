@@ -32,6 +32,7 @@ import numpy as np
 from core.fresnel import fresnel_polarized_reflectance
 from core.optics import angle_between
 from core.stats import MAD_SIGMA
+from calibrate.color import chromaticity
 
 
 @dataclass(frozen=True)
@@ -78,8 +79,6 @@ def check_polarization(cross: np.ndarray, parallel: np.ndarray, xy: np.ndarray, 
         the light direction's error is ``sqrt(fit^2 + (2 normal_stderr_rad)^2)``. On the simulator it
         is the larger term for small spheres (a 0.15 px centre error of a 73 px outline: 0.2 deg).
     """
-    from calibrate.color import chromaticity
-
     finite_c = np.all(np.isfinite(cross), axis=1)
     ok = finite_c & np.all(np.isfinite(parallel), axis=1)
     clipped = finite_c & ~ok                 # clipped in every parallel exposure: in the highlight

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic
+from core.radiance import SphereRadiance
+from core.render import render_pixels
 from core.stats import MAD_SIGMA
 
 
@@ -413,9 +415,6 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     the dim limb then sits below the background, and the step's moment moves outwards).
     Returns (delta_direction (3,), delta_beta_rad).
     """
-    from core.radiance import SphereRadiance
-    from core.render import render_pixels
-
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")

@@ -267,7 +267,7 @@ class PerChannelFalloff(Falloff):
     """A model fitted to R, G and B on their own: ``shared`` the channel-averaged fit (the scalar
     keys of the mapping, what older readers use), ``rgb`` the three channels' (same model)."""
     shared: Falloff = NoFalloff()
-    rgb: tuple[Falloff, Falloff, Falloff] = ()
+    rgb: tuple[Falloff, ...] = ()
 
     @property
     def model(self) -> str:                         # type: ignore[override]

@@ -84,7 +84,7 @@ class PinholeCamera:
         else:
             import cv2
             pts = np.stack([x.ravel(), y.ravel()], axis=-1).reshape(-1, 1, 2)
-            und = cv2.undistortPointsIter(pts, self._k(), np.array(self.distortion), None, None,
+            und = cv2.undistortPointsIter(pts, self._k(), np.array(self.distortion), None, None,  # type: ignore[call-overload]
                                           (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
             nx, ny = und[:, 0, 0].reshape(x.shape), und[:, 0, 1].reshape(x.shape)
         inv = 1.0 / np.sqrt(nx * nx + ny * ny + 1.0)

@@ -12,6 +12,14 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
+from core.fileio import atomic_path
+from lut.curvature import vertex_areas
+from lut.io import read_lut
+from viewer.camera import direction_from_angles, orbit_camera
+from viewer.color import encode_srgb8
+from viewer.render import Renderer, create_offscreen_context, downsample
+from viewer.scene import check_view_falloff, load_scene, mode_luts
+from viewer.shading import MODES
 
 
 @dataclass(frozen=True)
@@ -41,7 +49,6 @@ class View:
 def camera_and_light(scene, view: View, *, width: int | None = None, height: int | None = None,
                      orbit_azimuth_rad: float | None = None):
     """The camera of ``view`` (at ``width x height``, default the view's) and the light in world space."""
-    from viewer.camera import direction_from_angles, orbit_camera
 
     cam = orbit_camera(scene.centre, scene.radius, width=width or view.width, height=height or view.height,
                        azimuth_rad=view.orbit_azimuth_rad if orbit_azimuth_rad is None else orbit_azimuth_rad,
@@ -51,7 +58,6 @@ def camera_and_light(scene, view: View, *, width: int | None = None, height: int
 
 def render_mode(renderer, scene, mode: str, view: View, *, orbit_azimuth_rad: float | None = None) -> np.ndarray:
     """Linear RGB ``(rows, cols, 3)`` of one mode, supersampled ``view.ssaa`` times per axis."""
-    from viewer.render import downsample
 
     s = int(view.ssaa)
     cam, light = camera_and_light(scene, view, width=view.width * s, height=view.height * s,
@@ -96,7 +102,6 @@ def write_png(path: Path, image: np.ndarray) -> Path:
     from PIL import Image
     from PIL.PngImagePlugin import PngInfo
 
-    from core.fileio import atomic_path
 
     path = Path(path)
     info = PngInfo()
@@ -118,7 +123,6 @@ def measured_range_of(measured, *, required: bool):
 
 def range_fractions(scene, scale_mm_per_unit: float, measured_range_per_mm) -> tuple[float, float]:
     """Fractions of the scene's area (vertex areas) below and above the measured curvature range."""
-    from lut.curvature import vertex_areas
 
     area = vertex_areas(scene.vertices.astype(np.float64), scene.faces)
     k = np.abs(scene.kappa_per_unit) / scale_mm_per_unit
@@ -163,11 +167,6 @@ def render_preview(source: str, *, out: str | Path, lut_path: str | Path | None 
     tile_done : callable(), optional
         Called after each mode of each frame is rendered (a progress hook).
     """
-    from lut.io import read_lut
-    from viewer.color import encode_srgb8
-    from viewer.render import Renderer, create_offscreen_context
-    from viewer.scene import check_view_falloff, load_scene, mode_luts
-    from viewer.shading import MODES
 
     if turntable < 1:
         raise UserError("--turntable", f"expected a frame count >= 1, got {turntable}")

@@ -14,6 +14,10 @@ import numpy as np
 
 from core.errors import UserError, did_you_mean
 from core.falloff import from_mapping
+from lut import mesh as meshlib
+from lut.baselines import baseline_lut
+from lut.curvature import cached_vertex_curvature, vertex_mean_curvature, vertex_normals
+from viewer.shading import MODES
 
 #: Built-in meshes (generated at run time, z up as lut.mesh makes them), sized in millimetres at
 #: 1 mm per unit so that their curvature spans a measured LUT's 0..0.07 /mm and beyond.
@@ -88,7 +92,6 @@ def scene_from_arrays(vertices, faces, kappa_per_unit, *, normals=None, name="me
     >>> s.normals[0].tolist(), s.radius > 0
     ([0.0, 0.0, 1.0], True)
     """
-    from lut.curvature import vertex_normals
 
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -141,8 +144,6 @@ def load_scene(source: str, *, up: str | None = None, curvature_method: str = "r
     UserError
         Unknown built-in, missing/empty/unreadable/huge file, NaN vertices (from ``lut.mesh.load_mesh``).
     """
-    from lut import mesh as meshlib
-    from lut.curvature import cached_vertex_curvature, vertex_mean_curvature
 
     name = builtin_name(source)
     t0 = time.perf_counter()
@@ -177,10 +178,7 @@ def check_view_falloff(lut, where: str) -> None:
 
 
 def baselines_available() -> bool:
-    try:
-        from lut.baselines import baseline_lut  # noqa: F401
-    except ImportError:
-        return False
+    """Whether the baseline modes can be shaded: ``lut.baselines`` ships with the package, so always."""
     return True
 
 
@@ -203,7 +201,6 @@ def mode_luts(modes, *, measured=None, scene_scale_mm_per_unit: float, kappa_max
     UserError
         A measured mode without a LUT, or a baseline mode where ``lut.baselines`` is missing.
     """
-    from viewer.shading import MODES
 
     out = {}
     for mode in modes:
@@ -214,11 +211,6 @@ def mode_luts(modes, *, measured=None, scene_scale_mm_per_unit: float, kappa_max
                 raise UserError("viewer", f"mode '{mode}' needs a measured LUT", hint="pass --lut calib/lut.exr")
             lut = measured if mode == "measured" else replace(measured, view_falloff={"model": "none"})
         else:
-            try:
-                from lut.baselines import baseline_lut
-            except ImportError:
-                raise UserError("viewer", f"mode '{mode}' needs lut.baselines, which this installation lacks",
-                                hint="choose measured, measured-nofalloff, lambert or curvature") from None
             params = dict(BASELINE_DEFAULTS.get(mode, {}))
             params.update((baseline_params or {}).get(mode, {}))
             try:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from lut.shaders import glsl_snippet, shade_reference
 from viewer.color import SRGB_DECODE_GLSL, srgb_to_linear
 from viewer.modes import GRID_DEFAULT, MODES, RANGE_COLOURS  # noqa: F401 - re-exported
 
@@ -79,7 +80,6 @@ void main() {
 
 def fragment_shader(mode: str, lut_meta: dict | None = None) -> str:
     """GLSL 3.30 fragment shader of ``mode``; LUT modes embed ``glsl_snippet(lut_meta)`` verbatim."""
-    from lut.shaders import glsl_snippet
 
     if mode not in MODES:
         raise ValueError(f"mode: unknown {mode!r}; choose one of {', '.join(MODES)}")
@@ -115,7 +115,6 @@ def shade_cpu(mode: str, n, l, v, kappa_per_unit, *, lut=None, gain=1.0, scene_s
     >>> shade_cpu("lambert", [[0, 0, 2.0]], [0.6, 0, 0.8], [[0, 0, 1.0]], [0.0]).tolist()
     [[0.8, 0.8, 0.8]]
     """
-    from lut.shaders import shade_reference
 
     n = np.asarray(n, dtype=np.float64)
     n = n / np.linalg.norm(n, axis=-1, keepdims=True)

@@ -11,6 +11,13 @@ import math
 import os
 
 from core.errors import UserError
+from lut.io import read_lut
+from viewer.camera import direction_from_angles, orbit_camera
+from viewer.color import SRGB_ENCODE_GLSL
+from viewer.preview import View, measured_range_of
+from viewer.render import Renderer
+from viewer.scene import baselines_available, check_view_falloff, load_scene, mode_luts
+from viewer.shading import MODES
 
 _DISPLAY_VERTEX = """
 #version 330
@@ -56,16 +63,12 @@ def run_window(source, *, lut_path=None, modes=("measured",), view=None, scene_s
     UserError
         No display, glfw missing, or no OpenGL 3.3 window; nothing is left open.
     """
-    from viewer.preview import View
-    from viewer.shading import MODES
 
     if not display_available():
         raise UserError("viewer", "no display for an interactive window (DISPLAY and WAYLAND_DISPLAY are unset)",
                         hint="render offscreen instead: --out preview.png")
     glfw = _import_glfw()
     view = view or View()
-    from lut.io import read_lut
-    from viewer.scene import baselines_available, check_view_falloff, load_scene, mode_luts
 
     measured = None
     if lut_path is not None:
@@ -78,7 +81,6 @@ def run_window(source, *, lut_path=None, modes=("measured",), view=None, scene_s
         if m.name not in all_modes and (measured is not None or not m.needs_measured) and \
                 (have_base or not m.uses_lut or m.needs_measured):
             all_modes.append(m.name)
-    from viewer.preview import measured_range_of
 
     measured_range = measured_range_of(measured, required="range" in modes)
     if measured_range is None and "range" in all_modes:           # offered only where the LUT has spheres
@@ -114,9 +116,6 @@ def _loop(glfw, window, scene, luts, modes, view, kappa_max, scale, title,
           measured_range=(0.0, 3.0e38)):  # pragma: no cover - needs a display
     import moderngl
 
-    from viewer.camera import direction_from_angles, orbit_camera
-    from viewer.color import SRGB_ENCODE_GLSL
-    from viewer.render import Renderer
 
     ctx = moderngl.create_context(require=330)
     renderer = Renderer(ctx, scene, luts, kappa_display_max_per_mm=kappa_max, scene_scale_mm_per_unit=scale,
