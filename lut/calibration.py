@@ -18,16 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError
-from core.falloff import MODELS, STATISTICS, from_mapping
+from core.falloff import from_mapping
 from lut.build import ProfileRow
 
 CALIB_FORMAT = "cdrf-calibration/1"
 CSV_COLUMNS = ("sphere_id", "radius_mm", "theta_deg", "radiance_corrected", "stderr", "state")
-#: Keys of a summary's view_falloff that describe the fit, not the model (left out of the LUT).
-FALLOFF_STATISTICS = STATISTICS
 CHANNEL_SETS = {"gray": ("gray",), "rgb": ("R", "G", "B")}
-#: The parameters of each view-falloff model (a non-number there is an error, not an extra key).
-FALLOFF_PARAMETERS = {name: cls.PARAMETERS for name, cls in MODELS.items()}
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,9 @@
 One GLSL source (:func:`glsl_snippet`) serves both the exported ``lut_sampler.glsl`` and the
 preview viewer; :func:`hlsl_snippet` is its line-by-line HLSL mirror, built from the same
 constants (:func:`shader_constants`). :func:`shade_reference` is the same formula in numpy, the
-reference the GPU is tested against.
+reference the GPU is tested against. The view falloff's constants, its ``cdrf_view_falloff`` body
+and its numpy mirror are the model's own (:mod:`core.falloff`, one type per model), and so is the
+check of a ``view_falloff`` mapping (:func:`core.falloff.from_mapping`).
 
 The lookup (docs/FORMATS.md section 7, docs/METHOD.md "Filling and the LUT"):
 
