@@ -1,4 +1,7 @@
-"""Subsurface scattering in a sphere lit by a collimated beam (core: pure numbers).
+"""Subsurface scattering in a sphere lit by a collimated beam: the dipole exitance M(theta) (pure numbers).
+
+What the camera then sees of it (the exit Fresnel law, single scattering) is
+:class:`core.radiance.SphereRadiance`; the Fresnel law itself is :mod:`core.fresnel`.
 
 The model is the classical dipole BSSRDF (Jensen, Marschner, Levoy, Hanrahan, SIGGRAPH 2001),
 applied on the sphere with the chord distance between entry and exit points:
