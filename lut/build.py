@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.falloff import FresnelFalloff
+from core.falloff import FresnelFalloff, PerChannelFalloff, from_mapping
 from core.splines import METHODS, canonical_method, interpolate, interpolation_weights
 from lut.io import Lut
 
@@ -365,11 +365,15 @@ def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: 
     return LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit)
 
 
-def anchor_eta_from(view_falloff: dict | None) -> float | None:
-    """The refractive index a fitted view model carries (the Fresnel models), for the flat anchor."""
-    if view_falloff and view_falloff.get("model") in ("fresnel", "fresnel-tilt") and "eta" in view_falloff:
-        return float(view_falloff["eta"])
-    return None
+def anchor_eta_from(view_falloff) -> float | None:
+    """The refractive index a fitted view model carries (the Fresnel models; per channel, the shared
+    fit's), for the flat anchor. ``view_falloff``: a mapping, a :class:`core.falloff.Falloff` or None."""
+    if not view_falloff:
+        return None
+    f = from_mapping(view_falloff, "view_falloff")
+    if isinstance(f, PerChannelFalloff):
+        f = f.shared
+    return float(f.eta) if isinstance(f, FresnelFalloff) else None
 
 
 def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kappa_min_per_mm: float = 0.0,

@@ -42,14 +42,11 @@ import math
 import numpy as np
 
 from core.falloff import PAPER_C_DEG  # noqa: F401 - the doctests' paper Gaussian
-from core.falloff import MODEL_NAMES, SHADER_PREFIXES, Falloff, float_literal, from_mapping
+from core.falloff import SHADER_PREFIXES, Falloff, float_literal, from_mapping
 from lut.io import sample_lut
 
-#: the view-falloff models the snippets know: :mod:`core.falloff`'s registry
-FALLOFF_MODELS = MODEL_NAMES
 #: The header's line on the image's row order (``lut.export.unity_hlsl`` replaces it for Unity).
 ROW_ORDER_NOTE = "//     // no sRGB decode, loaded without a vertical flip (EXR row 0 = kappa_min must be at v = 0)."
-FALLOFF_PREFIXES = SHADER_PREFIXES
 
 
 def _meta_dict(lut_meta) -> dict:
@@ -130,7 +127,7 @@ def _snippet(lut_meta, lang: str, unit: str | None = None) -> str:
     vec3 = "vec3" if glsl else "float3"
     # per channel, each falloff parameter is the vec3 of its R, G, B constants, and so is V
     per_channel = falloff.per_channel
-    vectors = [n[:-2] for n, _, _ in consts if per_channel and n.startswith(FALLOFF_PREFIXES) and n.endswith("_R")]
+    vectors = [n[:-2] for n, _, _ in consts if per_channel and n.startswith(SHADER_PREFIXES) and n.endswith("_R")]
     names = {n for n, _, _ in consts} | set(vectors)
     ftype = vec3 if per_channel else "float"
     tex, tex_args, fetch = (("sampler2D lut", "lut", "textureLod(lut, ") if glsl else
