@@ -15,7 +15,7 @@ from acquire.session import read_session
 from app.calibrate_job import build_products, write_products   # the command composes calibrate -> lut
 from calibrate.outputs import output_set
 from calibrate.pipeline import CalibrationOptions, calibrate_session, check_session
-from calibrate.profiles import describe_falloff
+from core.falloff import describe_falloff
 from calibrate.report import write_report
 from core.cliargs import Progress, add_json_flag, add_quiet_flag, add_version_flag, count_type, size_type
 from core.errors import UserError, run_cli

@@ -13,7 +13,7 @@ import math
 import sys
 from typing import Any
 
-from calibrate.profiles import describe_falloff
+from core.falloff import describe_falloff
 from core.cliargs import Progress, add_quiet_flag, add_version_flag, nonnegative, positive, size_type
 from core.errors import UserError, did_you_mean, run_cli
 from core.splines import ALIASES, METHODS

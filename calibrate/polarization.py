@@ -29,7 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.fresnel import fresnel_polarized_reflectance
 from core.optics import angle_between
+from core.stats import MAD_SIGMA
+from calibrate.color import chromaticity
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,7 @@ class PolarizationCheck:
 
 def fresnel_polarization_leak(incidence_rad: float, eta: float) -> float:
     """Fraction of a specular reflection a lens-only analyzer passes when set to block s: Rp / (Rs + Rp)."""
-    c = math.cos(incidence_rad)
-    s = math.sin(incidence_rad)
-    ct = math.sqrt(max(1 - (s / eta) ** 2, 0.0))
-    rs = ((c - eta * ct) / (c + eta * ct)) ** 2
-    rp = ((eta * c - ct) / (eta * c + ct)) ** 2
+    rs, rp = fresnel_polarized_reflectance(incidence_rad, eta)
     return rp / (rs + rp) if rs + rp > 0 else 0.0
 
 
@@ -80,8 +79,6 @@ def check_polarization(cross: np.ndarray, parallel: np.ndarray, xy: np.ndarray, 
         the light direction's error is ``sqrt(fit^2 + (2 normal_stderr_rad)^2)``. On the simulator it
         is the larger term for small spheres (a 0.15 px centre error of a 73 px outline: 0.2 deg).
     """
-    from calibrate.color import chromaticity
-
     finite_c = np.all(np.isfinite(cross), axis=1)
     ok = finite_c & np.all(np.isfinite(parallel), axis=1)
     clipped = finite_c & ~ok                 # clipped in every parallel exposure: in the highlight
@@ -92,7 +89,7 @@ def check_polarization(cross: np.ndarray, parallel: np.ndarray, xy: np.ndarray, 
     g_p = parallel.mean(axis=1)
     excess = g_p - g_c
     peak = float(np.percentile(excess, 99.9)) if excess.size else 0.0
-    noise = 1.4826 * float(np.median(np.abs(excess - np.median(excess)))) + 1e-300
+    noise = MAD_SIGMA * float(np.median(np.abs(excess - np.median(excess)))) + 1e-300
     if excess.size < 50 or peak < 10 * noise:
         raise ValueError(f"no specular highlight in the parallel shot (peak excess {peak:.3g}, noise {noise:.3g})")
     core = excess > 0.5 * peak

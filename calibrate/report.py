@@ -41,13 +41,14 @@ from pathlib import Path
 import numpy as np
 
 from core import SOFTWARE
+from core.falloff import PAPER_C_DEG          # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
 from core.fileio import write_text_atomic
+from core.stats import MAD_SIGMA
 from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma, view_falloff
 
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
 PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0: (9.53, 6.32),
                 30.0: (8.15, 5.41), 25.0: (6.62, 4.40), 20.0: (5.45, 3.63), 15.0: (3.92, 2.61)}
-PAPER_C_DEG = 93.32                      # paper section 3.3: y = a + exp(-phi^2 / c^2), a = 0
 MASK_NAMES = ("measured", "filled", "extrapolated", "on the view model")   # lut.build: MASK_MEASURED, ...
 MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d", "#7fbf7b")
 ISO_THETA, ISO_PHI, SILHOUETTE_COLOUR, EDGE_COLOUR = "#ff9f1c", "#4cc9f0", "#ff2a2a", "#ffe600"
@@ -220,7 +221,7 @@ def _sphere_figure(result, s):
             bg = crop[fin & (rr > 1.08 * max(ea, eb))]
             vmax = float(np.percentile(crop[inside], 99.5)) if inside.any() else 1.0
             vmax = vmax if vmax > 0 else 1.0
-            noise = float(1.4826 * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
+            noise = float(MAD_SIGMA * np.median(np.abs(bg - np.median(bg)))) if bg.size > 10 else 0.0
             vmin = min(max(2.0 * noise, vmax * 1e-4), vmax * 0.5)
             show = np.clip(np.where(fin, crop, vmin), vmin, vmax)
             ax.imshow(show, extent=ext, origin="upper", cmap="gray", norm=LogNorm(vmin=vmin, vmax=vmax),

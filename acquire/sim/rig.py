@@ -13,16 +13,19 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import UserError, did_you_mean
+from core.falloff import PAPER_C_DEG
 from core.fileio import write_json_atomic
 from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic, sphere_half_angle_rad
+from core.radiance import Medium, SphereRadiance
+from core.render import Specular, render_sphere
 from acquire.journal import read_journal
 from acquire.rig import Rig
 from acquire.session import Session
 from acquire.sim.dng import write_dng
 from acquire.sim.mctable import load_radiance
 from acquire.sim.media import MEDIA
-from acquire.sim.render import Sensor, Specular, apply_conditions, expose, render_sphere, sensor_defects
-from acquire.sim.scatter import Medium, SphereRadiance, exitance_profile
+from acquire.sim.render import Sensor, apply_conditions, expose, sensor_defects
+from acquire.sim.scatter import exitance_profile
 from acquire.sim.tile import place_tiles, render_world_tile, tile_truth
 
 SIM_FILE = "simulation.json"
@@ -40,7 +43,7 @@ class SimConfig:
     diffusion_length_mm: tuple[float, float, float] = (12.0, 9.0, 7.0)
     eta: float = 1.44
     view_model: str = "fresnel"
-    view_c_deg: float = 93.32
+    view_c_deg: float = PAPER_C_DEG
     single_scatter: bool = True          # add first-order scattering (non-separable in theta, phi)
     phase_g: float = 0.5                 # its Henyey-Greenstein anisotropy
     distance_mm: float = 320.0
