@@ -63,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
                                          "error against simulated truth; knot-aware is the paper's Catmull-Rom)")
     p.add_argument("--lut-size", type=size_type(min_width=2), default="181x64", metavar="WxH", help="LUT columns (theta) x rows (kappa)")
     p.add_argument("--kappa-max", type=float, default=0.07, metavar="PER_MM", help="LUT kappa range top (1/mm)")
+    p.add_argument("--material", action="store_true",
+                   help="fit the medium (dipole: reduced scattering and absorption per channel) to the rows, report "
+                        "it in summary.json, and fill the LUT above the most curved sphere (up to --kappa-max) "
+                        "from it instead of holding that sphere's row")
     p.add_argument("--phi-max", type=float, default=80.0, metavar="DEG",
                    help="ignore pixels seen more obliquely than this (default 80)")
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
@@ -146,7 +150,7 @@ def _run(args) -> int:
             result = calibrate_session(args.session, opts, progress=progress,
                                        sphere_done=lambda sphere_id, n: update(1))
         products = build_products(result, width=width, height=height, kappa_max_per_mm=args.kappa_max,
-                                  method=args.interpolation)
+                                  method=args.interpolation, material=args.material)
         if args.strict and result.warnings:
             raise UserError(str(args.session), f"{len(result.warnings)} warning(s) with --strict: "
                             f"{result.warnings[0]}")
@@ -157,6 +161,8 @@ def _run(args) -> int:
                 files.append(write_report(result, products.built, staging / "report.html"))
     files = [out / Path(f).relative_to(staging) for f in files]
     for w in result.warnings:
+        console.warn(w)
+    for w in (products.material.warnings if products.material is not None else ()):
         console.warn(w)
     if args.json:
         print(json.dumps(json.loads((out / "summary.json").read_text(encoding="utf-8")), indent=2))
@@ -176,7 +182,10 @@ def format_summary(result, products, files) -> str:
     lines.append(f"view falloff: {vf['model']} ({desc}), log rms {result.falloff.rms_log:.4f}")
     rep = products.built.report
     lines.append(f"LUT: {products.built.lut.width}x{products.built.lut.height}, {rep['method']} across kappa, "
-                 f"{rep['clamped_negative_cells']} cells clamped at 0, {rep['extrapolated_rows']} rows extrapolated")
+                 f"{rep['clamped_negative_cells']} cells clamped at 0, {rep['extrapolated_rows']} rows extrapolated"
+                 + (f" ({rep['material_rows']} from the fitted material)" if rep.get("material_rows") else ""))
+    if products.material is not None:
+        lines.append(products.material.describe())
     if result.warnings:
         lines.append(f"{len(result.warnings)} warning(s) (on stderr and in summary.json)")
     lines.append("written:")

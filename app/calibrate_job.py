@@ -9,9 +9,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from calibrate.material import fit_material
 from calibrate.outputs import write_summary
 from calibrate.pipeline import CalibrationResult
 from lut.build import DEFAULT_METHOD, BuiltLut, ProfileRow, anchor_eta_from, build_lut
+from lut.extend import extend_with_material
 from lut.writers import write_lut_files
 
 
@@ -19,6 +21,7 @@ from lut.writers import write_lut_files
 class Products:
     built: BuiltLut
     rows: list
+    material: object = None          # calibrate.material.MaterialFit with calibrate --material, else None
 
 
 def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
@@ -36,8 +39,20 @@ def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
     return rows
 
 
+def fit_rows_material(rows: list[ProfileRow], view_falloff: dict | None):
+    """The medium fitted to the rows (calibrate.material), eta from the Fresnel view fit where there is one."""
+    eta = anchor_eta_from(view_falloff) if view_falloff else None
+    return fit_material(rows, eta=eta, eta_source="from the Fresnel view fit" if eta is not None else None)
+
+
+def extend_products(built: BuiltLut, mat) -> BuiltLut:
+    """The LUT's rows above the most curved sphere from the fitted medium (lut.extend), when there are any."""
+    return extend_with_material(built, mat.delta_rows, description=f"the fitted material ({mat.model})")
+
+
 def build_products(result: CalibrationResult, *, width: int = 181, height: int = 64,
-                   kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD) -> Products:
+                   kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD, material: bool = False) -> Products:
+    """Rows, the LUT and, with ``material``, the fitted medium and the LUT above the spheres from it."""
     rows = profile_rows(result)
     vf = {k: v for k, v in result.falloff.params.items()}
     built = build_lut(rows, width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, method=method,
@@ -46,13 +61,20 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
     if getattr(result, "tiles", None):
         built.report["notes"].append(f"kappa = 0: measured on tile {', '.join(t.id for t in result.tiles)} "
                                      "(the flat limit is not derived from the spheres)")
-    return Products(built=built, rows=rows)
+    mat = None
+    if material:
+        mat = fit_rows_material(rows, vf)
+        built = extend_products(built, mat)
+        built.report["notes"].append(mat.describe())
+        built.report["notes"].extend(str(w) for w in mat.warnings)
+    return Products(built=built, rows=rows, material=mat)
 
 
 def write_products(result: CalibrationResult, products: Products, out_dir: Path, *, half: bool = False) -> list[Path]:
     """Write summary.json, profiles.csv, lut.exr + lut.json, lut_sigma.exr, lut_mask.png into ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    files = write_summary(result, out_dir, lut_report=products.built.report)
+    material = None if products.material is None else products.material.to_summary()
+    files = write_summary(result, out_dir, lut_report=products.built.report, material=material)
     files += write_lut_files(products.built, out_dir, half=half)
     return files

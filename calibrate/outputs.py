@@ -33,7 +33,7 @@ def _r(x, nd=4):
     return round(x, nd)
 
 
-def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -> dict:
+def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None, material: dict | None = None) -> dict:
     f = result.falloff
     vf = dict(f.params)
     vf.update(f.stderr)
@@ -91,6 +91,8 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None) -
         out["tiles"] = [tile_summary(t) for t in result.tiles]
     if lut_report:
         out["lut"] = lut_report
+    if material:                        # calibrate --material: the fitted medium (calibrate.material)
+        out["material"] = material
     return out
 
 
@@ -125,9 +127,10 @@ def profiles_csv(result: CalibrationResult) -> str:
     return buf.getvalue()
 
 
-def write_summary(result: CalibrationResult, out_dir: Path, *, lut_report: dict | None = None) -> list[Path]:
+def write_summary(result: CalibrationResult, out_dir: Path, *, lut_report: dict | None = None,
+                  material: dict | None = None) -> list[Path]:
     out_dir = Path(out_dir)
-    summary = summary_dict(result, lut_report=lut_report)
+    summary = summary_dict(result, lut_report=lut_report, material=material)
     text = profiles_csv(result)
     write_json_atomic(out_dir / "summary.json", summary)
     write_text_atomic(out_dir / "profiles.csv", text)

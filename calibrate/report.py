@@ -49,8 +49,8 @@ from calibrate.profiles import PER_CHANNEL_MIN_SIGMA, RGB, channel_spread_sigma,
 # Paper Table 1: radius_mm -> (apparent diameter alpha on the graph paper, cm; beta, deg)
 PAPER_TABLE1 = {50.0: (13.3, 8.79), 45.0: (12.3, 8.14), 40.0: (11.0, 7.29), 35.0: (9.53, 6.32),
                 30.0: (8.15, 5.41), 25.0: (6.62, 4.40), 20.0: (5.45, 3.63), 15.0: (3.92, 2.61)}
-MASK_NAMES = ("measured", "filled", "extrapolated", "on the view model")   # lut.build: MASK_MEASURED, ...
-MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d", "#7fbf7b")
+MASK_NAMES = ("measured", "filled", "extrapolated", "on the view model", "from the fitted material")  # lut.build: MASK_MEASURED, ...; lut.extend: 4
+MASK_COLOURS = ("#1b7837", "#f1a340", "#c51b7d", "#7fbf7b", "#5e3c99")
 ISO_THETA, ISO_PHI, SILHOUETTE_COLOUR, EDGE_COLOUR = "#ff9f1c", "#4cc9f0", "#ff2a2a", "#ffe600"
 CHANNEL_COLOURS = {"gray": "#222222", "R": "#d62728", "G": "#2ca02c", "B": "#1f77b4"}
 DPI = 90
@@ -612,10 +612,12 @@ def _lut_figure(result, built):
     cb.ax.tick_params(labelsize=7)
     axs[1].set_title("LUT, log scale", fontsize=9, y=1.0)
     mask = np.asarray(built.mask, dtype=np.int64)
-    axs[2].imshow(mask, cmap=ListedColormap(MASK_COLOURS), norm=BoundaryNorm([-0.5, 0.5, 1.5, 2.5, 3.5], 4), **kw)
+    n_states = 5 if np.any(mask == 4) else 4          # the material state only where a LUT has it
+    axs[2].imshow(mask, cmap=ListedColormap(MASK_COLOURS[:n_states]),
+                  norm=BoundaryNorm([i - 0.5 for i in range(n_states + 1)], n_states), **kw)
     total = max(mask.size, 1)
     axs[2].legend(handles=[Patch(color=c, label=f"{nm}: {100 * np.mean(mask == i):.0f} % of cells")
-                           for i, (nm, c) in enumerate(zip(MASK_NAMES, MASK_COLOURS))],
+                           for i, (nm, c) in enumerate(zip(MASK_NAMES[:n_states], MASK_COLOURS[:n_states]))],
                   fontsize=7, loc="lower center", framealpha=0.9)
     axs[2].set_title(f"mask ({total} cells)", fontsize=9, y=1.0)
     by_k = {round(1.0 / s.spec.radius_mm, 9): _mpl(s.spec.id) for s in result.spheres}

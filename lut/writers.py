@@ -20,6 +20,7 @@ import numpy as np
 from core import SOFTWARE
 from core.fileio import atomic_path, write_bytes_atomic, write_json_atomic
 from lut.build import MASK_EXTRAPOLATED, MASK_FILLED, MASK_MEASURED, MASK_VIEW_MODEL, BuiltLut
+from lut.extend import MASK_MATERIAL
 from lut.fits import ANALYTIC_FORMULA
 from lut.io import Lut, write_lut
 from lut.shaders import ROW_ORDER_NOTE
@@ -28,10 +29,11 @@ from lut.shaders import ROW_ORDER_NOTE
 # --------------------------------------------------------------------------- the files of a built LUT
 def write_mask_png(mask: np.ndarray, path: Path) -> Path:
     """``lut_mask.png``: 8-bit gray, 0 measured, 128 filled, 255 extrapolated, 64 measured only obliquely
-    (the value rests on the view model); same layout as the LUT."""
+    (the value rests on the view model), 192 from the fitted material (:mod:`lut.extend`); same layout
+    as the LUT."""
     import cv2
 
-    img = np.choose(mask, [0, 128, 255, 64]).astype(np.uint8)
+    img = np.choose(mask, [0, 128, 255, 64, 192]).astype(np.uint8)
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), img):
             raise OSError(f"{path}: cannot write PNG")
@@ -40,9 +42,9 @@ def write_mask_png(mask: np.ndarray, path: Path) -> Path:
 
 def mask_states(gray: np.ndarray) -> np.ndarray:
     """lut_mask.png's gray levels back to the states of :func:`write_mask_png`: 0 measured,
-    1 filled (128), 2 extrapolated (255), 3 measured only obliquely (64)."""
-    levels = np.array([0, 64, 128, 255])
-    states = np.array([MASK_MEASURED, MASK_VIEW_MODEL, MASK_FILLED, MASK_EXTRAPOLATED], dtype=np.uint8)
+    1 filled (128), 2 extrapolated (255), 3 measured only obliquely (64), 4 from the fitted material (192)."""
+    levels = np.array([0, 64, 128, 192, 255])
+    states = np.array([MASK_MEASURED, MASK_VIEW_MODEL, MASK_FILLED, MASK_MATERIAL, MASK_EXTRAPOLATED], dtype=np.uint8)
     nearest = np.abs(np.asarray(gray, dtype=np.int32)[..., None] - levels).argmin(axis=-1)
     return states[nearest]
 
@@ -195,7 +197,9 @@ def import_notes(lut: Lut, preset, *, files, analytic=None, burley=None, scene=N
              "(`cdrf_kappa_per_mm`, `CDRF_SCALE_MM_PER_UNIT`); pass it as the mesh gives it. "
              f"A 20 mm sphere has kappa = {1.0 / 20.0 * lut.scene_scale_mm_per_unit:g} per unit.",
              (f"- Measured spheres: kappa {min(lut.measured_kappa_per_mm):.4g}..{max(lut.measured_kappa_per_mm):.4g} "
-              "/mm; above, the LUT holds the most curved sphere's row (extrapolated)."
+              + ("/mm; above, the rows come from the material fitted to the spheres (lut_mask.png 192)."
+                 if lut.extra.get("above_spheres") == "material" else
+                 "/mm; above, the LUT holds the most curved sphere's row (extrapolated).")
               if lut.measured_kappa_per_mm else "- Measured spheres: none (a formula LUT)."),
              f"- View falloff: {_falloff_text(lut.view_falloff)} (the snippets' `cdrf_view_falloff`).", "",
              f"## Import settings ({preset.title})", "",

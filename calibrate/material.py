@@ -1,0 +1,395 @@
+"""Fit the homogeneous medium behind the calibrated rows (pure numbers): per channel the reduced
+scattering and absorption, from every measured phi = 0 profile at once.
+
+The forward model is **the dipole** (Jensen, Marschner, Levoy, Hanrahan 2001) integrated over the lit
+sphere with the chord distance, seen along the normal through the exit Fresnel law, plus the single
+scattering of the refracted beam (:func:`core.radiance.single_scatter`, anisotropy ``g`` fixed):
+the same physics as the dipole simulator (``acquire.sim.scatter``), written here again on a node grid
+fixed per radius so that a fit evaluates it in microseconds (the calibration may not import the
+simulator; tests check the two agree). It is an approximation of real transport: the Monte Carlo
+reference (``acquire.sim.mc``) differs from it by a few per cent near the terminator, which is why
+the fit reports its residual per row and its error on Monte Carlo media (docs/METHOD.md, "The
+material behind the LUT").
+
+Parameters, per channel c: the diffusion length ``ld_c = 1 / sigma_tr`` and the transport mean free
+path ``mfp_c = 1 / sigma_t'`` (log-parameterised, so both stay positive), and one global scale (the
+calibration's radiometric scale is unknown: one number for all channels, the rows' channels being
+on one white-balanced scale). ``sigma_t' = 1 / mfp``, ``sigma_a = 1 / (3 ld^2 sigma_t')``,
+``sigma_s' = sigma_t' - sigma_a``. The refractive index is fixed (the calibration's Fresnel view
+fit gives it; else :data:`DEFAULT_ETA`): at phi = 0 the rows hardly constrain it.
+
+Weights: each bin's ``stderr`` and ``model_stderr`` in quadrature; only measured bins count.
+Uncertainties: from the Jacobian at the solution, covariance (J^T J)^-1 scaled by the reduced
+chi^2 when it exceeds 1. Where the fit cannot explain the rows (a non-homogeneous material, a
+coating) it says so: a :class:`calibrate.warnings.QaWarning` per row whose relative RMS residual
+exceeds :data:`ROW_RESIDUAL_LIMIT`, and one when the reduced chi^2 exceeds :data:`CHI2_LIMIT`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibrate.warnings import QaWarning
+from core.fresnel import diffuse_fresnel_reflectance, fresnel_transmittance
+from core.radiance import Medium, single_scatter
+
+#: The refractive index when the calibration did not fit one (paraffin-like; stated in docs/METHOD.md).
+DEFAULT_ETA = 1.44
+#: The phase anisotropy of the single-scattering term (fixed: the phi = 0 rows do not constrain it).
+DEFAULT_G = 0.5
+#: A row whose relative RMS residual exceeds this is not explained by one homogeneous medium.
+ROW_RESIDUAL_LIMIT = 0.05
+#: A reduced chi^2 above this says the rows disagree with the model beyond their stated errors.
+CHI2_LIMIT = 10.0
+#: Bins below this fraction of their row's maximum are left out (deep shadow: noise and fill).
+MIN_FRACTION = 0.01
+CHANNEL_NAMES = {1: ("gray",), 3: ("R", "G", "B")}
+
+
+# --------------------------------------------------------------------------- the forward model
+def dipole_rd(s_mm, sigma_s_prime: float, sigma_a: float, eta: float) -> np.ndarray:
+    """Dipole diffuse reflectance profile R_d(s) (1/mm^2), Jensen et al. 2001 eq. 4."""
+    s = np.asarray(s_mm, dtype=np.float64)
+    st = sigma_s_prime + sigma_a
+    alpha = sigma_s_prime / st
+    s_tr = math.sqrt(3.0 * sigma_a * st)
+    fdr = diffuse_fresnel_reflectance(eta)
+    a = (1.0 + fdr) / (1.0 - fdr)
+    zr = 1.0 / st
+    zv = zr * (1.0 + 4.0 * a / 3.0)
+    dr = np.sqrt(s * s + zr * zr)
+    dv = np.sqrt(s * s + zv * zv)
+    return alpha / (4.0 * np.pi) * (zr * (s_tr * dr + 1.0) * np.exp(-s_tr * dr) / dr ** 3
+                                    + zv * (s_tr * dv + 1.0) * np.exp(-s_tr * dv) / dv ** 3)
+
+
+def _s_nodes(radius_mm: float, first_mm: float = 0.02, order: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes on [0, 2r], panels growing geometrically (x1.5) from ``first_mm``."""
+    edges = [0.0]
+    step = first_mm
+    while edges[-1] + step < 2.0 * radius_mm:
+        edges.append(edges[-1] + step)
+        step *= 1.5
+    edges.append(2.0 * radius_mm)
+    x, w = np.polynomial.legendre.leggauss(order)
+    nodes, weights = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        nodes.append(0.5 * (b - a) * x + 0.5 * (b + a))
+        weights.append(0.5 * (b - a) * w)
+    return np.concatenate(nodes), np.concatenate(weights)
+
+
+class SphereRowModel:
+    """The dipole sphere's phi = 0 row at fixed theta bins: radiance for unit collimated irradiance.
+
+    The ring irradiance J(theta, s) (the entry Fresnel law integrated over the azimuth) is computed
+    once per sphere; a medium then costs one matrix-vector product per channel.
+    """
+
+    def __init__(self, radius_mm: float, theta_deg, *, eta: float = DEFAULT_ETA, g: float = DEFAULT_G,
+                 single_scatter_term: bool = True, n_psi: int = 181):
+        if not radius_mm > 0:
+            raise ValueError(f"radius_mm: expected > 0, got {radius_mm}")
+        self.radius_mm = float(radius_mm)
+        self.theta_rad = np.radians(np.asarray(theta_deg, dtype=np.float64))
+        self.eta, self.g, self.single = float(eta), float(g), bool(single_scatter_term)
+        s, w = _s_nodes(self.radius_mm)
+        gamma = 2.0 * np.arcsin(np.clip(s / (2.0 * self.radius_mm), 0.0, 1.0))
+        psi = np.linspace(0.0, np.pi, n_psi)
+        wpsi = np.full(n_psi, np.pi / (n_psi - 1))
+        wpsi[[0, -1]] *= 0.5
+        t = self.theta_rad
+        cos_in = (np.cos(t)[:, None, None] * np.cos(gamma)[None, :, None]
+                  + np.sin(t)[:, None, None] * np.sin(gamma)[None, :, None] * np.cos(psi)[None, None, :])
+        # E(cos) = cos Ft(cos) for cos > 0, from a 4001-point table (within 1e-7 of the law; the
+        # law itself on 4 million points costs seconds)
+        grid = np.linspace(0.0, 1.0, 4001)
+        e = np.interp(cos_in, grid, grid * fresnel_transmittance(grid, self.eta), left=0.0, right=1.0)
+        self._j = 2.0 * (e @ wpsi) * (w * s)[None, :]            # (T, S): includes the quadrature weights
+        self._s = s
+        self._exit = fresnel_transmittance(1.0, self.eta) / np.pi
+        self._ss_geometry = np.zeros_like(t)
+        if self.single:
+            # at phi = 0 the single-scattering term is (sigma_s / sigma_t) times a geometry factor that
+            # depends on theta, eta and g only: tabulated once with an absorption-free medium
+            n = np.zeros(t.shape + (3,))
+            n[:, 2] = 1.0
+            l = np.stack([np.sin(t), np.zeros_like(t), np.cos(t)], axis=-1)
+            self._ss_geometry = single_scatter(n, l, n, Medium((1.0,) * 3, (0.0,) * 3, self.eta), self.g)[:, 0]
+
+    def row(self, sigma_s_prime: float, sigma_a: float) -> np.ndarray:
+        """L(theta, phi = 0) (T,) of one channel."""
+        out = self._exit * (self._j @ dipole_rd(self._s, sigma_s_prime, sigma_a, self.eta))
+        if self.single:
+            ss = sigma_s_prime / (1.0 - self.g)
+            out = out + ss / (ss + sigma_a) * self._ss_geometry
+        return out
+
+
+def coefficients(ld_mm: float, mfp_mm: float) -> tuple[float, float]:
+    """(sigma_s', sigma_a) per mm from the diffusion length 1/sigma_tr and transport mfp 1/sigma_t'."""
+    st = 1.0 / mfp_mm
+    sa = 1.0 / (3.0 * ld_mm * ld_mm * st)
+    return st - sa, sa
+
+
+# --------------------------------------------------------------------------- the fit
+@dataclass(frozen=True)
+class RowResidual:
+    kappa_per_mm: float
+    radius_mm: float
+    rel_rms: float          # sqrt(mean((model - value)^2) / mean(value^2)) over the bins used
+    chi2_per_bin: float
+    bins: int
+
+
+@dataclass(frozen=True)
+class MaterialFit:
+    """The fitted medium (module docstring). Per-channel tuples are (R, G, B) or (gray,)."""
+    channels: tuple[str, ...]
+    sigma_s_prime_per_mm: tuple[float, ...]
+    sigma_a_per_mm: tuple[float, ...]
+    sigma_s_prime_stderr: tuple[float, ...]
+    sigma_a_stderr: tuple[float, ...]
+    diffusion_length_mm: tuple[float, ...]
+    diffusion_length_stderr: tuple[float, ...]
+    transport_mfp_mm: tuple[float, ...]
+    transport_mfp_stderr: tuple[float, ...]
+    scale: float
+    scale_rel_stderr: float
+    eta: float
+    g: float
+    single_scatter: bool
+    chi2_reduced: float
+    bins: int
+    rows: tuple[RowResidual, ...]
+    covariance: np.ndarray = field(repr=False)   # of x = (log ld_c..., log mfp_c..., log scale)
+    fit_seconds: float = 0.0
+    warnings: tuple = ()
+    model: str = "dipole + single scattering"
+    eta_source: str = "fixed"
+
+    def x(self) -> np.ndarray:
+        return np.log(np.concatenate([self.diffusion_length_mm, self.transport_mfp_mm, [self.scale]]))
+
+    def predict(self, radius_mm: float, theta_deg, *, x: np.ndarray | None = None, scaled: bool = True) -> np.ndarray:
+        """The model's phi = 0 row (T, C) of a sphere of ``radius_mm`` (``scaled``: on the rows' scale)."""
+        x = self.x() if x is None else np.asarray(x, dtype=np.float64)
+        model = SphereRowModel(radius_mm, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
+        return _predict(model, x, len(self.channels), scaled=scaled)
+
+    def predict_sigma(self, radius_mm: float, theta_deg, *, step: float = 1e-4) -> np.ndarray:
+        """Standard uncertainty (T, C) of :meth:`predict` from the parameters' covariance (linearised)."""
+        model = SphereRowModel(radius_mm, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
+        x0 = self.x()
+        y0 = _predict(model, x0, len(self.channels))
+        jac = np.empty(y0.shape + (x0.size,))
+        for i in range(x0.size):
+            x1 = x0.copy()
+            x1[i] += step
+            jac[..., i] = (_predict(model, x1, len(self.channels)) - y0) / step
+        var = np.einsum("tci,ij,tcj->tc", jac, self.covariance, jac)
+        return np.sqrt(np.maximum(var, 0.0))
+
+    def delta_rows(self, kappa_per_mm, kappa_top_per_mm: float, theta_deg, *, step: float = 1e-4):
+        """The model's row at each kappa minus its row at ``kappa_top_per_mm`` (K, T, C) on the rows'
+        scale, and the standard uncertainty of that difference from the parameters' covariance
+        (linearised: the Jacobian of the difference, so what the two rows share cancels)."""
+        c = len(self.channels)
+        x0 = self.x()
+        top = SphereRowModel(1.0 / kappa_top_per_mm, theta_deg, eta=self.eta, g=self.g,
+                             single_scatter_term=self.single_scatter)
+        deltas, sigmas = [], []
+        for k in np.atleast_1d(np.asarray(kappa_per_mm, dtype=np.float64)):
+            model = SphereRowModel(1.0 / k, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
+
+            def diff(x):
+                return _predict(model, x, c) - _predict(top, x, c)
+            d0 = diff(x0)
+            jac = np.empty(d0.shape + (x0.size,))
+            for i in range(x0.size):
+                x1 = x0.copy()
+                x1[i] += step
+                jac[..., i] = (diff(x1) - d0) / step
+            deltas.append(d0)
+            sigmas.append(np.sqrt(np.maximum(np.einsum("tci,ij,tcj->tc", jac, self.covariance, jac), 0.0)))
+        return np.stack(deltas), np.stack(sigmas)
+
+    def describe(self) -> str:
+        """One line for the report and the console."""
+        def per(vals, errs, fmt):
+            return ", ".join(f"{v:{fmt}} +- {e:{fmt}}" for v, e in zip(vals, errs))
+        worst = max(self.rows, key=lambda r: r.rel_rms)
+        chans = "/".join(self.channels)
+        return (f"material ({self.model}, eta {self.eta:.3g} {self.eta_source}, g {self.g:g}): "
+                f"diffusion length {chans} {per(self.diffusion_length_mm, self.diffusion_length_stderr, '.3g')} mm, "
+                f"transport mfp {per(self.transport_mfp_mm, self.transport_mfp_stderr, '.3g')} mm; reduced chi^2 "
+                f"{self.chi2_reduced:.3g}, worst row {worst.radius_mm:g} mm at {100 * worst.rel_rms:.1f} % RMS")
+
+    def medium(self) -> Medium:
+        """As :class:`core.radiance.Medium` (gray repeated in R, G, B)."""
+        s = self.sigma_s_prime_per_mm * (3 if len(self.channels) == 1 else 1)
+        a = self.sigma_a_per_mm * (3 if len(self.channels) == 1 else 1)
+        return Medium(tuple(s), tuple(a), self.eta)
+
+    def to_summary(self) -> dict:
+        """summary.json's ``material`` (docs/FORMATS.md section 5)."""
+        def per(values, errs):
+            return {ch: {"value": float(v), "stderr": float(e)} for ch, v, e in zip(self.channels, values, errs)}
+        return {
+            "model": self.model, "eta": self.eta, "eta_source": self.eta_source, "g": self.g,
+            "sigma_s_prime_per_mm": per(self.sigma_s_prime_per_mm, self.sigma_s_prime_stderr),
+            "sigma_a_per_mm": per(self.sigma_a_per_mm, self.sigma_a_stderr),
+            "diffusion_length_mm": per(self.diffusion_length_mm, self.diffusion_length_stderr),
+            "transport_mfp_mm": per(self.transport_mfp_mm, self.transport_mfp_stderr),
+            "scale": self.scale, "scale_rel_stderr": self.scale_rel_stderr,
+            "chi2_reduced": self.chi2_reduced, "bins": self.bins,
+            "rows": [{"radius_mm": r.radius_mm, "rel_rms": r.rel_rms, "chi2_per_bin": r.chi2_per_bin, "bins": r.bins}
+                     for r in self.rows],
+            "fit_seconds": self.fit_seconds, "warnings": [str(w) for w in self.warnings],
+        }
+
+
+def _unpack(x: np.ndarray, c: int):
+    ld = np.exp(x[:c])
+    mfp = np.exp(x[c:2 * c])
+    return ld, mfp, float(np.exp(x[2 * c]))
+
+
+def _predict(model: SphereRowModel, x: np.ndarray, c: int, *, scaled: bool = True) -> np.ndarray:
+    ld, mfp, scale = _unpack(x, c)
+    cols = []
+    for k in range(c):
+        ssp, sa = coefficients(float(ld[k]), float(mfp[k]))
+        cols.append(model.row(ssp, sa))
+    out = np.stack(cols, axis=1)
+    return out * scale if scaled else out
+
+
+def _row_arrays(r):
+    theta = np.asarray(r.theta_deg, dtype=np.float64)
+    v = np.asarray(r.values, dtype=np.float64)
+    se = np.asarray(r.stderr, dtype=np.float64)
+    if getattr(r, "model_stderr", None) is not None:
+        se = np.sqrt(se ** 2 + np.asarray(r.model_stderr, dtype=np.float64) ** 2)
+    use = np.asarray(r.measured, bool)[:, None] & (v >= MIN_FRACTION * v.max(axis=0, keepdims=True))
+    return theta, v, se, use
+
+
+def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single_scatter_term: bool = True,
+                 start_ld_mm: float = 8.0, start_mfp_mm: float = 1.5, eta_source: str | None = None) -> MaterialFit:
+    """Fit the medium to profile rows (duck-typed :class:`lut.build.ProfileRow`: ``kappa_per_mm``,
+    ``theta_deg``, ``values`` (T, C), ``stderr``, ``measured``, optional ``model_stderr``).
+
+    Rows at kappa = 0 (a flat tile) are left out. Needs at least two spheres.
+
+    Raises
+    ------
+    ValueError
+        Fewer than two spheres, or rows of different channel counts.
+    """
+    from scipy.optimize import least_squares
+
+    t0 = time.perf_counter()
+    rows = [r for r in rows if r.kappa_per_mm > 0]
+    if len(rows) < 2:
+        raise ValueError(f"rows: the material fit needs at least 2 spheres, got {len(rows)}")
+    c = int(np.shape(rows[0].values)[1])
+    if any(np.shape(r.values)[1] != c for r in rows) or c not in CHANNEL_NAMES:
+        raise ValueError("rows: expected every row to hold the same 1 or 3 channels")
+    eta_given = eta
+    eta = DEFAULT_ETA if eta is None else float(eta)
+    data = []
+    for r in rows:
+        theta, v, se, use = _row_arrays(r)
+        floor = 1e-3 * float(np.max(v))                      # a zero stderr would weigh a bin infinitely
+        se = np.maximum(se, floor)
+        model = SphereRowModel(1.0 / r.kappa_per_mm, theta, eta=eta, g=g, single_scatter_term=single_scatter_term)
+        data.append((r, model, v, se, use))
+
+    def resid(x):
+        out = []
+        for _, model, v, se, use in data:
+            out.append(((_predict(model, x, c) - v) / se)[use])
+        return np.concatenate(out)
+
+    # start: the scale that matches the first guess in least squares
+    x0 = np.log(np.concatenate([[start_ld_mm] * c, [start_mfp_mm] * c, [1.0]]))
+    num = den = 0.0
+    for _, model, v, se, use in data:
+        p = _predict(model, x0, c)
+        num += float(np.sum((p * v / se ** 2)[use]))
+        den += float(np.sum((p * p / se ** 2)[use]))
+    x0[-1] = math.log(max(num / den, 1e-300))
+    lo = np.log(np.concatenate([[0.05] * c, [0.005] * c, [1e-12]]))
+    hi = np.log(np.concatenate([[1e4] * c, [1e3] * c, [1e12]]))
+    x0 = np.clip(x0, lo + 1e-9, hi - 1e-9)
+
+    def feasible(x):
+        ld, mfp, _ = _unpack(x, c)
+        return np.all(ld > mfp / math.sqrt(3.0) * 1.0001)      # sigma_a < sigma_t'
+
+    def resid_guarded(x):
+        if not feasible(x):
+            return np.full(sum(int(u.sum()) for *_, u in data), 1e6)
+        return resid(x)
+
+    sol = least_squares(resid_guarded, x0, bounds=(lo, hi), x_scale=1.0, method="trf", xtol=1e-10, ftol=1e-10)
+    x = sol.x
+    res = resid(x)
+    n = res.size
+    dof = max(n - x.size, 1)
+    chi2 = float(np.sum(res ** 2) / dof)
+    jac = sol.jac
+    try:
+        cov = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        cov = np.linalg.pinv(jac.T @ jac)
+    cov = cov * max(chi2, 1.0)
+    ld, mfp, scale = _unpack(x, c)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    ssp, sa, ssp_se, sa_se = [], [], [], []
+    for k in range(c):
+        # sigma_s' and sigma_a from (log ld, log mfp): the delta method with their 2x2 covariance
+        idx = [k, c + k]
+        sub = cov[np.ix_(idx, idx)]
+        s0, a0 = coefficients(float(ld[k]), float(mfp[k]))
+        # d/dlog ld, d/dlog mfp of sigma_a = mfp / (3 ld^2) and sigma_s' = 1/mfp - sigma_a
+        da = np.array([-2.0 * a0, a0])
+        ds = np.array([2.0 * a0, -1.0 / mfp[k] - a0])
+        ssp.append(s0)
+        sa.append(a0)
+        ssp_se.append(float(np.sqrt(max(ds @ sub @ ds, 0.0))))
+        sa_se.append(float(np.sqrt(max(da @ sub @ da, 0.0))))
+    rows_out, warns = [], []
+    for r, model, v, se, use in data:
+        p = _predict(model, x, c)
+        rel = float(np.sqrt(np.sum(((p - v) ** 2)[use]) / max(np.sum((v ** 2)[use]), 1e-300)))
+        chi = float(np.sum((((p - v) / se) ** 2)[use]) / max(int(use.sum()), 1))
+        rr = RowResidual(float(r.kappa_per_mm), 1.0 / float(r.kappa_per_mm), rel, chi, int(use.sum()))
+        rows_out.append(rr)
+        if rel > ROW_RESIDUAL_LIMIT:
+            warns.append(QaWarning(code="material_row_residual", value=rel, limit=ROW_RESIDUAL_LIMIT,
+                                   message=f"material fit: the {rr.radius_mm:g} mm sphere's row is {100 * rel:.1f} % "
+                                   f"RMS from the fitted homogeneous medium (limit {100 * ROW_RESIDUAL_LIMIT:g} %): "
+                                   "not one homogeneous material, a coating, or a calibration error"))
+    if chi2 > CHI2_LIMIT:
+        warns.append(QaWarning(code="material_chi2", value=chi2, limit=CHI2_LIMIT,
+                               message=f"material fit: reduced chi^2 {chi2:.3g} (limit {CHI2_LIMIT:g}): the rows "
+                               "differ from the dipole medium by more than their stated errors; the parameters' "
+                               f"uncertainties are scaled by sqrt({chi2:.3g})"))
+    names = CHANNEL_NAMES[c]
+    return MaterialFit(
+        channels=names, sigma_s_prime_per_mm=tuple(ssp), sigma_a_per_mm=tuple(sa),
+        sigma_s_prime_stderr=tuple(ssp_se), sigma_a_stderr=tuple(sa_se),
+        diffusion_length_mm=tuple(float(v) for v in ld), diffusion_length_stderr=tuple(float(ld[k] * sd[k]) for k in range(c)),
+        transport_mfp_mm=tuple(float(v) for v in mfp),
+        transport_mfp_stderr=tuple(float(mfp[k] * sd[c + k]) for k in range(c)),
+        scale=scale, scale_rel_stderr=float(sd[2 * c]), eta=eta, g=float(g), single_scatter=single_scatter_term,
+        chi2_reduced=chi2, bins=n, rows=tuple(rows_out), covariance=cov,
+        fit_seconds=time.perf_counter() - t0, warnings=tuple(warns),
+        model="dipole + single scattering" if single_scatter_term else "dipole",
+        eta_source=eta_source or ("given" if eta_given is not None else f"default {DEFAULT_ETA:g}"))

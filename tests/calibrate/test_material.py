@@ -1,0 +1,219 @@
+"""The material fit (calibrate.material) and the LUT above the spheres from it (lut.extend).
+
+Two truths: rows made by the fit's own forward model from known parameters (same-model truth: it
+shows the fit and its uncertainties are right, not that the dipole is), and the committed Monte
+Carlo tables (acquire/sim/mc_tables: independent transport), against which the dipole's error is
+measured and bounded as found (docs/METHOD.md, "The material behind the LUT").
+"""
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from calibrate.material import CHI2_LIMIT, ROW_RESIDUAL_LIMIT, SphereRowModel, fit_material
+
+WAX = dict(ld=(12.0, 9.0, 7.0), mfp=2.0)       # docs/METHOD.md's wax: acquire.sim.media "wax"
+
+
+def _wax_coefficients():
+    from acquire.sim.media import medium
+    m = medium("wax")
+    return np.array(m.sigma_s_prime_per_mm), np.array(m.sigma_a_per_mm)
+
+
+def _model_rows(radii, *, noise_rel=0.01, seed=0, scale=3.7, theta=np.linspace(1.0, 179.0, 90)):
+    ssp, sa = _wax_coefficients()
+    rng = np.random.default_rng(seed)
+    rows = []
+    for r in radii:
+        m = SphereRowModel(r, theta, eta=1.44, g=0.5)
+        v = scale * np.stack([m.row(ssp[c], sa[c]) for c in range(3)], axis=1)
+        se = noise_rel * v + 1e-4 * v.max()
+        rows.append(SimpleNamespace(kappa_per_mm=1.0 / r, theta_deg=theta, values=v + rng.normal(size=v.shape) * se,
+                                    stderr=se, measured=theta <= 150.0, model_stderr=None))
+    return rows
+
+
+def _mc_rows(medium: str, radii):
+    from acquire.sim.mctable import radius_key, read_tables, table_path
+    header, arrays = read_tables(table_path(medium))
+    n = header["bins"]["n_theta"]
+    theta = (np.arange(n) + 0.5) * 180.0 / n
+    rows = []
+    for r in radii:
+        k = radius_key(r)
+        v = np.stack([arrays[f"{k}_c{c}_phi0"] for c in range(3)], axis=1).astype(np.float64)
+        se = np.stack([arrays[f"{k}_c{c}_phi0_se"] for c in range(3)], axis=1).astype(np.float64)
+        rows.append(SimpleNamespace(kappa_per_mm=1.0 / r, theta_deg=theta, values=v, stderr=se,
+                                    measured=np.ones(n, bool), model_stderr=None))
+    return header, rows
+
+
+def _rel_rms(pred, truth):
+    """Per channel sqrt(mean((p - t)^2) / mean(t^2)) over the bins >= 1 % of the channel's maximum."""
+    sel = truth >= 0.01 * truth.max(axis=0)
+    return np.array([np.sqrt(np.mean((pred[:, c] - truth[:, c])[sel[:, c]] ** 2) / np.mean(truth[sel[:, c], c] ** 2))
+                     for c in range(truth.shape[1])])
+
+
+def test_forward_model_is_the_simulators_dipole():
+    """The fit's dipole (its own node grid, tabulated entry law) is the simulator's: within 1e-4 of the row's peak."""
+    from acquire.sim.media import medium
+    from acquire.sim.scatter import exitance_profile
+    from core.radiance import SphereRadiance
+
+    m = medium("wax").scatter_medium()
+    theta = np.linspace(1.0, 179.0, 90)
+    for r in (15.0, 50.0):
+        t, ex = exitance_profile(r, m)
+        ref = SphereRadiance(t, ex, m.eta, medium=m, g=0.5).profile_phi0(np.radians(theta))
+        mine = SphereRowModel(r, theta, eta=m.eta, g=0.5)
+        out = np.stack([mine.row(m.sigma_s_prime_per_mm[c], m.sigma_a_per_mm[c]) for c in range(3)], axis=1)
+        assert np.max(np.abs(out - ref) / ref.max(axis=0)) < 1e-4
+
+
+def test_same_model_truth_is_recovered_within_its_uncertainty():
+    """Same-model truth (the dipole's own rows, 1 % noise, 8 spheres 15-50 mm, an unknown scale): over 5 noise
+    draws, sigma_s' and sigma_a per channel lie within 2 stated sigma in >= 90 % of the 30 cases and within 4
+    in all; the reduced chi^2 is 0.6-1.4 and nothing is flagged."""
+    ssp, sa = _wax_coefficients()
+    z = []
+    for seed in range(5):
+        f = fit_material(_model_rows((15, 20, 25, 30, 35, 40, 45, 50), seed=seed), eta=1.44, g=0.5)
+        assert 0.6 < f.chi2_reduced < 1.4 and not f.warnings
+        z += list((np.array(f.sigma_s_prime_per_mm) - ssp) / np.array(f.sigma_s_prime_stderr))
+        z += list((np.array(f.sigma_a_per_mm) - sa) / np.array(f.sigma_a_stderr))
+        assert np.all(np.array(f.sigma_s_prime_stderr) / ssp < 0.05)       # informative: < 5 % at 1 % noise
+    z = np.abs(np.array(z))
+    assert np.mean(z < 2.0) >= 0.9 and np.all(z < 4.0), z
+
+
+def test_a_non_homogeneous_set_is_flagged_with_its_size():
+    """Small spheres of one medium, large of a much less absorbing one: the fit says it cannot explain them
+    (typed warnings with the residual and the limit)."""
+    a = _model_rows((15, 20, 25))
+    ssp, sa = _wax_coefficients()
+    theta = a[0].theta_deg
+    for r in (35, 40, 45, 50):
+        m = SphereRowModel(r, theta, eta=1.44, g=0.5)
+        v = 3.7 * np.stack([m.row(ssp[c], sa[c] / 6.0) for c in range(3)], axis=1)
+        a.append(SimpleNamespace(kappa_per_mm=1.0 / r, theta_deg=theta, values=v, stderr=0.01 * v + 1e-4 * v.max(),
+                                 measured=theta <= 150.0, model_stderr=None))
+    f = fit_material(a, eta=1.44, g=0.5)
+    codes = {w.code for w in f.warnings}
+    assert "material_chi2" in codes and "material_row_residual" in codes
+    w = next(w for w in f.warnings if w.code == "material_row_residual")
+    assert w.value > ROW_RESIDUAL_LIMIT and w.limit == ROW_RESIDUAL_LIMIT and "mm sphere" in str(w)
+
+
+@pytest.mark.parametrize("medium", ["wax", "skin1"])
+def test_monte_carlo_rows_outside_the_fit(medium):
+    """Independent physics: fit the dipole to the Monte Carlo rows of 20-50 mm spheres, predict 15 and 12 mm.
+
+    What is measured (and bounded here as found, not as the issue's 5 % target): the fitted dipole
+    cannot explain Monte Carlo rows to their errors (reduced chi^2 > CHI2_LIMIT, flagged); its own rows
+    at 15 / 12 mm are up to 15 / 21 % RMS off; anchored on the 20 mm row (what lut.extend does) its
+    change with curvature errs <= 9 / 15 %. The LUT's model-error term (lut.extend.MODEL_ERROR_TABLE)
+    covers the anchored error.
+    """
+    from lut.extend import model_error_rel
+
+    header, rows = _mc_rows(medium, (20, 25, 27, 30, 35, 40, 45, 50))
+    f = fit_material(rows, eta=header["eta"], g=header["g"])
+    assert f.chi2_reduced > CHI2_LIMIT and any(w.code == "material_chi2" for w in f.warnings)
+    _, held = _mc_rows(medium, (15, 12))
+    top = rows[0].values
+    theta = rows[0].theta_deg
+    d, _ = f.delta_rows([1 / 15, 1 / 12], 1 / 20, theta)
+    for (r, raw_limit, anchored_limit), truth, delta in zip(((15, 0.15, 0.09), (12, 0.22, 0.15)), held, d):
+        raw = _rel_rms(f.predict(r, theta), truth.values)
+        anchored = _rel_rms(np.maximum(top + delta, 0.0), truth.values)
+        assert np.all(raw < raw_limit), (r, raw)
+        assert np.all(anchored < anchored_limit), (r, anchored)
+        assert np.all(anchored <= model_error_rel(1.0 / r - 1.0 / 20) * 1.3), (r, anchored)
+
+
+def test_mask_png_round_trips_the_material_state(tmp_path):
+    import cv2
+
+    from lut.build import MASK_EXTRAPOLATED, MASK_FILLED, MASK_MEASURED, MASK_VIEW_MODEL
+    from lut.extend import MASK_MATERIAL
+    from lut.writers import mask_states, write_mask_png
+
+    mask = np.array([[MASK_MEASURED, MASK_FILLED, MASK_EXTRAPOLATED, MASK_VIEW_MODEL, MASK_MATERIAL]], np.uint8)
+    write_mask_png(mask, tmp_path / "m.png")
+    gray = cv2.imread(str(tmp_path / "m.png"), cv2.IMREAD_UNCHANGED)
+    assert gray.tolist() == [[0, 128, 255, 64, 192]]
+    assert np.array_equal(mask_states(gray), mask)
+
+
+@pytest.fixture(scope="module")
+def material_products(sample_calibration):
+    from app.calibrate_job import build_products
+    _, result = sample_calibration
+    return result, build_products(result), build_products(result, kappa_max_per_mm=0.3, material=True)
+
+
+def test_lut_above_the_spheres_from_the_material(material_products):
+    """calibrate --material on the sample session (dipole-simulated wax, transport mfp 2 mm): the LUT below the
+    most curved sphere is the default one bit for bit; above, the rows are continuous with it (the first within
+    2 % of the held row), marked 4, and carry more uncertainty than the held row, growing with kappa."""
+    from lut.extend import MASK_MATERIAL
+
+    _, plain, mat = material_products
+    b = mat.built
+    k = b.lut.kappa_centres_per_mm()
+    top = max(b.lut.measured_kappa_per_mm)
+    above = k > top
+    assert np.all(b.mask[above] == MASK_MATERIAL) and not np.any(b.mask[~above] == MASK_MATERIAL)
+    ref = __import__("lut.build", fromlist=["build_lut"])
+    again = ref.build_lut(mat.rows, kappa_max_per_mm=0.3, gray=True, view_falloff=plain.built.lut.view_falloff,
+                          anchor_eta=ref.anchor_eta_from(plain.built.lut.view_falloff),
+                          source=dict(plain.built.lut.source))
+    assert np.array_equal(b.lut.values[~above], again.lut.values[~above])
+    j = int(np.argmax(above))
+    held = again.lut.values[j].astype(float)          # the top sphere's row, as the default LUT holds it
+    strong = held > 0.05 * held.max()
+    theta = np.degrees(b.lut.theta_centres_rad())
+    d0, _ = mat.material.delta_rows([top + 1e-7], top, theta)
+    assert np.max(np.abs(d0)) < 1e-5 * np.max(mat.rows[-1].values)          # continuous at the top sphere
+    # and its slope in kappa there is the measured rows' own (the 20 -> 15 mm change per unit kappa), within 2x
+    slope_ext = np.median(((b.lut.values[j] - held) / (k[j] - top))[strong])
+    below = again.lut.values[k <= top]
+    slope_meas = np.median(((below[-1] - below[-6]) / (k[k <= top][-1] - k[k <= top][-6]))[strong])
+    assert 0.5 < slope_ext / slope_meas < 2.0, (slope_ext, slope_meas)
+    assert np.all(b.sigma[above] >= again.sigma[above] - 1e-7)
+    rel = (b.sigma[above].mean(axis=2) / np.maximum(b.lut.values[above].mean(axis=2), 1e-12))
+    assert np.median(rel[-1]) > np.median(rel[0])
+    assert b.report["material_rows"] == int(above.sum()) and "material" in b.report["uncertainty"]["by_mask"]
+    assert b.lut.extra["above_spheres"] == "material"
+    # the sample is the dipole simulator's wax (gray): a same-physics check of the fit through the whole pipeline
+    m = mat.material
+    assert abs(m.transport_mfp_mm[0] - WAX["mfp"]) < 3 * m.transport_mfp_stderr[0] + 0.1
+
+
+def test_default_products_are_unchanged(material_products):
+    """Without --material nothing is fitted and no cell is marked from the material."""
+    from lut.extend import MASK_MATERIAL
+
+    _, plain, _ = material_products
+    assert plain.material is None and not np.any(plain.built.mask == MASK_MATERIAL)
+    assert "above_spheres" not in plain.built.lut.extra and "material_rows" not in plain.built.report
+
+
+def test_summary_material_keys_are_documented(material_products, tmp_path):
+    from app.calibrate_job import write_products
+    from tests.test_formats_spec import named, section
+
+    result, _, mat = material_products
+    write_products(result, mat, tmp_path)
+    doc = json.loads((tmp_path / "summary.json").read_text())
+    m = doc["material"]
+    keys = set(m) | {k for r in m["rows"] for k in r} | set(m["sigma_s_prime_per_mm"]["gray"])
+    keys |= set(doc["lut"]) | set(doc["lut"]["uncertainty"]["terms"]) | set(doc["lut"]["uncertainty"]["by_mask"])
+    assert not sorted(keys - named(section(5)))
+    meta = json.loads((tmp_path / "lut.json").read_text())
+    assert meta["above_spheres"] == "material" and "above_spheres" in named(section(7))
