@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from calibrate.material import fit_material
+from core.errors import UserError
 from calibrate.outputs import write_summary
 from calibrate.pipeline import CalibrationResult
 from lut.build import DEFAULT_METHOD, BuiltLut, ProfileRow, anchor_eta_from, build_lut
@@ -63,7 +64,11 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
                                      "(the flat limit is not derived from the spheres)")
     mat = None
     if material:
-        mat = fit_rows_material(rows, vf)
+        try:
+            mat = fit_rows_material(rows, vf)
+        except ValueError as exc:
+            raise UserError(str(result.session.path), f"--material: {exc}",
+                            hint="photograph at least 2 spheres of different radii, or calibrate without --material") from None
         built = extend_products(built, mat)
         built.report["notes"].append(mat.describe())
         built.report["notes"].extend(str(w) for w in mat.warnings)

@@ -340,6 +340,8 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
     sol = least_squares(resid_guarded, x0, bounds=(lo, hi), x_scale=1.0, method="trf", xtol=1e-10, ftol=1e-10)
     x = sol.x
     res = resid(x)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(res)) and np.all(np.isfinite(sol.jac))):
+        raise ValueError("rows: the material fit did not converge to finite parameters")
     n = res.size
     dof = max(n - x.size, 1)
     chi2 = float(np.sum(res ** 2) / dof)

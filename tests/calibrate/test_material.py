@@ -133,7 +133,7 @@ def test_monte_carlo_rows_outside_the_fit(medium):
         anchored = _rel_rms(np.maximum(top + delta, 0.0), truth.values)
         assert np.all(raw < raw_limit), (r, raw)
         assert np.all(anchored < anchored_limit), (r, anchored)
-        assert np.all(anchored <= model_error_rel(1.0 / r - 1.0 / 20) * 1.3), (r, anchored)
+        assert np.all(anchored <= model_error_rel(1.0 / r - 1.0 / 20)), (r, anchored)
 
 
 def test_mask_png_round_trips_the_material_state(tmp_path):
