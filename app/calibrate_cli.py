@@ -185,7 +185,7 @@ def format_summary(result, products, files) -> str:
                  f"{rep['clamped_negative_cells']} cells clamped at 0, {rep['extrapolated_rows']} rows extrapolated"
                  + (f" ({rep['material_rows']} from the fitted material)" if rep.get("material_rows") else ""))
     if products.material is not None:
-        lines.append(products.material.describe())
+        lines += [products.material.medium.describe(), products.material.curvature.describe()]
     if result.warnings:
         lines.append(f"{len(result.warnings)} warning(s) (on stderr and in summary.json)")
     lines.append("written:")

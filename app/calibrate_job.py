@@ -22,7 +22,7 @@ from lut.writers import write_lut_files
 class Products:
     built: BuiltLut
     rows: list
-    material: object = None          # calibrate.material.MaterialFit with calibrate --material, else None
+    material: Material | None = None          # with calibrate --material
 
 
 def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
@@ -40,10 +40,26 @@ def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
     return rows
 
 
-def fit_rows_material(rows: list[ProfileRow], view_falloff: dict | None):
+def fit_rows_material(rows: list[ProfileRow], view_falloff: dict | None, *, mode: str = "global"):
     """The medium fitted to the rows (calibrate.material), eta from the Fresnel view fit where there is one."""
     eta = anchor_eta_from(view_falloff) if view_falloff else None
-    return fit_material(rows, eta=eta, eta_source="from the Fresnel view fit" if eta is not None else None)
+    return fit_material(rows, eta=eta, eta_source="from the Fresnel view fit" if eta is not None else None, mode=mode)
+
+
+@dataclass(frozen=True)
+class Material:
+    """calibrate --material: the medium fitted with one scale (``medium``: its absolute theta shape) and
+    with one scale per theta bin (``curvature``: how the rows change with curvature, which the LUT above
+    the spheres comes from; docs/METHOD.md)."""
+    medium: object
+    curvature: object
+
+    @property
+    def warnings(self) -> tuple:
+        return tuple(self.medium.warnings)
+
+    def to_summary(self) -> dict:
+        return {**self.medium.to_summary(), "curvature": self.curvature.to_summary()}
 
 
 def extend_products(built: BuiltLut, mat) -> BuiltLut:
@@ -65,12 +81,12 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
     mat = None
     if material:
         try:
-            mat = fit_rows_material(rows, vf)
+            mat = Material(fit_rows_material(rows, vf), fit_rows_material(rows, vf, mode="curvature"))
         except ValueError as exc:
             raise UserError(str(result.session.path), f"--material: {exc}",
                             hint="photograph at least 2 spheres of different radii, or calibrate without --material") from None
-        built = extend_products(built, mat)
-        built.report["notes"].append(mat.describe())
+        built = extend_products(built, mat.curvature)
+        built.report["notes"] += [mat.medium.describe(), mat.curvature.describe()]
         built.report["notes"].extend(str(w) for w in mat.warnings)
     return Products(built=built, rows=rows, material=mat)
 

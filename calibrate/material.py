@@ -171,6 +171,18 @@ class MaterialFit:
     warnings: tuple = ()
     model: str = "dipole + single scattering"
     eta_source: str = "fixed"
+    mode: str = "global"
+    theta_scale_deg: np.ndarray | None = field(default=None, repr=False)   # mode "curvature": the bins' theta
+    theta_scale: np.ndarray | None = field(default=None, repr=False)       # and their scale (U, C)
+
+    def shape_factor(self, theta_deg) -> np.ndarray:
+        """(T, C): 1 in mode "global"; in mode "curvature" the per-bin scale at theta (linear between
+        bins, the end bins' beyond them)."""
+        t = np.asarray(theta_deg, dtype=np.float64)
+        if self.theta_scale is None:
+            return np.ones((t.size, len(self.channels)))
+        return np.stack([np.interp(t, self.theta_scale_deg, self.theta_scale[:, k]) for k in range(len(self.channels))],
+                        axis=1)
 
     def x(self) -> np.ndarray:
         return np.log(np.concatenate([self.diffusion_length_mm, self.transport_mfp_mm, [self.scale]]))
@@ -179,7 +191,7 @@ class MaterialFit:
         """The model's phi = 0 row (T, C) of a sphere of ``radius_mm`` (``scaled``: on the rows' scale)."""
         x = self.x() if x is None else np.asarray(x, dtype=np.float64)
         model = SphereRowModel(radius_mm, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
-        return _predict(model, x, len(self.channels), scaled=scaled)
+        return _predict(model, x, len(self.channels), scaled=scaled) * (self.shape_factor(theta_deg) if scaled else 1.0)
 
     def predict_sigma(self, radius_mm: float, theta_deg, *, step: float = 1e-4) -> np.ndarray:
         """Standard uncertainty (T, C) of :meth:`predict` from the parameters' covariance (linearised)."""
@@ -192,7 +204,7 @@ class MaterialFit:
             x1[i] += step
             jac[..., i] = (_predict(model, x1, len(self.channels)) - y0) / step
         var = np.einsum("tci,ij,tcj->tc", jac, self.covariance, jac)
-        return np.sqrt(np.maximum(var, 0.0))
+        return np.sqrt(np.maximum(var, 0.0)) * self.shape_factor(theta_deg)
 
     def delta_rows(self, kappa_per_mm, kappa_top_per_mm: float, theta_deg, *, step: float = 1e-4):
         """The model's row at each kappa minus its row at ``kappa_top_per_mm`` (K, T, C) on the rows'
@@ -202,6 +214,7 @@ class MaterialFit:
         x0 = self.x()
         top = SphereRowModel(1.0 / kappa_top_per_mm, theta_deg, eta=self.eta, g=self.g,
                              single_scatter_term=self.single_scatter)
+        shape = self.shape_factor(theta_deg)         # mode "curvature": the per-bin scale (its own error left out)
         deltas, sigmas = [], []
         for k in np.atleast_1d(np.asarray(kappa_per_mm, dtype=np.float64)):
             model = SphereRowModel(1.0 / k, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
@@ -214,8 +227,8 @@ class MaterialFit:
                 x1 = x0.copy()
                 x1[i] += step
                 jac[..., i] = (diff(x1) - d0) / step
-            deltas.append(d0)
-            sigmas.append(np.sqrt(np.maximum(np.einsum("tci,ij,tcj->tc", jac, self.covariance, jac), 0.0)))
+            deltas.append(d0 * shape)
+            sigmas.append(np.sqrt(np.maximum(np.einsum("tci,ij,tcj->tc", jac, self.covariance, jac), 0.0)) * shape)
         return np.stack(deltas), np.stack(sigmas)
 
     def describe(self) -> str:
@@ -224,7 +237,7 @@ class MaterialFit:
             return ", ".join(f"{v:{fmt}} +- {e:{fmt}}" for v, e in zip(vals, errs))
         worst = max(self.rows, key=lambda r: r.rel_rms)
         chans = "/".join(self.channels)
-        return (f"material ({self.model}, eta {self.eta:.3g} {self.eta_source}, g {self.g:g}): "
+        return (f"material ({self.model}, {self.mode} fit, eta {self.eta:.3g} {self.eta_source}, g {self.g:g}): "
                 f"diffusion length {chans} {per(self.diffusion_length_mm, self.diffusion_length_stderr, '.3g')} mm, "
                 f"transport mfp {per(self.transport_mfp_mm, self.transport_mfp_stderr, '.3g')} mm; reduced chi^2 "
                 f"{self.chi2_reduced:.3g}, worst row {worst.radius_mm:g} mm at {100 * worst.rel_rms:.1f} % RMS")
@@ -240,7 +253,7 @@ class MaterialFit:
         def per(values, errs):
             return {ch: {"value": float(v), "stderr": float(e)} for ch, v, e in zip(self.channels, values, errs)}
         return {
-            "model": self.model, "eta": self.eta, "eta_source": self.eta_source, "g": self.g,
+            "model": self.model, "mode": self.mode, "eta": self.eta, "eta_source": self.eta_source, "g": self.g,
             "sigma_s_prime_per_mm": per(self.sigma_s_prime_per_mm, self.sigma_s_prime_stderr),
             "sigma_a_per_mm": per(self.sigma_a_per_mm, self.sigma_a_stderr),
             "diffusion_length_mm": per(self.diffusion_length_mm, self.diffusion_length_stderr),
@@ -280,11 +293,17 @@ def _row_arrays(r):
 
 
 def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single_scatter_term: bool = True,
-                 start_ld_mm: float = 8.0, start_mfp_mm: float = 1.5, eta_source: str | None = None) -> MaterialFit:
+                 start_ld_mm: float = 8.0, start_mfp_mm: float = 1.5, eta_source: str | None = None,
+                 mode: str = "global") -> MaterialFit:
     """Fit the medium to profile rows (duck-typed :class:`lut.build.ProfileRow`: ``kappa_per_mm``,
     ``theta_deg``, ``values`` (T, C), ``stderr``, ``measured``, optional ``model_stderr``).
 
     Rows at kappa = 0 (a flat tile) are left out. Needs at least two spheres.
+
+    ``mode``: ``"global"`` (one scale for every row and channel: the model's absolute theta shape is
+    fitted) or ``"curvature"`` (one scale per theta bin and channel, shared by all spheres and solved in
+    closed form for each trial medium: only how the rows change with curvature is fitted, the dipole's
+    error in the theta shape is absorbed; what the LUT above the spheres uses, docs/METHOD.md).
 
     Raises
     ------
@@ -300,26 +319,42 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
     c = int(np.shape(rows[0].values)[1])
     if any(np.shape(r.values)[1] != c for r in rows) or c not in CHANNEL_NAMES:
         raise ValueError("rows: expected every row to hold the same 1 or 3 channels")
+    if mode not in ("global", "curvature"):
+        raise ValueError(f"mode: expected 'global' or 'curvature', got {mode!r}")
+    per_bin = mode == "curvature"
     eta_given = eta
     eta = DEFAULT_ETA if eta is None else float(eta)
     data = []
+    keys = np.unique(np.concatenate([np.round(np.asarray(r.theta_deg, dtype=np.float64), 6) for r in rows]))
     for r in rows:
         theta, v, se, use = _row_arrays(r)
         floor = 1e-3 * float(np.max(v))                      # a zero stderr would weigh a bin infinitely
         se = np.maximum(se, floor)
         model = SphereRowModel(1.0 / r.kappa_per_mm, theta, eta=eta, g=g, single_scatter_term=single_scatter_term)
-        data.append((r, model, v, se, use))
+        data.append((r, model, v, se, use, np.searchsorted(keys, np.round(theta, 6))))
+
+    def bin_scale(x):
+        """The per-theta-bin scale (U, C) that best matches the rows for medium x (weighted least squares)."""
+        num = np.zeros((keys.size, c))
+        den = np.zeros((keys.size, c))
+        for _, model, v, se, use, idx in data:
+            p = _predict(model, x, c)
+            w = np.where(use, 1.0 / se ** 2, 0.0)
+            np.add.at(num, idx, w * p * v)
+            np.add.at(den, idx, w * p * p)
+        return np.where(den > 0, num / np.maximum(den, 1e-300), 0.0), den > 0
+
+    def predictions(x):
+        sc = bin_scale(x)[0] if per_bin else None
+        return [(_predict(model, x, c) * (sc[idx] if per_bin else 1.0)) for _, model, _, _, _, idx in data]
 
     def resid(x):
-        out = []
-        for _, model, v, se, use in data:
-            out.append(((_predict(model, x, c) - v) / se)[use])
-        return np.concatenate(out)
+        return np.concatenate([((p - v) / se)[use] for p, (_, _, v, se, use, _) in zip(predictions(x), data)])
 
     # start: the scale that matches the first guess in least squares
     x0 = np.log(np.concatenate([[start_ld_mm] * c, [start_mfp_mm] * c, [1.0]]))
     num = den = 0.0
-    for _, model, v, se, use in data:
+    for _, model, v, se, use, _ in data:
         p = _predict(model, x0, c)
         num += float(np.sum((p * v / se ** 2)[use]))
         den += float(np.sum((p * p / se ** 2)[use]))
@@ -332,25 +367,36 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         ld, mfp, _ = _unpack(x, c)
         return np.all(ld > mfp / math.sqrt(3.0) * 1.0001)      # sigma_a < sigma_t'
 
-    def resid_guarded(x):
+    n_free = x0.size - 1 if per_bin else x0.size          # per bin: the global scale is the bins' (fixed at 1)
+    if per_bin:
+        x0[-1] = 0.0
+
+    def full(xf):
+        return np.concatenate([xf, [0.0]]) if per_bin else xf
+
+    def resid_guarded(xf):
+        x = full(xf)
         if not feasible(x):
-            return np.full(sum(int(u.sum()) for *_, u in data), 1e6)
+            return np.full(sum(int(d[4].sum()) for d in data), 1e6)
         return resid(x)
 
-    sol = least_squares(resid_guarded, x0, bounds=(lo, hi), x_scale=1.0, method="trf", xtol=1e-10, ftol=1e-10)
-    x = sol.x
+    sol = least_squares(resid_guarded, x0[:n_free], bounds=(lo[:n_free], hi[:n_free]), x_scale=1.0, method="trf",
+                        xtol=1e-10, ftol=1e-10)
+    x = full(sol.x)
     res = resid(x)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(res)) and np.all(np.isfinite(sol.jac))):
         raise ValueError("rows: the material fit did not converge to finite parameters")
     n = res.size
-    dof = max(n - x.size, 1)
+    sc, defined = bin_scale(x)
+    dof = max(n - n_free - (int(defined.sum()) if per_bin else 0), 1)
     chi2 = float(np.sum(res ** 2) / dof)
-    jac = sol.jac
+    jac = sol.jac              # per bin: of the projected residual (variable projection), the reduced Jacobian
     try:
-        cov = np.linalg.inv(jac.T @ jac)
+        cov_f = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(jac.T @ jac)
-    cov = cov * max(chi2, 1.0)
+        cov_f = np.linalg.pinv(jac.T @ jac)
+    cov = np.zeros((x.size, x.size))
+    cov[:n_free, :n_free] = cov_f * max(chi2, 1.0)
     ld, mfp, scale = _unpack(x, c)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     ssp, sa, ssp_se, sa_se = [], [], [], []
@@ -367,8 +413,7 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         ssp_se.append(float(np.sqrt(max(ds @ sub @ ds, 0.0))))
         sa_se.append(float(np.sqrt(max(da @ sub @ da, 0.0))))
     rows_out, warns = [], []
-    for r, model, v, se, use in data:
-        p = _predict(model, x, c)
+    for p, (r, model, v, se, use, _) in zip(predictions(x), data):
         rel = float(np.sqrt(np.sum(((p - v) ** 2)[use]) / max(np.sum((v ** 2)[use]), 1e-300)))
         chi = float(np.sum((((p - v) / se) ** 2)[use]) / max(int(use.sum()), 1))
         rr = RowResidual(float(r.kappa_per_mm), 1.0 / float(r.kappa_per_mm), rel, chi, int(use.sum()))
@@ -394,4 +439,6 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         chi2_reduced=chi2, bins=n, rows=tuple(rows_out), covariance=cov,
         fit_seconds=time.perf_counter() - t0, warnings=tuple(warns),
         model="dipole + single scattering" if single_scatter_term else "dipole",
-        eta_source=eta_source or ("given" if eta_given is not None else f"default {DEFAULT_ETA:g}"))
+        eta_source=eta_source or ("given" if eta_given is not None else f"default {DEFAULT_ETA:g}"),
+        mode=mode, theta_scale_deg=keys[defined.any(axis=1)] if per_bin else None,
+        theta_scale=sc[defined.any(axis=1)] if per_bin else None)

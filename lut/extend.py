@@ -28,13 +28,13 @@ from lut.io import Lut
 
 #: lut_mask.png's state for cells that come from the fitted material (gray level 192).
 MASK_MATERIAL = 4
-#: The anchored extension's relative RMS error against Monte Carlo truth, as (kappa - kappa_top per
-#: mm, relative error) at 12, 10, 8 and 5 mm spheres above a 15 mm one: 1.25 x the worst channel of the
-#: wax fitted on 15-50 mm (7.2, 12.1, 20.3, 40.4 %; bench/bench_material.py), the margin so that every
-#: case the benchmark measures lies within it (wax_forward and skin1, fitted on 15-50 or 20-50 mm:
-#: at most 1.24 x the wax figure). Linear between the points; beyond the last, linear with the last
-#: segment's slope, capped at 1. Measured on three media with one g each: a statement about them.
-MODEL_ERROR_TABLE = ((0.0, 0.0), (0.0167, 0.09), (0.0333, 0.15), (0.0583, 0.25), (0.1333, 0.50))
+#: The anchored extension's relative RMS error against Monte Carlo truth (the material fitted in mode
+#: "curvature"), as (kappa - kappa_top per mm, relative error): 1.2 x the worst channel of the worst
+#: medium (wax, wax_forward, skin1) measured at that step by bench/bench_material.py -- 6.3 % (20 -> 15
+#: mm), 10.1 % (20 -> 12 mm), 13.5 % (15 -> 8 mm), 33.6 % (15 -> 5 mm). Linear between the points;
+#: beyond the last, linear with the last segment's slope, capped at 1. Measured on three media with one
+#: g each: a statement about them, not a bound for every material.
+MODEL_ERROR_TABLE = ((0.0, 0.0), (0.0167, 0.076), (0.0333, 0.121), (0.0583, 0.162), (0.1333, 0.403))
 
 
 def model_error_rel(dkappa_per_mm) -> np.ndarray:

@@ -110,29 +110,39 @@ def test_a_non_homogeneous_set_is_flagged_with_its_size():
 
 
 @pytest.mark.parametrize("medium", ["wax", "skin1"])
-def test_monte_carlo_rows_outside_the_fit(medium):
-    """Independent physics: fit the dipole to the Monte Carlo rows of 20-50 mm spheres, predict 15 and 12 mm.
+def test_monte_carlo_rows_outside_the_fit_global(medium):
+    """Independent physics: the dipole fitted (one global scale) to the Monte Carlo rows of 20-50 mm spheres.
 
-    What is measured (and bounded here as found, not as the issue's 5 % target): the fitted dipole
-    cannot explain Monte Carlo rows to their errors (reduced chi^2 > CHI2_LIMIT, flagged); its own rows
-    at 15 / 12 mm are up to 15 / 21 % RMS off; anchored on the 20 mm row (what lut.extend does) its
-    change with curvature errs <= 9 / 15 %. The LUT's model-error term (lut.extend.MODEL_ERROR_TABLE)
-    covers the anchored error.
+    Measured and bounded here as found (not the issue's 5 % target): it cannot explain Monte Carlo rows
+    to their errors (reduced chi^2 > CHI2_LIMIT, flagged), and its own rows at 15 / 12 mm are up to
+    15 / 22 % RMS off (worst channel; wax 14.2 / 20.9 %, skin1 8.6 / 12.8 %).
     """
-    from lut.extend import model_error_rel
-
     header, rows = _mc_rows(medium, (20, 25, 27, 30, 35, 40, 45, 50))
     f = fit_material(rows, eta=header["eta"], g=header["g"])
     assert f.chi2_reduced > CHI2_LIMIT and any(w.code == "material_chi2" for w in f.warnings)
     _, held = _mc_rows(medium, (15, 12))
-    top = rows[0].values
     theta = rows[0].theta_deg
-    d, _ = f.delta_rows([1 / 15, 1 / 12], 1 / 20, theta)
-    for (r, raw_limit, anchored_limit), truth, delta in zip(((15, 0.15, 0.09), (12, 0.22, 0.15)), held, d):
+    for (r, limit), truth in zip(((15, 0.15), (12, 0.22)), held):
         raw = _rel_rms(f.predict(r, theta), truth.values)
+        assert np.all(raw < limit), (r, raw)
+
+
+def test_monte_carlo_rows_outside_the_fit_curvature():
+    """Independent physics, the LUT's way: the wax's MC rows of 20-50 mm, fitted in mode "curvature" (one scale
+    per theta bin), the 20 mm row plus the fitted change predicts 15 / 12 mm within 5 / 9 % RMS (worst channel;
+    measured 3.5 / 7.2 %), better than holding the 20 mm row (7.4 / 15.9 %), and within the LUT's stated model
+    error (lut.extend.MODEL_ERROR_TABLE)."""
+    from lut.extend import model_error_rel
+
+    header, rows = _mc_rows("wax", (20, 25, 27, 30, 35, 40, 45, 50))
+    f = fit_material(rows, eta=header["eta"], g=header["g"], mode="curvature")
+    _, held = _mc_rows("wax", (15, 12))
+    top, theta = rows[0].values, rows[0].theta_deg
+    d, _ = f.delta_rows([1 / 15, 1 / 12], 1 / 20, theta)
+    for (r, limit), truth, delta in zip(((15, 0.05), (12, 0.09)), held, d):
         anchored = _rel_rms(np.maximum(top + delta, 0.0), truth.values)
-        assert np.all(raw < raw_limit), (r, raw)
-        assert np.all(anchored < anchored_limit), (r, anchored)
+        clamp = _rel_rms(top, truth.values)
+        assert np.all(anchored < limit) and np.all(anchored < clamp), (r, anchored, clamp)
         assert np.all(anchored <= model_error_rel(1.0 / r - 1.0 / 20)), (r, anchored)
 
 
@@ -178,7 +188,7 @@ def test_lut_above_the_spheres_from_the_material(material_products):
     held = again.lut.values[j].astype(float)          # the top sphere's row, as the default LUT holds it
     strong = held > 0.05 * held.max()
     theta = np.degrees(b.lut.theta_centres_rad())
-    d0, _ = mat.material.delta_rows([top + 1e-7], top, theta)
+    d0, _ = mat.material.curvature.delta_rows([top + 1e-7], top, theta)
     assert np.max(np.abs(d0)) < 1e-5 * np.max(mat.rows[-1].values)          # continuous at the top sphere
     # and its slope in kappa there is the measured rows' own (the 20 -> 15 mm change per unit kappa), within 2x
     slope_ext = np.median(((b.lut.values[j] - held) / (k[j] - top))[strong])
@@ -191,7 +201,7 @@ def test_lut_above_the_spheres_from_the_material(material_products):
     assert b.report["material_rows"] == int(above.sum()) and "material" in b.report["uncertainty"]["by_mask"]
     assert b.lut.extra["above_spheres"] == "material"
     # the sample is the dipole simulator's wax (gray): a same-physics check of the fit through the whole pipeline
-    m = mat.material
+    m = mat.material.medium
     assert abs(m.transport_mfp_mm[0] - WAX["mfp"]) < 3 * m.transport_mfp_stderr[0] + 0.1
 
 
@@ -212,7 +222,7 @@ def test_summary_material_keys_are_documented(material_products, tmp_path):
     write_products(result, mat, tmp_path)
     doc = json.loads((tmp_path / "summary.json").read_text())
     m = doc["material"]
-    keys = set(m) | {k for r in m["rows"] for k in r} | set(m["sigma_s_prime_per_mm"]["gray"])
+    keys = set(m) | set(m["curvature"]) | {k for r in m["rows"] for k in r} | set(m["sigma_s_prime_per_mm"]["gray"])
     keys |= set(doc["lut"]) | set(doc["lut"]["uncertainty"]["terms"]) | set(doc["lut"]["uncertainty"]["by_mask"])
     assert not sorted(keys - named(section(5)))
     meta = json.loads((tmp_path / "lut.json").read_text())
