@@ -11,7 +11,8 @@
    of the channel's maximum) for: the fitted dipole's own row (``raw``), the LUT's extension
    (``anchored``: the top sphere's row plus the fitted dipole's change from it, lut.extend), and
    today's LUT above the spheres (``clamp``: the top sphere's row held), and lut.extend's stated
-   model error (``stated``). The 10, 8 and 5 mm tables are not committed: they are made once into
+   model error (``stated``). ``anchored``: with the fit of mode "global" (one scale); ``LUT``: mode
+   "curvature" (one scale per theta bin), what calibrate --material's LUT uses. The 10, 8 and 5 mm tables are not committed: they are made once into
    ``bench/out/mc_small/`` by tools/make_mc_tables.py (100 000 photons; ~1 min), or left out with
    --no-generate. The fitted parameters against the medium's are printed too (the dipole's
    parameters are effective ones: on MC rows they need not be the simulated ones).
@@ -40,7 +41,7 @@ def rel_rms(pred, truth) -> np.ndarray:
                      for c in range(truth.shape[1])])
 
 
-def same_model(draws: int = 10) -> dict:
+def same_model(draws: int = 10, mode: str = "global") -> dict:
     from acquire.sim.media import medium
     from calibrate.material import SphereRowModel, fit_material
 
@@ -58,7 +59,7 @@ def same_model(draws: int = 10) -> dict:
             rows.append(SimpleNamespace(kappa_per_mm=1.0 / r, theta_deg=theta, values=v + rng.normal(size=v.shape) * se,
                                         stderr=se, measured=theta <= 150.0, model_stderr=None))
         t0 = time.perf_counter()
-        f = fit_material(rows, eta=1.44, g=0.5)
+        f = fit_material(rows, eta=1.44, g=0.5, mode=mode)
         times.append(time.perf_counter() - t0)
         fs, fa = np.array(f.sigma_s_prime_per_mm), np.array(f.sigma_a_per_mm)
         errs.append(np.concatenate([np.abs(fs / ssp - 1), np.abs(fa / sa - 1)]))
@@ -96,6 +97,9 @@ def mc_case(medium: str, header, rows: dict, fit_radii, predict_radii) -> dict:
     t0 = time.perf_counter()
     f = fit_material(fit, eta=header["eta"], g=header["g"])
     seconds = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fc = fit_material(fit, eta=header["eta"], g=header["g"], mode="curvature")
+    seconds_c = time.perf_counter() - t0
     r_top = min(fit_radii)
     top = rows[r_top].values
     theta = rows[r_top].theta_deg
@@ -105,11 +109,15 @@ def mc_case(medium: str, header, rows: dict, fit_radii, predict_radii) -> dict:
             continue
         truth = rows[r].values
         d, _ = f.delta_rows([1.0 / r], 1.0 / r_top, theta)
+        dc, _ = fc.delta_rows([1.0 / r], 1.0 / r_top, theta)
         preds[r] = {"raw": float(rel_rms(f.predict(r, theta), truth).max()),
                     "anchored": float(rel_rms(np.maximum(top + d[0], 0.0), truth).max()),
+                    "curvature": float(rel_rms(np.maximum(top + dc[0], 0.0), truth).max()),
                     "clamp": float(rel_rms(top, truth).max()),
                     "stated": float(model_error_rel(1.0 / r - 1.0 / r_top))}
-    return {"fit_s": seconds, "chi2": f.chi2_reduced, "worst_row_rel": max(x.rel_rms for x in f.rows),
+    return {"fit_s": seconds, "fit_curvature_s": seconds_c, "chi2_curvature": fc.chi2_reduced,
+            "ld_curvature_mm": list(fc.diffusion_length_mm), "mfp_curvature_mm": list(fc.transport_mfp_mm),
+            "chi2": f.chi2_reduced, "worst_row_rel": max(x.rel_rms for x in f.rows),
             "ld_mm": list(f.diffusion_length_mm), "mfp_mm": list(f.transport_mfp_mm),
             "ssp": list(f.sigma_s_prime_per_mm), "sa": list(f.sigma_a_per_mm),
             "truth_ssp": header["sigma_s_prime_per_mm"], "truth_sa": header["sigma_a_per_mm"], "predicted": preds}
@@ -134,18 +142,22 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     media = [m for m in args.media.split(",") if m]
     bc.print_header("bench_material: the material fit and the LUT above the spheres")
-    sm = same_model()
-    print("\n1. same-model truth (the dipole's own rows, 1 % noise, 8 spheres 15-50 mm, "
-          f"{sm['draws']} draws): fit {sm['fit_s_median']:.2f} s (median); sigma_s', sigma_a error median "
-          f"{100 * sm['err_rel_median']:.2f} %, max {100 * sm['err_rel_max']:.2f} %; truth within 2 stated sigma in "
-          f"{100 * sm['within_2_sigma']:.0f} % of cases (max |z| {sm['z_max']:.2f})")
+    print("\n1. same-model truth (the dipole's own rows, 1 % noise, 8 spheres 15-50 mm, 10 draws)")
+    sm = {}
+    for mode in ("global", "curvature"):
+        sm[mode] = r = same_model(mode=mode)
+        print(f"  mode {mode:<10} fit {r['fit_s_median']:.2f} s (median); sigma_s', sigma_a error median "
+              f"{100 * r['err_rel_median']:.2f} %, max {100 * r['err_rel_max']:.2f} %; truth within 2 stated sigma in "
+              f"{100 * r['within_2_sigma']:.0f} % of {6 * r['draws']} cases (max |z| {r['z_max']:.2f})")
     small = bc.out_dir() / "mc_small"
     if not args.no_generate:
         make_small_tables(media, small)
     out = {"same_model": sm, "mc": {}}
     print("\n2. Monte Carlo truth: relative RMS of the worst channel at radii outside the fit")
-    print(f"  {'medium':<12}{'fit on':<10}{'fit s':>6}{'chi2':>7}{'worst row':>10}   {'r mm':>5}"
-          f"{'raw':>8}{'anchored':>10}{'clamp':>8}{'stated':>8}")
+    print(f"  {'medium':<12}{'fit on':<10}{'fit s':>12}{'chi2':>12}{'worst row':>10}   {'r mm':>5}"
+          f"{'raw':>8}{'anchored':>10}{'LUT':>8}{'clamp':>8}{'stated':>8}")
+    print(f"  {'':<22}{'glob/curv':>12}{'glob/curv':>12}{'(glob)':>10}   {'':>5}{'(glob)':>8}{'(glob)':>10}"
+          f"{'(curv)':>8}{'(today)':>8}{'(LUT)':>8}")
     for m in media:
         header, rows = mc_rows(m, [None, small])
         if header is None:
@@ -157,12 +169,16 @@ def main(argv=None) -> int:
             out["mc"][f"{m}/{label}"] = res
             first = True
             for r, p in res["predicted"].items():
-                lead = (f"  {m:<12}{label:<10}{res['fit_s']:>6.2f}{res['chi2']:>7.1f}{100 * res['worst_row_rel']:>9.1f}%"
-                        if first else " " * 45)
-                print(f"{lead}   {r:>5g}{100 * p['raw']:>7.1f}%{100 * p['anchored']:>9.1f}%{100 * p['clamp']:>7.1f}%"
-                      f"{100 * p['stated']:>7.1f}%")
+                times = f"{res['fit_s']:.2f}/{res['fit_curvature_s']:.2f}"
+                chis = f"{res['chi2']:.0f}/{res['chi2_curvature']:.0f}"
+                lead = (f"  {m:<12}{label:<10}{times:>12}{chis:>12}{100 * res['worst_row_rel']:>9.1f}%"
+                        if first else " " * 57)
+                print(f"{lead}   {r:>5g}{100 * p['raw']:>7.1f}%{100 * p['anchored']:>9.1f}%{100 * p['curvature']:>7.1f}%"
+                      f"{100 * p['clamp']:>7.1f}%{100 * p['stated']:>7.1f}%")
                 first = False
-            print(" " * 14 + f"fitted ld {np.round(res['ld_mm'], 2).tolist()} mm, mfp {np.round(res['mfp_mm'], 2).tolist()} mm; "
+            print(" " * 14 + f"curvature fit: ld {np.round(res['ld_curvature_mm'], 2).tolist()} mm, mfp "
+                  f"{np.round(res['mfp_curvature_mm'], 2).tolist()} mm")
+            print(" " * 14 + f"global fit: ld {np.round(res['ld_mm'], 2).tolist()} mm, mfp {np.round(res['mfp_mm'], 2).tolist()} mm; "
                   f"sigma_s' {np.round(res['ssp'], 3).tolist()} (simulated {np.round(res['truth_ssp'], 3).tolist()}), "
                   f"sigma_a {np.round(res['sa'], 4).tolist()} (simulated {np.round(res['truth_sa'], 4).tolist()}) /mm")
     path = bc.write_json("bench_material.json", out)

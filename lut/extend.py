@@ -6,11 +6,12 @@ measured top row so that the table is continuous there:
 
     LUT(kappa, theta) = LUT(kappa_top, theta) + [P(kappa, theta) - P(kappa_top, theta)] / A,
 
-with P the material model's phi = 0 row on the rows' scale (``calibrate.material``, composed by
-``app/calibrate_job.py``: lut never imports calibrate, so the model comes in as a function) and A the
-LUT's flat amplitude. The model's *change* with curvature is used, not its absolute value: on Monte
-Carlo media the fitted dipole's own rows are 10-50 % off at small radii, its change from the top
-sphere about half that (docs/METHOD.md, "The material behind the LUT").
+with P the material model's phi = 0 row on the rows' scale (``calibrate.material`` fitted in mode
+"curvature", where P carries the per-theta-bin scale; composed by ``app/calibrate_job.py``: lut never
+imports calibrate, so the model comes in as a function) and A the LUT's flat amplitude. Only the
+model's *change* with curvature is used: on Monte Carlo media the fitted dipole's own rows are 10-50 %
+off at small radii, the anchored change from the top sphere 3-34 % at 12-5 mm, about half the error of
+holding the row (docs/METHOD.md, "The material behind the LUT").
 
 The cells are marked :data:`MASK_MATERIAL` (lut_mask.png gray 192). Their uncertainty adds two
 terms to the top row's: ``material_fit`` (the fit's parameter covariance propagated through the

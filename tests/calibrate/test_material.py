@@ -91,6 +91,19 @@ def test_same_model_truth_is_recovered_within_its_uncertainty():
     assert np.mean(z < 2.0) >= 0.9 and np.all(z < 4.0), z
 
 
+def test_same_model_truth_curvature_mode():
+    """Mode "curvature" (a free scale per theta bin) on the same same-model rows: less informative, still
+    honest: truth within 2 stated sigma in >= 85 % of the 30 cases (bench: 95 % of 60), within 4 in all."""
+    ssp, sa = _wax_coefficients()
+    z = []
+    for seed in range(5):
+        f = fit_material(_model_rows((15, 20, 25, 30, 35, 40, 45, 50), seed=seed), eta=1.44, g=0.5, mode="curvature")
+        z += list((np.array(f.sigma_s_prime_per_mm) - ssp) / np.array(f.sigma_s_prime_stderr))
+        z += list((np.array(f.sigma_a_per_mm) - sa) / np.array(f.sigma_a_stderr))
+    z = np.abs(np.array(z))
+    assert np.mean(z < 2.0) >= 0.85 and np.all(z < 4.0), z
+
+
 def test_a_non_homogeneous_set_is_flagged_with_its_size():
     """Small spheres of one medium, large of a much less absorbing one: the fit says it cannot explain them
     (typed warnings with the residual and the limit)."""
