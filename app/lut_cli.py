@@ -70,6 +70,9 @@ def add_build_command(subparsers):
     p.add_argument("--channels", choices=("gray", "rgb"),
                    help="gray (the mean of R, G, B where the file has them) or rgb; default: what profiles.csv holds")
     p.add_argument("--half", action="store_true", help="store HALF floats (the size search accounts for them)")
+    p.add_argument("--material", action="store_true",
+                   help="fill the rows above the most curved sphere (up to --kappa-max) from the medium fitted to "
+                        "the rows (as calibrate --material) instead of holding that sphere's row")
     p.set_defaults(func=run_build_command)
     return p
 
@@ -96,6 +99,19 @@ def format_methods(comparison: dict, reference: str = "knot-aware") -> str:
     return "\n".join(lines)
 
 
+def _material_extension(built, cal):
+    """``lut build --material``: the medium fitted to the calibration's rows (mode curvature), the LUT above
+    the spheres from it (the composition of app/calibrate_job.py, on rows read back from profiles.csv)."""
+    from app.calibrate_job import extend_products, fit_rows_material     # defers calibrate's pipeline (OpenCV)
+    try:
+        mat = fit_rows_material(cal.rows, cal.view_falloff, mode="curvature")
+    except ValueError as exc:
+        raise UserError("--material", str(exc), hint="a calibration of at least 2 spheres of different radii") from None
+    built = extend_products(built, mat)
+    built.report["notes"].append(mat.describe())
+    return built
+
+
 def run_build_command(args) -> int:
     """Handler of ``lut build``."""
     def body() -> int:
@@ -104,7 +120,8 @@ def run_build_command(args) -> int:
             with console.bar(None, "size search and LUT" if args.max_error else "building the LUT", unit="s"):
                 res = rebuild_from_calibration(args.calib_dir, args.out, size=args.size, max_error=args.max_error,
                                                method=args.method, kappa_max_per_mm=args.kappa_max,
-                                               channels=args.channels, half=args.half)
+                                               channels=args.channels, half=args.half,
+                                               extend=_material_extension if args.material else None)
         except OSError as exc:
             raise UserError(args.out, f"cannot write ({exc.strerror or exc})",
                             hint="check that the folder is writable") from None
@@ -119,7 +136,8 @@ def run_build_command(args) -> int:
             print(f"size: chose {res.size_choice.describe()}")
         print(f"LUT: {b.lut.width}x{b.lut.height}, {rep['method']} across kappa, {rep['clamped_negative_cells']} "
               f"cells clamped at 0 (deepest {rep['max_negative_clamped'] / STEP:.2g} 8-bit steps), "
-              f"{rep['extrapolated_rows']} rows extrapolated above {max(ks):.4g} /mm")
+              f"{rep['extrapolated_rows']} rows extrapolated above {max(ks):.4g} /mm"
+              + (f" ({rep['material_rows']} from the fitted material)" if rep.get("material_rows") else ""))
         print(format_methods(res.comparison))
         print("written:")
         for f in res.files:

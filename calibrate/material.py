@@ -44,6 +44,10 @@ DEFAULT_G = 0.5
 ROW_RESIDUAL_LIMIT = 0.05
 #: A reduced chi^2 above this says the rows disagree with the model beyond their stated errors.
 CHI2_LIMIT = 10.0
+#: The fit stops after this many evaluations (not counting the Jacobian's): a flat valley (a channel whose
+#: transport mfp the rows do not constrain) otherwise costs seconds for no change in chi^2; the
+#: stopped parameters' covariance then says how little they are constrained.
+MAX_NFEV = 150
 #: Bins below this fraction of their row's maximum are left out (deep shadow: noise and fill).
 MIN_FRACTION = 0.01
 CHANNEL_NAMES = {1: ("gray",), 3: ("R", "G", "B")}
@@ -333,20 +337,23 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         model = SphereRowModel(1.0 / r.kappa_per_mm, theta, eta=eta, g=g, single_scatter_term=single_scatter_term)
         data.append((r, model, v, se, use, np.searchsorted(keys, np.round(theta, 6))))
 
-    def bin_scale(x):
+    def bin_scale(x, preds=None):
         """The per-theta-bin scale (U, C) that best matches the rows for medium x (weighted least squares)."""
+        preds = preds if preds is not None else [_predict(d[1], x, c) for d in data]
         num = np.zeros((keys.size, c))
         den = np.zeros((keys.size, c))
-        for _, model, v, se, use, idx in data:
-            p = _predict(model, x, c)
+        for p, (_, _, v, se, use, idx) in zip(preds, data):
             w = np.where(use, 1.0 / se ** 2, 0.0)
             np.add.at(num, idx, w * p * v)
             np.add.at(den, idx, w * p * p)
         return np.where(den > 0, num / np.maximum(den, 1e-300), 0.0), den > 0
 
     def predictions(x):
-        sc = bin_scale(x)[0] if per_bin else None
-        return [(_predict(model, x, c) * (sc[idx] if per_bin else 1.0)) for _, model, _, _, _, idx in data]
+        preds = [_predict(d[1], x, c) for d in data]
+        if not per_bin:
+            return preds
+        sc = bin_scale(x, preds)[0]
+        return [p * sc[d[5]] for p, d in zip(preds, data)]
 
     def resid(x):
         return np.concatenate([((p - v) / se)[use] for p, (_, _, v, se, use, _) in zip(predictions(x), data)])
@@ -381,7 +388,7 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         return resid(x)
 
     sol = least_squares(resid_guarded, x0[:n_free], bounds=(lo[:n_free], hi[:n_free]), x_scale=1.0, method="trf",
-                        xtol=1e-10, ftol=1e-10)
+                        xtol=1e-8, ftol=1e-8, max_nfev=MAX_NFEV)
     x = full(sol.x)
     res = resid(x)
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(res)) and np.all(np.isfinite(sol.jac))):

@@ -28,13 +28,17 @@ class Rebuild:
 def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None = None,
                              max_error: float | None = None, method: str = DEFAULT_METHOD,
                              kappa_max_per_mm: float = 0.07, channels: str | None = None,
-                             half: bool = False) -> Rebuild:
+                             half: bool = False, extend=None) -> Rebuild:
     """Rebuild the LUT from ``calib_dir``'s summary.json + profiles.csv and write it into ``out_dir``.
 
     The size is ``size`` (width, height), or the smallest whose bilinear reconstruction stays within
     ``max_error`` of the full-resolution table (:func:`lut.resolution.choose_size`), or 181 x 64.
     Writes lut.exr + lut.json, lut_sigma.exr, lut_mask.png and build_report.json (the size search
     and what every interpolation method changes against ``knot-aware``).
+
+    ``extend``: optional ``extend(built, calibration) -> BuiltLut``, applied to the built LUT before it
+    is written (``lut build --material``: the rows above the spheres from the fitted material, composed
+    in app/lut_cli.py; the size search and the method comparison are of the table without it).
     """
     cal = read_calibration(calib_dir, channels=channels)
     gray = cal.channels == "gray"
@@ -52,6 +56,8 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     kw = dict(width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, gray=gray,
               anchor_eta=anchor_eta_from(cal.view_falloff))
     built = build_lut(cal.rows, method=method, view_falloff=cal.view_falloff, source=cal.source, **kw)
+    if extend is not None:
+        built = extend(built, cal)
     comparison = compare_methods(cal.rows, **kw)
     files = write_lut_files(built, out_dir, half=half)
     # the calibration folder relative to the output (never a local absolute path: the pair may move together)

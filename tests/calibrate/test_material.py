@@ -240,3 +240,22 @@ def test_summary_material_keys_are_documented(material_products, tmp_path):
     assert not sorted(keys - named(section(5)))
     meta = json.loads((tmp_path / "lut.json").read_text())
     assert meta["above_spheres"] == "material" and "above_spheres" in named(section(7))
+
+
+def test_lut_build_material_from_a_calib_folder(sample_calib_folder, tmp_path, capsys):
+    """``lut build --material`` on a calib folder written without it: the rows above the spheres from the medium
+    fitted to profiles.csv (mask 192, lut.json above_spheres), the rows below as ``lut build`` makes them."""
+    import cv2
+
+    from app.lut_cli import main
+    from lut.io import read_lut
+
+    assert main(["build", str(sample_calib_folder), "--out", str(tmp_path / "m"), "--material", "--kappa-max", "0.2"]) == 0
+    assert "from the fitted material" in capsys.readouterr().out
+    assert main(["build", str(sample_calib_folder), "--out", str(tmp_path / "p"), "--kappa-max", "0.2"]) == 0
+    mask = cv2.imread(str(tmp_path / "m" / "lut_mask.png"), cv2.IMREAD_UNCHANGED)
+    plain = cv2.imread(str(tmp_path / "p" / "lut_mask.png"), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(mask == 192, plain == 255) and (mask == 192).any()
+    m, p = read_lut(tmp_path / "m" / "lut.exr"), read_lut(tmp_path / "p" / "lut.exr")
+    assert np.array_equal(m.values[plain != 255], p.values[plain != 255])
+    assert json.loads((tmp_path / "m" / "lut.json").read_text())["above_spheres"] == "material"
