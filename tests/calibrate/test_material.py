@@ -259,3 +259,20 @@ def test_lut_build_material_from_a_calib_folder(sample_calib_folder, tmp_path, c
     m, p = read_lut(tmp_path / "m" / "lut.exr"), read_lut(tmp_path / "p" / "lut.exr")
     assert np.array_equal(m.values[plain != 255], p.values[plain != 255])
     assert json.loads((tmp_path / "m" / "lut.json").read_text())["above_spheres"] == "material"
+
+
+def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_calibration):
+    """Through the whole pipeline (simulated RGB DNGs of a dipole + single-scattering wax with diffusion lengths
+    30, 9, 3 mm and transport mfp 2 mm; calibrate --channels rgb): the global fit gives each diffusion length within
+    2 % and 3 stated sigma (measured 0.6-1.0 %, <= 1.1 sigma) and the transport mfp within 5 % (measured 3-4 %: the
+    calibration's own small bias, 3 sigma). Same physics as the fit's model: this checks the pipeline and the
+    fit together, not the dipole."""
+    from app.calibrate_job import fit_rows_material, profile_rows
+
+    rows = profile_rows(chromatic_calibration)
+    m = fit_rows_material(rows, dict(chromatic_calibration.falloff.params))
+    truth = np.array([30.0, 9.0, 3.0])
+    ld, ld_se = np.array(m.diffusion_length_mm), np.array(m.diffusion_length_stderr)
+    assert np.all(np.abs(ld / truth - 1) < 0.02) and np.all(np.abs(ld - truth) < 3 * ld_se), (ld, ld_se)
+    assert np.all(np.abs(np.array(m.transport_mfp_mm) / 2.0 - 1) < 0.05), m.transport_mfp_mm
+    assert not m.warnings
