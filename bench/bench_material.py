@@ -12,7 +12,9 @@
    (``anchored``: the top sphere's row plus the fitted dipole's change from it, lut.extend), and
    today's LUT above the spheres (``clamp``: the top sphere's row held), and lut.extend's stated
    model error (``stated``). ``anchored``: with the fit of mode "global" (one scale); ``LUT``: mode
-   "curvature" (one scale per theta bin), what calibrate --material's LUT uses. The 10, 8 and 5 mm tables are not committed: they are made once into
+   "curvature" (one scale per theta bin), what calibrate --material's LUT uses.
+3. Coverage: the fraction of strong cells from the material whose MC truth lies within 2 (and 1)
+   lut_sigma, beside today's held row against its own lut_sigma. The 10, 8 and 5 mm tables are not committed: they are made once into
    ``bench/out/mc_small/`` by tools/make_mc_tables.py (100 000 photons; ~1 min), or left out with
    --no-generate. The fitted parameters against the medium's are printed too (the dipole's
    parameters are effective ones: on MC rows they need not be the simulated ones).
@@ -123,6 +125,37 @@ def mc_case(medium: str, header, rows: dict, fit_radii, predict_radii) -> dict:
             "truth_ssp": header["sigma_s_prime_per_mm"], "truth_sa": header["sigma_a_per_mm"], "predicted": preds}
 
 
+def coverage(header, rows: dict, fit_radii, radii) -> dict:
+    """lut_sigma against truth in the cells from the material: the LUT built from the MC rows of ``fit_radii``
+    (as calibrate's rows: theta bins, MC stderr), one row at kappa = 1 / r extended by lut.extend with the
+    curvature fit; per r the fraction of strong cells (truth >= 5 % of its channel's maximum) within 2 and 1
+    sigma, and the same for today's held row with its own sigma."""
+    from calibrate.material import fit_material
+    from lut.build import ProfileRow, build_lut
+    from lut.extend import extend_with_material
+
+    prow = [ProfileRow(1.0 / r, rows[r].theta_deg, rows[r].values, rows[r].stderr, np.ones(rows[r].theta_deg.size, bool),
+                       (0.0, 180.0)) for r in fit_radii]
+    f = fit_material([rows[r] for r in fit_radii], eta=header["eta"], g=header["g"], mode="curvature")
+    out = {}
+    for r in radii:
+        if r not in rows:
+            continue
+        k = 1.0 / r
+        b = build_lut(prow, width=90, height=1, kappa_min_per_mm=k - 1e-5, kappa_max_per_mm=k + 1e-5, gray=False,
+                      anchor_eta=header["eta"])
+        e = extend_with_material(b, f.delta_rows)
+        th = np.degrees(e.lut.theta_centres_rad())
+        truth = np.stack([np.interp(th, rows[r].theta_deg, rows[r].values[:, c]) for c in range(3)], axis=1) \
+            / e.anchor_amplitude
+        strong = truth >= 0.05 * truth.max(axis=0)
+        z = (np.abs(e.lut.values[0] - truth) / e.sigma[0])[strong]
+        zh = (np.abs(b.lut.values[0] - truth) / b.sigma[0])[strong]
+        out[r] = {"within_2": float(np.mean(z < 2)), "within_1": float(np.mean(z < 1)),
+                  "held_within_2": float(np.mean(zh < 2))}
+    return out
+
+
 def make_small_tables(media, folder: Path) -> None:
     from acquire.sim.mctable import read_tables, table_path
     for m in media:
@@ -181,6 +214,17 @@ def main(argv=None) -> int:
             print(" " * 14 + f"global fit: ld {np.round(res['ld_mm'], 2).tolist()} mm, mfp {np.round(res['mfp_mm'], 2).tolist()} mm; "
                   f"sigma_s' {np.round(res['ssp'], 3).tolist()} (simulated {np.round(res['truth_ssp'], 3).tolist()}), "
                   f"sigma_a {np.round(res['sa'], 4).tolist()} (simulated {np.round(res['truth_sa'], 4).tolist()}) /mm")
+    print("\n3. lut_sigma against MC truth in the cells from the material (fit 15-50 mm; strong cells within 2 / 1"
+          " sigma), and today's held row within 2 of its own sigma")
+    out["coverage"] = {}
+    for m in media:
+        header, rows = mc_rows(m, [None, small])
+        if header is None:
+            continue
+        cov = coverage(header, rows, [float(r) for r in (15, 20, 25, 30, 35, 40, 45, 50)], (12.0,) + SMALL_RADII)
+        out["coverage"][m] = cov
+        print(f"  {m:<12}" + "   ".join(f"{r:g} mm {100 * c['within_2']:.0f}/{100 * c['within_1']:.0f} % "
+                                         f"(held {100 * c['held_within_2']:.0f} %)" for r, c in cov.items()))
     path = bc.write_json("bench_material.json", out)
     print(f"\nwrote {path}")
     return 0

@@ -276,3 +276,18 @@ def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_cali
     assert np.all(np.abs(ld / truth - 1) < 0.02) and np.all(np.abs(ld - truth) < 3 * ld_se), (ld, ld_se)
     assert np.all(np.abs(np.array(m.transport_mfp_mm) / 2.0 - 1) < 0.05), m.transport_mfp_mm
     assert not m.warnings
+
+
+@pytest.mark.parametrize("medium", ["wax", "skin1"])
+def test_lut_sigma_covers_monte_carlo_truth_above_the_spheres(medium):
+    """Uncertainty checked against independent truth: a LUT built from the MC rows of 15-50 mm, its row at 12 mm
+    from the material (curvature fit): the MC truth lies within 2 lut_sigma in >= 90 % of the strong cells
+    (measured: wax 99.6 %, skin1 100 %; today's held row within 2 of its own sigma: 4 %, 29 %)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+    from bench_material import coverage, mc_rows
+
+    header, rows = mc_rows(medium, [None])
+    cov = coverage(header, rows, [float(r) for r in (15, 20, 25, 30, 35, 40, 45, 50)], (12.0,))[12.0]
+    assert cov["within_2"] >= 0.9 and cov["held_within_2"] < cov["within_2"], cov
