@@ -337,6 +337,11 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         model = SphereRowModel(1.0 / r.kappa_per_mm, theta, eta=eta, g=g, single_scatter_term=single_scatter_term)
         data.append((r, model, v, se, use, np.searchsorted(keys, np.round(theta, 6))))
 
+    n_used = sum(int(d[4].sum()) for d in data)
+    if n_used < 4 * c + 2:
+        raise ValueError(f"rows: {n_used} measured bins above {100 * MIN_FRACTION:g} % of their row's maximum, too "
+                         f"few for {2 * c + 1} parameters")
+
     def bin_scale(x, preds=None):
         """The per-theta-bin scale (U, C) that best matches the rows for medium x (weighted least squares)."""
         preds = preds if preds is not None else [_predict(d[1], x, c) for d in data]

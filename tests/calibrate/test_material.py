@@ -291,3 +291,23 @@ def test_lut_sigma_covers_monte_carlo_truth_above_the_spheres(medium):
     header, rows = mc_rows(medium, [None])
     cov = coverage(header, rows, [float(r) for r in (15, 20, 25, 30, 35, 40, 45, 50)], (12.0,))[12.0]
     assert cov["within_2"] >= 0.9 and cov["held_within_2"] < cov["within_2"], cov
+
+
+def test_material_on_one_sphere_is_one_line(tmp_path, capsys):
+    """calibrate --material on a session of one sphere: exit 1, one line naming --material, nothing written."""
+    from app.calibrate_cli import main
+    from tests.conftest import make_sim_session, user_error_line
+
+    s = make_sim_session(tmp_path / "s", radii=(30,), width_px=320)
+    line = user_error_line(main([str(s), "--material", "-q"]), capsys, "--material", "at least 2 spheres")
+    assert str(s) in line and not (s / "calib").exists()
+
+
+def test_fit_refuses_rows_it_cannot_use():
+    rows = _model_rows((20, 30))
+    for r in rows:
+        r.measured[:] = False
+    with pytest.raises(ValueError, match="too few"):
+        fit_material(rows)
+    with pytest.raises(ValueError, match="at least 2 spheres"):
+        fit_material(_model_rows((20,)))
