@@ -14,9 +14,12 @@ defaults and ``build_products``. Printed per medium and setup, with the run time
 - interpolated rows (18, 27 mm) and flat-limit rows (60, 500 mm): the calibrated continuous LUT
   (``lut.build.lut_function`` on the calibrated rows, the same anchor) at kappa = 1 / r against
   truth.json's MC rows, with the global scale of the measured rows;
-- coverage: the fraction of strong LUT cells (truth >= 5 % of its row maximum; 181 x 64, kappa
-  0-0.07 / mm) whose truth lies within 2 lut_sigma of the LUT, after one least-squares scale; the
-  truth LUT is the same builder on all 13 MC truth rows (measured everywhere);
+- coverage (``cover %``): the fraction of strong LUT cells (truth >= 5 % of its row maximum; 181 x 64,
+  kappa 0-0.07 / mm) where |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2), after one least-squares
+  scale: the truth carries its own Monte Carlo standard error (the tables' SE, propagated by the same
+  builder on all 13 MC truth rows, measured everywhere); ``(px)`` the same with lut_sigma's pixel term
+  alone; ``med sig %`` the median lut_sigma / value over the strong cells (and the pixel term's): a
+  coverage is worth only as much as the sigma is small;
 - geometry: worst sphere-centre error (mm) and beta error (deg) against truth.json;
 - ``MC SE``: the truth's own noise, the worst row's RMS relative standard error (gray, where the
   truth is >= 5 % of its maximum), from the table file: row errors near it are not the calibration's.
@@ -41,12 +44,15 @@ import numpy as np  # noqa: E402
 
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
+#: exposures per setup: the sweep brackets 0.25 and 1.0 s (one exposure left skin1's 15 mm sphere lit from
+#: 150 deg too dark to calibrate); the same for every medium
+EXPOSURES_S = {"single": (0.25,), "sweep": (0.25, 1.0)}
 SEED = 2031
 WIDTH_PX = 640
 LUT_SIZE = (181, 64)
 
 
-def generate(folder: Path, medium: str, angles_deg) -> float:
+def generate(folder: Path, medium: str, angles_deg, exposures_s=(0.25,)) -> float:
     from acquire.engine import run_capture
     from acquire.plan import plan_session
     from acquire.session import read_session, write_session
@@ -55,7 +61,7 @@ def generate(folder: Path, medium: str, angles_deg) -> float:
     t0 = time.perf_counter()
     tmp = folder.with_name(folder.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
-    s = plan_session(tmp, name=folder.name, radii_mm=RADII_MM, darks=1,
+    s = plan_session(tmp, name=folder.name, radii_mm=RADII_MM, darks=1, exposures_s=tuple(exposures_s),
                      light_angles_deg=None if tuple(angles_deg) == (90.0,) else list(angles_deg))
     write_session(s)
     s = read_session(tmp)
@@ -72,10 +78,53 @@ def _rel_rms(got, true):
     return float(np.sqrt(np.mean((got[m] - true[m]) ** 2) / np.mean(true[m] ** 2)))
 
 
+def truth_lut(truth: dict, width: int, height: int):
+    """The truth LUT (values, standard error) on the LUT's cells: the same builder on all 13 MC truth rows,
+    measured everywhere, each row's stderr its Monte Carlo SE (the table's relative SE of the channel mean,
+    on the truth's theta grid), propagated by the builder's pixel term."""
+    from acquire.sim.mctable import radius_key, read_tables, table_path
+    from lut.build import ProfileRow, build_lut
+
+    tt = np.asarray(truth["theta_deg"], dtype=np.float64)
+    _, arrays = read_tables(table_path(truth["medium"]))
+    rows = []
+    for sp in list(truth["spheres"]) + list(truth.get("rows", [])):
+        v = np.asarray(sp["profile_phi0"]["gray"], dtype=np.float64)
+        key = radius_key(sp["radius_mm"])
+        mean = np.mean([arrays[f"{key}_c{c}_phi0"] for c in range(3)], axis=0)
+        se = np.sqrt(np.sum([arrays[f"{key}_c{c}_phi0_se"] ** 2 for c in range(3)], axis=0)) / 3
+        tb = (np.arange(mean.size) + 0.5) * 180.0 / mean.size
+        se_t = np.interp(tt, tb, se / np.maximum(mean, 1e-300)) * v
+        rows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v[:, None], se_t[:, None], np.ones(tt.size, bool), (0.0, 180.0)))
+    b = build_lut(rows, width=width, height=height)
+    return b.lut.values[..., 0].astype(np.float64), b.sigma_terms["pixel"][..., 0].astype(np.float64)
+
+
+def coverage(truth: dict, built) -> dict:
+    """The share of strong cells (truth >= 5 % of its row's maximum) where |k LUT - truth| <= 2 sqrt((k sigma)^2
+    + SE_truth^2), k the one least-squares scale; also without the truth's SE, with the pixel term alone, and the
+    median relative sigma (sigma / value over the strong cells), total and pixel-only."""
+    h, w = built.lut.values.shape[:2]
+    ref, se = truth_lut(truth, w, h)
+    got = built.lut.values[..., 0].astype(np.float64)
+    strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
+    k = float(np.sum(ref[strong] * got[strong]) / np.sum(got[strong] ** 2))
+    err = np.abs(k * got - ref)[strong]
+    out = {}
+    for name, sig in (("total", built.sigma[..., 0]), ("pixel", built.sigma_terms["pixel"][..., 0])):
+        sig = k * np.asarray(sig, dtype=np.float64)[strong]
+        out[name] = float(np.mean(err <= 2.0 * np.sqrt(sig ** 2 + se[strong] ** 2)))
+        if name == "total":
+            out["total_no_truth_se"] = float(np.mean(err <= 2.0 * sig))
+        rel = sig / np.maximum(k * got[strong], 1e-300)
+        out["median_sigma_rel" if name == "total" else "median_pixel_rel"] = float(np.median(rel))
+    return out
+
+
 def evaluate(folder: Path) -> dict:
     from acquire.sim.truth import row_errors
     from calibrate.pipeline import calibrate_session
-    from lut.build import ProfileRow, anchor_eta_from, lut_function
+    from lut.build import anchor_eta_from, lut_function
     from app.calibrate_job import build_products, profile_rows
 
     truth = json.loads((folder / "truth.json").read_text())
@@ -105,21 +154,8 @@ def evaluate(folder: Path) -> dict:
         r = row["radius_mm"]
         got = f.raw(tt, [1.0 / r])[0, :, 0] * amp * k
         extra[r] = _rel_rms(got, np.asarray(row["profile_phi0"]["gray"]))
-    # coverage of lut_sigma on the truth LUT
-    trows = []
-    for sp in list(truth["spheres"]) + list(truth.get("rows", [])):
-        v = np.asarray(sp["profile_phi0"]["gray"], dtype=np.float64)[:, None]
-        trows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v, np.zeros_like(v), np.ones(tt.size, bool), (0.0, 180.0)))
-    tf = lut_function(trows)
-    built = products.built
-    theta_c = built.lut.theta_centres_rad()
-    kappa_c = built.lut.kappa_centres_per_mm()
-    ref = tf.raw(np.degrees(theta_c), kappa_c)[..., 0] * float(np.ravel(tf.amplitude)[0])
-    got = built.lut.values[..., 0].astype(np.float64)
-    sig = built.sigma[..., 0].astype(np.float64)
-    strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
-    k2 = float(np.sum(ref[strong] * got[strong]) / np.sum(got[strong] ** 2))
-    cover = float(np.mean(np.abs(k2 * got[strong] - ref[strong]) <= 2.0 * k2 * sig[strong]))
+    # coverage of lut_sigma on the truth LUT, the truth's own Monte Carlo SE included
+    cov = coverage(truth, products.built)
     # geometry
     centre_err, beta_err = [], []
     for s in result.spheres:
@@ -136,7 +172,9 @@ def evaluate(folder: Path) -> dict:
         se = np.sqrt(np.sum([arrays[f"{key}_c{c}_phi0_se"] ** 2 for c in range(3)], axis=0)) / 3
         m = row >= 0.05 * row.max()
         noise[sp["id"]] = float(np.sqrt(np.mean(se[m] ** 2) / np.mean(row[m] ** 2)))
-    return {"rows_significant": sig_rows, "truth_noise": noise, "rows_measured": meas_rows, "extra_rows": extra, "coverage_2sigma": cover,
+    return {"rows_significant": sig_rows, "truth_noise": noise, "rows_measured": meas_rows, "extra_rows": extra, "coverage_2sigma": cov["total"], "coverage_2sigma_no_truth_se": cov["total_no_truth_se"],
+            "coverage_2sigma_pixel_only": cov["pixel"], "median_sigma_rel": cov["median_sigma_rel"],
+            "median_sigma_rel_pixel_only": cov["median_pixel_rel"],
             "centre_err_mm_max": max(centre_err), "beta_err_deg_max": max(beta_err),
             "calibrate_s": t1 - t0, "lut_s": t2 - t1}
 
@@ -153,9 +191,10 @@ def main(argv=None) -> int:
     media = args.media.split(",") if args.media else sorted(p.stem for p in TABLE_DIR.glob("*.npz"))
     print(f"# bench_mc_accuracy  {bc.cpu_name()}  commit {bc.git_revision()}  {WIDTH_PX} px, radii {RADII_MM}")
     print("# rows: relative RMS where truth >= 5 % of the row max, one global scale; cover: strong LUT cells "
-          "whose truth is within 2 lut_sigma")
+          "with |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2) (px: the pixel term alone); med sig: median "
+          "lut_sigma / value")
     hdr = (f"{'medium':<12}{'setup':<8}{'MC SE %':>8}{'worst %':>8}{'mean %':>8}{'meas. worst %':>14}{'18/27 mm %':>12}"
-           f"{'60/500 mm %':>13}{'cover %':>9}{'centre mm':>10}{'beta deg':>9}{'gen s':>7}{'calib s':>8}")
+           f"{'60/500 mm %':>13}{'cover %':>9}{'(px)':>6}{'med sig %':>10}{'(px)':>6}{'centre mm':>10}{'beta deg':>9}{'gen s':>7}{'calib s':>8}{'lut s':>6}")
     print(hdr)
     out = {}
     for med in media:
@@ -163,7 +202,7 @@ def main(argv=None) -> int:
             folder = bc.out_dir() / f"mc_acc_{med}_{setup}"
             gen_s = 0.0
             if args.regenerate or not (folder / "truth.json").exists():
-                gen_s = generate(folder, med, SETUPS[setup])
+                gen_s = generate(folder, med, SETUPS[setup], EXPOSURES_S[setup])
             try:
                 r = evaluate(folder)
             except UserError as exc:                     # a finding, not a crash: print it in the table
@@ -177,8 +216,9 @@ def main(argv=None) -> int:
                   f"{100 * max(r['rows_measured'].values()):>14.2f}"
                   f"{100 * ex.get(18.0, np.nan):>6.2f}/{100 * ex.get(27.0, np.nan):<5.2f}"
                   f"{100 * ex.get(60.0, np.nan):>7.2f}/{100 * ex.get(500.0, np.nan):<5.2f}"
-                  f"{100 * r['coverage_2sigma']:>9.1f}{r['centre_err_mm_max']:>10.2f}{r['beta_err_deg_max']:>9.3f}"
-                  f"{gen_s:>7.1f}{r['calibrate_s']:>8.1f}", flush=True)
+                  f"{100 * r['coverage_2sigma']:>9.1f}{100 * r['coverage_2sigma_pixel_only']:>6.1f}"
+                  f"{100 * r['median_sigma_rel']:>10.2f}{100 * r['median_sigma_rel_pixel_only']:>6.2f}{r['centre_err_mm_max']:>10.2f}{r['beta_err_deg_max']:>9.3f}"
+                  f"{gen_s:>7.1f}{r['calibrate_s']:>8.1f}{r['lut_s']:>6.1f}", flush=True)
             per_row = "  ".join(f"{sid} {100 * v:.1f}" for sid, v in r["rows_significant"].items())
             print(f"{'':<20}per row %: {per_row}")
     bc.write_json("bench_mc_accuracy.json", out)

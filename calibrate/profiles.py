@@ -512,6 +512,137 @@ class ThetaProfile:
         return np.sqrt(sum(np.asarray(t) ** 2 for t in self.model_terms.values()))
 
 
+#: ``view_trend``: theta rows pooled on each side of a row for the within-row trend of log(y / V) in phi^2
+TREND_POOL_BINS = 2
+#: ``fill_pole``: measured bins nearest the lit pole to which the line in cos(theta) is fitted
+POLE_FIT_BINS = 10
+#: ``view_back``: the prior on the view's first-order anisotropy where it leans towards the light (tilt > 0,
+#: the part of the sphere lit through the medium): relative uncertainty BACK_TILT_PRIOR sin(phi) tilt
+#: (docs/METHOD.md, "The uncertainty of each cell": set on Monte Carlo wax and skin1, checked on wax_forward)
+BACK_TILT_PRIOR = 0.5
+#: ``angle``: the prior standard uncertainty of each pixel's theta (degrees): the geometry (sphere centre and
+#: size, light direction) as the slope of the profile turns it into brightness (same derivation and check)
+THETA_PRIOR_DEG = 0.75
+
+
+def _correction_weights(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None):
+    """The weights (theta, phi) with which :func:`correct_profile` combines a row's phi bins (channel mean),
+    and V(phi) itself, and the bins used."""
+    tilt = None if b.tilt_mean is None else np.nan_to_num(b.tilt_mean, nan=0.0)
+    phi = np.nan_to_num(b.phi_mean_rad, nan=0.0)
+    v = np.maximum(_falloff(falloff).evaluate(phi, tilt) if not isinstance(_falloff(falloff), PerChannelFalloff)
+                   else _falloff(falloff).shared.evaluate(phi, tilt), 1e-12)
+    y = b.mean.mean(axis=2)
+    ok = (b.count >= 1) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
+    ok &= np.isfinite(y) & (y > 0)
+    w = np.where(ok, b.count, 0).astype(np.float64) * v ** 2
+    if prefer_normal_deg:
+        w = w / (1.0 + (np.degrees(np.nan_to_num(b.phi_mean_rad, nan=90.0)) / prefer_normal_deg) ** 4)
+    return w, v, ok, y
+
+
+def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None,
+                   pool: int = TREND_POOL_BINS) -> np.ndarray:
+    """What the data show of the separable model's failure along each theta row (T,), relative.
+
+    Within a theta row every phi bin divided by V(phi) estimates the same P(theta); where the
+    estimates drift with phi the separable model does not hold there. The drift's slope b in
+    log(y / V) against phi^2 (rows ``theta +- pool`` bins pooled, each row's own mean removed, so
+    P(theta) does not enter; bin counts as weights) extrapolated from the row's weighted mean phi^2
+    to phi = 0 is |b| <phi^2>, with the slope's standard error added in quadrature. 0 where a row
+    has fewer than 2 bins. Capped at 1.
+    """
+    w, v, ok, y = _correction_weights(b, falloff, phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
+    n = np.where(ok, b.count, 0).astype(np.float64)
+    z = np.where(ok, np.log(np.where(ok, y, 1.0) / v), 0.0)
+    x = np.where(ok, np.nan_to_num(b.phi_mean_rad, nan=0.0) ** 2, 0.0)
+    t = y.shape[0]
+    cz, cx, cw = [], [], []
+    for r in range(t):                                      # each row centred on its own weighted means
+        m = n[r] > 0
+        if m.sum() < 2:
+            cz.append(None); cx.append(None); cw.append(None)
+            continue
+        cz.append(z[r][m] - np.average(z[r][m], weights=n[r][m]))
+        cx.append(x[r][m] - np.average(x[r][m], weights=n[r][m]))
+        cw.append(n[r][m])
+    out = np.zeros(t)
+    for i in range(t):
+        if n[i].sum() == 0:
+            continue
+        rows = [r for r in range(max(0, i - pool), min(t, i + pool + 1)) if cz[r] is not None]
+        if not rows:
+            continue
+        zc = np.concatenate([cz[r] for r in rows])
+        xc = np.concatenate([cx[r] for r in rows])
+        ww = np.concatenate([cw[r] for r in rows])
+        sxx = float(np.sum(ww * xc * xc))
+        if sxx <= 0:
+            continue
+        slope = float(np.sum(ww * xc * zc) / sxx)
+        xbar = float(np.sum(w[i] * x[i]) / max(np.sum(w[i]), 1e-300))
+        d = abs(slope) * xbar
+        if ww.size > 2:
+            res = zc - slope * xc
+            s2 = float(np.sum(ww * res ** 2) / ww.sum())
+            se = math.sqrt(s2 / sxx * ww.sum() / (ww.size - 1) / max(float(ww.mean()), 1e-300))
+            d = math.hypot(d, se * xbar)
+        out[i] = min(d, 1.0)
+    return out
+
+
+def view_back_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None,
+                  prior: float = BACK_TILT_PRIOR) -> np.ndarray:
+    """The prior on the view's anisotropy where it leans towards the light, per theta row (T,), relative.
+
+    Where the view leans towards the light (tilt > 0: mostly the back of the sphere, lit only through
+    the medium) the outgoing light carries the flux along the surface, away from the light: to first
+    order (the P1 radiance, L ~ fluence + 3 F.omega) a relative change ``prior sin(phi) tilt`` that a
+    separable V(phi), fitted mostly on the lit side, does not hold, and that one light cannot measure
+    (its tilt is fixed by theta and phi). Averaged over the row's bins with the correction's weights,
+    so a sweep's near-normal bins carry little of it. Capped at 1.
+    """
+    w, _, _, _ = _correction_weights(b, falloff, phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
+    phi = np.nan_to_num(b.phi_mean_rad, nan=0.0)
+    tilt = np.zeros_like(phi) if b.tilt_mean is None else np.nan_to_num(b.tilt_mean, nan=0.0)
+    d = prior * np.sin(phi) * np.clip(tilt, 0.0, 1.0)
+    if b.n_tilt > 1:
+        # where a (theta, phi) bin was seen in two tilt classes or more (a light sweep), the data hold the
+        # tilt there (the view models with a tilt term, the row's trend): no prior
+        t, npf = b.count.shape[0], b.count.shape[1] // b.n_tilt
+        seen = ((b.count.reshape(t, b.n_tilt, npf) > 0).sum(axis=1) >= 2)
+        d = np.where(np.tile(seen, (1, b.n_tilt)), 0.0, d)
+    return np.minimum((w * d).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300), 1.0)
+
+
+def theta_angle_rel(theta_deg: np.ndarray, corrected: np.ndarray, *, sigma_deg: float = THETA_PRIOR_DEG) -> np.ndarray:
+    """The relative change of the profile (T,) when theta moves by ``sigma_deg``: |d ln P / d theta| sigma,
+    the slope of log P (channel mean) smoothed over 5 bins. Capped at 1."""
+    y = np.abs(np.asarray(corrected, dtype=np.float64)).mean(axis=1)
+    ly = np.log(np.maximum(y, 1e-12 * max(float(y.max()), 1e-300)))
+    lys = np.convolve(np.pad(ly, 2, mode="edge"), np.ones(5) / 5.0, mode="valid")
+    return np.minimum(np.abs(np.gradient(lys, np.radians(theta_deg))) * math.radians(sigma_deg), 1.0)
+
+
+def pole_fill_alternative(theta_deg: np.ndarray, corrected: np.ndarray, measured: np.ndarray, *,
+                          nfit: int = POLE_FIT_BINS) -> np.ndarray:
+    """|another fill - the fill| in the unmeasured gap at the lit pole (theta below the first measured bin),
+    (T, C): the line in cos(theta) through the ``nfit`` measured bins nearest the pole (a slab's and a
+    large sphere's exitance near the pole follows the light let in, about linear in cos theta) against
+    the mirrored spline's zero slope at theta = 0. Zero elsewhere and where fewer than ``nfit`` bins were measured."""
+    out = np.zeros_like(corrected, dtype=np.float64)
+    idx = np.nonzero(measured)[0]
+    if idx.size < nfit or idx[0] == 0:
+        return out
+    lo, sel = idx[0], idx[:nfit]
+    ct = np.cos(np.radians(theta_deg))
+    a = np.stack([np.ones(sel.size), ct[sel]], axis=1)
+    coef, *_ = np.linalg.lstsq(a, corrected[sel], rcond=None)          # (2, C)
+    alt = coef[0][None, :] + ct[:lo, None] * coef[1][None, :]
+    out[:lo] = np.abs(alt - corrected[:lo])
+    return out
+
+
 def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.ndarray, *, falloff: dict,
                         alternatives: list[dict], phi_max_deg: float, min_count: int,
                         prefer_normal_deg: float | None = None) -> dict[str, np.ndarray]:
@@ -521,8 +652,12 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
     another view model that was fitted to the same data (``alternatives``, parameter mappings)
     replaces the one used (``falloff``); near the normal every model gives V = 1 and the term
     vanishes, where a bin was seen only obliquely it is the models' disagreement.
+    ``view_trend``: the separable model's failure the row's own bins show (:func:`view_trend_rel`).
+    ``view_back``: the prior on the view's anisotropy where it leans towards the light (:func:`view_back_rel`).
+    ``angle``: the prior on each pixel's theta through the profile's slope (:func:`theta_angle_rel`).
     ``fill``: at each unmeasured bin, the largest change when the gap is filled by another spline
-    (PCHIP, centripetal Catmull-Rom) instead of the knot-aware Catmull-Rom.
+    (PCHIP, centripetal Catmull-Rom) instead of the knot-aware Catmull-Rom, or, in the gap at the
+    lit pole, by a line in cos(theta) (:func:`pole_fill_alternative`).
 
     ``corrected`` (T, C) is the filled profile, ``measured`` (T,) bool. Returns name -> (T, C) >= 0.
     """
@@ -535,6 +670,10 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
         d = np.abs(other - base)
         ok = measured[:, None] & np.isfinite(d)
         out["view_model"] = np.maximum(out["view_model"], np.where(ok, d, 0.0))
+    kw = dict(phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
+    for name, rel in (("view_trend", view_trend_rel(b, falloff, **kw)), ("view_back", view_back_rel(b, falloff, **kw)),
+                      ("angle", theta_angle_rel(b.theta_centres_deg, corrected))):
+        out[name] = np.where(measured[:, None], rel[:, None] * np.abs(corrected), 0.0)
     if np.any(~measured) and measured.sum() >= 2:
         theta = b.theta_centres_deg
         vals = np.where(measured[:, None], corrected, 0.0)
@@ -542,6 +681,7 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
         for method in ("pchip", "centripetal"):
             alt, _ = fill_theta(theta, vals, zeros, measured, method=method)
             out["fill"] = np.maximum(out["fill"], np.where(measured[:, None], 0.0, np.abs(alt - corrected)))
+        out["fill"] = np.maximum(out["fill"], pole_fill_alternative(theta, corrected, measured))
     return out
 
 

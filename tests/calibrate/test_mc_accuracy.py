@@ -3,9 +3,9 @@ tables (acquire/sim/mc.py, checked against adding-doubling in tests/acquire/test
 
 The full figures, every medium and both rigs, are bench/bench_mc_accuracy.py's; these tests hold the
 parts this version fixed against that truth, at the figures measured (issue 13): the flat limit from
-the rows' trend, the consensus outline of a light sweep, and a budget that covers more than the pixel
-statistics. The issue's targets that are not reached yet (rows within 4 % / 1.5 %, 90 % of strong cells
-within 2 sigma) are not asserted as if they were.
+the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma covers the error
+on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The issue's targets that are not
+reached yet (rows within 4 % / 1.5 %) are not asserted as if they were.
 """
 from __future__ import annotations
 
@@ -86,25 +86,51 @@ def test_the_flat_limit_follows_the_rows_trend_on_monte_carlo_wax(single):
     assert built.report["flat_limit"]["method"] == "trend"
 
 
-def test_the_budget_covers_more_than_the_pixel_statistics(single):
-    """Strong cells whose MC truth lies within 2 lut_sigma: 26.1 % with the whole budget, against 7.6 %
-    with the pixel term alone (held: at least 20 %, and 3 times the pixel term's). With one light the
-    view model's tilt is not in the budget (docs/METHOD.md), so 90 % is not reached."""
+def _truth_se_lut(truth, built):
+    """The truth LUT and its own Monte Carlo standard error on the LUT's cells: the 13 truth rows, each with
+    the table's relative SE of the channel mean (tools/make_mc_tables.py), through the same builder."""
+    from acquire.sim.mctable import radius_key, read_tables, table_path
+    from lut.build import build_lut
+
+    tt = np.asarray(truth["theta_deg"], dtype=np.float64)
+    _, arrays = read_tables(table_path(truth["medium"]))
+    rows = []
+    for sp in list(truth["spheres"]) + list(truth["rows"]):
+        v = np.asarray(sp["profile_phi0"]["gray"], dtype=np.float64)
+        key = radius_key(sp["radius_mm"])
+        mean = np.mean([arrays[f"{key}_c{c}_phi0"] for c in range(3)], axis=0)
+        se = np.sqrt(np.sum([arrays[f"{key}_c{c}_phi0_se"] ** 2 for c in range(3)], axis=0)) / 3
+        tb = (np.arange(mean.size) + 0.5) * 180.0 / mean.size
+        rows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v[:, None],
+                               (np.interp(tt, tb, se / np.maximum(mean, 1e-300)) * v)[:, None],
+                               np.ones(tt.size, bool), (0.0, 180.0)))
+    h, w = built.lut.values.shape[:2]
+    b = build_lut(rows, width=w, height=h)
+    return b.lut.values[..., 0].astype(np.float64), b.sigma_terms["pixel"][..., 0].astype(np.float64)
+
+
+def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
+    """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
+    the truth's own Monte Carlo SE included: 92.6 % with the whole budget (the issue's 90 %, held at 90 %),
+    29.6 % with the pixel term alone (held below 40 %: the model terms do the work). The median sigma /
+    value over the strong cells is 4.2 % (0.44 % before the model terms of docs/METHOD.md): held below
+    6 %, so the coverage is not bought by a sigma that says nothing."""
     truth, result = single
     built = build_products(result).built
-    tf = _truth_lut(truth)
-    th = np.degrees(built.lut.theta_centres_rad())
-    ref = tf.raw(th, built.lut.kappa_centres_per_mm())[..., 0] * float(tf.amplitude[0])
+    ref, se = _truth_se_lut(truth, built)
     got = built.lut.values[..., 0].astype(np.float64)
     strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
     k = float(np.sum(ref[strong] * got[strong]) / np.sum(got[strong] ** 2))
 
     def cover(sigma):
-        return float(np.mean(np.abs(k * got[strong] - ref[strong]) <= 2.0 * k * sigma[strong]))
+        return float(np.mean(np.abs(k * got[strong] - ref[strong])
+                             <= 2.0 * np.sqrt((k * sigma[strong]) ** 2 + se[strong] ** 2)))
 
     total = cover(built.sigma[..., 0].astype(np.float64))
     pixel = cover(built.sigma_terms["pixel"][..., 0].astype(np.float64))
-    assert total >= 0.20 and total >= 3.0 * pixel, (total, pixel)
+    median = float(np.median((built.sigma[..., 0] / np.maximum(built.lut.values[..., 0], 1e-12))[strong]))
+    assert total >= 0.90 and pixel < 0.40, (total, pixel)
+    assert median < 0.06, median
 
 
 def test_a_light_sweep_shares_one_outline_per_pose(tmp_path):
