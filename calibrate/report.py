@@ -644,9 +644,16 @@ BUDGET_CLASSES = {"measured": (0, "measured"), "view_model": (3, "seen only obli
                   "filled": (1, "filled"), "extrapolated": (2, "extrapolated")}
 #: lut.build.uncertainty_budget's strong cells: value >= this times the row's maximum
 STRONG_FRACTION = 0.05
-#: bench/bench_mc_accuracy.py (Monte Carlo wax, 640 px): the share of strong cells whose truth lies
-#: within 2 lut_sigma, one light at 90 deg and a 5-angle light sweep (the target is 90 %)
-MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.26, 0.69
+#: bench/bench_mc_accuracy.py (Monte Carlo wax, forward-scattering wax and skin1, 640 px): the share of strong
+#: cells where |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2), the lowest over the media, one light at 90 deg
+#: (wax 92.6 %, skin1 93.3 %, wax_forward 89.2 %) and a 5-angle light sweep (wax 98.3 %, wax_forward 97.3 %;
+#: skin1's sweep does not calibrate at 640 px, docs/METHOD.md); the target is 90 %
+MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.892, 0.973
+#: the same benchmark: the median lut_sigma / value over the strong cells, the highest over the media
+#: (one light: wax 4.2 %, wax_forward 4.6 %, skin1 5.1 %; sweep: 4.7 %, 4.6 %)
+MC_MEDIAN_SIGMA_ONE_LIGHT, MC_MEDIAN_SIGMA_SWEEP = 0.051, 0.047
+#: the media those figures were measured on, in words
+MC_MEDIA_WORDS = "Monte Carlo wax, forward-scattering wax and skin"
 SWEEP_COMMAND, TILE_COMMAND = "acquire plan --light-angles 30 60 90 120 150", "acquire plan --tile 30"
 #: a term is said to dominate where it holds at least this share of the variance (sigma^2 / value^2)
 DOMINANT_SHARE = 0.5
@@ -789,6 +796,8 @@ def _trust_said(result, built, budget) -> dict:
             "view_model_fraction": vm["cells"] / n_strong if vm and n_strong else 0.0,
             "view_model_cells": vm["cells"] if vm else 0,
             "mc_within_2sigma_one_light": MC_WITHIN_2SIGMA_ONE_LIGHT, "mc_within_2sigma_sweep": MC_WITHIN_2SIGMA_SWEEP,
+            "mc_median_sigma_one_light": MC_MEDIAN_SIGMA_ONE_LIGHT, "mc_median_sigma_sweep": MC_MEDIAN_SIGMA_SWEEP,
+            "mc_media": MC_MEDIA_WORDS,
             "flat_measured": str(flat.get("method", "?")) == "measured"}
 
 

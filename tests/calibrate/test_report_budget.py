@@ -9,7 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from calibrate.report import (MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP, SWEEP_COMMAND, TILE_COMMAND,
+from calibrate.report import (MC_MEDIAN_SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP,
+                              SWEEP_COMMAND, TILE_COMMAND,
                               render_report, trust_budget, trust_section)
 from app.calibrate_job import build_products
 from tests.calibrate.test_report import _Page
@@ -129,9 +130,10 @@ def test_one_light_session_is_told_to_sweep_and_what_the_budget_leaves_out(sampl
     vm = built.report["uncertainty"]["by_mask"]["view_model"]["cells"]
     n = built.report["uncertainty"]["strong_cells"]
     assert f"so {100 * vm / n:.0f} % of the strong cells ({vm} cells) rest on the view model" in sec.words
-    assert "not in σ" in sec.words
-    assert (f"within 2 σ in only {100 * MC_WITHIN_2SIGMA_ONE_LIGHT:.0f} % of the strong cells with one light, and "
-            f"{100 * MC_WITHIN_2SIGMA_SWEEP:.0f} % with a 5-angle sweep") in sec.words
+    assert "σ carries it as a prior, not as a measurement" in sec.words
+    assert (f"within 2 σ in at least {100 * MC_WITHIN_2SIGMA_ONE_LIGHT:.0f} % of the strong cells with one light "
+            f"(the aim is 90 %), at a median σ of up to {100 * MC_MEDIAN_SIGMA_ONE_LIGHT:.1f} %; with a 5-angle "
+            f"sweep in at least {100 * MC_WITHIN_2SIGMA_SWEEP:.0f} %") in sec.words
     # the sample's flat limit comes from the trend: a tile is recommended, with the flat row's uncertainty
     assert "tile" in sec.advice() and TILE_COMMAND in sec.words
     assert f"(± {100 * built.report['flat_limit']['sigma_rel'][0]:.3g} %)" in sec.words
@@ -142,7 +144,7 @@ def test_swept_session_is_not_told_to_sweep(sample):
     swept = replace(result, spheres=[replace(s, light_directions=5) for s in result.spheres])
     sec = _section(swept, built)
     assert "sweep" not in sec.advice() and SWEEP_COMMAND not in sec.words
-    assert "This session has a light-angle sweep" in sec.words and "read σ as a lower bound" in sec.words
+    assert "This session has a light-angle sweep" in sec.words and "generous for a sweep" in sec.words
 
 
 def test_measured_flat_limit_is_not_told_to_add_a_tile_and_energy_is(sample):
