@@ -517,12 +517,11 @@ TREND_POOL_BINS = 2
 #: ``fill_pole``: measured bins nearest the lit pole to which the line in cos(theta) is fitted
 POLE_FIT_BINS = 10
 #: ``view_back``: the prior on the view's first-order anisotropy where it leans towards the light (tilt > 0,
-#: the part of the sphere lit through the medium): relative uncertainty BACK_TILT_PRIOR sin(phi) tilt
-#: (docs/METHOD.md, "The uncertainty of each cell": set on Monte Carlo wax and skin1, checked on wax_forward)
-BACK_TILT_PRIOR = 0.5
-#: ``angle``: the prior standard uncertainty of each pixel's theta (degrees): the geometry (sphere centre and
-#: size, light direction) as the slope of the profile turns it into brightness (same derivation and check)
-THETA_PRIOR_DEG = 0.75
+#: the part of the sphere lit through the medium): relative uncertainty BACK_TILT_PRIOR sin(phi) tilt. The P1
+#: radiance (fluence + 3 F.omega) is non-negative only for 3 |F| <= fluence, so the anisotropy lies in [0, 1];
+#: knowing nothing more, uniform there: its RMS about the isotropic value 0 is 1 / sqrt(3) (docs/METHOD.md;
+#: derived, not fitted to any medium)
+BACK_TILT_PRIOR = 1.0 / math.sqrt(3.0)
 
 
 def _correction_weights(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None):
@@ -542,20 +541,27 @@ def _correction_weights(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, 
 
 
 def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None,
-                   pool: int = TREND_POOL_BINS) -> np.ndarray:
+                   pool: int = TREND_POOL_BINS, regressor: str = "p1") -> np.ndarray:
     """What the data show of the separable model's failure along each theta row (T,), relative.
 
     Within a theta row every phi bin divided by V(phi) estimates the same P(theta); where the
-    estimates drift with phi the separable model does not hold there. The drift's slope b in
-    log(y / V) against phi^2 (rows ``theta +- pool`` bins pooled, each row's own mean removed, so
-    P(theta) does not enter; bin counts as weights) extrapolated from the row's weighted mean phi^2
-    to phi = 0 is |b| <phi^2>, with the slope's standard error added in quadrature. 0 where a row
-    has fewer than 2 bins. Capped at 1.
+    estimates drift, the separable model does not hold there. The drift is regressed on
+    x = sin(phi) tilt (``regressor="p1"``, where the bins carry a tilt: the first-order anisotropy of
+    the P1 radiance, L ~ fluence + 3 F.omega, changes L by a multiple of it; with one light
+    x = -cot(theta) cos(phi) along a row) or on x = phi^2 (``"phi2"``, or without tilt): log(y / V)
+    against x, the row and ``pool`` rows on each side pooled, each row's own mean removed (so
+    P(theta) does not enter), bin counts as weights. The row's value rests on its weighted mean x;
+    at phi = 0, x = 0: the term is |slope| |<x>|, with the slope's standard error times |<x>| added
+    in quadrature. 0 where a row has fewer than 2 bins. Capped at 1.
     """
     w, v, ok, y = _correction_weights(b, falloff, phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
     n = np.where(ok, b.count, 0).astype(np.float64)
     z = np.where(ok, np.log(np.where(ok, y, 1.0) / v), 0.0)
-    x = np.where(ok, np.nan_to_num(b.phi_mean_rad, nan=0.0) ** 2, 0.0)
+    ph = np.nan_to_num(b.phi_mean_rad, nan=0.0)
+    if regressor == "p1" and b.tilt_mean is not None:
+        x = np.where(ok, np.sin(ph) * np.nan_to_num(b.tilt_mean, nan=0.0), 0.0)
+    else:
+        x = np.where(ok, ph ** 2, 0.0)
     t = y.shape[0]
     cz, cx, cw = [], [], []
     for r in range(t):                                      # each row centred on its own weighted means
@@ -580,7 +586,7 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
         if sxx <= 0:
             continue
         slope = float(np.sum(ww * xc * zc) / sxx)
-        xbar = float(np.sum(w[i] * x[i]) / max(np.sum(w[i]), 1e-300))
+        xbar = abs(float(np.sum(w[i] * x[i]) / max(np.sum(w[i]), 1e-300)))
         d = abs(slope) * xbar
         if ww.size > 2:
             res = zc - slope * xc
@@ -615,15 +621,6 @@ def view_back_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer
     return np.minimum((w * d).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300), 1.0)
 
 
-def theta_angle_rel(theta_deg: np.ndarray, corrected: np.ndarray, *, sigma_deg: float = THETA_PRIOR_DEG) -> np.ndarray:
-    """The relative change of the profile (T,) when theta moves by ``sigma_deg``: |d ln P / d theta| sigma,
-    the slope of log P (channel mean) smoothed over 5 bins. Capped at 1."""
-    y = np.abs(np.asarray(corrected, dtype=np.float64)).mean(axis=1)
-    ly = np.log(np.maximum(y, 1e-12 * max(float(y.max()), 1e-300)))
-    lys = np.convolve(np.pad(ly, 2, mode="edge"), np.ones(5) / 5.0, mode="valid")
-    return np.minimum(np.abs(np.gradient(lys, np.radians(theta_deg))) * math.radians(sigma_deg), 1.0)
-
-
 def pole_fill_alternative(theta_deg: np.ndarray, corrected: np.ndarray, measured: np.ndarray, *,
                           nfit: int = POLE_FIT_BINS) -> np.ndarray:
     """|another fill - the fill| in the unmeasured gap at the lit pole (theta below the first measured bin),
@@ -654,7 +651,6 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
     vanishes, where a bin was seen only obliquely it is the models' disagreement.
     ``view_trend``: the separable model's failure the row's own bins show (:func:`view_trend_rel`).
     ``view_back``: the prior on the view's anisotropy where it leans towards the light (:func:`view_back_rel`).
-    ``angle``: the prior on each pixel's theta through the profile's slope (:func:`theta_angle_rel`).
     ``fill``: at each unmeasured bin, the largest change when the gap is filled by another spline
     (PCHIP, centripetal Catmull-Rom) instead of the knot-aware Catmull-Rom, or, in the gap at the
     lit pole, by a line in cos(theta) (:func:`pole_fill_alternative`).
@@ -671,8 +667,7 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
         ok = measured[:, None] & np.isfinite(d)
         out["view_model"] = np.maximum(out["view_model"], np.where(ok, d, 0.0))
     kw = dict(phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
-    for name, rel in (("view_trend", view_trend_rel(b, falloff, **kw)), ("view_back", view_back_rel(b, falloff, **kw)),
-                      ("angle", theta_angle_rel(b.theta_centres_deg, corrected))):
+    for name, rel in (("view_trend", view_trend_rel(b, falloff, **kw)), ("view_back", view_back_rel(b, falloff, **kw))):
         out[name] = np.where(measured[:, None], rel[:, None] * np.abs(corrected), 0.0)
     if np.any(~measured) and measured.sum() >= 2:
         theta = b.theta_centres_deg

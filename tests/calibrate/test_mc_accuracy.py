@@ -111,9 +111,9 @@ def _truth_se_lut(truth, built):
 
 def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
     """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
-    the truth's own Monte Carlo SE included: 92.6 % with the whole budget (the issue's 90 %, held at 90 %),
+    the truth's own Monte Carlo SE included: 90.6 % with the whole budget (the issue's 90 %, held at 90 %),
     16.4 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them, 29.6 %). The median sigma /
-    value over the strong cells is 4.2 % (0.44 % before the model terms of docs/METHOD.md): held below
+    value over the strong cells is 4.4 % (0.44 % before the model terms of docs/METHOD.md): held below
     6 %, so the coverage is not bought by a sigma that says nothing."""
     truth, result = single
     built = build_products(result).built

@@ -1,5 +1,5 @@
 """The profile's model terms that cover what the separable view model and the theta fill leave out
-(calibrate.profiles: view_trend_rel, view_back_rel, theta_angle_rel, pole_fill_alternative), each
+(calibrate.profiles: view_trend_rel, view_back_rel, pole_fill_alternative), each
 checked from a known truth; their coverage on Monte Carlo physics is tests/calibrate/test_mc_accuracy.py's."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from calibrate.profiles import (BACK_TILT_PRIOR, bin_samples, fresnel_falloff, pole_fill_alternative,
-                                theta_angle_rel, view_back_rel, view_trend_rel)
+                                view_back_rel, view_trend_rel)
 
 FRES = {"model": "fresnel", "eta": 1.44}
 
@@ -61,13 +61,34 @@ def test_view_back_is_the_prior_where_the_view_leans_towards_the_light_and_zero_
     assert np.all(view_back_rel(both, FRES, phi_max_deg=80.0, prefer_normal_deg=None) == 0)
 
 
-def test_angle_term_is_the_slope_times_the_prior():
-    """P = exp(-3 theta): |d ln P / d theta| = 3 per radian, so the term is 3 sigma (radians) within 1e-9
-    away from the ends (the 5-bin smoothing is exact on a straight line)."""
-    th = np.arange(0.5, 180.0, 1.0)
-    p = np.exp(-3.0 * np.radians(th))[:, None]
-    got = theta_angle_rel(th, p, sigma_deg=0.5)
-    np.testing.assert_allclose(got[5:-5], 3.0 * math.radians(0.5), rtol=1e-9)
+def test_view_trend_recovers_a_planted_p1_anisotropy_along_the_rows():
+    """One light's geometry, tilt = -cot(theta) cot(phi) (clipped to [-1, 1]), P constant, and the first-order
+    anisotropy exp(0.2 sin(phi) tilt) left out of V: each row's phi = 0 value is off by 0.2 |<sin(phi) tilt>|,
+    and the term (regressed on sin(phi) tilt) recovers it within 10 % (rows with 5 phi bins or more);
+    the term is below 0.5 % where nothing was planted."""
+    def tilt(th, ph):
+        return np.clip(-1.0 / np.tan(np.radians(th)) / np.tan(np.radians(np.maximum(ph, 1e-3))), -1.0, 1.0)
+
+    rng = np.random.default_rng(11)
+    th = rng.uniform(1.0, 179.0, 200_000)
+    ph = np.abs(90.0 - th) + rng.uniform(0.0, 20.0, th.size)
+    keep = ph < 79.0
+    th, ph = th[keep], ph[keep]
+    tl = tilt(th, ph)
+    base = fresnel_falloff(np.radians(ph), eta=1.44)
+    for a in (0.0, 0.2):
+        v = base * np.exp(a * np.sin(np.radians(ph)) * tl)
+        b = bin_samples(np.radians(th), np.radians(ph), v[:, None], theta_bin_deg=2.0, phi_bin_deg=2.0, tilt=tl, n_tilt=3)
+        got = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None)
+        if a == 0.0:
+            assert np.all(got < 0.005), got.max()
+            continue
+        n = b.count.astype(float)
+        x = np.sin(np.nan_to_num(b.phi_mean_rad)) * np.nan_to_num(b.tilt_mean)
+        w = n * fresnel_falloff(np.nan_to_num(b.phi_mean_rad), eta=1.44) ** 2
+        want = a * np.abs((w * x).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300))
+        rows = ((n > 0).sum(axis=1) >= 5) & (want > 0.01)
+        np.testing.assert_allclose(got[rows], want[rows], rtol=0.10)
 
 
 def test_pole_fill_alternative_vanishes_on_a_line_in_cos_theta_and_measures_a_flat_fill():

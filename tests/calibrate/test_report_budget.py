@@ -144,7 +144,7 @@ def test_swept_session_is_not_told_to_sweep(sample):
     swept = replace(result, spheres=[replace(s, light_directions=5) for s in result.spheres])
     sec = _section(swept, built)
     assert "sweep" not in sec.advice() and SWEEP_COMMAND not in sec.words
-    assert "This session has a light-angle sweep" in sec.words and "generous for a sweep" in sec.words
+    assert "This session has a light-angle sweep" in sec.words and "σ rests on what the data show" in sec.words
 
 
 def test_measured_flat_limit_is_not_told_to_add_a_tile_and_energy_is(sample):
