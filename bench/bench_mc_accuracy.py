@@ -95,7 +95,8 @@ def truth_lut(truth: dict, width: int, height: int):
         se = np.sqrt(np.sum([arrays[f"{key}_c{c}_phi0_se"] ** 2 for c in range(3)], axis=0)) / 3
         tb = (np.arange(mean.size) + 0.5) * 180.0 / mean.size
         se_t = np.interp(tt, tb, se / np.maximum(mean, 1e-300)) * v
-        rows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v[:, None], se_t[:, None], np.ones(tt.size, bool), (0.0, 180.0)))
+        rows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v[:, None], se_t[:, None], np.ones(tt.size, bool),
+                               (0.0, 180.0)))
     b = build_lut(rows, width=width, height=height)
     return b.lut.values[..., 0].astype(np.float64), b.sigma_terms["pixel"][..., 0].astype(np.float64)
 

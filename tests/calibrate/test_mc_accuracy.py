@@ -25,11 +25,11 @@ from app.calibrate_job import build_products, profile_rows
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 
 
-def _mc_session(folder, radii, light_angles=None):
+def _mc_session(folder, radii, light_angles=None, medium="wax"):
     s = plan_session(folder, radii_mm=radii, darks=1, light_angles_deg=light_angles)
     write_session(s)
     s = read_session(folder)
-    rig = make_sim_rig(s, SimConfig(width_px=640, seed=2031, physics="mc", mc_medium="wax"))
+    rig = make_sim_rig(s, SimConfig(width_px=640, seed=2031, physics="mc", mc_medium=medium))
     assert run_capture(rig, s).status == "complete"
     return folder, json.loads((folder / "truth.json").read_text())
 
@@ -109,14 +109,9 @@ def _truth_se_lut(truth, built):
     return b.lut.values[..., 0].astype(np.float64), b.sigma_terms["pixel"][..., 0].astype(np.float64)
 
 
-def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
-    """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
-    the truth's own Monte Carlo SE included: 90.6 % with the whole budget (the issue's 90 %, held at 90 %),
-    16.4 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them, 29.6 %). The median sigma /
-    value over the strong cells is 4.4 % (0.44 % before the model terms of docs/METHOD.md): held below
-    6 %, so the coverage is not bought by a sigma that says nothing."""
-    truth, result = single
-    built = build_products(result).built
+def _coverage(truth, built):
+    """(share of strong cells within 2 sqrt(sigma^2 + SE_truth^2), the same with the pixel term alone,
+    the median sigma / value over the strong cells)."""
     ref, se = _truth_se_lut(truth, built)
     got = built.lut.values[..., 0].astype(np.float64)
     strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
@@ -126,11 +121,31 @@ def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
         return float(np.mean(np.abs(k * got[strong] - ref[strong])
                              <= 2.0 * np.sqrt((k * sigma[strong]) ** 2 + se[strong] ** 2)))
 
-    total = cover(built.sigma[..., 0].astype(np.float64))
-    pixel = cover(built.sigma_terms["pixel"][..., 0].astype(np.float64))
     median = float(np.median((built.sigma[..., 0] / np.maximum(built.lut.values[..., 0], 1e-12))[strong]))
+    return (cover(built.sigma[..., 0].astype(np.float64)),
+            cover(built.sigma_terms["pixel"][..., 0].astype(np.float64)), median)
+
+
+def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
+    """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
+    the truth's own Monte Carlo SE included: 90.6 % with the whole budget (the issue's 90 %, held at 90 %),
+    16.4 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
+    29.6 %). The median sigma / value over the strong cells is 4.4 % (0.44 % before the model terms of
+    docs/METHOD.md): held below 6 %, so the coverage is not bought by a sigma that says nothing."""
+    truth, result = single
+    total, pixel, median = _coverage(truth, build_products(result).built)
     assert total >= 0.90 and pixel < 0.40, (total, pixel)
     assert median < 0.06, median
+
+
+@pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.08)])
+def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(tmp_path, medium, floor, median_max):
+    """The same settings on the two other media with tables, one light at 90 deg (bench/bench_mc_accuracy.py):
+    forward-scattering wax (g = 0.8) 90.3 % within 2 sigma at a median sigma of 5.5 % (held: 90 %, 7 %),
+    skin1 93.4 % at 6.8 % (held: 90 %, 8 %). About 4 s each."""
+    folder, truth = _mc_session(tmp_path / medium, RADII_MM, medium=medium)
+    total, _, median = _coverage(truth, build_products(calibrate_session(folder)).built)
+    assert total >= floor and median < median_max, (total, median)
 
 
 def test_a_light_sweep_shares_one_outline_per_pose(tmp_path):

@@ -30,7 +30,8 @@ def _bins(extra, *, tilt=None, n_tilt=1, n=200_000, flat=False):
 
 def test_view_trend_is_zero_for_a_separable_view_and_recovers_a_planted_drift():
     """Noise-free separable data, P constant (so the bins' spread in theta does not enter): the trend term
-    is below 0.5 % everywhere (a bin's mean of V over its pixels is not V at the bin's mean phi; 0.29 % measured). With exp(-0.1 phi^2) left out of V, each row's phi = 0 value is off by
+    is below 0.5 % everywhere (a bin's mean of V over its pixels is not V at the bin's mean phi; 0.29 %
+    measured). With exp(-0.1 phi^2) left out of V, each row's phi = 0 value is off by
     0.1 <phi^2>: the term recovers it within 10 % (rows with 5 phi bins or more)."""
     flat = view_trend_rel(_bins(lambda ph: np.ones_like(ph), flat=True), FRES, phi_max_deg=80.0, prefer_normal_deg=None)
     assert np.all(flat < 0.005), flat.max()
@@ -78,7 +79,8 @@ def test_view_trend_recovers_a_planted_p1_anisotropy_along_the_rows():
     base = fresnel_falloff(np.radians(ph), eta=1.44)
     for a in (0.0, 0.2):
         v = base * np.exp(a * np.sin(np.radians(ph)) * tl)
-        b = bin_samples(np.radians(th), np.radians(ph), v[:, None], theta_bin_deg=2.0, phi_bin_deg=2.0, tilt=tl, n_tilt=3)
+        b = bin_samples(np.radians(th), np.radians(ph), v[:, None], theta_bin_deg=2.0, phi_bin_deg=2.0,
+                        tilt=tl, n_tilt=3)
         got = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None)
         if a == 0.0:
             assert np.all(got < 0.005), got.max()
