@@ -44,9 +44,12 @@ import numpy as np  # noqa: E402
 
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
-#: exposures per setup: the sweep brackets 0.25 and 1.0 s (one exposure left skin1's 15 mm sphere lit from
-#: 150 deg too dark to calibrate); the same for every medium
-EXPOSURES_S = {"single": (0.25,), "sweep": (0.25, 1.0)}
+#: exposures per setup, the same for every medium. skin1's sweep does not calibrate at 0.25 s (the 45 mm sphere
+#: lit from 150 deg is too dark for its outline) nor with 0.25 + 1 s (the outline is found on the 0.25 s shot)
+#: nor 1 + 4 s (the 50 mm sphere lit from 120 deg clips at 1 s): the outline takes one exposure per shot group.
+#: A second exposure changed nothing on wax and wax_forward (coverage 95.4 / 92.9 % against 95.7 / 92.7 %),
+#: so the sweep keeps one.
+EXPOSURES_S = {"single": (0.25,), "sweep": (0.25,)}
 SEED = 2031
 WIDTH_PX = 640
 LUT_SIZE = (181, 64)
