@@ -47,7 +47,7 @@ SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
 #: exposures per setup, the same for every medium. skin1's sweep does not calibrate at 0.25 s (the 45 mm sphere
 #: lit from 150 deg is too dark for its outline) nor with 0.25 + 1 s (the outline is found on the 0.25 s shot)
 #: nor 1 + 4 s (the 50 mm sphere lit from 120 deg clips at 1 s): the outline takes one exposure per shot group.
-#: A second exposure changed nothing on wax and wax_forward (coverage 95.4 / 92.9 % against 95.7 / 92.7 %),
+#: A second exposure changed nothing on wax and wax_forward (coverage 95.4 / 92.9 % against 95.7 / 92.7 % with one),
 #: so the sweep keeps one.
 EXPOSURES_S = {"single": (0.25,), "sweep": (0.25,)}
 SEED = 2031

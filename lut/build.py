@@ -434,6 +434,12 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     other = "knot-aware" if f.method == "pchip" else "pchip"
     terms["interpolation"] = (np.abs(interpolate(knots, kvals, k_eval, method=other) - out)
                               if knots.size > 2 else np.zeros_like(out))
+    # above the most curved sphere the table holds its row: there the term is how far the line through the
+    # last two rows moves on (the clamp's disagreement with the straight continuation)
+    over = k_rows > k_top + 1e-12
+    if knots.size >= 2 and np.any(over):
+        slope = (kvals[-1] - kvals[-2]) / (knots[-1] - knots[-2])               # (W, C) per 1/mm
+        terms["interpolation"][over] = np.abs((k_rows[over] - k_top)[:, None, None] * slope[None])
     negative = out < 0
     theta_cells, theta_depth = f.theta_ringing
     clamped_cells = int(np.any(negative, axis=2).sum()) + theta_cells

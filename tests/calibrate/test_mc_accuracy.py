@@ -128,7 +128,7 @@ def _coverage(truth, built):
 
 def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
     """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
-    the truth's own Monte Carlo SE included: 90.6 % with the whole budget (the issue's 90 %, held at 90 %),
+    the truth's own Monte Carlo SE included: 90.9 % with the whole budget (the issue's 90 %, held at 90 %),
     16.4 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
     29.6 %). The median sigma / value over the strong cells is 4.4 % (0.44 % before the model terms of
     docs/METHOD.md): held below 6 %, so the coverage is not bought by a sigma that says nothing."""
@@ -141,7 +141,7 @@ def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
 @pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.08)])
 def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(tmp_path, medium, floor, median_max):
     """The same settings on the two other media with tables, one light at 90 deg (bench/bench_mc_accuracy.py):
-    forward-scattering wax (g = 0.8) 90.3 % within 2 sigma at a median sigma of 5.5 % (held: 90 %, 7 %),
+    forward-scattering wax (g = 0.8) 90.5 % within 2 sigma at a median sigma of 5.5 % (held: 90 %, 7 %),
     skin1 93.4 % at 6.8 % (held: 90 %, 8 %). About 4 s each."""
     folder, truth = _mc_session(tmp_path / medium, RADII_MM, medium=medium)
     total, _, median = _coverage(truth, build_products(calibrate_session(folder)).built)

@@ -210,6 +210,22 @@ def test_mask_measured_filled_extrapolated():
     np.testing.assert_array_equal(b.lut.values[k > 1 / 15], np.repeat(b.lut.values[k > 1 / 15][:1], (k > 1 / 15).sum(), 0))
 
 
+def test_rows_above_the_most_curved_sphere_carry_the_straight_continuation_as_their_interpolation_term():
+    """Above kappa = 1/15 the table holds the 15 mm row; its interpolation term there is how far the line
+    through the 20 and 15 mm rows moves on: |P15 - P20| / (1/15 - 1/20) (kappa - 1/15), on the LUT's scale,
+    within 1e-6 relative (float32 storage)."""
+    base = np.maximum(np.cos(np.radians(THETA)), 0.0) + 0.05
+    rows = [_row(1.0 / r, base * (1.0 + 3.0 / r)) for r in PAPER_RADII]
+    b = build_lut(rows, width=180, height=70)
+    k = b.lut.kappa_centres_per_mm()
+    over = k > 1 / 15
+    assert over.sum() >= 2
+    slope = (base * (1 + 3 / 15) - base * (1 + 3 / 20)) / (1 / 15 - 1 / 20) / b.anchor_amplitude[0]
+    want = np.abs(slope[None, :] * (k[over] - 1 / 15)[:, None])
+    got = b.sigma_terms["interpolation"][over][..., 0]
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
+
+
 def test_grid_equals_build_and_bad_input_is_a_value_error(sim):
     rows = sim[0]
     b = build_lut(rows, width=33, height=9, method="pchip")
