@@ -312,6 +312,11 @@ class _Runner:
             self.reached["light_angle_deg"] = pos + rig.light_arm_zero_deg
             return f"{rig.light_arm.name}: homed, at {pos:.3f} deg (light angle {pos + rig.light_arm_zero_deg:g} deg)"
         if step.action == "place_sphere":
+            if p.get("diffuser"):
+                self.ask("place_sphere", "take the sample away and put the white diffuser over the lens, lit "
+                         "evenly by the light (a flat-field shot: focus and aperture as for the spheres)",
+                         sphere=None, diffuser=True)
+                return ""
             if any(t.id == p["sphere"] for t in self.session.tiles):
                 t = self.session.tile(p["sphere"])
                 self.ask("place_sphere", f"place tile {t.id} ({t.size_mm:g} mm square) on the turntable, its face "

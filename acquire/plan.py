@@ -74,7 +74,8 @@ class Step:
     """One step of a plan. ``action`` is one of :data:`ACTIONS`; ``capture`` steps carry the shot.
 
     State steps and their params: ``home_turntable`` and ``home_light_arm`` (none: home the device
-    if the rig has it), ``place_sphere`` (sphere), ``set_polarization`` (polarization),
+    if the rig has it), ``place_sphere`` (sphere; or sphere None and diffuser True: the flat-field
+    diffuser over the lens), ``set_polarization`` (polarization),
     ``turn_table`` (angle_deg), ``move_light`` (light_direction, light_angle_deg: None when the
     direction is not in the x-z plane), ``light`` (on).
     """
@@ -118,6 +119,12 @@ def expand_plan(session: Session) -> list[Step]:
     for shot in session.shots:
         if shot.kind == "dark":
             want("light", "on", False)
+        elif shot.kind == "flat":
+            # the flat-field diffuser takes the sample's place (the same placement state, so a resumed
+            # run replays whichever came last); the light on, the lens as for every shot
+            want("place_sphere", "sphere", None, diffuser=True)
+            want("set_polarization", "polarization", shot.polarization)
+            want("light", "on", True)
         else:
             if shot.sphere is not None or shot.tile is not None:
                 # one placement state for spheres and tiles (ids are unique across both), so a resumed
@@ -138,8 +145,8 @@ def shot_file_name(sphere: str | None, *, polarization: str, exposure_s: float, 
                    kind: str = "light", index: int = 0, light_angle_deg: float | None = None) -> str:
     """``raw/<sphere>_<polarization>[_tt<deg>][_la<deg>]_<ms>ms.dng`` (``p`` for the decimal point)."""
     ms = f"{exposure_s * 1000:g}ms".replace(".", "p")
-    if kind == "dark":
-        return f"raw/dark_{ms}_{index:02d}.dng"
+    if kind in ("dark", "flat"):
+        return f"raw/{kind}_{ms}_{index:02d}.dng"
     tt = "" if turntable_deg is None else f"_tt{turntable_deg:05.1f}".replace(".", "p")
     la = "" if light_angle_deg is None else f"_la{light_angle_deg:05.1f}".replace(".", "p")
     return f"raw/{sphere}_{polarization}{tt}{la}_{ms}.dng"
@@ -242,7 +249,8 @@ def plan_session(folder: str | Path, *, name: str | None = None, material: str =
                  polarizations=("cross",), darks: int = 0, light_direction=(-1.0, 0.0, 0.0),
                  light_angles_deg=None, camera: Camera | None = None,
                  nominal_distance_mm: float = 300.0, tile_size_mm: float | None = None,
-                 tile_thickness_mm: float = 20.0, tile_angles_deg=None, tile_id: str = "tile") -> Session:
+                 tile_thickness_mm: float = 20.0, tile_angles_deg=None, tile_id: str = "tile",
+                 flats: int = 0, flat_exposure_s: float | None = None) -> Session:
     """A session with one sphere per radius, each shot at every turntable angle, light angle, polarization and exposure.
 
     Shot order: sphere, then turntable angle, then light angle, then polarization, then exposure
@@ -254,6 +262,10 @@ def plan_session(folder: str | Path, *, name: str | None = None, material: str =
         A light-angle sweep (module docstring for the convention): every shot gets its own
         ``light_direction`` and ``[light] direction`` is that of the first angle. Exclusive with
         a ``light_direction`` other than the default.
+    flats : int
+        Flat-field shots (kind ``flat``: a white diffuser over the lens, lit evenly) after the
+        samples, at ``flat_exposure_s`` (default: the first exposure); calibrate divides every shot
+        by their mean, normalised (the lens' vignetting, dust on the sensor).
     """
     folder = Path(folder)
     camera = camera or Camera(sensor_width_mm=23.4, sensor_height_mm=16.7, focal_length_mm=34.0)
@@ -299,6 +311,12 @@ def plan_session(folder: str | Path, *, name: str | None = None, material: str =
                                  sweep_angles_deg=None if light_angles_deg is None else angles,
                                  tile_angles_deg=tile_angles_deg, polarizations=polarizations,
                                  exposures_s=exposures_s)
+    fx = exposures_s[0] if flat_exposure_s is None else flat_exposure_s
+    if flats and not (math.isfinite(fx) and fx > 0):
+        raise ValueError(f"flat_exposure_s: expected seconds > 0, got {fx:g}")
+    for i in range(flats):
+        shots.append(Shot(file=shot_file_name(None, polarization="cross", exposure_s=fx, turntable_deg=None,
+                                              kind="flat", index=i), kind="flat", exposure_s=float(fx)))
     for i in range(darks):
         ex = exposures_s[0]
         shots.append(Shot(file=shot_file_name(None, polarization="cross", exposure_s=ex, turntable_deg=None,

@@ -170,6 +170,11 @@ def open_raw(path: str | Path) -> RawMosaic:
             margins = (raw.sizes.top_margin, raw.sizes.left_margin)
             black = np.array(raw.black_level_per_channel, dtype=np.float32)
             white = float(raw.white_level)
+            # a LinearizationTable (LibRaw's curve, applied on decode) may top out below WhiteLevel (the
+            # Blackmagic Pocket 4K: 65472 < 65535): its last value is where the photosite clipped
+            curve = np.asarray(raw.tone_curve)
+            if curve.size and 0 < float(curve.max()) < white:
+                white = float(curve.max())
             desc = raw.color_desc.decode("ascii", "replace")
             wb = np.array(raw.camera_whitebalance, dtype=np.float64)
             cm = np.array(raw.rgb_xyz_matrix, dtype=np.float64)[:3, :3]

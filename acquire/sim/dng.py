@@ -58,13 +58,6 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_l
     mosaic = np.ascontiguousarray(mosaic, dtype=np.uint16)
     if mosaic.ndim != 2 or mosaic.shape[0] % 2 or mosaic.shape[1] % 2:
         raise ValueError(f"mosaic: expected an even-sized 2-D array, got shape {mosaic.shape}")
-    lin_tags = []
-    if linearization is not None:
-        table = np.asarray(linearization, dtype=np.uint16)
-        if table.ndim != 1 or table.size < 2 or np.any(np.diff(table.astype(np.int64)) <= 0):
-            raise ValueError("linearization: expected an increasing 1-D table of uint16")
-        mosaic = np.minimum(np.searchsorted(table, mosaic), table.size - 1).astype(np.uint16)
-        lin_tags = [(50712, 3, int(table.size), tuple(int(v) for v in table), True)]
     top, left = (int(v) for v in masked_px)
     if top % 2 or left % 2 or top < 0 or left < 0:
         raise ValueError(f"masked_px: expected even margins >= 0 (whole CFA tiles), got {masked_px}")
@@ -77,6 +70,14 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, black_level: int, white_l
         full[top:, left:] = mosaic
         cfa = "".join(np.roll(np.array(list(cfa)).reshape(2, 2), (top, left), axis=(0, 1)).ravel())
         mosaic = np.ascontiguousarray(full)
+    # the masked border holds the black level as linear values too: both are stored through the table
+    lin_tags = []
+    if linearization is not None:
+        table = np.asarray(linearization, dtype=np.uint16)
+        if table.ndim != 1 or table.size < 2 or np.any(np.diff(table.astype(np.int64)) <= 0):
+            raise ValueError("linearization: expected an increasing 1-D table of uint16")
+        mosaic = np.minimum(np.searchsorted(table, mosaic), table.size - 1).astype(np.uint16)
+        lin_tags = [(50712, 3, int(table.size), tuple(int(v) for v in table), True)]
     cm = [v for row in color_matrix for v in row]
     tags = [
         (254, 4, 1, 0, True),                                   # NewSubfileType: main image

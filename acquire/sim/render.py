@@ -34,6 +34,8 @@ class Sensor:
     dn_per_radiance_s: float = 240000.0
     cfa: str = "RGGB"                    # the 2x2 tile read row by row: RGGB, BGGR, GRBG or GBRG
     black_levels_dn: tuple | None = None  # per photosite of the tile (row by row), else black_level_dn
+    masked_px: tuple = (0, 0)            # (top, left) optically black rows and columns before the image
+    linearization: str | list | None = None  # None, a curve of LINEARIZATION_CURVES, or a table (codes -> DN)
 
     @property
     def pattern(self) -> np.ndarray:
@@ -49,10 +51,108 @@ class Sensor:
             return np.full((2, 2), float(self.black_level_dn))
         return np.asarray(self.black_levels_dn, dtype=np.float64).reshape(2, 2)
 
+    def linearization_table(self) -> np.ndarray | None:
+        """The DNG LinearizationTable (uint16, increasing: the linear DN of each stored code), or None."""
+        if self.linearization is None:
+            return None
+        if isinstance(self.linearization, str):
+            return LINEARIZATION_CURVES[self.linearization]()
+        return np.asarray(self.linearization, dtype=np.uint16)
+
     @property
     def as_shot_neutral(self) -> tuple[float, float, float]:
         g = self.sensitivity_rgb[1]
         return tuple(s / g for s in self.sensitivity_rgb)
+
+
+def log_stops_12bit() -> np.ndarray:
+    """The Blackmagic Pocket 4K's 12-bit table (read from ../shared/realdata's file, and equal to it
+    code for code): linear to code 1024, then one stop per 512 codes, linear within each stop, to
+    65472 at code 4095 (a step of 64 DN in the top stop)."""
+    codes = np.arange(4096, dtype=np.float64)
+    stop = np.clip((codes - 1024.0) // 512.0, 0, None)
+    base = 1024.0 * 2.0 ** stop
+    out = np.where(codes < 1024, codes, base + (codes - 1024.0 - 512.0 * stop) * base / 512.0)
+    return out.astype(np.uint16)
+
+
+def square_law_12bit() -> np.ndarray:
+    """12-bit codes to 14-bit values by a square law (a companding curve), strictly increasing:
+    code c stores max(c, rint(16383 (c / 4095)^2)) (its first codes are linear, one DN apart)."""
+    c = np.arange(4096, dtype=np.float64)
+    return np.maximum(c, np.rint(16383.0 * (c / 4095.0) ** 2)).astype(np.uint16)
+
+
+#: named linearization curves of ``Sensor.linearization`` (each returns its table)
+LINEARIZATION_CURVES = {"log-stops-12bit": log_stops_12bit, "square-law-12bit": square_law_12bit}
+
+_CFAS = ("RGGB", "BGGR", "GRBG", "GBRG")
+
+
+def check_sensor(d: dict, where: str) -> "Sensor":
+    """A :class:`Sensor` from ``d`` (simulation.json's ``sensor``), or a one-line UserError naming the
+    key and what was expected."""
+    from core.errors import UserError, did_you_mean
+
+    known = tuple(Sensor.__dataclass_fields__)
+    for k in d:
+        if k not in known:
+            raise UserError(where, f"sensor.{k}: not a sensor setting",
+                            hint=did_you_mean(k, known) or f"one of {', '.join(known)}")
+
+    def fail(key, expected, got):
+        raise UserError(where, f"sensor.{key}: expected {expected}, got {got!r}")
+
+    def integer(key, lo, hi):
+        v = d.get(key, getattr(Sensor, key))
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or not lo <= v <= hi:
+            fail(key, f"a whole number {lo}..{hi}", v)
+        return int(v)
+
+    def positive(key):
+        v = d.get(key, getattr(Sensor, key))
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+            fail(key, "a number > 0", v)
+
+    white = integer("white_level_dn", 2, 65535)
+    integer("black_level_dn", 0, white - 1)
+    for key in ("gain_e_per_dn", "dn_per_radiance_s"):
+        positive(key)
+    rn = d.get("read_noise_dn", Sensor.read_noise_dn)
+    if isinstance(rn, bool) or not isinstance(rn, (int, float)) or not np.isfinite(rn) or rn < 0:
+        fail("read_noise_dn", "a number >= 0", rn)
+    sens = d.get("sensitivity_rgb", Sensor.sensitivity_rgb)
+    if not isinstance(sens, (list, tuple)) or len(sens) != 3 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v > 0 for v in sens):
+        fail("sensitivity_rgb", "3 numbers > 0 (R, G, B)", sens)
+    cfa = d.get("cfa", Sensor.cfa)
+    if cfa not in _CFAS:
+        fail("cfa", f"one of {', '.join(_CFAS)} (the 2x2 tile row by row)", cfa)
+    bl = d.get("black_levels_dn")
+    if bl is not None and (not isinstance(bl, (list, tuple)) or len(bl) != 4 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v == int(v) and 0 <= v < white for v in bl)):
+        fail("black_levels_dn", f"null or 4 whole numbers 0..{white - 1} (the 2x2 tile row by row)", bl)
+    m = d.get("masked_px", (0, 0))
+    if not isinstance(m, (list, tuple)) or len(m) != 2 or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 4096 and v % 2 == 0 for v in m):
+        fail("masked_px", "[top, left]: even whole numbers 0..4096 (whole CFA tiles)", m)
+    lin = d.get("linearization")
+    if isinstance(lin, str):
+        if lin not in LINEARIZATION_CURVES:
+            fail("linearization", f"null, a table or one of {', '.join(LINEARIZATION_CURVES)}", lin)
+    elif lin is not None:
+        t = np.asarray(lin) if isinstance(lin, (list, tuple)) else None
+        if t is None or t.ndim != 1 or not 2 <= t.size <= 65536 or not np.issubdtype(t.dtype, np.integer) \
+                or t.min() < 0 or t.max() > 65535 or np.any(np.diff(t) <= 0):
+            fail("linearization", "null, a curve's name or a strictly increasing list of 2..65536 whole "
+                 "numbers 0..65535", lin if not isinstance(lin, (list, tuple)) else f"a list of {len(lin)}")
+    kw = dict(d)
+    for key in ("sensitivity_rgb", "masked_px"):
+        if key in kw:
+            kw[key] = tuple(kw[key])
+    if kw.get("black_levels_dn") is not None:
+        kw["black_levels_dn"] = tuple(int(v) for v in kw["black_levels_dn"])
+    return Sensor(**kw)
 
 
 def bayer_channel_index(rows: int, cols: int) -> np.ndarray:
@@ -187,6 +287,14 @@ def apply_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None 
     if getattr(config, "motion_px", 0.0):       # the sphere (or the camera) moved during the exposure
         radiance = defocus(radiance, 0.0, background=config.ambient + bg,
                            kernel=motion_kernel(config.motion_px, getattr(config, "motion_angle_deg", 0.0)))
+    return lens_conditions(radiance, config, camera)
+
+
+def lens_conditions(radiance: np.ndarray, config, camera: PinholeCamera | None) -> np.ndarray:
+    """What every shot meets between the scene and the photosites, a flat-field shot too: dust on the
+    sensor (``dust_spots``: :func:`dust_transmission`) and vignetting (``vignetting``: the fraction
+    of light lost in the frame's corners, falling as the square of the distance from the centre).
+    Returns ``radiance`` itself when both are off."""
     n_dust = int(getattr(config, "dust_spots", 0))
     if n_dust and camera is not None:
         radiance = radiance * dust_transmission(camera.height_px, camera.width_px, n_dust, seed=config.seed)[..., None]

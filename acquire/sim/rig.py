@@ -24,7 +24,7 @@ from acquire.session import Session
 from acquire.sim.dng import write_dng
 from acquire.sim.mctable import load_radiance
 from acquire.sim.media import MEDIA
-from acquire.sim.render import Sensor, apply_conditions, expose, sensor_defects
+from acquire.sim.render import Sensor, apply_conditions, check_sensor, expose, lens_conditions, sensor_defects
 from acquire.sim.scatter import exitance_profile
 from acquire.sim.tile import place_tiles, render_world_tile, tile_truth
 
@@ -32,6 +32,36 @@ SIM_FILE = "simulation.json"
 PHYSICS = ("dipole", "mc")
 MC_TRUTH_RADII_MM = (12.0, 18.0, 27.0, 60.0, 500.0)    # interpolation and flat-limit rows in truth.json
 TRUTH_FILE = "truth.json"
+
+#: ``"sensor": "like-<camera>"``: a sensor laid out as the real camera files in ../shared/realdata are
+#: (read with rawpy: raw_pattern, black_level_per_channel, white_level, sizes, the LinearizationTable),
+#: its scale set so that the default plan's exposures fill it as they fill the default sensor
+#: (dn_per_radiance_s in proportion to white - black) with the same full well (gain_e_per_dn).
+SENSOR_PRESETS = {
+    # canon_eos60d_mlvapp_img.dng: RGGB, 14 bit, black 2048 on every photosite, white 15000, no
+    # masked border left in the DNG (ActiveArea is the whole frame), no table
+    "like-canon-eos60d": {"cfa": "RGGB", "black_level_dn": 2048,
+                          "white_level_dn": 15000, "dn_per_radiance_s": 240000.0 * 12952 / 15871,
+                          "gain_e_per_dn": 1.5 * 15871 / 12952, "read_noise_dn": 2.0},
+    # blackmagic_pocket4k_12bit.dng: RGGB, 12-bit codes through a 4096-entry LinearizationTable to
+    # 16-bit linear values (0..65472), black 512, white 65535, no masked border (a DefaultCrop only)
+    "like-blackmagic-pocket4k": {"cfa": "RGGB", "black_level_dn": 512, "white_level_dn": 65535,
+                                 "linearization": "log-stops-12bit", "dn_per_radiance_s": 240000.0 * 64960 / 15871,
+                                 "gain_e_per_dn": 1.5 * 15871 / 64960, "read_noise_dn": 8.0},
+}
+
+
+def resolve_sensor(sensor, where: str = "simulation.json") -> Sensor:
+    """The :class:`Sensor` of SimConfig's ``sensor``: a dict of its settings, or a preset's name
+    (:data:`SENSOR_PRESETS`); a one-line UserError naming the key and what was expected otherwise."""
+    if isinstance(sensor, str):
+        if sensor not in SENSOR_PRESETS:
+            raise UserError(where, f"sensor: expected a table of sensor settings or one of "
+                            f"{', '.join(SENSOR_PRESETS)}, got {sensor!r}", hint=did_you_mean(sensor, SENSOR_PRESETS))
+        sensor = SENSOR_PRESETS[sensor]
+    if not isinstance(sensor, dict):
+        raise UserError(where, f"sensor: expected a table of sensor settings or a preset's name, got {sensor!r}")
+    return check_sensor(sensor, where)
 
 
 @dataclass(frozen=True)
@@ -49,7 +79,7 @@ class SimConfig:
     distance_mm: float = 320.0
     placement_error_mm: float = 3.0
     off_axis_mm: float = 20.0
-    sensor: dict = field(default_factory=lambda: asdict(Sensor()))
+    sensor: dict | str = field(default_factory=lambda: asdict(Sensor()))   # or a name of SENSOR_PRESETS
     specular: dict = field(default_factory=lambda: asdict(Specular(strength=4.0, width_deg=4.0)))
     ambient: float = 0.0
     dark_current_dn_per_s: float = 4.0
@@ -67,6 +97,7 @@ class SimConfig:
     motion_px: float = 0.0               # motion blur during the exposure: its length, px
     motion_angle_deg: float = 0.0        # and its direction, from the image's x axis towards +y
     dust_spots: int = 0                  # soft dark specks on the sensor, the same in every shot
+    flat_radiance: float = 0.1           # the flat-field diffuser's radiance (a shot of kind "flat")
 
     @classmethod
     def from_json(cls, data: dict) -> "SimConfig":
@@ -132,7 +163,7 @@ class SimWorld:
         self.config = place_spheres(session, config)
         self.camera_model = sim_camera_model(session, self.config)
         self.medium = self.config.medium()
-        self.sensor = Sensor(**self.config.sensor)
+        self.sensor = resolve_sensor(self.config.sensor)
         self.specular = Specular(**self.config.specular)
         self.state = {"sphere": None, "polarization": "cross", "angle_deg": 0.0, "on": True}
         self._models: dict[str, SphereRadiance] = {}
@@ -161,6 +192,11 @@ class SimWorld:
     def radiance_image(self, light_direction=None, turntable_deg=None) -> np.ndarray:
         cam = self.camera_model
         sid = self.state["sphere"]
+        if self.state["on"] and self.state.get("diffuser"):
+            # a flat-field shot: a uniformly lit diffuser over the lens, seen through the lens and
+            # the sensor's cover glass (vignetting, dust), not the scene's blur or background
+            flat = np.full((cam.height_px, cam.width_px, 3), float(self.config.flat_radiance))
+            return lens_conditions(flat, self.config, cam)
         if not self.state["on"] or sid is None:
             return np.full((cam.height_px, cam.width_px, 3), self.config.ambient if self.state["on"] else 0.0)
         ld = light_direction if light_direction is not None else self.session.light.direction
@@ -235,7 +271,8 @@ class SimCamera:
         return write_dng(dest, mosaic, cfa=sensor.cfa,
                          black_level=sensor.black_level_dn if sensor.black_levels_dn is None else sensor.black_levels_dn,
                          white_level=self.world.sensor.white_level_dn,
-                         as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s, iso=100)
+                         as_shot_neutral=self.world.sensor.as_shot_neutral, exposure_s=exposure_s, iso=100,
+                         masked_px=tuple(sensor.masked_px), linearization=sensor.linearization_table())
 
 
 class SimOperator:
@@ -245,6 +282,8 @@ class SimOperator:
         self.world = world
 
     def request(self, action: str, text: str, **params) -> None:
+        if action == "place_sphere":             # a sample or the flat-field diffuser, one at a time
+            params.setdefault("diffuser", False)
         self.world.state.update(params)
 
 
