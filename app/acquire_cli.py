@@ -79,6 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="turntable angles in degrees (default: no turntable)")
     pl.add_argument("--polarizations", nargs="+", choices=("cross", "parallel"), default=["cross"])
     pl.add_argument("--darks", type=int, default=1, help="dark frames (lens capped) to take (default 1)")
+    pl.add_argument("--flats", type=int, default=0,
+                    help="flat-field shots to take (a white diffuser over the lens, lit evenly): calibrate "
+                         "divides every shot by them, which corrects the lens' vignetting (default 0)")
+    pl.add_argument("--flat-exposure", type=_floats("--flat-exposure"), metavar="S", default=None,
+                    help="the flat-field shots' exposure in seconds (default: the first of --exposures); "
+                         "the diffuser should read about half the white level")
     light = pl.add_mutually_exclusive_group()
     light.add_argument("--light-direction", nargs=3, type=_floats("--light-direction"), default=None,
                        metavar=("X", "Y", "Z"), help="unit vector sphere -> light, camera coordinates "
@@ -150,6 +156,12 @@ def _plan(args) -> int:
     _check_numbers("--light-direction", args.light_direction or (), -1e6, 1e6, "direction components")
     if not 0 <= args.darks <= 1000:
         raise UserError("--darks", f"expected a number of dark frames 0..1000, got {args.darks}")
+    if not 0 <= args.flats <= 1000:
+        raise UserError("--flats", f"expected a number of flat-field shots 0..1000, got {args.flats}")
+    if args.flat_exposure is not None:
+        if not args.flats:
+            raise UserError("--flat-exposure", "given without --flats N", hint="add --flats 1")
+        _check_numbers("--flat-exposure", [args.flat_exposure], 1e-7, 86400.0, "exposure times in seconds")
     if args.tile_angles and args.tile is None:
         raise UserError("--tile-angles", "given without --tile SIZE_MM", hint="add --tile 30 (the face's side in mm)")
     try:
@@ -157,7 +169,8 @@ def _plan(args) -> int:
                                turntable_deg=args.turntable or (None,), polarizations=args.polarizations,
                                darks=args.darks, light_direction=args.light_direction or (-1.0, 0.0, 0.0),
                                light_angles_deg=args.light_angles, tile_size_mm=args.tile,
-                               tile_thickness_mm=args.tile_thickness, tile_angles_deg=args.tile_angles)
+                               tile_thickness_mm=args.tile_thickness, tile_angles_deg=args.tile_angles,
+                               flats=args.flats, flat_exposure_s=args.flat_exposure)
     except ValueError as exc:
         text = str(exc)
         where = "acquire plan"

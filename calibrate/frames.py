@@ -77,21 +77,44 @@ def read_corrections(session: Session) -> Corrections:
         read_noise = max(float(np.median(np.abs(sig - med))) * MAD_SIGMA, 0.5)
     flats = [s for s in session.shots if s.kind == "flat"]
     flat = None
+    dark_means = {t: mean_signal(d) for t, d in darks.items()}
     if flats:
         acc = None
+        held = Corrections(darks=darks, flat=None, read_noise_dn=read_noise, dark_means=dark_means)
         for shot in flats:
-            rgb, sat = superpixels(load_frame(session.shot_path(shot), allow_srgb=True)[0])
+            where = str(session.shot_path(shot))
+            frame = load_frame(session.shot_path(shot), allow_srgb=True)[0]
+            if shape is not None and frame.frame_shape != shape:
+                raise UserError(where, f"flat field is {frame.frame_shape[1]}x{frame.frame_shape[0]} px, "
+                                f"{first} is {shape[1]}x{shape[0]} px", hint="take every flat with the same camera")
+            if shot.exposure_s is not None:     # its dark signal too (the dark current of a long flat)
+                frame = subtract_dark(frame, shot.exposure_s, held, where)
+            rgb, sat = superpixels(frame)
             if sat.mean() > 0.01:
-                raise UserError(str(session.shot_path(shot)), f"flat field is {100 * sat.mean():.1f}% clipped "
+                raise UserError(where, f"flat field is {100 * sat.mean():.1f}% clipped "
                                 "(limit 1%)", hint="shorten the flat's exposure")
             acc = rgb if acc is None else acc + rgb
-        g = np.nanmean(acc, axis=2)
+        g = _fill_clipped(np.where(np.all(np.isfinite(acc), axis=2), np.nan_to_num(acc).mean(axis=2), np.nan))
         flat = (g / np.nanmedian(g)).astype(np.float32)
         if not np.all(np.isfinite(flat)) or flat.min() <= 0.05:
             raise UserError(str(session.shot_path(flats[0])), "flat field has dark or invalid regions "
                             f"(minimum gain {np.nanmin(flat):.3f}, limit 0.05)")
-    return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise,
-                       dark_means={t: mean_signal(d) for t, d in darks.items()}, hot_quads=hot_quads(groups))
+    return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise, dark_means=dark_means,
+                       hot_quads=hot_quads(groups))
+
+
+def _fill_clipped(g: np.ndarray) -> np.ndarray:
+    """A flat's gain (quads) with its few clipped quads (NaN: a hot pixel, at most 1 % of them) given
+    the median of their 5x5 neighbourhood; a neighbourhood clipped whole stays NaN (and is refused)."""
+    bad = np.argwhere(~np.isfinite(g))
+    if not bad.size:
+        return g
+    out = g.copy()
+    for y, x in bad:
+        win = g[max(y - 2, 0):y + 3, max(x - 2, 0):x + 3]
+        if np.isfinite(win).any():
+            out[y, x] = np.nanmedian(win)
+    return out
 
 
 def mean_signal(dark) -> float:

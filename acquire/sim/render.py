@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.errors import UserError, did_you_mean
 from core.optics import PinholeCamera, angle_between
 
 
@@ -92,8 +93,6 @@ _CFAS = ("RGGB", "BGGR", "GRBG", "GBRG")
 def check_sensor(d: dict, where: str) -> "Sensor":
     """A :class:`Sensor` from ``d`` (simulation.json's ``sensor``), or a one-line UserError naming the
     key and what was expected."""
-    from core.errors import UserError, did_you_mean
-
     known = tuple(Sensor.__dataclass_fields__)
     for k in d:
         if k not in known:

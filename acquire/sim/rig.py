@@ -51,6 +51,32 @@ SENSOR_PRESETS = {
 }
 
 
+#: settings added after sessions were first simulated: left out of simulation.json at their defaults,
+#: so that a default world's files stay byte for byte what they were
+_LATER_SENSOR_KEYS = {"masked_px": (0, 0), "linearization": None}
+_LATER_KEYS = {"flat_radiance": 0.1}
+
+
+def _default_sensor() -> dict:
+    d = asdict(Sensor())
+    for k in _LATER_SENSOR_KEYS:
+        del d[k]
+    return d
+
+
+def sim_json(config: "SimConfig") -> dict:
+    """simulation.json's content: the config, less the later settings at their defaults."""
+    d = asdict(config)
+    for k, v in _LATER_KEYS.items():
+        if d[k] == v:
+            del d[k]
+    if isinstance(d["sensor"], dict):
+        for k, v in _LATER_SENSOR_KEYS.items():
+            if k in d["sensor"] and (d["sensor"][k] is None if v is None else tuple(d["sensor"][k]) == v):
+                del d["sensor"][k]
+    return d
+
+
 def resolve_sensor(sensor, where: str = "simulation.json") -> Sensor:
     """The :class:`Sensor` of SimConfig's ``sensor``: a dict of its settings, or a preset's name
     (:data:`SENSOR_PRESETS`); a one-line UserError naming the key and what was expected otherwise."""
@@ -79,7 +105,7 @@ class SimConfig:
     distance_mm: float = 320.0
     placement_error_mm: float = 3.0
     off_axis_mm: float = 20.0
-    sensor: dict | str = field(default_factory=lambda: asdict(Sensor()))   # or a name of SENSOR_PRESETS
+    sensor: dict | str = field(default_factory=lambda: _default_sensor())   # or a name of SENSOR_PRESETS
     specular: dict = field(default_factory=lambda: asdict(Specular(strength=4.0, width_deg=4.0)))
     ambient: float = 0.0
     dark_current_dn_per_s: float = 4.0
@@ -163,7 +189,7 @@ class SimWorld:
         self.config = place_spheres(session, config)
         self.camera_model = sim_camera_model(session, self.config)
         self.medium = self.config.medium()
-        self.sensor = resolve_sensor(self.config.sensor)
+        self.sensor = resolve_sensor(self.config.sensor, str(session.folder / SIM_FILE))
         self.specular = Specular(**self.config.specular)
         self.state = {"sphere": None, "polarization": "cross", "angle_deg": 0.0, "on": True}
         self._models: dict[str, SphereRadiance] = {}
@@ -320,7 +346,7 @@ def _refuse_change_after_shots(folder: Path, cfg: SimConfig, changed: dict) -> N
 def make_sim_rig(session: Session, config: SimConfig) -> Rig:
     """A rig whose camera renders ``session``'s spheres; writes simulation.json and truth.json."""
     world = SimWorld(session, config)
-    write_json_atomic(session.folder / SIM_FILE, asdict(world.config))
+    write_json_atomic(session.folder / SIM_FILE, sim_json(world.config))
     write_json_atomic(session.folder / TRUTH_FILE, world.truth())
     shots = {session.shot_path(s): s for s in session.shots}
     return Rig(camera=SimCamera(world, shots), operator=SimOperator(world))
