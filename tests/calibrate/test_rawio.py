@@ -32,6 +32,27 @@ def test_real_blackmagic_dng_without_rgb_xyz_matrix():
     assert np.all(f.wb > 0) and f.wb[1] == 1.0
 
 
+@pytest.mark.skipif(not BMD.exists(), reason="shared/realdata not present")
+def test_real_blackmagic_clips_at_its_linearization_tables_top():
+    """Its LinearizationTable ends at 65472 below WhiteLevel 65535: a clipped photosite decodes to
+    65472, so that is the white level a saturation test must use (else clipped pixels pass as light)."""
+    mos = open_raw(BMD)
+    assert mos.white_level == 65472 and int(mos.mosaic.max()) <= 65472
+    assert np.array_equal(mos.frame().saturated, mos.mosaic >= 65472)
+
+
+def test_linearized_dng_clips_at_the_tables_top(tmp_path):
+    """The simulated camera's linearized DNG (the Blackmagic's table): a value above the table's
+    last entry is stored as its last code and read back as saturated."""
+    from acquire.sim.render import log_stops_12bit
+
+    m = np.full((40, 60), 3000, np.uint16)
+    m[2, 3] = 65535
+    p = write_dng(tmp_path / "l.dng", m, black_level=512, white_level=65535, linearization=log_stops_12bit())
+    mos = open_raw(p)
+    assert mos.white_level == 65472 and mos.frame().saturated.sum() == 1 and mos.frame().saturated[2, 3]
+
+
 @pytest.mark.skipif(not CANON.exists(), reason="shared/realdata not present")
 @pytest.mark.parametrize("path", [CANON, BMD])
 def test_cfa_tile_matches_libraw_per_photosite_colours(path):
