@@ -100,3 +100,19 @@ def test_vignetting_30pct_with_a_flat_is_within_a_tenth_of_a_point(tmp_path, cle
     assert rows["without"]["r50"] - e0["r50"] > 0.002, (rows, e0)
     # ... and the flat brings them back (measured +0.025 / -0.029 points)
     assert all(abs(rows["with"][k] - e0[k]) < 0.001 for k in e0), (rows, e0)
+
+
+def test_a_sample_after_the_flat_takes_the_diffusers_place(tmp_path):
+    """Shots in any order: the simulated operator takes the diffuser away when a sphere is placed."""
+    import rawpy
+
+    s = plan_session(tmp_path / "s", radii_mm=(20,), flats=1, exposures_s=(0.25,))
+    s = replace(s, shots=(s.shots[-1], *s.shots[:-1]))       # the flat first
+    write_session(s)
+    s = read_session(tmp_path / "s")
+    assert run_capture(make_sim_rig(s, SimConfig(width_px=160, seed=4)), s).status == "complete"
+    with rawpy.imread(str(tmp_path / "s" / "raw" / "flat_250ms_00.dng")) as raw:
+        flat = raw.raw_image_visible.astype(float) - 512
+    with rawpy.imread(str(next((tmp_path / "s" / "raw").glob("r20_*.dng")))) as raw:
+        sphere = raw.raw_image_visible.astype(float) - 512
+    assert flat[:8, :8].mean() > 2000 and abs(sphere[:8, :8].mean()) < 20     # the corner: lit / black
