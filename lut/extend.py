@@ -13,9 +13,9 @@ model's *change* with curvature is used: on Monte Carlo media the fitted dipole'
 off at small radii, the anchored change from the top sphere 3-34 % at 12-5 mm, about half the error of
 holding the row (docs/METHOD.md, "The material behind the LUT").
 
-The cells are marked :data:`MASK_MATERIAL` (lut_mask.png gray 192). Their uncertainty adds two
-terms to the top row's: ``material_fit`` (the fit's parameter covariance propagated through the
-difference) and ``material_model`` (the anchored dipole's error against Monte Carlo truth, a
+The cells are marked :data:`MASK_MATERIAL` (lut_mask.png gray 192). Their uncertainty keeps the top
+row's terms but ``interpolation`` (there the held row's error, which these rows do not hold) and
+adds two: ``material_fit`` (the fit's parameter covariance propagated through the difference) and ``material_model`` (the anchored dipole's error against Monte Carlo truth, a
 relative error growing with kappa - kappa_top: :data:`MODEL_ERROR_TABLE`).
 """
 from __future__ import annotations
@@ -99,6 +99,11 @@ def extend_with_material(built: BuiltLut, model_delta, *, description: str = "th
     values[rows] = ext
     terms = {n: np.asarray(t, dtype=np.float64).copy() for n, t in built.sigma_terms.items()}
     shape = values.shape
+    if "interpolation" in terms:
+        # above the top sphere the builder's interpolation term is the straight continuation's disagreement
+        # with the held row: an error of holding the row, which these rows no longer do (material_model
+        # is theirs instead)
+        terms["interpolation"][rows] = 0.0
     terms["material_fit"] = np.zeros(shape)
     terms["material_model"] = np.zeros(shape)
     terms["material_fit"][rows] = fit_term

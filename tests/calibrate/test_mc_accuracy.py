@@ -3,9 +3,9 @@ tables (acquire/sim/mc.py, checked against adding-doubling in tests/acquire/test
 
 The full figures, every medium and both rigs, are bench/bench_mc_accuracy.py's; these tests hold the
 parts this version fixed against that truth, at the figures measured (issue 13): the flat limit from
-the rows' trend, the consensus outline of a light sweep, and a budget that covers more than the pixel
-statistics. The issue's targets that are not reached yet (rows within 4 % / 1.5 %, 90 % of strong cells
-within 2 sigma) are not asserted as if they were.
+the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma covers the error
+on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The issue's targets that are not
+reached yet (rows within 4 % / 1.5 %) are not asserted as if they were.
 """
 from __future__ import annotations
 
@@ -25,11 +25,11 @@ from app.calibrate_job import build_products, profile_rows
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 
 
-def _mc_session(folder, radii, light_angles=None):
+def _mc_session(folder, radii, light_angles=None, medium="wax"):
     s = plan_session(folder, radii_mm=radii, darks=1, light_angles_deg=light_angles)
     write_session(s)
     s = read_session(folder)
-    rig = make_sim_rig(s, SimConfig(width_px=640, seed=2031, physics="mc", mc_medium="wax"))
+    rig = make_sim_rig(s, SimConfig(width_px=640, seed=2031, physics="mc", mc_medium=medium))
     assert run_capture(rig, s).status == "complete"
     return folder, json.loads((folder / "truth.json").read_text())
 
@@ -86,25 +86,66 @@ def test_the_flat_limit_follows_the_rows_trend_on_monte_carlo_wax(single):
     assert built.report["flat_limit"]["method"] == "trend"
 
 
-def test_the_budget_covers_more_than_the_pixel_statistics(single):
-    """Strong cells whose MC truth lies within 2 lut_sigma: 26.1 % with the whole budget, against 7.6 %
-    with the pixel term alone (held: at least 20 %, and 3 times the pixel term's). With one light the
-    view model's tilt is not in the budget (docs/METHOD.md), so 90 % is not reached."""
-    truth, result = single
-    built = build_products(result).built
-    tf = _truth_lut(truth)
-    th = np.degrees(built.lut.theta_centres_rad())
-    ref = tf.raw(th, built.lut.kappa_centres_per_mm())[..., 0] * float(tf.amplitude[0])
+def _truth_se_lut(truth, built):
+    """The truth LUT and its own Monte Carlo standard error on the LUT's cells: the 13 truth rows, each with
+    the table's relative SE of the channel mean (tools/make_mc_tables.py), through the same builder."""
+    from acquire.sim.mctable import radius_key, read_tables, table_path
+    from lut.build import build_lut
+
+    tt = np.asarray(truth["theta_deg"], dtype=np.float64)
+    _, arrays = read_tables(table_path(truth["medium"]))
+    rows = []
+    for sp in list(truth["spheres"]) + list(truth["rows"]):
+        v = np.asarray(sp["profile_phi0"]["gray"], dtype=np.float64)
+        key = radius_key(sp["radius_mm"])
+        mean = np.mean([arrays[f"{key}_c{c}_phi0"] for c in range(3)], axis=0)
+        se = np.sqrt(np.sum([arrays[f"{key}_c{c}_phi0_se"] ** 2 for c in range(3)], axis=0)) / 3
+        tb = (np.arange(mean.size) + 0.5) * 180.0 / mean.size
+        rows.append(ProfileRow(1.0 / sp["radius_mm"], tt, v[:, None],
+                               (np.interp(tt, tb, se / np.maximum(mean, 1e-300)) * v)[:, None],
+                               np.ones(tt.size, bool), (0.0, 180.0)))
+    h, w = built.lut.values.shape[:2]
+    b = build_lut(rows, width=w, height=h)
+    return b.lut.values[..., 0].astype(np.float64), b.sigma_terms["pixel"][..., 0].astype(np.float64)
+
+
+def _coverage(truth, built):
+    """(share of strong cells within 2 sqrt(sigma^2 + SE_truth^2), the same with the pixel term alone,
+    the median sigma / value over the strong cells)."""
+    ref, se = _truth_se_lut(truth, built)
     got = built.lut.values[..., 0].astype(np.float64)
     strong = ref >= 0.05 * ref.max(axis=1, keepdims=True)
     k = float(np.sum(ref[strong] * got[strong]) / np.sum(got[strong] ** 2))
 
     def cover(sigma):
-        return float(np.mean(np.abs(k * got[strong] - ref[strong]) <= 2.0 * k * sigma[strong]))
+        return float(np.mean(np.abs(k * got[strong] - ref[strong])
+                             <= 2.0 * np.sqrt((k * sigma[strong]) ** 2 + se[strong] ** 2)))
 
-    total = cover(built.sigma[..., 0].astype(np.float64))
-    pixel = cover(built.sigma_terms["pixel"][..., 0].astype(np.float64))
-    assert total >= 0.20 and total >= 3.0 * pixel, (total, pixel)
+    median = float(np.median((built.sigma[..., 0] / np.maximum(built.lut.values[..., 0], 1e-12))[strong]))
+    return (cover(built.sigma[..., 0].astype(np.float64)),
+            cover(built.sigma_terms["pixel"][..., 0].astype(np.float64)), median)
+
+
+def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
+    """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
+    the truth's own Monte Carlo SE included: 90.9 % with the whole budget (the issue's 90 %, held at 90 %),
+    16.4 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
+    29.6 %). The median sigma / value over the strong cells is 4.4 % (0.44 % before the model terms of
+    docs/METHOD.md): held below 6 %, so the coverage is not bought by a sigma that says nothing."""
+    truth, result = single
+    total, pixel, median = _coverage(truth, build_products(result).built)
+    assert total >= 0.90 and pixel < 0.40, (total, pixel)
+    assert median < 0.06, median
+
+
+@pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.08)])
+def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(tmp_path, medium, floor, median_max):
+    """The same settings on the two other media with tables, one light at 90 deg (bench/bench_mc_accuracy.py):
+    forward-scattering wax (g = 0.8) 90.5 % within 2 sigma at a median sigma of 5.5 % (held: 90 %, 7 %),
+    skin1 93.4 % at 6.8 % (held: 90 %, 8 %). About 4 s each."""
+    folder, truth = _mc_session(tmp_path / medium, RADII_MM, medium=medium)
+    total, _, median = _coverage(truth, build_products(calibrate_session(folder)).built)
+    assert total >= floor and median < median_max, (total, median)
 
 
 def test_a_light_sweep_shares_one_outline_per_pose(tmp_path):
