@@ -152,7 +152,9 @@ def coverage(header, rows: dict, fit_radii, radii) -> dict:
         z = (np.abs(e.lut.values[0] - truth) / e.sigma[0])[strong]
         zh = (np.abs(b.lut.values[0] - truth) / b.sigma[0])[strong]
         out[r] = {"within_2": float(np.mean(z < 2)), "within_1": float(np.mean(z < 1)),
-                  "held_within_2": float(np.mean(zh < 2))}
+                  "held_within_2": float(np.mean(zh < 2)),
+                  "sigma_rel_median": float(np.median((e.sigma[0] / np.maximum(e.lut.values[0], 1e-12))[strong])),
+                  "held_sigma_rel_median": float(np.median((b.sigma[0] / np.maximum(b.lut.values[0], 1e-12))[strong]))}
     return out
 
 
@@ -215,7 +217,7 @@ def main(argv=None) -> int:
                   f"sigma_s' {np.round(res['ssp'], 3).tolist()} (simulated {np.round(res['truth_ssp'], 3).tolist()}), "
                   f"sigma_a {np.round(res['sa'], 4).tolist()} (simulated {np.round(res['truth_sa'], 4).tolist()}) /mm")
     print("\n3. lut_sigma against MC truth in the cells from the material (fit 15-50 mm; strong cells within 2 / 1"
-          " sigma), and today's held row within 2 of its own sigma")
+          " sigma, and the median sigma / value), beside the held row with its own sigma")
     out["coverage"] = {}
     for m in media:
         header, rows = mc_rows(m, [None, small])
@@ -225,6 +227,8 @@ def main(argv=None) -> int:
         out["coverage"][m] = cov
         print(f"  {m:<12}" + "   ".join(f"{r:g} mm {100 * c['within_2']:.0f}/{100 * c['within_1']:.0f} % "
                                          f"(held {100 * c['held_within_2']:.0f} %)" for r, c in cov.items()))
+        print(f"  {'':<12}" + "   ".join(f"sigma/value {100 * c['sigma_rel_median']:.0f} % (held "
+                                         f"{100 * c['held_sigma_rel_median']:.0f} %)" for r, c in cov.items()))
     path = bc.write_json("bench_material.json", out)
     print(f"\nwrote {path}")
     return 0

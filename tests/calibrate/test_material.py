@@ -285,7 +285,7 @@ def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_cali
 def test_lut_sigma_covers_monte_carlo_truth_above_the_spheres(medium):
     """Uncertainty checked against independent truth: a LUT built from the MC rows of 15-50 mm, its row at 12 mm
     from the material (curvature fit): the MC truth lies within 2 lut_sigma in >= 90 % of the strong cells
-    (measured: wax 99.6 %, skin1 100 %; today's held row within 2 of its own sigma: 4 %, 29 %)."""
+    (measured: wax 99.6 %, skin1 100 %; the held row within 2 of its own sigma: 96 %, 86 %)."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
