@@ -7,7 +7,7 @@ Usage: ``python bench/bench_lut.py [--truth-rows N] [--skip-sample]``
    and compared with the full 720 x 280 table: max and RMS error in 8-bit steps (1/255 of the
    LUT's scale), and the bytes of lut.exr (FLOAT and HALF, ZIP) and of a 16-bit PNG. Then the
    sizes ``--max-error`` picks for 2, 1, 0.5 and 0.25 steps, on the theta and the N.L axis.
-2. Methods: the truth LUT is the simulator's physical profile (``acquire.sim.scatter``) at
+2. Methods: the truth LUT is the simulator's physical profile (``core.dipole``) at
    ``--truth-rows`` curvatures; each interpolation method builds the LUT from only the 8 paper
    radii, (a) from the simulator's exact profiles, (b) from the calibrated sample session (noise,
    view-falloff correction and the fill of unseen angles included). Error against the truth in
@@ -55,7 +55,7 @@ def header() -> None:
 
 
 def sim_gray(radius_mm: float, medium) -> np.ndarray:
-    from acquire.sim.scatter import exitance_profile
+    from core.dipole import exitance_profile
 
     theta, m = exitance_profile(radius_mm, medium, n_theta=181, n_psi=61)
     return np.interp(THETA, np.degrees(theta), m.mean(axis=1))

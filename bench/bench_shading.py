@@ -23,7 +23,7 @@ from bench.bench_common import print_header, print_table  # noqa: E402
 
 def main() -> int:
     from core.optics import PinholeCamera, intersect_sphere
-    from acquire.sim.scatter import exitance_profile
+    from core.dipole import exitance_profile
     from core.radiance import Medium, SphereRadiance
     from lut.build import ProfileRow, build_lut
     from lut.shaders import shade_reference

@@ -4,12 +4,11 @@ scattering and absorption, from every measured phi = 0 profile at once.
 The forward model is **the dipole** (Jensen, Marschner, Levoy, Hanrahan 2001) integrated over the lit
 sphere with the chord distance, seen along the normal through the exit Fresnel law, plus the single
 scattering of the refracted beam (:func:`core.radiance.single_scatter`, anisotropy ``g`` fixed):
-the same physics as the dipole simulator (``acquire.sim.scatter``), written here again on a node grid
-fixed per radius so that a fit evaluates it in microseconds (the calibration may not import the
-simulator; tests check the two agree). It is an approximation of real transport: the Monte Carlo
-reference (``acquire.sim.mc``) differs from it by a few per cent near the terminator, which is why
-the fit reports its residual per row and its error on Monte Carlo media (docs/METHOD.md, "The
-material behind the LUT").
+the same physics as the dipole simulator (both use :mod:`core.dipole`), on a node grid fixed per
+radius so that a fit evaluates it in microseconds (tests check the two agree). It is an
+approximation of real transport: the Monte Carlo reference (``acquire.sim.mc``) differs from it by
+a few per cent near the terminator, which is why the fit reports its residual per row and its error
+on Monte Carlo media (docs/METHOD.md, "The material behind the LUT").
 
 Parameters, per channel c: the diffusion length ``ld_c = 1 / sigma_tr`` and the transport mean free
 path ``mfp_c = 1 / sigma_t'`` (log-parameterised, so both stay positive), and one global scale (the
@@ -33,7 +32,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibrate.warnings import QaWarning
-from core.fresnel import diffuse_fresnel_reflectance, fresnel_transmittance
+from core.dipole import dipole_rd, s_nodes
+from core.fresnel import fresnel_transmittance
 from core.radiance import Medium, single_scatter
 
 #: The refractive index when the calibration did not fit one (paraffin-like; stated in docs/METHOD.md).
@@ -54,38 +54,6 @@ CHANNEL_NAMES = {1: ("gray",), 3: ("R", "G", "B")}
 
 
 # --------------------------------------------------------------------------- the forward model
-def dipole_rd(s_mm, sigma_s_prime: float, sigma_a: float, eta: float) -> np.ndarray:
-    """Dipole diffuse reflectance profile R_d(s) (1/mm^2), Jensen et al. 2001 eq. 4."""
-    s = np.asarray(s_mm, dtype=np.float64)
-    st = sigma_s_prime + sigma_a
-    alpha = sigma_s_prime / st
-    s_tr = math.sqrt(3.0 * sigma_a * st)
-    fdr = diffuse_fresnel_reflectance(eta)
-    a = (1.0 + fdr) / (1.0 - fdr)
-    zr = 1.0 / st
-    zv = zr * (1.0 + 4.0 * a / 3.0)
-    dr = np.sqrt(s * s + zr * zr)
-    dv = np.sqrt(s * s + zv * zv)
-    return alpha / (4.0 * np.pi) * (zr * (s_tr * dr + 1.0) * np.exp(-s_tr * dr) / dr ** 3
-                                    + zv * (s_tr * dv + 1.0) * np.exp(-s_tr * dv) / dv ** 3)
-
-
-def _s_nodes(radius_mm: float, first_mm: float = 0.02, order: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre nodes on [0, 2r], panels growing geometrically (x1.5) from ``first_mm``."""
-    edges = [0.0]
-    step = first_mm
-    while edges[-1] + step < 2.0 * radius_mm:
-        edges.append(edges[-1] + step)
-        step *= 1.5
-    edges.append(2.0 * radius_mm)
-    x, w = np.polynomial.legendre.leggauss(order)
-    nodes, weights = [], []
-    for a, b in zip(edges[:-1], edges[1:]):
-        nodes.append(0.5 * (b - a) * x + 0.5 * (b + a))
-        weights.append(0.5 * (b - a) * w)
-    return np.concatenate(nodes), np.concatenate(weights)
-
-
 class SphereRowModel:
     """The dipole sphere's phi = 0 row at fixed theta bins: radiance for unit collimated irradiance.
 
@@ -100,7 +68,7 @@ class SphereRowModel:
         self.radius_mm = float(radius_mm)
         self.theta_rad = np.radians(np.asarray(theta_deg, dtype=np.float64))
         self.eta, self.g, self.single = float(eta), float(g), bool(single_scatter_term)
-        s, w = _s_nodes(self.radius_mm)
+        s, w = s_nodes(self.radius_mm, first_mm=0.02, growth=1.5)
         gamma = 2.0 * np.arcsin(np.clip(s / (2.0 * self.radius_mm), 0.0, 1.0))
         psi = np.linspace(0.0, np.pi, n_psi)
         wpsi = np.full(n_psi, np.pi / (n_psi - 1))
@@ -126,7 +94,8 @@ class SphereRowModel:
 
     def row(self, sigma_s_prime: float, sigma_a: float) -> np.ndarray:
         """L(theta, phi = 0) (T,) of one channel."""
-        out = self._exit * (self._j @ dipole_rd(self._s, sigma_s_prime, sigma_a, self.eta))
+        out = self._exit * (self._j @ dipole_rd(self._s, sigma_s_prime_per_mm=sigma_s_prime,
+                                                      sigma_a_per_mm=sigma_a, eta=self.eta))
         if self.single:
             ss = sigma_s_prime / (1.0 - self.g)
             out = out + ss / (ss + sigma_a) * self._ss_geometry

@@ -4,7 +4,7 @@
 Fresnel law, optionally plus single scattering of the refracted beam (:func:`single_scatter`). The
 simulator (``acquire.sim``) renders sessions with it, and the calibration's limb-bias model
 (``calibrate.silhouette``) renders the fitted sphere's edge with the same law, so it lives in core.
-The dipole integration that produces M(theta) is the simulator's (``acquire.sim.scatter``).
+The dipole integration that produces M(theta) is :mod:`core.dipole` (the simulator and the material fit both use it).
 
 Angles are radians: theta the normal-to-light angle, phi the normal-to-view angle.
 """

@@ -25,7 +25,7 @@ from acquire.sim.dng import write_dng
 from acquire.sim.mctable import load_radiance
 from acquire.sim.media import MEDIA
 from acquire.sim.render import Sensor, apply_conditions, check_sensor, expose, lens_conditions, sensor_defects
-from acquire.sim.scatter import exitance_profile
+from core.dipole import exitance_profile
 from acquire.sim.tile import place_tiles, render_world_tile, tile_truth
 
 SIM_FILE = "simulation.json"

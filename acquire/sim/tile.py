@@ -7,7 +7,7 @@ as light angles count (``acquire.plan``): the face normal is ``[-sin a, 0, -cos 
 
 Radiance: a slab lit by a collimated beam is translation invariant, so its face is uniform but for
 the view angle, which perspective changes across it. The diffusion term is the dipole's flat
-exitance (``acquire.sim.scatter.flat_exitance``) times Ft(1) / pi and the view factor V(phi), exactly
+exitance (``core.dipole.flat_exitance``) times Ft(1) / pi and the view factor V(phi), exactly
 as a sphere's diffusion term (``SphereRadiance.radiance``) in the limit of infinite radius; with
 ``single_scatter`` the same closed-form first-order term as on the spheres is added (it is derived
 for a locally flat surface, so it is exact here). Only the face is rendered: the slab's sides and
@@ -25,7 +25,7 @@ from core.errors import UserError
 from core.fresnel import fresnel_transmittance
 from core.optics import PinholeCamera
 from core.radiance import Medium, SphereRadiance, phi0_with_single_scatter, single_scatter
-from acquire.sim.scatter import flat_exitance
+from core.dipole import flat_exitance
 
 
 def face_normal(turntable_deg: float) -> np.ndarray:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from acquire.sim import mc
-from acquire.sim.scatter import dipole_total_reflectance
+from core.dipole import dipole_total_reflectance
 from core.radiance import Medium, single_scatter
 
 iadpython = pytest.importorskip("iadpython")

@@ -198,7 +198,7 @@ def test_wax_tables_follow_the_dipole_in_trend():
     0-30 % above the dipole at every radius (flat limit included), and the back lighter on
     smaller spheres in both.
     """
-    from acquire.sim.scatter import exitance_profile
+    from core.dipole import exitance_profile
     from core.radiance import SphereRadiance
 
     w = medium("wax").scatter_medium()

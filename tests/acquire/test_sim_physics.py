@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acquire.sim.scatter import dipole_rd, dipole_total_reflectance, exitance_profile, flat_exitance
+from core.dipole import dipole_rd, dipole_total_reflectance, exitance_profile, flat_exitance
 from core.fresnel import fresnel_reflectance, fresnel_transmittance
 from core.radiance import Medium, SphereRadiance
 

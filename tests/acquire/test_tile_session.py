@@ -122,7 +122,7 @@ def test_simulated_tile_truth_is_the_spheres_flat_limit(tmp_path):
     0.01 % where theta <= 80 deg (a 500 mm sphere: 0.03 % to 60 deg, 0.12 % at 80; near 90 deg a
     sphere still leaks light past its terminator, a slab does not)."""
     from acquire.sim.rig import SimConfig, SimWorld
-    from acquire.sim.scatter import exitance_profile
+    from core.dipole import exitance_profile
     from core.radiance import SphereRadiance
 
     s = plan_session(tmp_path / "s", radii_mm=(50,), tile_size_mm=30.0)

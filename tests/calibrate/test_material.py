@@ -62,7 +62,7 @@ def _rel_rms(pred, truth):
 def test_forward_model_is_the_simulators_dipole():
     """The fit's dipole (its own node grid, tabulated entry law) is the simulator's: within 1e-4 of the row's peak."""
     from acquire.sim.media import medium
-    from acquire.sim.scatter import exitance_profile
+    from core.dipole import exitance_profile
     from core.radiance import SphereRadiance
 
     m = medium("wax").scatter_medium()

@@ -110,7 +110,7 @@ TILT = np.linspace(-1.0, 1.0, 181)
 
 
 def _old_fresnel_t(cos_i, eta):
-    """acquire.sim.scatter.fresnel_transmittance before the move, verbatim."""
+    """core.dipole.fresnel_transmittance before the move, verbatim."""
     c = np.clip(np.asarray(cos_i, dtype=np.float64), 0.0, 1.0)
     sin_t2 = (1.0 - c * c) / (eta * eta)
     cos_t = np.sqrt(np.maximum(1.0 - sin_t2, 0.0))

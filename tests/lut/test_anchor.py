@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from acquire.sim.scatter import exitance_profile, flat_exitance
+from core.dipole import exitance_profile, flat_exitance
 from core.radiance import Medium
 from lut.build import ProfileRow, anchor_eta_from, lut_function
 

@@ -1,6 +1,6 @@
 """lut/build.py and lut/resolution.py: the LUT builder against known truth, and the size search.
 
-Truth: the simulator's physical profile (``acquire.sim.scatter.exitance_profile``, dipole in a
+Truth: the simulator's physical profile (``core.dipole.exitance_profile``, dipole in a
 wax-like sphere) at any radius. The builder gets only the paper's 8 radii (50..15 mm), like the
 rig, and is compared with the truth at radii in between. Errors are quoted in 8-bit steps (1/255
 of the LUT's scale, kappa = 0, theta = 0 being 1).
@@ -31,7 +31,7 @@ def _row(kappa, values, *, stderr=None, span=(0.0, 180.0), theta=THETA):
 @pytest.fixture(scope="module")
 def sim():
     """Gray phi = 0 profiles of the simulated wax at the 8 paper radii and at 9 radii in between."""
-    from acquire.sim.scatter import exitance_profile
+    from core.dipole import exitance_profile
     from core.radiance import Medium
 
     medium = Medium.from_lengths()

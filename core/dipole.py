@@ -1,5 +1,8 @@
 """Subsurface scattering in a sphere lit by a collimated beam: the dipole exitance M(theta) (pure numbers).
 
+The one implementation of the dipole: the dipole simulator (``acquire.sim``) renders with it and the
+material fit (``calibrate.material``) fits it.
+
 What the camera then sees of it (the exit Fresnel law, single scattering) is
 :class:`core.radiance.SphereRadiance`; the Fresnel law itself is :mod:`core.fresnel`.
 
@@ -58,13 +61,15 @@ def dipole_total_reflectance(*, sigma_s_prime_per_mm: float, sigma_a_per_mm: flo
     return float(alpha / 2.0 * (1.0 + np.exp(-4.0 / 3.0 * a * k)) * np.exp(-k))
 
 
-def _s_nodes(radius_mm: float, zr_mm: float, order: int = 12) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre nodes and weights on [0, 2r], panels graded geometrically from the kernel's scale."""
+def s_nodes(radius_mm: float, *, first_mm: float, growth: float, order: int = 12) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 2r] (chord length), panels growing geometrically by
+    ``growth`` from ``first_mm``: dense where the dipole kernel peaks (the simulator starts at a quarter of
+    the kernel's scale 1 / sigma_t'; the material fit, whose medium varies, at a fixed 0.02 mm)."""
     edges = [0.0]
-    step = 0.25 * zr_mm
+    step = first_mm
     while edges[-1] + step < 2.0 * radius_mm:
         edges.append(edges[-1] + step)
-        step *= 1.6
+        step *= growth
     edges.append(2.0 * radius_mm)
     x, w = np.polynomial.legendre.leggauss(order)
     nodes, weights = [], []
@@ -77,7 +82,7 @@ def _s_nodes(radius_mm: float, zr_mm: float, order: int = 12) -> tuple[np.ndarra
 @lru_cache(maxsize=64)
 def _ring_irradiance(radius_mm: float, eta: float, n_theta: int, zr_mm: float, n_psi: int):
     """J(theta, s) = integral over psi of E(theta'), for the s nodes of one radius."""
-    s, w = _s_nodes(radius_mm, zr_mm)
+    s, w = s_nodes(radius_mm, first_mm=0.25 * zr_mm, growth=1.6)
     theta = np.linspace(0.0, np.pi, n_theta)
     half = np.clip(s / (2.0 * radius_mm), 0.0, 1.0)
     gamma = 2.0 * np.arcsin(half)
