@@ -138,6 +138,39 @@ def check_position(distance_mm: float, nominal_mm: float | None, off_axis_deg: f
     return out
 
 
+#: the geometry's tolerance (issue 15: the sphere's centre within 0.3 mm of the truth)
+GEOMETRY_TOLERANCE_MM = 0.3
+
+
+def check_geometry(centre_stderr_mm: float, *, where: str, sphere: str | None = None,
+                   tolerance_mm: float = GEOMETRY_TOLERANCE_MM, occluded: bool = False,
+                   edge_width_px: float = 0.0, radius_px: float = 0.0, limb_stderr_mm: float = 0.0) -> list[QaWarning]:
+    """A sphere whose centre the outline cannot fix to ``tolerance_mm``: its measured standard
+    uncertainty (``centre_stderr_mm``: how far fits without each part of the outline disagree,
+    ``calibrate.silhouette._jackknife_centre_stderr``, combined with the spread of the limb model's
+    alternatives, ``limb_stderr_mm`` of it) is above the tolerance. The message names the
+    likely cause in the order a technician can act on it: a support hiding part of the outline
+    (``occluded``), a soft edge (``edge_width_px`` of a radius of ``radius_px``), else a small or
+    noisy outline."""
+    if not centre_stderr_mm > tolerance_mm:
+        return []
+    parts = math.sqrt(max(centre_stderr_mm ** 2 - limb_stderr_mm ** 2, 0.0))
+    causes = []
+    if occluded:
+        causes.append("a support hides part of its outline: rotate the cup or post out of view (or lower it "
+                      "below the outline)")
+    if edge_width_px > 0:
+        causes.append(f"its edge is {edge_width_px:.1f} px wide: refocus on the sphere's outline or stop down")
+    if not causes:
+        causes.append(f"its outline ({radius_px:.0f} px radius) is too small or noisy: photograph it larger "
+                      "(move closer, a longer lens) or lengthen the exposure")
+    return [QaWarning(code="geometry_uncertain", sphere=sphere, value=float(centre_stderr_mm), limit=tolerance_mm,
+                      where=where, message=f"{where}: the sphere's centre is uncertain by {centre_stderr_mm:.2f} mm "
+                      f"(tolerance {tolerance_mm:g} mm; the parts of its outline disagree by {parts:.2f} mm, the limb "
+                      f"model's alternatives by {limb_stderr_mm:.2f} mm): "
+                      + "; ".join(causes))]
+
+
 def check_ambient(background: float, peak: float, *, where: str, max_fraction: float = 0.005,
                   background_stderr: float = 0.0, sphere: str | None = None) -> list[QaWarning]:
     """Signal where neither direct nor scattered light can reach (the background around the sphere):

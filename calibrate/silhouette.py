@@ -13,6 +13,10 @@
    sphere's direction c; w = c / cos(beta) is the linear least-squares solution of u_i . w = 1,
    refined by robust non-linear least squares on the angular residuals. Then d = r / sin(beta).
    The image ellipse is also fitted (OpenCV) and reported with its residual.
+5. The centre's standard uncertainty: the jackknife over 12 sectors of the outline (what varies along
+   it: noise, a hidden arc's rim, a limb unlike the model on part of it) combined with the half-range
+   of the centres the limb correction gives under other plausible limb laws (what the whole outline
+   shares, which the jackknife cannot see). ``calibrate.qa.check_geometry`` warns when it exceeds 0.3 mm.
 """
 from __future__ import annotations
 
@@ -69,6 +73,9 @@ class SphereFit:
     noise: float
     background_stderr: float = 0.0      # of the background level (the border's median)
     edge_width_px: float = 0.0          # a soft (defocused) edge's width, 4 sigma of its spread; 0: sharp
+    centre_stderr_mm: float = 0.0       # the centre's standard uncertainty: jackknife over sectors of the outline
+    occluded: bool = False              # a hidden arc's rim (a support, a cup) was found and left out
+    limb_stderr_mm: float = 0.0         # the limb model's part of centre_stderr_mm (its alternatives' half-range)
 
 
 def _border_stats(img: np.ndarray) -> tuple[float, float]:
@@ -399,7 +406,8 @@ def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> flo
 
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
                centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0,
-               background_ratio: float = 0.0):
+               background_ratio: float = 0.0, lit_power: float = 1.0, glow: float = 0.03,
+               diameter_px: list | None = None):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
@@ -413,10 +421,13 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     that is not black (``background_ratio``: its level over the sphere's just inside the edge) is
     put behind the model too (a grey level 1.5 % of the peak moved the centres 0.5-1.1 mm at 640 px:
     the dim limb then sits below the background, and the step's moment moves outwards).
+    ``lit_power``, ``glow``: the lit profile max(cos theta, 0)^lit_power + glow (the default 1, 0.03;
+    ``LIMB_ALTERNATIVES`` are the others the geometry's uncertainty is judged on). ``diameter_px``: an
+    empty list receives the defocus diameter matched on this model; a list holding one is used as it.
     Returns (delta_direction (3,), delta_beta_rad).
     """
     t = np.linspace(0.0, np.pi, 181)
-    shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
+    shape = (np.maximum(np.cos(t), 0.0) ** lit_power + glow)[:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
     # the bias varies smoothly along the outline: up to 800 of the fit's profiles, evenly spread,
     # measure it (against all of them, up to 2000: 400 moved the fitted centres by up to 0.011 px,
@@ -448,7 +459,12 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
         level = float(np.median(img.flat[flat][rim])) if rim.any() else 0.0
         img.flat[flat] += np.float32(background_ratio * level) * (1.0 - cov).astype(np.float32)
     if soft:
-        diameter = _model_diameter(img, xs, ys, rho, soft_px)
+        if diameter_px:             # the blur matched on the default model: the alternatives reuse it
+            diameter = diameter_px[0]
+        else:
+            diameter = _model_diameter(img, xs, ys, rho, soft_px)
+            if diameter_px is not None:
+                diameter_px.append(diameter)
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep[sub],
                               angles=sub, soft_px=soft_px, defocus_px=diameter, half_window=half_window)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
@@ -460,7 +476,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                           min_step_sigma: float = 12.0, edge_margin_px: float = 2.0,
                           limb_eta: float | None = 1.44, light_direction=(-1.0, 0.0, 0.0),
                           rng: np.random.Generator | None = None, origin_px=(0, 0),
-                          frame_shape: tuple[int, int] | None = None) -> SphereFit:
+                          frame_shape: tuple[int, int] | None = None, limb_uncertainty: bool = True) -> SphereFit:
     """Fit a sphere of known radius to its silhouette in ``image``.
 
     Parameters
@@ -476,6 +492,9 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     limb_eta : float or None
         Refractive index of the limb model used to remove the edge estimator's bias (see
         ``_limb_bias``); None fits the raw edge points.
+    limb_uncertainty : bool
+        Also correct with each of ``LIMB_ALTERNATIVES`` (4 more limb models): their half-range is the
+        limb model's part of ``centre_stderr_mm``. False: the jackknife part alone (faster).
     edge_margin_px : float
         A silhouette closer than this to the frame edge is rejected.
     origin_px : (x0, y0)
@@ -559,13 +578,26 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         pts = pts[~hidden]
         keep[np.nonzero(keep)[0][hidden]] = False
         c_dir, beta, res = _fit_cone(cam, pts)
+    centre_se = _jackknife_centre_stderr(cam, pts, radius_mm, c_dir * radius_mm / np.sin(beta))
+    limb_se = 0.0
     if limb_eta is not None:
-        d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
-                                   np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
-                                   soft_px=soft_px, half_window=base_hw,
-                                   background_ratio=_background_ratio(img, prev_centre, pts, bg, bg_se, base_hw))
-        c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
-        beta = beta - d_beta
+        ratio = _background_ratio(img, prev_centre, pts, bg, bg_se, base_hw)
+        blur: list = []
+
+        def corrected(**shape):
+            d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
+                                       np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
+                                       soft_px=soft_px, half_window=base_hw, background_ratio=ratio,
+                                       diameter_px=blur, **shape)
+            cd = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
+            return cd, beta - d_beta
+
+        best = corrected()
+        alts = [corrected(lit_power=p, glow=g) for p, g in LIMB_ALTERNATIVES] if limb_uncertainty else []
+        c_dir, beta = best
+        if alts:
+            cs = np.array([c * radius_mm / np.sin(b) for c, b in alts + [(c_dir, beta)]])
+            limb_se = float(np.linalg.norm(0.5 * (cs.max(axis=0) - cs.min(axis=0))))
     distance = radius_mm / np.sin(beta)
     centre_mm = c_dir * distance
     (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(camera, centre_mm, radius_mm))
@@ -589,7 +621,49 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                      ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
                      rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=full_pts,
                      arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se),
-                     edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0)
+                     edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0,
+                     centre_stderr_mm=float(np.hypot(centre_se, limb_se)), limb_stderr_mm=limb_se,
+                     occluded=bool(hidden.any()))
+
+
+#: the limb laws, (lit_power, glow) of ``_limb_bias``, besides its default (1, 0.03), whose corrections'
+#: half-range is the limb model's part of the centre's uncertainty: the lit side falling as sqrt(cos),
+#: cos or cos^2 and a glow behind the terminator of 3 % to 30 % of the peak (a dark back, glow 0, is
+#: left out: its unlit edge has no step to model)
+LIMB_ALTERNATIVES = ((1.0, 0.1), (1.0, 0.3), (0.5, 0.03), (2.0, 0.03))
+
+#: sectors of the kept outline the centre's jackknife leaves out one at a time
+JACKKNIFE_SECTORS = 12
+
+
+def _jackknife_centre_stderr(camera: PinholeCamera, pts: np.ndarray, radius_mm: float, centre_mm: np.ndarray,
+                             k: int = JACKKNIFE_SECTORS) -> float:
+    """The centre's standard uncertainty (mm, the norm of its three components' jackknife standard
+    errors): the cone fitted again without each of ``k`` sectors of the edge points (equal counts,
+    in order of their angle about the outline's centre), se^2 = (k - 1) / k sum (c_i - mean)^2.
+
+    Unlike the residuals' RMS through the fit's Jacobian it sees what varies along the outline: the
+    edge points' noise (correlated over neighbouring profiles) and any bias that differs between
+    parts of the outline (a hidden arc's rim, a limb the model does not match). A bias the whole
+    outline shares it does not see. 0.0 when there are fewer than 4 points per sector.
+    """
+    if len(pts) < 4 * k:
+        return 0.0
+    c_px = camera.project(np.asarray(centre_mm, dtype=np.float64))
+    ang = np.arctan2(pts[:, 1] - c_px[1], pts[:, 0] - c_px[0])
+    order = np.argsort(ang)
+    # start the sectors at the widest gap between points (a hidden or unlit arc), not at -180 deg
+    gaps = np.diff(np.concatenate([ang[order], [ang[order][0] + 2 * np.pi]]))
+    order = np.roll(order, -(int(np.argmax(gaps)) + 1))
+    grp = np.empty(len(pts), dtype=np.int64)
+    grp[order] = np.arange(len(pts)) * k // len(pts)
+    cs = []
+    for i in range(k):
+        c, b, _ = _fit_cone(camera, pts[grp != i])
+        cs.append(c * radius_mm / np.sin(b))
+    cs = np.array(cs)
+    se = np.sqrt((k - 1) / k * np.sum((cs - cs.mean(axis=0)) ** 2, axis=0))
+    return float(np.linalg.norm(se))
 
 
 def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: float) -> float:

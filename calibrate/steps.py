@@ -240,7 +240,8 @@ def check_shot(*, peak_dn: float, white_dn: float, clipped: bool, read_noise_dn:
     """The silhouette shot of a group checked (``calibrate.qa``): exposure (its brightest unclipped
     sphere signal ``peak_dn``; ``clipped``: some sphere quads clipped), ambient light (the fit's
     background), the sphere's position (its fitted distance and how far off the axis; without lens
-    ``distortion``, whether its outline is bent)."""
+    ``distortion``, whether its outline is bent), and its geometry's own uncertainty
+    (``qa.check_geometry``: the centre's jackknife standard uncertainty against 0.3 mm)."""
     gain = 1.0                                      # DN per electron is not known here: shot noise at 1 e/DN
     out = qa.check_exposure(peak_dn, white_dn, where=where, clipped=clipped, sphere=sphere,
                             peak_stderr_dn=math.sqrt(max(peak_dn, 0.0) / gain + read_noise_dn ** 2))
@@ -255,6 +256,9 @@ def check_shot(*, peak_dn: float, white_dn: float, clipped: bool, read_noise_dn:
                                      fit.ellipse_angle_deg)
     out += qa.check_position(fit.distance_mm, nominal_distance_mm, off_axis, where=where,
                              distance_stderr_mm=d_se, stretch_px=stretch, sphere=sphere)
+    out += qa.check_geometry(fit.centre_stderr_mm, where=where, sphere=sphere, occluded=fit.occluded,
+                             edge_width_px=fit.edge_width_px, radius_px=float(fit.ellipse_axes_px[0]),
+                             limb_stderr_mm=fit.limb_stderr_mm)
     return out
 
 
