@@ -150,20 +150,23 @@ def check_geometry(centre_stderr_mm: float, *, where: str, sphere: str | None = 
     ``calibrate.silhouette._jackknife_centre_stderr``, combined with the spread of the limb model's
     alternatives, ``limb_stderr_mm`` of it) is above the tolerance. The message names the
     likely cause in the order a technician can act on it: a support hiding part of the outline
-    (``occluded``), a soft edge (``edge_width_px`` of a radius of ``radius_px``), else a small or
-    noisy outline."""
-    if not centre_stderr_mm > tolerance_mm:
-        return []
+    (``occluded``), a soft edge (``edge_width_px`` of a radius of ``radius_px``), else a limb unlike
+    the model (its alternatives' spread the larger part). Only where one of those is seen: a sharp,
+    unhidden outline whose parts scatter by noise alone is left to its stated uncertainty."""
     parts = math.sqrt(max(centre_stderr_mm ** 2 - limb_stderr_mm ** 2, 0.0))
+    # a sharp, whole outline whose parts merely scatter (a small sphere's noise, at 640 px a 15 mm
+    # sphere's 0.2-0.6 mm) is not warned about: the clean matrix stays silent; its uncertainty is the fit's
+    if not centre_stderr_mm > tolerance_mm or not (occluded or edge_width_px > 0 or limb_stderr_mm > parts):
+        return []
     causes = []
     if occluded:
         causes.append("a support hides part of its outline: rotate the cup or post out of view (or lower it "
                       "below the outline)")
     if edge_width_px > 0:
         causes.append(f"its edge is {edge_width_px:.1f} px wide: refocus on the sphere's outline or stop down")
-    if not causes:
-        causes.append(f"its outline ({radius_px:.0f} px radius) is too small or noisy: photograph it larger "
-                      "(move closer, a longer lens) or lengthen the exposure")
+    if not causes or limb_stderr_mm > parts:
+        causes.append(f"its limb ({radius_px:.0f} px radius) is not resolved well enough to tell the medium's "
+                      "edge profile: photograph it larger (move closer, a longer lens)")
     return [QaWarning(code="geometry_uncertain", sphere=sphere, value=float(centre_stderr_mm), limit=tolerance_mm,
                       where=where, message=f"{where}: the sphere's centre is uncertain by {centre_stderr_mm:.2f} mm "
                       f"(tolerance {tolerance_mm:g} mm; the parts of its outline disagree by {parts:.2f} mm, the limb "

@@ -90,7 +90,8 @@ def consensus_fits(fits: list[tuple]) -> list:
     groups' component-wise median (one of the fits, not an average, so every field stays consistent).
     A light that leaves most of the outline dim or lights the limb unlike the limb model can pull one
     group's centre several mm off (on Monte Carlo wax with a sweep: the 15 mm sphere lit from 30 deg,
-    3.6 mm; the consensus 0.1 mm).
+    3.6 mm; the consensus 0.1 mm). The consensus's ``centre_stderr_mm`` is the chosen fit's over the
+    square root of the number of groups that agree with it (within 3 combined standard uncertainties).
     """
     out = [f for _, f in fits]
     by_pose: dict = {}
@@ -102,8 +103,16 @@ def consensus_fits(fits: list[tuple]) -> list:
         centres = np.array([np.asarray(out[i].centre_mm, dtype=np.float64) for i in idx])
         median = np.median(centres, axis=0)
         best = idx[int(np.argmin(np.linalg.norm(centres - median, axis=1)))]
+        # the chosen centre is confirmed by the groups whose centres agree with it within 3 combined
+        # standard uncertainties (independent outlines, lit differently): its own over sqrt(their number)
+        ses = np.array([out[i].centre_stderr_mm for i in idx])
+        se_best = out[best].centre_stderr_mm
+        agree = np.linalg.norm(centres - np.asarray(out[best].centre_mm), axis=1) <= 3.0 * np.sqrt(ses ** 2 + se_best ** 2)
+        se = se_best / np.sqrt(max(int(agree.sum()), 1))
+        limb = min(out[best].limb_stderr_mm, se)
+        chosen = replace(out[best], centre_stderr_mm=se, limb_stderr_mm=limb)
         for i in idx:
-            out[i] = out[best]
+            out[i] = chosen
     return out
 
 
