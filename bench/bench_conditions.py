@@ -7,7 +7,8 @@ exposure, one dark; 24 MP, 6000 px wide, or ``--quick``: 2000 px), generated onc
 ``bench/out/cond_<name>_<width>px/`` and reused while its settings match. Each is calibrated with
 the default options; printed per condition: the worst 3D centre error (mm) against
 ``truth.json``, the mean and worst profile row error (``acquire.sim.truth.row_errors``, relative
-RMS over the measured theta range after one global scale), the rows' difference from the clean
+RMS over the measured theta range after one global scale), that sphere's stated centre uncertainty
+(``SphereFit.centre_stderr_mm``), the rows' difference from the clean
 session's (percentage points; the issue's tolerance is 1 point, and 0.3 mm for the centres), the
 warnings, and the calibration's wall time; or, for a session calibrate refuses, its message.
 """
@@ -40,6 +41,7 @@ CONDITIONS = {
     "grey background 1.5 %": {"background_level": 0.002},
     "cup hides 15 %": {"support_cover": 0.15},
     "cup hides 30 %": {"support_cover": 0.3},
+    "defocus 4 px + cup 15 %": {"defocus_px": 4.0, "support_cover": 0.15},
 }
 
 
@@ -88,23 +90,26 @@ def main(argv=None) -> int:
         try:
             res = calibrate_session(folder)
         except UserError as exc:
-            rows.append([name, "refused", "", "", "", "", f"{time.perf_counter() - t0:.1f}", exc.message()[:80]])
+            rows.append([name, "refused", "", "", "", "", "", f"{time.perf_counter() - t0:.1f}", exc.message()[:80]])
             data[name] = {"refused": exc.message()}
             continue
         wall = time.perf_counter() - t0
         truth = load_truth(folder)
         centres = {s["id"]: np.array(s["centre_mm"]) for s in truth["spheres"]}
-        dc = max(float(np.linalg.norm(s.fit.centre_mm - centres[s.spec.id])) for s in res.spheres)
+        dcs = {s.spec.id: float(np.linalg.norm(s.fit.centre_mm - centres[s.spec.id])) for s in res.spheres}
+        dc = max(dcs.values())
+        worst = max(res.spheres, key=lambda s: dcs[s.spec.id])
+        se = float(getattr(worst.fit, "centre_stderr_mm", float("nan")))      # the worst sphere's stated uncertainty
         err = row_errors(truth, res)
         if name == "clean":
             clean_rows = err
         diff = max(err[k] - clean_rows[k] for k in err) if clean_rows else float("nan")
-        rows.append([name, f"{dc:.3f}", f"{100 * np.mean(list(err.values())):.2f}", f"{100 * max(err.values()):.2f}",
+        rows.append([name, f"{dc:.3f}", f"{se:.3f}", f"{100 * np.mean(list(err.values())):.2f}", f"{100 * max(err.values()):.2f}",
                      f"{100 * diff:+.2f}", str(len(res.warnings)), f"{wall:.1f}", "; ".join(map(str, res.warnings))[:80]])
-        data[name] = {"centre_error_mm": dc, "row_error": err, "rows_minus_clean": diff, "warnings": [str(w) for w in res.warnings],
+        data[name] = {"centre_error_mm": dc, "centre_stderr_mm": se, "row_error": err, "rows_minus_clean": diff, "warnings": [str(w) for w in res.warnings],
                       "wall_s": wall}
-    print_table(["condition", "centre mm", "rows mean %", "worst %", "vs clean pt", "warnings", "time s", "note"],
-                rows, right={1, 2, 3, 4, 5, 6})
+    print_table(["condition", "centre mm", "stated mm", "rows mean %", "worst %", "vs clean pt", "warnings", "time s",
+                 "note"], rows, right={1, 2, 3, 4, 5, 6, 7})
     write_json(f"bench_conditions_{width}px.json", {"info": info, "conditions": data})
     return 0
 

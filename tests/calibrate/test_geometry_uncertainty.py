@@ -1,0 +1,82 @@
+"""The sphere centre's stated uncertainty and the geometry_uncertain warning (issues 13 and 15).
+
+Tolerance (issue 15): each sphere's centre within 0.3 mm of the truth, or a ``geometry_uncertain``
+warning naming that sphere and what to do. ``SphereFit.centre_stderr_mm`` is the jackknife over 12
+sectors of the outline combined with the half-range of the limb model's alternatives
+(``calibrate.silhouette.LIMB_ALTERNATIVES``); figures: bench/bench_geometry.py.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acquire.sim.truth import load_truth
+from calibrate import qa
+from calibrate.pipeline import calibrate_session
+from tests.calibrate.conftest import clean_session
+
+TOL_MM = 0.3
+
+
+def _errors(folder, res):
+    truth = {s["id"]: np.asarray(s["centre_mm"]) for s in load_truth(folder)["spheres"]}
+    return {s.spec.id: float(np.linalg.norm(np.asarray(s.fit.centre_mm) - truth[s.spec.id])) for s in res.spheres}
+
+
+def test_defocus_and_cup_at_640px_calibrate_within_tolerance_or_say_so(tmp_path):
+    """Issue 15's silent failure: 4 px of defocus and a dark cup hiding 15 % of each outline at 640 px
+    left the 25 mm sphere 0.66-0.9 mm off without a word. Measured (seed 4): r40 0.081 mm (stated
+    uncertainty 0.15 mm, silent), r25 0.90 mm (0.32 mm, warned), r15 1.20 mm (0.43 mm, warned). Each
+    sphere is within 0.3 mm or warned about, the warning names the sphere, its value is its stated
+    uncertainty (above the 0.3 mm limit) and it says to refocus; a warned sphere's error is within 3
+    of its stated uncertainties (measured 2.8)."""
+    folder = clean_session(tmp_path / "s", 640, "wax", (40, 25, 15), seed=4, defocus_px=4.0, support_cover=0.15)
+    res = calibrate_session(folder)
+    err = _errors(folder, res)
+    warned = {w.sphere: w for w in res.warnings if w.code == "geometry_uncertain"}
+    for s in res.spheres:
+        if s.spec.id not in warned:
+            assert err[s.spec.id] < TOL_MM, (s.spec.id, err, res.warnings)
+            continue
+        w = warned[s.spec.id]
+        assert w.limit == TOL_MM and w.value == pytest.approx(s.fit.centre_stderr_mm) and w.value > TOL_MM
+        assert "refocus" in str(w) and "uncertain by" in str(w), str(w)
+        assert err[s.spec.id] < 3.0 * s.fit.centre_stderr_mm, (s.spec.id, err, s.fit.centre_stderr_mm)
+    assert {"r25", "r15"} <= set(warned), (err, res.warnings)      # the two spheres that are off
+    assert err["r40"] < TOL_MM
+
+
+def test_check_geometry_needs_a_cause_and_says_what_to_do():
+    # below the tolerance: silent, whatever the cause
+    assert qa.check_geometry(0.25, where="s", sphere="r25", occluded=True, edge_width_px=5.0) == []
+    # above it on a sharp, unhidden outline whose parts only scatter (noise): left to the stated uncertainty
+    assert qa.check_geometry(0.5, where="s", sphere="r15", limb_stderr_mm=0.1) == []
+    w = qa.check_geometry(0.5, where="s", sphere="r15", occluded=True, limb_stderr_mm=0.1)[0]
+    assert (w.code, w.sphere, w.value, w.limit) == ("geometry_uncertain", "r15", 0.5, 0.3)
+    assert "rotate the cup" in str(w) and "0.49 mm" in str(w)        # the parts' share: sqrt(0.5^2 - 0.1^2)
+    assert "refocus" in str(qa.check_geometry(0.4, where="s", edge_width_px=4.8)[0])
+    limb = qa.check_geometry(0.4, where="s", limb_stderr_mm=0.35, radius_px=44.0)[0]
+    assert "photograph it larger" in str(limb) and "44 px" in str(limb)
+
+
+def test_mc_wax_forward_at_640px_within_tolerance_on_the_larger_spheres(tmp_path):
+    """Monte Carlo physics (forward-scattering wax, g 0.8), one light at 90 deg, 640 px: the 40 and 25 mm
+    spheres' centres within 0.3 mm (measured 0.178, 0.154 mm, stated 0.096, 0.114 mm), and no
+    geometry warning. Not reached (bench/bench_geometry.py, seed 4): the 15 mm sphere (0.81 mm,
+    stated 0.25 mm), and on MC wax the 25 / 15 mm (0.35 / 0.52 mm), skin1 25 / 15 mm (0.50 / 0.41 mm):
+    the limb-bias model's lit profile is the dipole's; issue 13 stays open there."""
+    folder = tmp_path / "s"
+    from acquire.engine import run_capture
+    from acquire.plan import plan_session
+    from acquire.session import read_session, write_session
+    from acquire.sim.rig import SimConfig, make_sim_rig
+
+    s = plan_session(folder, radii_mm=(40, 25), darks=1, exposures_s=(0.25,))
+    write_session(s)
+    s = read_session(folder)
+    assert run_capture(make_sim_rig(s, SimConfig(width_px=640, seed=4, physics="mc", mc_medium="wax_forward")),
+                       s).status == "complete"
+    res = calibrate_session(folder)
+    err = _errors(folder, res)
+    assert max(err.values()) < TOL_MM, err
+    assert not [w for w in res.warnings if w.code == "geometry_uncertain"], res.warnings
