@@ -6,9 +6,9 @@ Each condition is a simulated session (``acquire.sim``; radii 50 and 25 mm, one 
 exposure, one dark; 24 MP, 6000 px wide, or ``--quick``: 2000 px), generated once into
 ``bench/out/cond_<name>_<width>px/`` and reused while its settings match. Each is calibrated with
 the default options; printed per condition: the worst 3D centre error (mm) against
-``truth.json``, the mean and worst profile row error (``acquire.sim.truth.row_errors``, relative
-RMS over the measured theta range after one global scale), that sphere's stated centre uncertainty
-(``SphereFit.centre_stderr_mm``), the rows' difference from the clean
+``truth.json`` and that sphere's stated centre uncertainty (``SphereFit.centre_stderr_mm``), the
+mean and worst profile row error (``acquire.sim.truth.row_errors``, relative RMS over the measured
+theta range after one global scale), the rows' difference from the clean
 session's (percentage points; the issue's tolerance is 1 point, and 0.3 mm for the centres), the
 warnings, and the calibration's wall time; or, for a session calibrate refuses, its message.
 """

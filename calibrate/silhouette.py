@@ -579,6 +579,10 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         keep[np.nonzero(keep)[0][hidden]] = False
         c_dir, beta, res = _fit_cone(cam, pts)
     centre_se = _jackknife_centre_stderr(cam, pts, radius_mm, c_dir * radius_mm / np.sin(beta))
+    # a hidden arc: its rim found, or a run of the lit outline without a usable edge (a dark cup whose rim
+    # meets the outline at a slant shows no rim inside it)
+    occluded = bool(hidden.any()) or _lit_gap_fraction(cam, prev_centre, prev_radius, keep, c_dir * radius_mm /
+                                                       np.sin(beta), light_direction) > LIT_GAP_FRACTION
     limb_se = 0.0
     if limb_eta is not None:
         ratio = _background_ratio(img, prev_centre, pts, bg, bg_se, base_hw)
@@ -623,7 +627,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                      arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se),
                      edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0,
                      centre_stderr_mm=float(np.hypot(centre_se, limb_se)), limb_stderr_mm=limb_se,
-                     occluded=bool(hidden.any()))
+                     occluded=occluded)
 
 
 #: the limb laws, (lit_power, glow) of ``_limb_bias``, besides its default (1, 0.03), whose corrections'
@@ -631,6 +635,24 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
 #: cos or cos^2 and a glow behind the terminator of 3 % to 30 % of the peak (a dark back, glow 0, is
 #: left out: its unlit edge has no step to model)
 LIMB_ALTERNATIVES = ((1.0, 0.1), (1.0, 0.3), (0.5, 0.03), (2.0, 0.03))
+
+#: the share of the lit outline's profiles without a usable edge above which part of it is taken as hidden
+LIT_GAP_FRACTION = 0.05
+
+
+def _lit_gap_fraction(camera: PinholeCamera, centre_px, radius_px: float, keep: np.ndarray, centre_mm,
+                      light_direction) -> float:
+    """The fraction of the outline's lit profiles (its normal within 80 deg of the light) that gave no
+    usable edge: near 0 on a whole sphere, whose lit edge is its brightest."""
+    n = len(keep)
+    psi = np.arange(n) * (2 * np.pi / n)
+    xs, ys = centre_px[0] + radius_px * np.cos(psi), centre_px[1] + radius_px * np.sin(psi)
+    u = camera.rays(xs, ys)
+    c = np.asarray(centre_mm, dtype=np.float64)
+    nrm = u * (u @ c)[:, None] - c
+    lit = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)) @ np.asarray(light_direction, dtype=np.float64) > 0.17
+    return float(np.mean(~keep[lit])) if lit.any() else 0.0
+
 
 #: sectors of the kept outline the centre's jackknife leaves out one at a time
 JACKKNIFE_SECTORS = 12
