@@ -74,7 +74,7 @@ class SphereFit:
     background_stderr: float = 0.0      # of the background level (the border's median)
     edge_width_px: float = 0.0          # a soft (defocused) edge's width, 4 sigma of its spread; 0: sharp
     centre_stderr_mm: float = 0.0       # the centre's standard uncertainty: jackknife over sectors of the outline
-    occluded: bool = False              # a hidden arc's rim (a support, a cup) was found and left out
+    occluded: bool = False              # part of the outline hidden (a cup): its rim left out, or lit edges missing
     limb_stderr_mm: float = 0.0         # the limb model's part of centre_stderr_mm (its alternatives' half-range)
 
 
