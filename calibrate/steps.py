@@ -107,7 +107,8 @@ def consensus_fits(fits: list[tuple]) -> list:
         # standard uncertainties (independent outlines, lit differently): its own over sqrt(their number)
         ses = np.array([out[i].centre_stderr_mm for i in idx])
         se_best = out[best].centre_stderr_mm
-        agree = np.linalg.norm(centres - np.asarray(out[best].centre_mm), axis=1) <= 3.0 * np.sqrt(ses ** 2 + se_best ** 2)
+        dist = np.linalg.norm(centres - np.asarray(out[best].centre_mm), axis=1)
+        agree = dist <= 3.0 * np.sqrt(ses ** 2 + se_best ** 2)
         se = se_best / np.sqrt(max(int(agree.sum()), 1))
         limb = min(out[best].limb_stderr_mm, se)
         chosen = replace(out[best], centre_stderr_mm=se, limb_stderr_mm=limb)
