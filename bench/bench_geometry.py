@@ -1,6 +1,7 @@
 """Sphere-centre error and run time per case, side by side (benchmark, not a test; issues 13 and 15).
 
     .venv/bin/python bench/bench_geometry.py [--only name,...] [--regenerate] [--radii 40,25,15]
+                                             [--limb-profile fixed|image]
 
 Each case is a simulated 640 px session (one light at 90 deg, one 0.25 s exposure, one dark),
 generated once into ``bench/out/geom_<name>/`` and reused while its settings match:
@@ -67,14 +68,20 @@ def main(argv=None) -> int:
     ap.add_argument("--radii", default="40,25,15")
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--regenerate", action="store_true")
+    ap.add_argument("--limb-profile", choices=("fixed", "image"), default=None,
+                    help="calibrate.silhouette.LIMB_PROFILE for this run (default: the module's)")
     args = ap.parse_args(argv)
+    if args.limb_profile:
+        import calibrate.silhouette as sil
+        sil.LIMB_PROFILE = args.limb_profile
     radii = tuple(float(r) for r in args.radii.split(","))
     names = list(CASES) if not args.only else args.only.split(",")
     from acquire.sim.truth import load_truth
     from calibrate.pipeline import calibrate_session
     from core.errors import UserError
 
-    info = print_header(f"sphere geometry, {args.width} px, radii {args.radii} mm")
+    import calibrate.silhouette as sil
+    info = print_header(f"sphere geometry, {args.width} px, radii {args.radii} mm, limb profile {sil.LIMB_PROFILE}")
     rows, data = [], {}
     for name in names:
         folder = session(name, radii, args.regenerate, args.width)

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic
+from core.fresnel import fresnel_transmittance
+from core.optics import PinholeCamera, conic_to_ellipse, intersect_sphere, sphere_conic
 from core.radiance import SphereRadiance
 from core.render import render_pixels
 from core.stats import MAD_SIGMA
@@ -407,7 +408,7 @@ def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> flo
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
                centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0,
                background_ratio: float = 0.0, lit_power: float = 1.0, glow: float = 0.03,
-               diameter_px: list | None = None):
+               diameter_px: list | None = None, profile=None):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
@@ -428,6 +429,8 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     """
     t = np.linspace(0.0, np.pi, 181)
     shape = (np.maximum(np.cos(t), 0.0) ** lit_power + glow)[:, None] * np.ones(3)
+    if profile is not None:
+        t, shape = profile[0], profile[1][:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
     # the bias varies smoothly along the outline: up to 800 of the fit's profiles, evenly spread,
     # measure it (against all of them, up to 2000: 400 moved the fitted centres by up to 0.011 px,
@@ -596,8 +599,15 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
             cd = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
             return cd, beta - d_beta
 
-        best = corrected()
-        alts = [corrected(lit_power=p, glow=g) for p, g in LIMB_ALTERNATIVES] if limb_uncertainty else []
+        prof = image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm, light_direction, bg, limb_eta,
+                             invalid, soft_px if soft_px > SOFT_SIGMA_PX else 0.0) if LIMB_PROFILE == "image" else None
+        best = corrected(profile=prof)
+        alts = []
+        if limb_uncertainty and prof is None:
+            alts = [corrected(lit_power=p, glow=g) for p, g in LIMB_ALTERNATIVES]
+        elif limb_uncertainty:          # the image's profile, steeper or flatter, with more glow
+            top = max(float(prof[1].max()), 1e-300)
+            alts = [corrected(profile=(prof[0], top * (prof[1] / top) ** p + g * top)) for p, g in PROFILE_ALTERNATIVES]
         c_dir, beta = best
         if alts:
             cs = np.array([c * radius_mm / np.sin(b) for c, b in alts + [(c_dir, beta)]])
@@ -635,6 +645,66 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
 #: cos or cos^2 and a glow behind the terminator of 3 % to 30 % of the peak (a dark back, glow 0, is
 #: left out: its unlit edge has no step to model)
 LIMB_ALTERNATIVES = ((1.0, 0.1), (1.0, 0.3), (0.5, 0.03), (2.0, 0.03))
+#: the limb model's lit profile: "fixed" (the one above, the default) or "image" (the sphere's own,
+#: ``image_profile``; not the default yet: on 18 spheres at 640 px it took the centres' RMS error from
+#: 0.51 to 0.30 mm and fixed 4 px of defocus with a cup (15 mm sphere 1.20 -> 0.04 mm), but the skin1
+#: 15 mm sphere went 0.41 -> 0.92 mm and its alternatives' spread warned on a clean light sweep)
+LIMB_PROFILE = "fixed"
+#: alternatives to the image's profile M, (p, g): max M (M / max M)^p + g max M
+PROFILE_ALTERNATIVES = ((0.7, 0.0), (1.4, 0.0), (1.0, 0.03), (1.0, 0.1))
+
+#: the image's own profile: theta bins (deg), the steepest view (deg) and the depth inside the outline (px) read
+PROFILE_BIN_DEG = 3.0
+PROFILE_MAX_PHI_DEG = 75.0
+PROFILE_INNER_PX = 3.0
+
+
+def image_profile(img, camera: PinholeCamera, centre_mm, radius_mm: float, light_dir, bg: float, eta: float,
+                  invalid=None, soft_px: float = 0.0):
+    """The sphere's exitance profile M(theta) as its own image shows it: every pixel at least
+    PROFILE_INNER_PX (plus a soft edge's half width) inside the outline and seen within
+    PROFILE_MAX_PHI_DEG of its normal, over the background and divided by the exit Fresnel law
+    T(phi) / T(0), the median per PROFILE_BIN_DEG of theta; flat beyond the bins measured, None with
+    fewer than 10 bins. (theta rad, M) for ``_limb_bias``: the limb model's lit profile then is the
+    medium's, not an assumed one."""
+    c = np.asarray(centre_mm, dtype=np.float64)
+    cpx = camera.project(c)
+    rpx = camera.focal_px * np.tan(np.arcsin(radius_mm / np.linalg.norm(c)))
+    r1 = rpx - PROFILE_INNER_PX - 2.0 * soft_px
+    if r1 < 4:
+        return None
+    h, w = img.shape
+    step = max(1, int(r1 // 60))                    # about 120 x 120 pixels will do
+    x0, x1 = int(max(cpx[0] - r1, 0)), int(min(cpx[0] + r1, w - 1))
+    y0, y1 = int(max(cpx[1] - r1, 0)), int(min(cpx[1] + r1, h - 1))
+    ys, xs = np.mgrid[y0:y1 + 1:step, x0:x1 + 1:step]
+    m = np.hypot(xs - cpx[0], ys - cpx[1]) <= r1
+    if invalid is not None:
+        m &= ~invalid[ys, xs]
+    xs, ys = xs[m], ys[m]
+    rays = camera.rays(xs.astype(np.float64), ys.astype(np.float64))
+    _, n = intersect_sphere(rays, c, radius_mm)
+    ok = np.all(np.isfinite(n), axis=1)
+    n, rays, vals = n[ok], rays[ok], img[ys[ok], xs[ok]].astype(np.float64) - bg
+    mu = np.clip(-np.sum(n * rays, axis=1), 0.0, 1.0)
+    keep = mu >= np.cos(np.radians(PROFILE_MAX_PHI_DEG))
+    l = np.asarray(light_dir, dtype=np.float64)
+    theta = np.degrees(np.arccos(np.clip(n[keep] @ (l / np.linalg.norm(l)), -1.0, 1.0)))
+    m_val = vals[keep] / (fresnel_transmittance(mu[keep], eta) / fresnel_transmittance(1.0, eta))
+    edges = np.arange(0.0, 180.0 + PROFILE_BIN_DEG, PROFILE_BIN_DEG)
+    idx = np.digitize(theta, edges) - 1
+    cen, med = [], []
+    for k in range(len(edges) - 1):
+        v = m_val[idx == k]
+        if v.size >= 5:
+            cen.append(0.5 * (edges[k] + edges[k + 1]))
+            med.append(float(np.median(v)))
+    if len(cen) < 10:
+        return None
+    t = np.radians(np.linspace(0.0, 180.0, 181))
+    prof = np.interp(t, np.radians(cen), np.maximum(med, 0.0))
+    return t, prof
+
 
 #: the share of the lit outline's profiles without a usable edge above which part of it is taken as hidden
 LIT_GAP_FRACTION = 0.05

@@ -80,3 +80,27 @@ def test_mc_wax_forward_at_640px_within_tolerance_on_the_larger_spheres(tmp_path
     err = _errors(folder, res)
     assert max(err.values()) < TOL_MM, err
     assert not [w for w in res.warnings if w.code == "geometry_uncertain"], res.warnings
+
+
+def test_image_profile_recovers_the_exitance_it_was_rendered_with():
+    """``image_profile`` (the limb model's optional own-image lit profile) on a noiseless render of a
+    known exitance M(theta) = max(cos theta, 0)^1.5 + 0.05 through the exit Fresnel law: within 1 % of
+    the peak over 30-180 deg (measured 0.37 %), the scale being the render's T(0) / pi. Below ~25 deg
+    (seen only beyond 75 deg of view, with the light at 90 deg) it is held flat: 3 % low at 20 deg,
+    12 % at 0 deg."""
+    from core.fresnel import fresnel_transmittance
+    from core.optics import PinholeCamera
+    from core.radiance import SphereRadiance
+    from core.render import render_sphere
+    from calibrate.silhouette import image_profile
+
+    cam = PinholeCamera.from_sensor(width_px=640, height_px=456, sensor_width_mm=23.4, focal_length_mm=34.0)
+    t = np.linspace(0.0, np.pi, 181)
+    m = np.maximum(np.cos(t), 0.0) ** 1.5 + 0.05
+    model = SphereRadiance(t, m[:, None] * np.ones(3), 1.44, "fresnel")
+    centre, light = np.array([0.0, 0.0, 320.0]), np.array([-1.0, 0.0, 0.0])
+    img = render_sphere(cam, centre_mm=centre, radius_mm=25.0, light_dir=light, model=model)[..., 1]
+    th, prof = image_profile(img, cam, centre, 25.0, light, 0.0, 1.44)
+    scale = fresnel_transmittance(1.0, 1.44) / np.pi
+    sel = th >= np.radians(30)
+    assert np.max(np.abs(prof[sel] / scale - np.interp(th[sel], t, m))) < 0.01
