@@ -13,6 +13,10 @@
    sphere's direction c; w = c / cos(beta) is the linear least-squares solution of u_i . w = 1,
    refined by robust non-linear least squares on the angular residuals. Then d = r / sin(beta).
    The image ellipse is also fitted (OpenCV) and reported with its residual.
+5. The centre's standard uncertainty: the jackknife over 12 sectors of the outline (what varies along
+   it: noise, a hidden arc's rim, a limb unlike the model on part of it) combined with the half-range
+   of the centres the limb correction gives under other plausible limb laws (what the whole outline
+   shares, which the jackknife cannot see). ``calibrate.qa.check_geometry`` warns when it exceeds 0.3 mm.
 """
 from __future__ import annotations
 
@@ -20,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic
+from core.fresnel import fresnel_transmittance
+from core.optics import PinholeCamera, conic_to_ellipse, intersect_sphere, sphere_conic
 from core.radiance import SphereRadiance
 from core.render import render_pixels
 from core.stats import MAD_SIGMA
@@ -69,6 +74,9 @@ class SphereFit:
     noise: float
     background_stderr: float = 0.0      # of the background level (the border's median)
     edge_width_px: float = 0.0          # a soft (defocused) edge's width, 4 sigma of its spread; 0: sharp
+    centre_stderr_mm: float = 0.0       # the centre's standard uncertainty: jackknife over sectors of the outline
+    occluded: bool = False              # part of the outline hidden (a cup): its rim left out, or lit edges missing
+    limb_stderr_mm: float = 0.0         # the limb model's part of centre_stderr_mm (its alternatives' half-range)
 
 
 def _border_stats(img: np.ndarray) -> tuple[float, float]:
@@ -399,7 +407,8 @@ def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> flo
 
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
                centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0,
-               background_ratio: float = 0.0):
+               background_ratio: float = 0.0, lit_power: float = 1.0, glow: float = 0.03,
+               diameter_px: list | None = None, profile=None):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
@@ -413,10 +422,15 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     that is not black (``background_ratio``: its level over the sphere's just inside the edge) is
     put behind the model too (a grey level 1.5 % of the peak moved the centres 0.5-1.1 mm at 640 px:
     the dim limb then sits below the background, and the step's moment moves outwards).
+    ``lit_power``, ``glow``: the lit profile max(cos theta, 0)^lit_power + glow (the default 1, 0.03;
+    ``LIMB_ALTERNATIVES`` are the others the geometry's uncertainty is judged on). ``diameter_px``: an
+    empty list receives the defocus diameter matched on this model; a list holding one is used as it.
     Returns (delta_direction (3,), delta_beta_rad).
     """
     t = np.linspace(0.0, np.pi, 181)
-    shape = (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3)
+    shape = (np.maximum(np.cos(t), 0.0) ** lit_power + glow)[:, None] * np.ones(3)
+    if profile is not None:
+        t, shape = profile[0], profile[1][:, None] * np.ones(3)
     model = SphereRadiance(t, shape, eta, "fresnel")
     # the bias varies smoothly along the outline: up to 800 of the fit's profiles, evenly spread,
     # measure it (against all of them, up to 2000: 400 moved the fitted centres by up to 0.011 px,
@@ -448,7 +462,12 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
         level = float(np.median(img.flat[flat][rim])) if rim.any() else 0.0
         img.flat[flat] += np.float32(background_ratio * level) * (1.0 - cov).astype(np.float32)
     if soft:
-        diameter = _model_diameter(img, xs, ys, rho, soft_px)
+        if diameter_px:             # the blur matched on the default model: the alternatives reuse it
+            diameter = diameter_px[0]
+        else:
+            diameter = _model_diameter(img, xs, ys, rho, soft_px)
+            if diameter_px is not None:
+                diameter_px.append(diameter)
     pts, _, _ = _radial_edges(img, centre_px, radius_px, 0.0, 1e-6, min_step_sigma=0.0, keep=keep[sub],
                               angles=sub, soft_px=soft_px, defocus_px=diameter, half_window=half_window)
     beta = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
@@ -460,7 +479,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                           min_step_sigma: float = 12.0, edge_margin_px: float = 2.0,
                           limb_eta: float | None = 1.44, light_direction=(-1.0, 0.0, 0.0),
                           rng: np.random.Generator | None = None, origin_px=(0, 0),
-                          frame_shape: tuple[int, int] | None = None) -> SphereFit:
+                          frame_shape: tuple[int, int] | None = None, limb_uncertainty: bool = True) -> SphereFit:
     """Fit a sphere of known radius to its silhouette in ``image``.
 
     Parameters
@@ -476,6 +495,9 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     limb_eta : float or None
         Refractive index of the limb model used to remove the edge estimator's bias (see
         ``_limb_bias``); None fits the raw edge points.
+    limb_uncertainty : bool
+        Also correct with each of ``LIMB_ALTERNATIVES`` (4 more limb models): their half-range is the
+        limb model's part of ``centre_stderr_mm``. False: the jackknife part alone (faster).
     edge_margin_px : float
         A silhouette closer than this to the frame edge is rejected.
     origin_px : (x0, y0)
@@ -559,13 +581,37 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         pts = pts[~hidden]
         keep[np.nonzero(keep)[0][hidden]] = False
         c_dir, beta, res = _fit_cone(cam, pts)
+    centre_se = _jackknife_centre_stderr(cam, pts, radius_mm, c_dir * radius_mm / np.sin(beta))
+    # a hidden arc: its rim found, or a run of the lit outline without a usable edge (a dark cup whose rim
+    # meets the outline at a slant shows no rim inside it)
+    occluded = bool(hidden.any()) or _lit_gap_fraction(cam, prev_centre, prev_radius, keep, c_dir * radius_mm /
+                                                       np.sin(beta), light_direction) > LIT_GAP_FRACTION
+    limb_se = 0.0
     if limb_eta is not None:
-        d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
-                                   np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
-                                   soft_px=soft_px, half_window=base_hw,
-                                   background_ratio=_background_ratio(img, prev_centre, pts, bg, bg_se, base_hw))
-        c_dir = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
-        beta = beta - d_beta
+        ratio = _background_ratio(img, prev_centre, pts, bg, bg_se, base_hw)
+        blur: list = []
+
+        def corrected(**shape):
+            d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
+                                       np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
+                                       soft_px=soft_px, half_window=base_hw, background_ratio=ratio,
+                                       diameter_px=blur, **shape)
+            cd = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
+            return cd, beta - d_beta
+
+        prof = image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm, light_direction, bg, limb_eta,
+                             invalid, soft_px if soft_px > SOFT_SIGMA_PX else 0.0) if LIMB_PROFILE == "image" else None
+        best = corrected(profile=prof)
+        alts = []
+        if limb_uncertainty and prof is None:
+            alts = [corrected(lit_power=p, glow=g) for p, g in LIMB_ALTERNATIVES]
+        elif limb_uncertainty:          # the image's profile, steeper or flatter, with more glow
+            top = max(float(prof[1].max()), 1e-300)
+            alts = [corrected(profile=(prof[0], top * (prof[1] / top) ** p + g * top)) for p, g in PROFILE_ALTERNATIVES]
+        c_dir, beta = best
+        if alts:
+            cs = np.array([c * radius_mm / np.sin(b) for c, b in alts + [(c_dir, beta)]])
+            limb_se = float(np.linalg.norm(0.5 * (cs.max(axis=0) - cs.min(axis=0))))
     distance = radius_mm / np.sin(beta)
     centre_mm = c_dir * distance
     (ex, ey), axes, ang = conic_to_ellipse(sphere_conic(camera, centre_mm, radius_mm))
@@ -589,7 +635,127 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
                      ellipse_centre_px=(ex, ey), ellipse_axes_px=axes, ellipse_angle_deg=ang,
                      rms_px=float(np.sqrt(np.mean(res ** 2))), edge_points_px=full_pts,
                      arc_fraction=float(frac), background=bg, noise=noise, background_stderr=float(bg_se),
-                     edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0)
+                     edge_width_px=4.0 * soft_px if soft_px > SOFT_SIGMA_PX else 0.0,
+                     centre_stderr_mm=float(np.hypot(centre_se, limb_se)), limb_stderr_mm=limb_se,
+                     occluded=occluded)
+
+
+#: the limb laws, (lit_power, glow) of ``_limb_bias``, besides its default (1, 0.03), whose corrections'
+#: half-range is the limb model's part of the centre's uncertainty: the lit side falling as sqrt(cos),
+#: cos or cos^2 and a glow behind the terminator of 3 % to 30 % of the peak (a dark back, glow 0, is
+#: left out: its unlit edge has no step to model)
+LIMB_ALTERNATIVES = ((1.0, 0.1), (1.0, 0.3), (0.5, 0.03), (2.0, 0.03))
+#: the limb model's lit profile: "fixed" (the one above, the default) or "image" (the sphere's own,
+#: ``image_profile``; not the default yet: on 18 spheres at 640 px it took the centres' RMS error from
+#: 0.51 to 0.30 mm and fixed 4 px of defocus with a cup (15 mm sphere 1.20 -> 0.04 mm), but the skin1
+#: 15 mm sphere went 0.41 -> 0.92 mm and its alternatives' spread warned on a clean light sweep)
+LIMB_PROFILE = "fixed"
+#: alternatives to the image's profile M, (p, g): max M (M / max M)^p + g max M
+PROFILE_ALTERNATIVES = ((0.7, 0.0), (1.4, 0.0), (1.0, 0.03), (1.0, 0.1))
+
+#: the image's own profile: theta bins (deg), the steepest view (deg) and the depth inside the outline (px) read
+PROFILE_BIN_DEG = 3.0
+PROFILE_MAX_PHI_DEG = 75.0
+PROFILE_INNER_PX = 3.0
+
+
+def image_profile(img, camera: PinholeCamera, centre_mm, radius_mm: float, light_dir, bg: float, eta: float,
+                  invalid=None, soft_px: float = 0.0):
+    """The sphere's exitance profile M(theta) as its own image shows it: every pixel at least
+    PROFILE_INNER_PX (plus a soft edge's half width) inside the outline and seen within
+    PROFILE_MAX_PHI_DEG of its normal, over the background and divided by the exit Fresnel law
+    T(phi) / T(0), the median per PROFILE_BIN_DEG of theta; flat beyond the bins measured, None with
+    fewer than 10 bins. (theta rad, M) for ``_limb_bias``: the limb model's lit profile then is the
+    medium's, not an assumed one."""
+    c = np.asarray(centre_mm, dtype=np.float64)
+    cpx = camera.project(c)
+    rpx = camera.focal_px * np.tan(np.arcsin(radius_mm / np.linalg.norm(c)))
+    r1 = rpx - PROFILE_INNER_PX - 2.0 * soft_px
+    if r1 < 4:
+        return None
+    h, w = img.shape
+    step = max(1, int(r1 // 60))                    # about 120 x 120 pixels will do
+    x0, x1 = int(max(cpx[0] - r1, 0)), int(min(cpx[0] + r1, w - 1))
+    y0, y1 = int(max(cpx[1] - r1, 0)), int(min(cpx[1] + r1, h - 1))
+    ys, xs = np.mgrid[y0:y1 + 1:step, x0:x1 + 1:step]
+    m = np.hypot(xs - cpx[0], ys - cpx[1]) <= r1
+    if invalid is not None:
+        m &= ~invalid[ys, xs]
+    xs, ys = xs[m], ys[m]
+    rays = camera.rays(xs.astype(np.float64), ys.astype(np.float64))
+    _, n = intersect_sphere(rays, c, radius_mm)
+    ok = np.all(np.isfinite(n), axis=1)
+    n, rays, vals = n[ok], rays[ok], img[ys[ok], xs[ok]].astype(np.float64) - bg
+    mu = np.clip(-np.sum(n * rays, axis=1), 0.0, 1.0)
+    keep = mu >= np.cos(np.radians(PROFILE_MAX_PHI_DEG))
+    l = np.asarray(light_dir, dtype=np.float64)
+    theta = np.degrees(np.arccos(np.clip(n[keep] @ (l / np.linalg.norm(l)), -1.0, 1.0)))
+    m_val = vals[keep] / (fresnel_transmittance(mu[keep], eta) / fresnel_transmittance(1.0, eta))
+    edges = np.arange(0.0, 180.0 + PROFILE_BIN_DEG, PROFILE_BIN_DEG)
+    idx = np.digitize(theta, edges) - 1
+    cen, med = [], []
+    for k in range(len(edges) - 1):
+        v = m_val[idx == k]
+        if v.size >= 5:
+            cen.append(0.5 * (edges[k] + edges[k + 1]))
+            med.append(float(np.median(v)))
+    if len(cen) < 10:
+        return None
+    t = np.radians(np.linspace(0.0, 180.0, 181))
+    prof = np.interp(t, np.radians(cen), np.maximum(med, 0.0))
+    return t, prof
+
+
+#: the share of the lit outline's profiles without a usable edge above which part of it is taken as hidden
+LIT_GAP_FRACTION = 0.05
+
+
+def _lit_gap_fraction(camera: PinholeCamera, centre_px, radius_px: float, keep: np.ndarray, centre_mm,
+                      light_direction) -> float:
+    """The fraction of the outline's lit profiles (its normal within 80 deg of the light) that gave no
+    usable edge: near 0 on a whole sphere, whose lit edge is its brightest."""
+    n = len(keep)
+    psi = np.arange(n) * (2 * np.pi / n)
+    xs, ys = centre_px[0] + radius_px * np.cos(psi), centre_px[1] + radius_px * np.sin(psi)
+    u = camera.rays(xs, ys)
+    c = np.asarray(centre_mm, dtype=np.float64)
+    nrm = u * (u @ c)[:, None] - c
+    lit = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)) @ np.asarray(light_direction, dtype=np.float64) > 0.17
+    return float(np.mean(~keep[lit])) if lit.any() else 0.0
+
+
+#: sectors of the kept outline the centre's jackknife leaves out one at a time
+JACKKNIFE_SECTORS = 12
+
+
+def _jackknife_centre_stderr(camera: PinholeCamera, pts: np.ndarray, radius_mm: float, centre_mm: np.ndarray,
+                             k: int = JACKKNIFE_SECTORS) -> float:
+    """The centre's standard uncertainty (mm, the norm of its three components' jackknife standard
+    errors): the cone fitted again without each of ``k`` sectors of the edge points (equal counts,
+    in order of their angle about the outline's centre), se^2 = (k - 1) / k sum (c_i - mean)^2.
+
+    Unlike the residuals' RMS through the fit's Jacobian it sees what varies along the outline: the
+    edge points' noise (correlated over neighbouring profiles) and any bias that differs between
+    parts of the outline (a hidden arc's rim, a limb the model does not match). A bias the whole
+    outline shares it does not see. 0.0 when there are fewer than 4 points per sector.
+    """
+    if len(pts) < 4 * k:
+        return 0.0
+    c_px = camera.project(np.asarray(centre_mm, dtype=np.float64))
+    ang = np.arctan2(pts[:, 1] - c_px[1], pts[:, 0] - c_px[0])
+    order = np.argsort(ang)
+    # start the sectors at the widest gap between points (a hidden or unlit arc), not at -180 deg
+    gaps = np.diff(np.concatenate([ang[order], [ang[order][0] + 2 * np.pi]]))
+    order = np.roll(order, -(int(np.argmax(gaps)) + 1))
+    grp = np.empty(len(pts), dtype=np.int64)
+    grp[order] = np.arange(len(pts)) * k // len(pts)
+    cs = []
+    for i in range(k):
+        c, b, _ = _fit_cone(camera, pts[grp != i])
+        cs.append(c * radius_mm / np.sin(b))
+    cs = np.array(cs)
+    se = np.sqrt((k - 1) / k * np.sum((cs - cs.mean(axis=0)) ** 2, axis=0))
+    return float(np.linalg.norm(se))
 
 
 def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: float) -> float:

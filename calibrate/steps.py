@@ -90,7 +90,8 @@ def consensus_fits(fits: list[tuple]) -> list:
     groups' component-wise median (one of the fits, not an average, so every field stays consistent).
     A light that leaves most of the outline dim or lights the limb unlike the limb model can pull one
     group's centre several mm off (on Monte Carlo wax with a sweep: the 15 mm sphere lit from 30 deg,
-    3.6 mm; the consensus 0.1 mm).
+    3.6 mm; the consensus 0.1 mm). The consensus's ``centre_stderr_mm`` is the chosen fit's over the
+    square root of the number of groups that agree with it (within 3 combined standard uncertainties).
     """
     out = [f for _, f in fits]
     by_pose: dict = {}
@@ -102,8 +103,17 @@ def consensus_fits(fits: list[tuple]) -> list:
         centres = np.array([np.asarray(out[i].centre_mm, dtype=np.float64) for i in idx])
         median = np.median(centres, axis=0)
         best = idx[int(np.argmin(np.linalg.norm(centres - median, axis=1)))]
+        # the chosen centre is confirmed by the groups whose centres agree with it within 3 combined
+        # standard uncertainties (independent outlines, lit differently): its own over sqrt(their number)
+        ses = np.array([out[i].centre_stderr_mm for i in idx])
+        se_best = out[best].centre_stderr_mm
+        dist = np.linalg.norm(centres - np.asarray(out[best].centre_mm), axis=1)
+        agree = dist <= 3.0 * np.sqrt(ses ** 2 + se_best ** 2)
+        se = se_best / np.sqrt(max(int(agree.sum()), 1))
+        limb = min(out[best].limb_stderr_mm, se)
+        chosen = replace(out[best], centre_stderr_mm=se, limb_stderr_mm=limb)
         for i in idx:
-            out[i] = out[best]
+            out[i] = chosen
     return out
 
 
@@ -240,7 +250,8 @@ def check_shot(*, peak_dn: float, white_dn: float, clipped: bool, read_noise_dn:
     """The silhouette shot of a group checked (``calibrate.qa``): exposure (its brightest unclipped
     sphere signal ``peak_dn``; ``clipped``: some sphere quads clipped), ambient light (the fit's
     background), the sphere's position (its fitted distance and how far off the axis; without lens
-    ``distortion``, whether its outline is bent)."""
+    ``distortion``, whether its outline is bent), and its geometry's own uncertainty
+    (``qa.check_geometry``: the centre's jackknife standard uncertainty against 0.3 mm)."""
     gain = 1.0                                      # DN per electron is not known here: shot noise at 1 e/DN
     out = qa.check_exposure(peak_dn, white_dn, where=where, clipped=clipped, sphere=sphere,
                             peak_stderr_dn=math.sqrt(max(peak_dn, 0.0) / gain + read_noise_dn ** 2))
@@ -255,6 +266,9 @@ def check_shot(*, peak_dn: float, white_dn: float, clipped: bool, read_noise_dn:
                                      fit.ellipse_angle_deg)
     out += qa.check_position(fit.distance_mm, nominal_distance_mm, off_axis, where=where,
                              distance_stderr_mm=d_se, stretch_px=stretch, sphere=sphere)
+    out += qa.check_geometry(fit.centre_stderr_mm, where=where, sphere=sphere, occluded=fit.occluded,
+                             edge_width_px=fit.edge_width_px, radius_px=float(fit.ellipse_axes_px[0]),
+                             limb_stderr_mm=fit.limb_stderr_mm)
     return out
 
 
