@@ -86,14 +86,25 @@ def test_groups_of_one_pose_share_the_silhouette_nearest_their_median():
     """consensus_fits: with 3+ light groups at one turntable angle, each takes the fit whose centre is
     nearest the median (one group's outlier outline no longer sets the sphere's geometry); 2 groups, or
     groups at other angles, keep their own."""
-    from types import SimpleNamespace as NS
+    from dataclasses import dataclass
 
     from calibrate.pipeline import consensus_fits
-    good = [NS(centre_mm=(0.0, 0.0, 300.0 + d)) for d in (0.1, -0.05, 0.02)]
-    bad = NS(centre_mm=(0.4, 0.0, 296.4))                         # the 3.6 mm outlier of a back-lit limb
+
+    @dataclass(frozen=True)
+    class Fit:                                  # the fields consensus_fits reads of a SphereFit
+        centre_mm: tuple
+        centre_stderr_mm: float = 0.05
+        limb_stderr_mm: float = 0.02
+
+    good = [Fit(centre_mm=(0.0, 0.0, 300.0 + d)) for d in (0.1, -0.05, 0.02)]
+    bad = Fit(centre_mm=(0.4, 0.0, 296.4))                        # the 3.6 mm outlier of a back-lit limb
     out = consensus_fits([(None, bad), (None, good[0]), (None, good[1]), (None, good[2])])
-    assert all(f is good[2] for f in out)                         # median z 300.06: 300.02 is nearest
+    assert all(f.centre_mm == good[2].centre_mm for f in out)     # median z 300.06: 300.02 is nearest
+    # confirmed by the three good groups (within 3 combined sigma), not the outlier: 0.05 / sqrt(3)
+    assert all(f.centre_stderr_mm == pytest.approx(0.05 / 3 ** 0.5, rel=1e-12) for f in out)
     two = consensus_fits([(None, bad), (None, good[0])])
     assert two[0] is bad and two[1] is good[0]
     mixed = consensus_fits([(0.0, bad), (0.0, good[0]), (90.0, good[1]), (90.0, good[2]), (0.0, good[2])])
-    assert mixed[0] is good[2] and mixed[1] is good[2] and mixed[2] is good[1] and mixed[3] is good[2]
+    assert [f.centre_mm for f in mixed] == [good[2].centre_mm, good[2].centre_mm, good[1].centre_mm,
+                                            good[2].centre_mm, good[2].centre_mm]
+    assert mixed[2] is good[1] and mixed[3] is good[2]          # two groups at 90 deg keep their own
