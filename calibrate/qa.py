@@ -153,6 +153,11 @@ def check_geometry(centre_stderr_mm: float, *, where: str, sphere: str | None = 
     (``occluded``), a soft edge (``edge_width_px`` of a radius of ``radius_px``), else a limb unlike
     the model (its alternatives' spread the larger part). Only where one of those is seen: a sharp,
     unhidden outline whose parts scatter by noise alone is left to its stated uncertainty."""
+    if not math.isfinite(centre_stderr_mm):
+        return [QaWarning(code="geometry_uncertain", sphere=sphere, value=float(centre_stderr_mm),
+                          limit=tolerance_mm, where=where,
+                          message=f"{where}: too few edge points to measure how well the outline fixes the "
+                                  "sphere's centre: lengthen the exposure or light more of the outline")]
     parts = math.sqrt(max(centre_stderr_mm ** 2 - limb_stderr_mm ** 2, 0.0))
     # a sharp, whole outline whose parts merely scatter (a small sphere's noise, at 640 px a 15 mm
     # sphere's 0.2-0.6 mm) is not warned about: the clean matrix stays silent; its uncertainty is the fit's

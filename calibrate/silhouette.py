@@ -16,7 +16,8 @@
 5. The centre's standard uncertainty: the jackknife over 12 sectors of the outline (what varies along
    it: noise, a hidden arc's rim, a limb unlike the model on part of it) combined with the half-range
    of the centres the limb correction gives under other plausible limb laws (what the whole outline
-   shares, which the jackknife cannot see). ``calibrate.qa.check_geometry`` warns when it exceeds 0.3 mm.
+   shares, which the jackknife cannot see). ``calibrate.qa.check_geometry`` warns when it exceeds 0.3 mm and a cause is seen
+   (a hidden arc, a soft edge, a limb unlike the model).
 """
 from __future__ import annotations
 
@@ -737,10 +738,12 @@ def _jackknife_centre_stderr(camera: PinholeCamera, pts: np.ndarray, radius_mm: 
     Unlike the residuals' RMS through the fit's Jacobian it sees what varies along the outline: the
     edge points' noise (correlated over neighbouring profiles) and any bias that differs between
     parts of the outline (a hidden arc's rim, a limb the model does not match). A bias the whole
-    outline shares it does not see. 0.0 when there are fewer than 4 points per sector.
+    outline shares it does not see. With fewer than 4 points per sector, fewer sectors (at least 3);
+    with fewer than 12 points, infinite (nothing to jackknife: the centre is not known).
     """
-    if len(pts) < 4 * k:
-        return 0.0
+    k = min(k, len(pts) // 4)
+    if k < 3:
+        return float(np.inf)
     c_px = camera.project(np.asarray(centre_mm, dtype=np.float64))
     ang = np.arctan2(pts[:, 1] - c_px[1], pts[:, 0] - c_px[0])
     order = np.argsort(ang)

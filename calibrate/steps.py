@@ -90,8 +90,9 @@ def consensus_fits(fits: list[tuple]) -> list:
     groups' component-wise median (one of the fits, not an average, so every field stays consistent).
     A light that leaves most of the outline dim or lights the limb unlike the limb model can pull one
     group's centre several mm off (on Monte Carlo wax with a sweep: the 15 mm sphere lit from 30 deg,
-    3.6 mm; the consensus 0.1 mm). The consensus's ``centre_stderr_mm`` is the chosen fit's over the
-    square root of the number of groups that agree with it (within 3 combined standard uncertainties).
+    3.6 mm; the consensus 0.1 mm). The consensus's ``centre_stderr_mm`` keeps the chosen fit's limb part whole (one medium's limb
+    for every group) and divides its outline part by the square root of the number of groups that agree
+    with it (within 3 combined standard uncertainties).
     """
     out = [f for _, f in fits]
     by_pose: dict = {}
@@ -109,9 +110,11 @@ def consensus_fits(fits: list[tuple]) -> list:
         se_best = out[best].centre_stderr_mm
         dist = np.linalg.norm(centres - np.asarray(out[best].centre_mm), axis=1)
         agree = dist <= 3.0 * np.sqrt(ses ** 2 + se_best ** 2)
-        se = se_best / np.sqrt(max(int(agree.sum()), 1))
-        limb = min(out[best].limb_stderr_mm, se)
-        chosen = replace(out[best], centre_stderr_mm=se, limb_stderr_mm=limb)
+        # only the outline's own scatter averages down over the groups; the limb model's bias is one
+        # for all of them (one outline, one medium), so it is kept whole
+        limb = out[best].limb_stderr_mm
+        parts = np.sqrt(max(se_best ** 2 - limb ** 2, 0.0)) / np.sqrt(max(int(agree.sum()), 1))
+        chosen = replace(out[best], centre_stderr_mm=float(np.hypot(parts, limb)), limb_stderr_mm=limb)
         for i in idx:
             out[i] = chosen
     return out

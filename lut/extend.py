@@ -92,9 +92,11 @@ def extend_with_material(built: BuiltLut, model_delta, *, description: str = "th
     top = lut.values[rows].astype(np.float64)            # the held top row (already on the LUT scale)
     ext = top + delta / amp                               # gray: (K, W, 1) broadcast over R, G, B
     clamped = int(np.any(ext < 0, axis=2).sum())
+    # the model's relative error applies to what the model moved from: a cell the model drove below 0
+    # (clamped) is where it is most wrong, so its error is scaled by the larger of the held and model values
+    model_term = model_error_rel(kappa - k_top)[:, None, None] * np.maximum(np.abs(top), np.abs(ext))
     ext = np.maximum(ext, 0.0)
     fit_term = np.broadcast_to(dsig / amp, ext.shape)
-    model_term = model_error_rel(kappa - k_top)[:, None, None] * ext
     values = lut.values.astype(np.float64).copy()
     values[rows] = ext
     terms = {n: np.asarray(t, dtype=np.float64).copy() for n, t in built.sigma_terms.items()}

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from acquire.sim.truth import load_truth
-from calibrate import qa
+from calibrate import qa, silhouette
 from calibrate.pipeline import calibrate_session
+from core.optics import PinholeCamera, conic_to_ellipse, sphere_conic
 from tests.calibrate.conftest import clean_session
 
 TOL_MM = 0.3
@@ -57,6 +58,24 @@ def test_check_geometry_needs_a_cause_and_says_what_to_do():
     assert "refocus" in str(qa.check_geometry(0.4, where="s", edge_width_px=4.8)[0])
     limb = qa.check_geometry(0.4, where="s", limb_stderr_mm=0.35, radius_px=44.0)[0]
     assert "photograph it larger" in str(limb) and "44 px" in str(limb)
+    # an uncertainty that could not be measured (too few edge points to jackknife) is never silent
+    unknown = qa.check_geometry(float("inf"), where="s", sphere="r15")
+    assert len(unknown) == 1 and "too few edge points" in str(unknown[0])
+    assert qa.check_geometry(float("nan"), where="s")[0].code == "geometry_uncertain"
+
+
+def test_the_jackknife_uses_fewer_sectors_on_a_short_outline_never_zero():
+    # 20 edge points (the fit accepts 12): 5 sectors of 4, a finite, positive spread; 11 points: infinite
+    cam = PinholeCamera.from_sensor(width_px=640, height_px=427, sensor_width_mm=23.5, focal_length_mm=50.0)
+    centre = np.array([3.0, -2.0, 400.0])
+    conic = sphere_conic(cam, centre, 20.0)
+    (cx, cy), (a, b), ang = conic_to_ellipse(conic)
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0, 2 * np.pi, 20))
+    pts = np.stack([cx + a * np.cos(t), cy + a * np.sin(t)], axis=1) + rng.normal(0, 0.1, (20, 2))
+    se = silhouette._jackknife_centre_stderr(cam, pts, 20.0, centre)
+    assert np.isfinite(se) and se > 0
+    assert silhouette._jackknife_centre_stderr(cam, pts[:11], 20.0, centre) == np.inf
 
 
 def test_mc_wax_forward_at_640px_within_tolerance_on_the_larger_spheres(tmp_path):

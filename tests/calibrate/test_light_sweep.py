@@ -100,8 +100,10 @@ def test_groups_of_one_pose_share_the_silhouette_nearest_their_median():
     bad = Fit(centre_mm=(0.4, 0.0, 296.4))                        # the 3.6 mm outlier of a back-lit limb
     out = consensus_fits([(None, bad), (None, good[0]), (None, good[1]), (None, good[2])])
     assert all(f.centre_mm == good[2].centre_mm for f in out)     # median z 300.06: 300.02 is nearest
-    # confirmed by the three good groups (within 3 combined sigma), not the outlier: 0.05 / sqrt(3)
-    assert all(f.centre_stderr_mm == pytest.approx(0.05 / 3 ** 0.5, rel=1e-12) for f in out)
+    # confirmed by the three good groups (within 3 combined sigma), not the outlier: the outline's part
+    # sqrt(0.05^2 - 0.02^2) / sqrt(3), the limb's 0.02 kept whole (one medium's limb for every group)
+    want = ((0.05 ** 2 - 0.02 ** 2) / 3 + 0.02 ** 2) ** 0.5
+    assert all(f.centre_stderr_mm == pytest.approx(want, rel=1e-12) and f.limb_stderr_mm == 0.02 for f in out)
     two = consensus_fits([(None, bad), (None, good[0])])
     assert two[0] is bad and two[1] is good[0]
     mixed = consensus_fits([(0.0, bad), (0.0, good[0]), (90.0, good[1]), (90.0, good[2]), (0.0, good[2])])
