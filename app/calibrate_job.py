@@ -56,7 +56,13 @@ class Material:
 
     @property
     def warnings(self) -> tuple:
-        return tuple(self.medium.warnings)
+        """Both fits' warnings (the curvature fit's are the LUT extension's), each message once."""
+        seen, out = set(), []
+        for w in (*self.medium.warnings, *self.curvature.warnings):
+            if str(w) not in seen:
+                seen.add(str(w))
+                out.append(w)
+        return tuple(out)
 
     def to_summary(self) -> dict:
         return {**self.medium.to_summary(), "curvature": self.curvature.to_summary()}
@@ -82,10 +88,11 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
     if material:
         try:
             mat = Material(fit_rows_material(rows, vf), fit_rows_material(rows, vf, mode="curvature"))
+            built = extend_products(built, mat.curvature)
         except ValueError as exc:
-            raise UserError(str(result.session.path), f"--material: {exc}",
-                            hint="photograph at least 2 spheres of different radii, or calibrate without --material") from None
-        built = extend_products(built, mat.curvature)
+            hint = ("photograph at least 2 spheres of different radii, or calibrate without --material"
+                    if "spheres" in str(exc) else "calibrate without --material, and report the message")
+            raise UserError(str(result.session.path), f"--material: {exc}", hint=hint) from None
         built.report["notes"] += [mat.medium.describe(), mat.curvature.describe()]
         built.report["notes"].extend(str(w) for w in mat.warnings)
     return Products(built=built, rows=rows, material=mat)

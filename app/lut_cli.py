@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from core.falloff import describe_falloff
@@ -99,16 +100,19 @@ def format_methods(comparison: dict, reference: str = "knot-aware") -> str:
     return "\n".join(lines)
 
 
-def _material_extension(built, cal):
+def _material_extension(built, cal, calib_dir):
     """``lut build --material``: the medium fitted to the calibration's rows (mode curvature), the LUT above
     the spheres from it (the composition of app/calibrate_job.py, on rows read back from profiles.csv)."""
     from app.calibrate_job import extend_products, fit_rows_material     # defers calibrate's pipeline (OpenCV)
     try:
         mat = fit_rows_material(cal.rows, cal.view_falloff, mode="curvature")
+        built = extend_products(built, mat)
     except ValueError as exc:
-        raise UserError("--material", str(exc), hint="a calibration of at least 2 spheres of different radii") from None
-    built = extend_products(built, mat)
+        hint = ("a calibration of at least 2 spheres of different radii" if "spheres" in str(exc)
+                else "build without --material, and report the message")
+        raise UserError(str(Path(calib_dir) / "profiles.csv"), f"--material: {exc}", hint=hint) from None
     built.report["notes"].append(mat.describe())
+    built.report["notes"].extend(str(w) for w in mat.warnings)
     return built
 
 
@@ -121,7 +125,8 @@ def run_build_command(args) -> int:
                 res = rebuild_from_calibration(args.calib_dir, args.out, size=args.size, max_error=args.max_error,
                                                method=args.method, kappa_max_per_mm=args.kappa_max,
                                                channels=args.channels, half=args.half,
-                                               extend=_material_extension if args.material else None)
+                                               extend=(lambda b, c: _material_extension(b, c, args.calib_dir))
+                                               if args.material else None)
         except OSError as exc:
             raise UserError(args.out, f"cannot write ({exc.strerror or exc})",
                             hint="check that the folder is writable") from None

@@ -261,8 +261,13 @@ def _row_arrays(r):
     se = np.asarray(r.stderr, dtype=np.float64)
     if getattr(r, "model_stderr", None) is not None:
         se = np.sqrt(se ** 2 + np.asarray(r.model_stderr, dtype=np.float64) ** 2)
-    use = np.asarray(r.measured, bool)[:, None] & (v >= MIN_FRACTION * v.max(axis=0, keepdims=True))
-    return theta, v, se, use
+    measured = np.asarray(r.measured, bool)
+    if not (np.all(np.isfinite(v[measured])) and np.all(np.isfinite(se[measured]))):
+        raise ValueError(f"rows: the {1.0 / r.kappa_per_mm:g} mm row has NaN or Inf in a measured bin "
+                         "(value or stderr); expected finite numbers there")
+    peak = np.nanmax(np.where(measured[:, None], v, np.nan), axis=0, keepdims=True) if measured.any() else 0.0
+    use = measured[:, None] & np.isfinite(v) & (v >= MIN_FRACTION * peak)
+    return theta, np.where(np.isfinite(v), v, 0.0), np.where(np.isfinite(se), se, 0.0), use
 
 
 def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single_scatter_term: bool = True,
@@ -399,7 +404,11 @@ def fit_material(rows, *, eta: float | None = None, g: float = DEFAULT_G, single
         chi = float(np.sum((((p - v) / se) ** 2)[use]) / max(int(use.sum()), 1))
         rr = RowResidual(float(r.kappa_per_mm), 1.0 / float(r.kappa_per_mm), rel, chi, int(use.sum()))
         rows_out.append(rr)
-        if rel > ROW_RESIDUAL_LIMIT:
+        if not use.any():
+            warns.append(QaWarning(code="material_row_unused", value=0, limit=1,
+                                   message=f"material fit: the {rr.radius_mm:g} mm sphere's row has no measured bin "
+                                   f"above {100 * MIN_FRACTION:g} % of its maximum and was left out of the fit"))
+        elif rel > ROW_RESIDUAL_LIMIT:
             warns.append(QaWarning(code="material_row_residual", value=rel, limit=ROW_RESIDUAL_LIMIT,
                                    message=f"material fit: the {rr.radius_mm:g} mm sphere's row is {100 * rel:.1f} % "
                                    f"RMS from the fitted homogeneous medium (limit {100 * ROW_RESIDUAL_LIMIT:g} %): "

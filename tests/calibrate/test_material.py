@@ -314,3 +314,13 @@ def test_fit_refuses_rows_it_cannot_use():
         fit_material(rows)
     with pytest.raises(ValueError, match="at least 2 spheres"):
         fit_material(_model_rows((20,)))
+    # a row with NaN in a measured bin is refused by name; one with nothing usable is left out and named
+    bad = _model_rows((20, 30, 40))
+    bad[0].values[bad[0].measured.nonzero()[0][0]] = np.nan
+    with pytest.raises(ValueError, match="20 mm row has NaN"):
+        fit_material(bad)
+    dark = _model_rows((20, 30, 40))
+    dark[0].measured[:] = False
+    fit = fit_material(dark)
+    assert [w.code for w in fit.warnings if w.code == "material_row_unused"] == ["material_row_unused"]
+    assert "20 mm" in str(next(w for w in fit.warnings if w.code == "material_row_unused"))
