@@ -95,10 +95,16 @@ def read_corrections(session: Session) -> Corrections:
                                 "(limit 1%)", hint="shorten the flat's exposure")
             acc = rgb if acc is None else acc + rgb
         g = _fill_clipped(np.where(np.all(np.isfinite(acc), axis=2), np.nan_to_num(acc).mean(axis=2), np.nan))
-        flat = (g / np.nanmedian(g)).astype(np.float32)
+        where = ", ".join(str(session.shot_path(f)) for f in flats)
+        median = float(np.nanmedian(g)) if np.any(np.isfinite(g)) else float("nan")
+        if not median > 0:
+            raise UserError(where, f"flat field is dark (median signal {median:.3g} DN after the dark, "
+                            "expected > 0)", hint="light the diffuser and lengthen the flat's exposure")
+        flat = (g / median).astype(np.float32)
         if not np.all(np.isfinite(flat)) or flat.min() <= 0.05:
-            raise UserError(str(session.shot_path(flats[0])), "flat field has dark or invalid regions "
-                            f"(minimum gain {np.nanmin(flat):.3f}, limit 0.05)")
+            low = float(np.nanmin(flat)) if np.any(np.isfinite(flat)) else float("nan")
+            raise UserError(where, "flat field has dark or invalid regions "
+                            f"(minimum gain {low:.3f}, limit 0.05)", hint="clean the diffuser and light it evenly")
     return Corrections(darks=darks, flat=flat, read_noise_dn=read_noise, dark_means=dark_means,
                        hot_quads=hot_quads(groups))
 

@@ -116,3 +116,17 @@ def test_a_sample_after_the_flat_takes_the_diffusers_place(tmp_path):
     with rawpy.imread(str(next((tmp_path / "s" / "raw").glob("r20_*.dng")))) as raw:
         sphere = raw.raw_image_visible.astype(float) - 512
     assert flat[:8, :8].mean() > 2000 and abs(sphere[:8, :8].mean()) < 20     # the corner: lit / black
+
+
+def test_a_dark_flat_is_one_line_naming_it(tmp_path):
+    """A flat that holds nothing after its dark (the diffuser unlit: here the dark frame copied over it)
+    is refused by name, not divided by (a median of 0 gave NaN gains and a 'minimum gain nan')."""
+    from core.errors import UserError
+    folder = _session(tmp_path / "s", 320, (40,), flats=1)
+    s = read_session(folder)
+    flat = next(x for x in s.shots if x.kind == "flat")
+    dark = next(x for x in s.shots if x.kind == "dark")
+    s.shot_path(flat).write_bytes(s.shot_path(dark).read_bytes())
+    with pytest.raises(UserError) as exc:
+        read_corrections(s)
+    assert "flat field is dark" in str(exc.value) and flat.file in str(exc.value)
