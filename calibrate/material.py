@@ -166,19 +166,6 @@ class MaterialFit:
         model = SphereRowModel(radius_mm, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
         return _predict(model, x, len(self.channels), scaled=scaled) * (self.shape_factor(theta_deg) if scaled else 1.0)
 
-    def predict_sigma(self, radius_mm: float, theta_deg, *, step: float = 1e-4) -> np.ndarray:
-        """Standard uncertainty (T, C) of :meth:`predict` from the parameters' covariance (linearised)."""
-        model = SphereRowModel(radius_mm, theta_deg, eta=self.eta, g=self.g, single_scatter_term=self.single_scatter)
-        x0 = self.x()
-        y0 = _predict(model, x0, len(self.channels))
-        jac = np.empty(y0.shape + (x0.size,))
-        for i in range(x0.size):
-            x1 = x0.copy()
-            x1[i] += step
-            jac[..., i] = (_predict(model, x1, len(self.channels)) - y0) / step
-        var = np.einsum("tci,ij,tcj->tc", jac, self.covariance, jac)
-        return np.sqrt(np.maximum(var, 0.0)) * self.shape_factor(theta_deg)
-
     def delta_rows(self, kappa_per_mm, kappa_top_per_mm: float, theta_deg, *, step: float = 1e-4):
         """The model's row at each kappa minus its row at ``kappa_top_per_mm`` (K, T, C) on the rows'
         scale, and the standard uncertainty of that difference from the parameters' covariance

@@ -178,11 +178,6 @@ def fresnel_falloff(phi_rad, *, eta: float) -> np.ndarray:
     return FresnelFalloff(eta=eta).evaluate(phi_rad)
 
 
-def tilt_factor(phi_rad, tilt, *, b2: float, b4: float) -> np.ndarray:
-    """exp(tilt (b2 phi^2 + b4 phi^4)), phi in radians: the view's tilt towards (+1) or away (-1) from the light."""
-    return FresnelTiltFalloff(b2=b2, b4=b4).tilt_factor(phi_rad, tilt)
-
-
 def view_falloff(phi_rad, params, tilt=None) -> np.ndarray:
     """V(phi) for a fitted model dict (or a :class:`core.falloff.Falloff`); with ``per_channel``,
     the shared (channel-averaged) model's.

@@ -134,7 +134,3 @@ def extend_with_material(built: BuiltLut, model_delta, *, description: str = "th
     return replace(built, lut=new_lut, sigma=sigma.astype(np.float32), mask=mask, report=report,
                    sigma_terms={n: t.astype(np.float32) for n, t in terms.items()})
 
-
-def is_extended(lut: Lut) -> bool:
-    """True when the LUT's rows above the spheres come from a fitted material (lut.json ``above_spheres``)."""
-    return lut.extra.get("above_spheres") == "material"
