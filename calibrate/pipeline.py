@@ -29,7 +29,7 @@ from calibrate.results import CalibrationResult, SphereResult
 from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette, rough_outline
 from calibrate.steps import (MIN_STRIDED_PIXELS, PolarizationInputs, auto_stride, build_profile, centred_stderr,
                              check_clipped, check_leak, check_shot, check_sphere_polarization, check_view_model,
-                             choose_view_model, consensus_fits, pick_silhouette_frame, quad_window, sample_sphere,
+                             choose_view_model, consensus_fits, quad_window, sample_sphere, silhouette_frames,
                              sphere_box, to_full_plane)
 from calibrate.tile import calibrate_tiles
 from calibrate.warnings import QaWarning, as_warning, merge_warnings, unique
@@ -109,8 +109,23 @@ def _group_frames(session: Session, group: list[Shot], opts: CalibrationOptions,
 
 def _fit_group(session: Session, spec: SphereSpec, frames, cam: PinholeCamera, ld, corr: Corrections,
                opts: CalibrationOptions):
-    """The silhouette fit on the group's best-exposed shot; returns it and that shot's (linear) frame."""
-    shot, _, mos = pick_silhouette_frame(frames)
+    """The silhouette fit on the group's best-exposed shot (a longer one where its outline is too dark:
+    ``steps.silhouette_frames``); returns it and that shot's (linear) frame."""
+    first = None
+    for shot, _, mos in silhouette_frames(frames):
+        try:
+            return _fit_frame(session, spec, shot, mos, cam, ld, corr, opts)
+        except SilhouetteError as exc:
+            exc.where = str(mos.path)            # the shot that failed, for the message
+            first = first or exc
+            if exc.reason != "too-few-edges":
+                break
+    raise first            # the pick's own failure: what its exposure lacked
+
+
+def _fit_frame(session: Session, spec: SphereSpec, shot: Shot, mos, cam: PinholeCamera, ld, corr: Corrections,
+               opts: CalibrationOptions):
+    """The silhouette fit on one shot; returns it and the shot's (linear) frame."""
     frame = linear_frame(session, shot, mos, corr)
     (oy, ox), (rows, cols) = frame.origin, frame.frame_shape
     if opts.fast:       # the half-size green plane: 4x fewer pixels, no interpolation
@@ -191,7 +206,7 @@ def _fit_groups(session: Session, spec: SphereSpec, groups: dict, corr: Correcti
                 frames = _group_frames(session, group, opts, warnings, progress, window=None)
                 fit, pick = _fit_group(session, spec, frames, cam, ld, corr, opts)
         except SilhouetteError as exc:
-            raise UserError(str(frames[0][2].path), f"sphere {spec.id}: {exc}",
+            raise UserError(getattr(exc, "where", str(frames[0][2].path)), f"sphere {spec.id}: {exc}",
                             hint="check the sphere is in the frame, lit, and not touching the image border") from None
         fitted.append(_GroupFit(index=gi, angle=angle, light=light, shots=group, light_direction=ld, frames=frames,
                                 camera=cam, fit=fit, pick=pick))

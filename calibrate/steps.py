@@ -81,6 +81,26 @@ def pick_silhouette_frame(frames):
     return pick
 
 
+def silhouette_frames(frames):
+    """The group's frames in the order the silhouette fit tries them: :func:`pick_silhouette_frame`'s
+    pick first, then each longer exposure (the next longer first), then each shorter one (the next
+    shorter first).
+
+    The next frame is tried only where the last gave too few edge points (``too-few-edges``), so a
+    single exposure, or a pick that fits, is fitted exactly as before. Why: on a sphere lit from
+    behind only a thin crescent of the outline is bright, and whether 15 % of it gives a clear edge
+    is not monotonic in the exposure (Monte Carlo skin1, 5-angle sweep, 0.25 + 1 s: the 45 mm sphere
+    lit from 150 deg gives 8 % of its outline at 1 s, its pick, and fits at 0.25 s; at 0.25 s alone
+    the 35 mm sphere gave 7 %). A longer, clipped frame is safe to try: the fit leaves out every
+    profile that reads a clipped photosite within 3 px of its edge (``calibrate.silhouette._radial_edges``),
+    so clipped pixels inside the lit crescent do not move the outline.
+    """
+    pick = pick_silhouette_frame(frames)
+    longer = sorted((f for f in frames if f[1] > pick[1]), key=lambda f: f[1])
+    shorter = sorted((f for f in frames if f[1] < pick[1]), key=lambda f: -f[1])
+    return [pick] + longer + shorter
+
+
 def consensus_fits(fits: list[tuple]) -> list:
     """Each group's silhouette fit, replaced by its pose's consensus where one exists.
 
