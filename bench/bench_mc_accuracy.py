@@ -4,7 +4,7 @@
 
 For each medium with tables in ``acquire/sim/mc_tables/`` (made by ``tools/make_mc_tables.py``):
 a simulated session (640 px, the 8 radii 15-50 mm, one dark frame, exposure 0.25 s, physics
-"mc") with a single light at 90 deg (``single``) and with a 5-angle sweep 30-150 deg (``sweep``),
+"mc") with a single light at 90 deg (``single``) and with a 5-angle sweep 30-150 deg (``sweep``; skin1's at 0.25 + 1 s, ``BRACKETS_S``),
 generated once into ``bench/out/mc_acc_<medium>_<setup>/``; then ``calibrate_session`` with its
 defaults and ``build_products``. Printed per medium and setup, with the run time:
 
@@ -44,12 +44,21 @@ import numpy as np  # noqa: E402
 
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
-#: exposures per setup, the same for every medium. skin1's sweep does not calibrate at 0.25 s (the 45 mm sphere
-#: lit from 150 deg is too dark for its outline) nor with 0.25 + 1 s (the outline is found on the 0.25 s shot)
-#: nor 1 + 4 s (the 50 mm sphere lit from 120 deg clips at 1 s): the outline takes one exposure per shot group.
-#: A second exposure changed nothing on wax and wax_forward (coverage 95.4 / 92.9 % against 95.7 / 92.7 % with one),
-#: so the sweep keeps one.
+#: exposures per setup, and per (medium, setup) where one exposure is not enough. skin1's sweep does not calibrate
+#: at 0.25 s alone (the 35 mm sphere lit from 150 deg gives 7 % of its outline); with 0.25 + 1 s it does since the
+#: silhouette tries a group's other exposures where its pick gives too few edge points
+#: (calibrate.steps.silhouette_frames: there the 45 mm sphere lit from 150 deg fits at 0.25 s, not at its pick, 1 s,
+#: whose rough outline came out 22 % too large). A second exposure changed nothing on wax and wax_forward
+#: (coverage 95.4 / 92.9 % against 95.7 / 92.7 % with one), so their sweeps keep one.
 EXPOSURES_S = {"single": (0.25,), "sweep": (0.25,)}
+BRACKETS_S = {("skin1", "sweep"): (0.25, 1.0)}
+
+
+def exposures_for(medium: str, setup: str) -> tuple:
+    """The exposures (s) a medium's setup is generated with."""
+    return BRACKETS_S.get((medium, setup), EXPOSURES_S[setup])
+
+
 SEED = 2031
 WIDTH_PX = 640
 LUT_SIZE = (181, 64)
@@ -183,6 +192,13 @@ def evaluate(folder: Path) -> dict:
             "calibrate_s": t1 - t0, "lut_s": t2 - t1}
 
 
+def _exposures(folder: Path) -> set:
+    """The light shots' exposures (s) of a generated session (a folder made with other exposures is made again)."""
+    from acquire.session import read_session
+
+    return {sh.exposure_s for sh in read_session(folder).shots if sh.kind == "light"}
+
+
 def main(argv=None) -> int:
     from core.errors import UserError
     from acquire.sim.mctable import TABLE_DIR
@@ -205,8 +221,8 @@ def main(argv=None) -> int:
         for setup in args.setups.split(","):
             folder = bc.out_dir() / f"mc_acc_{med}_{setup}"
             gen_s = 0.0
-            if args.regenerate or not (folder / "truth.json").exists():
-                gen_s = generate(folder, med, SETUPS[setup], EXPOSURES_S[setup])
+            if args.regenerate or not (folder / "truth.json").exists() or _exposures(folder) != set(exposures_for(med, setup)):
+                gen_s = generate(folder, med, SETUPS[setup], exposures_for(med, setup))
             try:
                 r = evaluate(folder)
             except UserError as exc:                     # a finding, not a crash: print it in the table
