@@ -126,8 +126,26 @@ def _ransac_circle(pts: np.ndarray, rng: np.random.Generator, *, tol_px: float =
         dist = np.hypot(pts[None, :, 0] - ux[i:i + block, None], pts[None, :, 1] - uy[i:i + block, None])
         counts[i:i + block] = np.count_nonzero(np.abs(dist - r[i:i + block, None]) < tol_px, axis=1)
     k = int(np.argmax(counts))                                     # the first of the best, as before
+
+    def outside(i0, i1):       # points more than 2 tol_px outside each candidate circle
+        dist = np.hypot(pts[None, :, 0] - ux[i0:i1, None], pts[None, :, 1] - uy[i0:i1, None])
+        return np.count_nonzero(dist - r[i0:i1, None] > 2 * tol_px, axis=1)
+
+    if outside(k, k + 1)[0] > OUTSIDE_SHARE * n:
+        # the blob is not inside its best circle: the inner side of a crescent (a sphere lit from behind:
+        # on Monte Carlo skin1 the 45 mm sphere lit from 150 deg, its rough outline 22 % too large). Take
+        # the circle with the most inliers less points outside it, among those with at least half the
+        # inliers of the best: the outline holds the crescent, its inner side does not
+        out = np.concatenate([outside(i, i + block) for i in range(0, ux.size, block)])
+        score = np.where(counts >= 0.5 * counts[k], counts - out, np.iinfo(np.int64).min)
+        k = int(np.argmax(score))
     inl = np.abs(np.hypot(pts[:, 0] - ux[k], pts[:, 1] - uy[k]) - r[k]) < tol_px
     return _kasa_circle(pts[inl])
+
+
+#: the share of the blob's outline points that may lie outside the rough circle (more than 2 px of its
+#: tolerance) before it is taken as a crescent's inner side, not the sphere's outline
+OUTSIDE_SHARE = 0.25
 
 
 def _rough_circle(img, bg, noise, rng, *, max_px: int = 1_500_000):

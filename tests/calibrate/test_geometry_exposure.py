@@ -1,4 +1,5 @@
-"""The silhouette's exposure on brackets (issue 13, item 6: Monte Carlo skin1 with a light sweep).
+"""The silhouette's exposure on brackets and its rough outline on a crescent (issue 13, item 6: Monte
+Carlo skin1 with a light sweep).
 
 The outline is fitted on ``calibrate.steps.pick_silhouette_frame``'s pick (the longest exposure not
 clipped on 2 % of its window); where that gives too few edge points the group's other exposures are
@@ -9,8 +10,10 @@ warning naming the sphere, and every centre within 3 of its stated standard unce
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from acquire.sim.truth import load_truth
+from calibrate import silhouette
 from calibrate.pipeline import calibrate_session
 from calibrate.steps import silhouette_frames
 
@@ -32,6 +35,26 @@ def test_silhouette_frames_pick_first_then_longer_then_shorter():
     assert [f[0] for f in silhouette_frames(frames)] == ["s1", "s2", "s4", "s025"]
     one = [("s", 0.25, _Mos(0.5))]
     assert silhouette_frames(one) == one                      # a single exposure: fitted as before
+
+
+@pytest.mark.parametrize("dx, r_inner, jitter", [(40, 130, 1.0), (60, 150, 1.5), (35, 125, 2.0), (40, 130, 0.0)])
+def test_rough_outline_of_a_crescent_is_its_outer_side(dx, r_inner, jitter, monkeypatch):
+    """A sphere lit from behind shows a crescent: the disc of radius 100 px at (200, 200) less a larger
+    disc shifted right by ``dx`` (its inner side, the terminator), its outer edge rippled by ``jitter``
+    px. The rough outline is the outer side: centre and radius within 4 px (measured 0.1-2.9 px); the
+    highest-inlier circle alone (``OUTSIDE_SHARE`` 1) took the inner side on the rippled ones, radius 26-53 px off
+    (as on the Monte Carlo skin1 45 mm sphere lit from 150 deg at 1 s, its rough radius 142 px, not 130)."""
+    yy, xx = np.mgrid[0:400, 0:400]
+    img = np.random.default_rng(1).normal(0.0, 1.0, (400, 400)).astype(np.float32)
+    ang = np.arctan2(yy - 200, xx - 200)
+    outer = np.hypot(xx - 200, yy - 200) < 100 + jitter * np.sin(7 * ang) * np.cos(13 * ang)
+    img[outer & (np.hypot(xx - 200 - dx, yy - 200) > r_inner)] += 500.0
+    c, r = silhouette.rough_outline(img)
+    assert np.hypot(c[0] - 200, c[1] - 200) < 4.0 and abs(r - 100) < 4.0, (c, r)
+    if jitter > 0:
+        monkeypatch.setattr(silhouette, "OUTSIDE_SHARE", 1.0)
+        c0, r0 = silhouette.rough_outline(img)
+        assert abs(r0 - 100) > 20.0, (c0, r0)               # the test's case: the inner side, without the check
 
 
 def test_mc_skin1_sweep_with_a_bracket_calibrates_within_tolerance_or_says_so(tmp_path):
