@@ -44,12 +44,13 @@ import numpy as np  # noqa: E402
 
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
-#: exposures per setup, and per (medium, setup) where one exposure is not enough. skin1's sweep does not calibrate
-#: at 0.25 s alone (the 35 mm sphere lit from 150 deg gives 7 % of its outline); with 0.25 + 1 s it does since the
-#: silhouette tries a group's other exposures where its pick gives too few edge points
-#: (calibrate.steps.silhouette_frames: there the 45 mm sphere lit from 150 deg fits at 0.25 s, not at its pick, 1 s,
-#: whose rough outline came out 22 % too large). A second exposure changed nothing on wax and wax_forward
-#: (coverage 95.4 / 92.9 % against 95.7 / 92.7 % with one), so their sweeps keep one.
+#: exposures per setup, and per (medium, setup) where one exposure is not enough. skin1's sweep at 0.25 s alone was
+#: refused ("the 35 mm sphere lit from 150 deg is too dark ... lengthen the exposure": its rough outline had taken
+#: the crescent's inner side, fixed in calibrate.silhouette._ransac_circle); it now calibrates at 0.25 s (coverage
+#: 86.8 %, median sigma 3.7 %, centre 0.41 mm) and better at 0.25 + 1 s (89.5 %, 3.7 %, 0.44 mm), where a group
+#: whose pick shows too few edge points is fitted on its other exposure (calibrate.steps.silhouette_frames).
+#: A second exposure changed nothing on wax and wax_forward (coverage 95.4 / 92.9 % against 95.7 / 92.7 % with
+#: one), so their sweeps keep one.
 EXPOSURES_S = {"single": (0.25,), "sweep": (0.25,)}
 BRACKETS_S = {("skin1", "sweep"): (0.25, 1.0)}
 

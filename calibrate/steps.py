@@ -87,13 +87,14 @@ def silhouette_frames(frames):
     shorter first).
 
     The next frame is tried only where the last gave too few edge points (``too-few-edges``), so a
-    single exposure, or a pick that fits, is fitted exactly as before. Why: on a sphere lit from
-    behind only a thin crescent of the outline is bright, and whether 15 % of it gives a clear edge
-    is not monotonic in the exposure (Monte Carlo skin1, 5-angle sweep, 0.25 + 1 s: the 45 mm sphere
-    lit from 150 deg gives 8 % of its outline at 1 s, its pick, and fits at 0.25 s; at 0.25 s alone
-    the 35 mm sphere gave 7 %). A longer, clipped frame is safe to try: the fit leaves out every
-    profile that reads a clipped photosite within 3 px of its edge (``calibrate.silhouette._radial_edges``),
-    so clipped pixels inside the lit crescent do not move the outline.
+    single exposure, or a pick that fits, is fitted exactly as before: a bracket then refuses only
+    where none of its exposures shows enough of the outline. A longer, clipped frame is safe to try:
+    the fit leaves out every profile that reads a clipped photosite within 3 px of its edge
+    (``calibrate.silhouette._radial_edges``), so clipped pixels inside a lit crescent do not move the
+    outline. (On Monte Carlo skin1 with a 5-angle sweep at 0.25 + 1 s the 45 mm sphere lit from 150 deg
+    gave 8 % of its outline at its pick, 1 s, and fitted at 0.25 s; the cause was the rough outline,
+    which took the crescent's inner side, now fixed in ``calibrate.silhouette._ransac_circle``, after
+    which every pick there fits.)
     """
     pick = pick_silhouette_frame(frames)
     longer = sorted((f for f in frames if f[1] > pick[1]), key=lambda f: f[1])
