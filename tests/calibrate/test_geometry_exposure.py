@@ -83,3 +83,36 @@ def test_mc_skin1_sweep_with_a_bracket_calibrates_within_tolerance_or_says_so(tm
         err = float(np.linalg.norm(np.asarray(x.fit.centre_mm) - truth[x.spec.id]))
         assert err < TOL_MM or x.spec.id in warned, (x.spec.id, err, res.warnings)
         assert err < 3.0 * x.fit.centre_stderr_mm, (x.spec.id, err, x.fit.centre_stderr_mm)
+
+
+def test_a_pick_with_too_few_edges_is_fitted_on_the_other_exposure(tmp_path, monkeypatch):
+    """The fallback itself: a clean wax session (25 mm, 640 px, 0.25 + 1 s) whose picked shot is made to
+    report too few edge points is fitted on its other exposure, its centre within 0.3 mm of truth.json
+    (measured 0.198 mm);
+    where every exposure reports it, the refusal names the picked shot (not the group's first file)."""
+    from calibrate import pipeline
+    from calibrate.silhouette import SilhouetteError
+    from core.errors import UserError
+    from tests.calibrate.conftest import clean_session
+
+    folder = clean_session(tmp_path / "s", 640, "wax", (25,), exposures=(0.25, 1.0))
+    truth = np.asarray(load_truth(folder)["spheres"][0]["centre_mm"])
+    real = pipeline._fit_frame
+    tried = []
+
+    def dark_pick(session, spec, shot, mos, *args, fail_all=False, **kw):
+        tried.append(shot.file)
+        if len(tried) == 1 or fail_all:
+            raise SilhouetteError("too-few-edges", "only 3 usable edge points (1% of the outline)")
+        return real(session, spec, shot, mos, *args, **kw)
+
+    monkeypatch.setattr(pipeline, "_fit_frame", dark_pick)
+    res = calibrate_session(folder)
+    assert len(tried) == 2 and tried[0] != tried[1], tried
+    err = float(np.linalg.norm(np.asarray(res.spheres[0].fit.centre_mm) - truth))
+    assert err < TOL_MM, err
+    tried.clear()
+    monkeypatch.setattr(pipeline, "_fit_frame", lambda *a, **k: dark_pick(*a, fail_all=True, **k))
+    with pytest.raises(UserError) as exc:
+        calibrate_session(folder)
+    assert exc.value.where.endswith(tried[0]) and "only 3 usable edge points" in exc.value.what, exc.value
