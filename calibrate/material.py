@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibrate.warnings import QaWarning
-from core.dipole import dipole_rd, s_nodes
+from core.dipole import dipole_rd, ring_irradiance, s_nodes
 from core.fresnel import fresnel_transmittance
 from core.radiance import Medium, single_scatter
 
@@ -69,18 +69,14 @@ class SphereRowModel:
         self.theta_rad = np.radians(np.asarray(theta_deg, dtype=np.float64))
         self.eta, self.g, self.single = float(eta), float(g), bool(single_scatter_term)
         s, w = s_nodes(self.radius_mm, first_mm=0.02, growth=1.5)
-        gamma = 2.0 * np.arcsin(np.clip(s / (2.0 * self.radius_mm), 0.0, 1.0))
-        psi = np.linspace(0.0, np.pi, n_psi)
-        wpsi = np.full(n_psi, np.pi / (n_psi - 1))
-        wpsi[[0, -1]] *= 0.5
         t = self.theta_rad
-        cos_in = (np.cos(t)[:, None, None] * np.cos(gamma)[None, :, None]
-                  + np.sin(t)[:, None, None] * np.sin(gamma)[None, :, None] * np.cos(psi)[None, None, :])
         # E(cos) = cos Ft(cos) for cos > 0, from a 4001-point table (within 1e-7 of the law; the
         # law itself on 4 million points costs seconds)
         grid = np.linspace(0.0, 1.0, 4001)
-        e = np.interp(cos_in, grid, grid * fresnel_transmittance(grid, self.eta), left=0.0, right=1.0)
-        self._j = 2.0 * (e @ wpsi) * (w * s)[None, :]            # (T, S): includes the quadrature weights
+        table = grid * fresnel_transmittance(grid, self.eta)
+        j = ring_irradiance(self.radius_mm, t, s, eta=self.eta, n_psi=n_psi,
+                            entry=lambda c: np.interp(c, grid, table, left=0.0, right=1.0))
+        self._j = j * (w * s)[None, :]                          # (T, S): includes the quadrature weights
         self._s = s
         self._exit = fresnel_transmittance(1.0, self.eta) / np.pi
         self._ss_geometry = np.zeros_like(t)

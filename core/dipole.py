@@ -79,23 +79,33 @@ def s_nodes(radius_mm: float, *, first_mm: float, growth: float, order: int = 12
     return np.concatenate(nodes), np.concatenate(weights)
 
 
-@lru_cache(maxsize=64)
-def _ring_irradiance(radius_mm: float, eta: float, n_theta: int, zr_mm: float, n_psi: int):
-    """J(theta, s) = integral over psi of E(theta'), for the s nodes of one radius."""
-    s, w = s_nodes(radius_mm, first_mm=0.25 * zr_mm, growth=1.6)
-    theta = np.linspace(0.0, np.pi, n_theta)
-    half = np.clip(s / (2.0 * radius_mm), 0.0, 1.0)
+def ring_irradiance(radius_mm: float, theta_rad, s_mm, *, eta: float, n_psi: int, entry=None) -> np.ndarray:
+    """J(theta, s) (T, S) = integral over the azimuth psi of the entering irradiance E(theta') on the ring
+    of chord length s about a point at theta from the light (periodic trapezoid on [0, pi], x2 by the
+    symmetry psi -> -psi). ``entry(cos)``: E for unit collimated light, default cos Ft(cos) for cos > 0;
+    the material fit passes a tabulated one (its cost is a fit's inner loop)."""
+    half = np.clip(np.asarray(s_mm, dtype=np.float64) / (2.0 * radius_mm), 0.0, 1.0)
     gamma = 2.0 * np.arcsin(half)
-    # trapezoid on [0, pi] with the symmetry psi -> -psi (endpoints weighted half): x2 for the full circle
     psi = np.linspace(0.0, np.pi, n_psi)
     wpsi = np.full(n_psi, np.pi / (n_psi - 1))
     wpsi[[0, -1]] *= 0.5
+    theta = np.asarray(theta_rad, dtype=np.float64)
     ct, st = np.cos(theta)[:, None, None], np.sin(theta)[:, None, None]
     cg, sg = np.cos(gamma)[None, :, None], np.sin(gamma)[None, :, None]
     cos_in = ct * cg + st * sg * np.cos(psi)[None, None, :]
-    e = np.where(cos_in > 0, cos_in * fresnel_transmittance(cos_in, eta), 0.0)
-    j = 2.0 * (e @ wpsi)                      # (n_theta, n_s)
-    return theta, s, w, j
+    if entry is None:
+        e = np.where(cos_in > 0, cos_in * fresnel_transmittance(cos_in, eta), 0.0)
+    else:
+        e = entry(cos_in)
+    return 2.0 * (e @ wpsi)
+
+
+@lru_cache(maxsize=64)
+def _ring_irradiance(radius_mm: float, eta: float, n_theta: int, zr_mm: float, n_psi: int):
+    """The simulator's J(theta, s) on n_theta angles 0..pi, for the s nodes of one radius (cached)."""
+    s, w = s_nodes(radius_mm, first_mm=0.25 * zr_mm, growth=1.6)
+    theta = np.linspace(0.0, np.pi, n_theta)
+    return theta, s, w, ring_irradiance(radius_mm, theta, s, eta=eta, n_psi=n_psi)
 
 
 def exitance_profile(radius_mm: float, medium: Medium, *, n_theta: int = 361, n_psi: int = 181) -> tuple[np.ndarray, np.ndarray]:
