@@ -524,8 +524,9 @@ def _correction_weights(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, 
     and V(phi) itself, and the bins used."""
     tilt = None if b.tilt_mean is None else np.nan_to_num(b.tilt_mean, nan=0.0)
     phi = np.nan_to_num(b.phi_mean_rad, nan=0.0)
-    v = np.maximum(_falloff(falloff).evaluate(phi, tilt) if not isinstance(_falloff(falloff), PerChannelFalloff)
-                   else _falloff(falloff).shared.evaluate(phi, tilt), 1e-12)
+    f = _falloff(falloff)
+    # one V for the channel mean: a per-channel model's shared part (correct_profile uses each channel's)
+    v = np.maximum((f.shared if isinstance(f, PerChannelFalloff) else f).evaluate(phi, tilt), 1e-12)
     y = b.mean.mean(axis=2)
     ok = (b.count >= 1) & np.isfinite(b.phi_mean_rad) & (b.phi_mean_rad <= np.radians(phi_max_deg))
     ok &= np.isfinite(y) & (y > 0)
