@@ -165,10 +165,12 @@ def check_geometry(centre_stderr_mm: float, *, where: str, sphere: str | None = 
         return []
     causes = []
     if occluded:
-        causes.append("a support hides part of its outline: rotate the cup or post out of view (or lower it "
+        causes.append("part of its lit outline shows no edge (a support in front of it, or a light that leaves "
+                      "that side dark): if a cup or post is in view, rotate the cup or post out of view (or lower it "
                       "below the outline)")
     if edge_width_px > 0:
-        causes.append(f"its edge is {edge_width_px:.1f} px wide: refocus on the sphere's outline or stop down")
+        causes.append(f"its edge is {edge_width_px:.1f} px wide (defocus, motion, or a sphere few pixels across): "
+                      "refocus on the sphere's outline or stop down")
     if not causes or limb_stderr_mm > parts:
         causes.append(f"its limb ({radius_px:.0f} px radius) is not resolved well enough to tell the medium's "
                       "edge profile: photograph it larger (move closer, a longer lens)")
