@@ -106,18 +106,25 @@ def format_methods(comparison: dict, reference: str = "knot-aware") -> str:
 
 def _material_extension(built, cal, calib_dir, model: str = "mc"):
     """``lut build --material``: the medium fitted to the calibration's rows, the LUT above
-    the spheres from it (the composition of app/calibrate_job.py, on rows read back from profiles.csv)."""
-    from app.calibrate_job import extend_products, fit_material_products     # defers calibrate's pipeline (OpenCV)
+    the spheres from it (the composition of app/calibrate_job.py, on rows read back from profiles.csv),
+    and build_report.json's ``material``: the fit and its engine profiles, as summary.json holds them."""
+    from dataclasses import replace
+
+    from app.calibrate_job import engine_profiles_summary, extend_products, fit_material_products  # defers OpenCV
     try:
-        mat = fit_material_products(cal.rows, cal.view_falloff, forward=model).extension_fit
-        built = extend_products(built, mat, cal.rows)
+        mat = fit_material_products(cal.rows, cal.view_falloff, forward=model)
+        built = extend_products(built, mat.extension_fit, cal.rows)
     except ValueError as exc:
         hint = ("a calibration of at least 2 spheres of different radii" if "spheres" in str(exc)
                 else "build without --material, and report the message")
         raise UserError(str(Path(calib_dir) / "profiles.csv"), f"--material: {exc}", hint=hint) from None
-    built.report["notes"].append(mat.describe())
+    built.report["notes"] += [f.describe() for f in mat.fits]
+    try:
+        mat = replace(mat, engine_profiles=engine_profiles_summary(mat.medium, built.lut))
+    except ValueError as exc:         # a medium outside the albedo table (eta), or lengths that overflow
+        built.report["notes"].append(f"engine profiles not derived from the fitted material: {exc}")
     built.report["notes"].extend(str(w) for w in mat.warnings)
-    return built
+    return built, {"material": mat.to_summary()}
 
 
 def run_build_command(args) -> int:

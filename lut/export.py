@@ -216,7 +216,7 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
     measured = None if mask is None else mask < 64
     analytic = fits.fit_analytic(out, report_mask=measured)
     burley = fits.fit_burley(out, report_mask=measured) if p.name == "unity" else None
-    medium, medium_ld = _medium_profile(lut_path.with_name("summary.json"), warnings)
+    medium, medium_ld = _medium_profile(lut_path, warnings)
     out_dir.mkdir(parents=True, exist_ok=True)
     files, companions = [], {}
     png_scale = png16_full_scale(out.values) if png16 else None
@@ -320,23 +320,26 @@ def export_lut(lut_path, out_dir, *, half: bool = False, u_axis: str | None = No
                         burley=burley, warnings=warnings, removed=removed, ndotl_error=axis_error)
 
 
-def _medium_profile(path: Path, warnings: list):
-    """The engine profile of the material fitted to the spheres, from the calib folder's summary.json
-    (``calibrate --material``: ``material.engine_profiles.medium``), and its diffusion length per channel;
-    (None, None) without one. An unreadable one is a warning, not a failure: the LUT is exported anyway."""
-    if not path.is_file():
-        return None, None
-    try:
-        mat = json.loads(path.read_text(encoding="utf-8")).get("material") or {}
-        doc = (mat.get("engine_profiles") or {}).get("medium")
-        if doc is None:
+def _medium_profile(lut_path: Path, warnings: list):
+    """The engine profile of the material fitted to the spheres, and its diffusion length per channel, from
+    the LUT's folder: summary.json's ``material`` (``calibrate --material``) or, in a ``lut build --material``
+    folder, build_report.json's (``material.engine_profiles.medium``); (None, None) without one. An
+    unreadable one is a warning, not a failure: the LUT is exported anyway."""
+    for path in (lut_path.with_name("summary.json"), lut_path.with_name("build_report.json")):
+        if not path.is_file():
+            continue
+        try:
+            mat = json.loads(path.read_text(encoding="utf-8")).get("material") or {}
+            doc = (mat.get("engine_profiles") or {}).get("medium")
+            if doc is None:
+                continue
+            ld = {ch: float(v["value"]) for ch, v in (mat.get("diffusion_length_mm") or {}).items()}
+            return EngineProfile.from_summary(doc), ld
+        except (OSError, ValueError, AttributeError, TypeError, KeyError, UnicodeDecodeError) as exc:
+            warnings.append(f"{path}: material.engine_profiles not read ({exc}); IMPORT.md leaves the profile "
+                            "from the fitted material out")
             return None, None
-        ld = {ch: float(v["value"]) for ch, v in (mat.get("diffusion_length_mm") or {}).items()}
-        return EngineProfile.from_summary(doc), ld
-    except (OSError, ValueError, AttributeError, TypeError, KeyError, UnicodeDecodeError) as exc:
-        warnings.append(f"{path}: material.engine_profiles not read ({exc}); IMPORT.md leaves the profile "
-                        "from the fitted material out")
-        return None, None
+    return None, None
 
 
 def _read_mask(path: Path, src: Lut) -> np.ndarray:

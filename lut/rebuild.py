@@ -38,9 +38,11 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     Writes lut.exr + lut.json, lut_sigma.exr, lut_mask.png and build_report.json (the size search
     and what every interpolation method changes against ``knot-aware``).
 
-    ``extend``: optional ``extend(built, calibration) -> BuiltLut``, applied to the built LUT before it
-    is written (``lut build --material``: the rows above the spheres from the fitted material, composed
-    in app/lut_cli.py; the size search and the method comparison are of the table without it).
+    ``extend``: optional ``extend(built, calibration) -> (BuiltLut, dict)``, applied to the built LUT before
+    it is written (``lut build --material``: the rows above the spheres from the fitted material, composed
+    in app/lut_cli.py; the size search and the method comparison are of the table without it); its dict
+    goes into build_report.json beside the rest (``material``: what calibrate --material writes into
+    summary.json, so that ``lut export`` finds the fitted medium's engine profiles in either folder).
     """
     cal = read_calibration(calib_dir, channels=channels)
     gray = cal.channels == "gray"
@@ -58,15 +60,16 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     kw = dict(width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, gray=gray,
               anchor_eta=anchor_eta_from(cal.view_falloff))
     built = build_lut(cal.rows, method=method, view_falloff=cal.view_falloff, source=cal.source, **kw)
+    extra: dict = {}
     if extend is not None:
-        built = extend(built, cal)
+        built, extra = extend(built, cal)
     comparison = compare_methods(cal.rows, **kw)
     files = write_lut_files(built, out_dir, half=half)
     # the calibration folder relative to the output (never a local absolute path: the pair may move together)
     report = {"format": "cdrf-lut-build/1",
               "calibration": os.path.relpath(Path(calib_dir).resolve(), Path(out_dir).resolve()),
               "channels": cal.channels,
-              "size": [width, height], "report": built.report, "methods_vs_knot_aware": comparison}
+              "size": [width, height], "report": built.report, "methods_vs_knot_aware": comparison, **extra}
     if choice is not None:
         report["size_search"] = {"max_error": choice.limit, "achieved": choice.max_error,
                                  "full_size": [choice.full_width, choice.full_height],

@@ -8,6 +8,7 @@ measured and bounded as found (docs/METHOD.md, "The material behind the LUT").
 from __future__ import annotations
 
 import json
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -288,6 +289,17 @@ def test_lut_build_material_from_a_calib_folder(sample_calib_folder, tmp_path, c
     # no --size: 64 rows per 0.07 /mm of the range, so the rows keep the default's spacing (0.2 /mm: 183 rows)
     assert (m.width, m.height) == (p.width, p.height) == (181, 183)
     assert json.loads((tmp_path / "m" / "lut.json").read_text())["above_spheres"] == "material"
+    # the fit itself, as calibrate --material writes it into summary.json, and lut export finds its engine profile there
+    rep = json.loads((tmp_path / "m" / "build_report.json").read_text())
+    assert rep["material"]["forward"] == "mc" and "engine_profiles" in rep["material"]
+    prof = rep["material"]["engine_profiles"]["medium"]
+    assert all(math.isfinite(v["value"]) and v["value"] > 0 for v in prof["d_mm"].values())
+    assert "material" not in json.loads((tmp_path / "p" / "build_report.json").read_text())
+    from lut.export import export_lut
+    export_lut(tmp_path / "m" / "lut.exr", tmp_path / "mx", preset="unreal")
+    assert "Unreal Engine 5 Subsurface Profile" in (tmp_path / "mx" / "IMPORT.md").read_text()
+    export_lut(tmp_path / "p" / "lut.exr", tmp_path / "px", preset="unreal")
+    assert "Subsurface profile from the fitted material" not in (tmp_path / "px" / "IMPORT.md").read_text()
 
 
 def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_calibration):
