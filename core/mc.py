@@ -574,9 +574,16 @@ def simulate_slab(*, albedo: float, g: float, eta: float, optical_thickness: flo
                       energy=en, n_photons=int(n_photons), seed=int(seed))
 
 
+#: relative smoothing strengths across theta that :func:`smooth_inner` chooses among (by generalised cross-validation)
+THETA_SMOOTH_LAMBDAS = tuple(10.0 ** np.arange(-2.0, 2.51, 0.5))
+
+
 def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta: float, *,
-                 n_cos: int = 3, n_poly: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 n_cos: int = 3, n_poly: int = 4, across_theta: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A smooth L / T table on the bin centres, fitted to the noisy bins, pinned to the truth row at phi = 0.
+
+    ``across_theta`` (default): the form below with its coefficients smooth across theta and regular
+    at the poles (:func:`_smooth_across_theta`); ``False``: each theta bin fitted on its own, as below.
 
     Per theta bin, weighted least squares (weights 1 / SE^2) of
 
@@ -610,6 +617,8 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
     uu, pp = np.meshgrid(u, pc, indexing="ij")
     a_fit = smooth_basis(uu.ravel(), pp.ravel(), n_cos=n_cos, n_poly=n_poly, psi_bin_width=pe[1] - pe[0])
     a_eval = smooth_basis(uu.ravel(), pp.ravel(), n_cos=n_cos, n_poly=n_poly)
+    if across_theta:
+        return _smooth_across_theta(inner, inner_se, phi0 / t0, a_fit, a_eval, n_cos, n_poly)
     smooth = np.empty_like(inner, dtype=np.float64)
     chi2 = np.full(nt, np.nan)
     coefs = np.zeros((nt, a_fit.shape[1]))
@@ -629,6 +638,83 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
         r = ((y - base - a_fit @ coef) * w)
         chi2[i] = float(np.sum(r * r) / max(y.size - a_fit.shape[1], 1))
     return smooth, chi2, coefs
+
+
+def _smooth_across_theta(inner, inner_se, base, a_fit, a_eval, n_cos, n_poly):
+    """:func:`smooth_inner`'s form fitted to every theta bin at once, its coefficients smooth in theta.
+
+    Each bin's 300k-photon cells carry ~11 % noise (the first and last bins, of tiny solid angle,
+    ~60 %); fitted bin by bin the form keeps a third of it, which a rendered sphere then shows as
+    a fixed pattern along theta. Here c_mn(theta_i) = base_i sin(theta_i)^m e_mn,i: relative to the
+    truth row (so the smoothness is of the shape, not of the level), and the azimuthal terms vanish
+    like sin^m at the poles, where the normal is along the light and there is no azimuth to depend
+    on (the regularity of a smooth function of direction). The e are smooth across theta: a penalty
+    lambda' sum (e_{i+1} - 2 e_i + e_{i-1})^2 per coefficient, lambda' = lambda tr(M) / tr(P), lambda
+    among THETA_SMOOTH_LAMBDAS by generalised cross-validation (the data choose how smooth). Bins
+    without data are filled by the penalty from their neighbours. chi2 per bin: its weighted residual
+    over its cells less its share of the fit's effective parameters.
+    """
+    from scipy.linalg import solveh_banded
+
+    nt, nu, npsi = inner.shape
+    k = a_fit.shape[1]
+    mcol = np.array([m for m in range(n_cos) for n in range(n_poly) if not (m == 0 and n == 0)])
+    th = (np.arange(nt) + 0.5) * np.pi / nt
+    scale = base[:, None] * np.sin(th)[:, None] ** mcol[None, :]            # (nt, k): c = scale * e
+    blocks = np.zeros((nt, k, k))
+    rhs = np.zeros((nt, k))
+    rr0 = np.zeros(nt)
+    cells = np.zeros(nt)
+    has = np.zeros(nt, dtype=bool)
+    for i in range(nt):
+        y = inner[i].astype(np.float64).ravel()
+        s = inner_se[i].astype(np.float64).ravel()
+        pos = s[s > 0]
+        if pos.size < k + 1 or not base[i] > 0:
+            continue
+        w = 1.0 / np.maximum(s, 0.5 * np.median(pos))      # empty cells: weight of a typical cell
+        aw = a_fit * scale[i][None, :] * w[:, None]
+        r = (y - base[i]) * w
+        blocks[i], rhs[i], rr0[i], cells[i] = aw.T @ aw, aw.T @ r, r @ r, y.size
+        has[i] = True
+    n = nt * k
+    m_full = np.zeros((n, n))
+    for i in range(nt):
+        m_full[i * k:(i + 1) * k, i * k:(i + 1) * k] = blocks[i]
+    d = np.zeros((nt - 2, nt))
+    for i in range(nt - 2):
+        d[i, i:i + 3] = (1.0, -2.0, 1.0)
+    p_full = np.kron(d.T @ d, np.eye(k))
+    tr_m = max(float(np.trace(m_full)), 1e-300)
+    ridge = 1e-10 * tr_m / n                               # keeps a bin without data (and a zero scale) defined
+    bw = 3 * k                                             # the band: a bin couples to two neighbours
+    b = rhs.ravel()
+    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    for lam in THETA_SMOOTH_LAMBDAS:
+        a = m_full + (lam * tr_m / np.trace(p_full)) * p_full + ridge * np.eye(n)
+        band = np.zeros((bw, n))                           # upper form for solveh_banded
+        for j in range(bw):
+            band[bw - 1 - j, j:] = np.diagonal(a, j)
+        sol = solveh_banded(band, np.column_stack([b, m_full]), check_finite=False)
+        e, h = sol[:, 0], sol[:, 1:]
+        rss = float(np.sum(rr0) - 2.0 * e @ b + e @ m_full @ e)
+        dof = float(np.trace(h))
+        total = float(np.sum(cells))
+        gcv = total * rss / max(total - dof, 1.0) ** 2
+        if best is None or gcv < best[0]:
+            best = (gcv, e, np.diag(h))
+    assert best is not None
+    _, e, hdiag = best
+    coef = scale * e.reshape(nt, k)
+    smooth = base[:, None, None] + (coef @ a_eval.T).reshape(nt, nu, npsi)
+    chi2 = np.full(nt, np.nan)
+    for i in range(nt):
+        if not has[i]:
+            continue
+        ei = e[i * k:(i + 1) * k]
+        res = float(rr0[i] - 2.0 * ei @ rhs[i] + ei @ blocks[i] @ ei)
+        chi2[i] = res / max(cells[i] - float(np.sum(hdiag[i * k:(i + 1) * k])), 1.0)
+    return smooth, chi2, coef
 
 
 def smooth_basis(u, psi_rad, *, n_cos: int = 3, n_poly: int = 4, psi_bin_width: float | None = None) -> np.ndarray:

@@ -45,6 +45,10 @@ from acquire.sim.mctable import (FORMAT, TabulatedRadiance, has_radius, load_rad
 DEFAULT_PHOTONS = 50_000
 MIN_PHOTONS = 1_000
 MAX_PHOTONS = 100_000_000
+#: how the noisy bins become a smooth field (simulation.json ``mc_smoothing``): "theta", the fit's
+#: coefficients smooth across theta and regular at the poles (core.mc.smooth_inner's default); "bin",
+#: each theta bin on its own, what a session simulated before the key existed was rendered with
+SMOOTHINGS = ("theta", "bin")
 CACHE_FOLDER = "mc_tables"            # SESSION/mc_tables/<medium>.npz
 BINS = {"n_theta": 45, "n_u": 12, "n_psi": 8}      # those of the committed tables (tools/make_mc_tables.py)
 SEED_RULE = "sha256('<medium>/<radius mm>/<channel 0-2>'), first 8 bytes little-endian, through numpy's SeedSequence"
@@ -129,7 +133,7 @@ class TableSource:
 
     def __init__(self, medium: str, *, tables_dir: str | Path | None = None, cache_dir: str | Path | None = None,
                  photons: int = DEFAULT_PHOTONS, say: Callable[[str], None] | None = None,
-                 where: str = "simulation.json"):
+                 where: str = "simulation.json", smoothing: str = "theta"):
         if medium not in MEDIA:
             raise UserError(where, f"mc_medium {medium!r} is not in acquire.sim.media",
                             hint=did_you_mean(medium, MEDIA) or f"one of {', '.join(sorted(MEDIA))}")
@@ -137,7 +141,10 @@ class TableSource:
                 photons == 0 or MIN_PHOTONS <= photons <= MAX_PHOTONS):
             raise UserError(where, f"mc_photons: expected 0 (never make a table) or an integer "
                             f"{MIN_PHOTONS}..{MAX_PHOTONS}, got {photons!r}")
+        if smoothing not in SMOOTHINGS:
+            raise UserError(where, f"mc_smoothing: expected one of {', '.join(SMOOTHINGS)}, got {smoothing!r}")
         self.spec = MEDIA[medium]
+        self.across_theta = smoothing == "theta"
         self.tables_dir = tables_dir
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.photons = int(photons)
@@ -182,14 +189,14 @@ class TableSource:
         header, arrays = self._committed_tables()
         if has_radius(arrays, radius_mm):
             COUNTS["committed"] += 1
-            return radiance_from_arrays(arrays, radius_mm, float(header["eta"]))
+            return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), across_theta=self.across_theta)
         if self.photons == 0:                    # never make one: the committed tables' own error
-            return load_radiance(self.spec.name, radius_mm, self.tables_dir)
+            return load_radiance(self.spec.name, radius_mm, self.tables_dir, across_theta=self.across_theta)
         cached = self._cache_arrays()
         if has_radius(cached, radius_mm):
             COUNTS["cached"] += 1
-            return radiance_from_arrays(cached, radius_mm, self.spec.eta)
-        return radiance_from_arrays(self._make(radius_mm), radius_mm, self.spec.eta)
+            return radiance_from_arrays(cached, radius_mm, self.spec.eta, across_theta=self.across_theta)
+        return radiance_from_arrays(self._make(radius_mm), radius_mm, self.spec.eta, across_theta=self.across_theta)
 
     def _make(self, radius_mm: float) -> dict[str, np.ndarray]:
         from core import mc

@@ -148,12 +148,15 @@ class TabulatedRadiance:
 
 
 def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = None, *,
-                  smooth: bool = True) -> TabulatedRadiance:
+                  smooth: bool = True, across_theta: bool = True) -> TabulatedRadiance:
     """The tabulated model of one sphere; a one-line UserError naming the script when it is missing.
 
     ``smooth`` (default): the bins' L / T replaced by :func:`core.mc.smooth_inner`'s fit,
     pinned to the truth row at phi = 0 (a few hundred thousand photons leave ~11 % noise per cell;
     the fit about a third of that, and a camera along the normal then sees the truth row exactly).
+    ``across_theta`` (default): the fit's coefficients smooth across theta and regular at the poles
+    (against a 3M-photon run of the same sphere, 30-70 % less error than bin by bin); False: bin by
+    bin, as sessions simulated before ``mc_smoothing`` existed were rendered.
     ``smooth=False``: the raw bins.
     """
     path = table_path(medium, folder)
@@ -162,7 +165,7 @@ def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = Non
         have = ", ".join(f"{r:g}" for r in sorted(header.get("radii_mm", [])))
         raise UserError(str(path), f"no Monte Carlo table for a {radius_mm:g} mm sphere (have {have} mm)",
                         hint=f"run: python {SCRIPT} --medium {medium} --radii {radius_mm:g}")
-    return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), smooth=smooth)
+    return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), smooth=smooth, across_theta=across_theta)
 
 
 def run_arrays(key: str, channel: int, tab) -> dict[str, np.ndarray]:
@@ -207,7 +210,7 @@ def has_radius(arrays: dict[str, np.ndarray], radius_mm: float) -> bool:
 
 
 def radiance_from_arrays(arrays: dict[str, np.ndarray], radius_mm: float, eta: float, *,
-                         smooth: bool = True) -> TabulatedRadiance:
+                         smooth: bool = True, across_theta: bool = True) -> TabulatedRadiance:
     """The :class:`TabulatedRadiance` of one radius of a table file's arrays (see :func:`load_radiance`)."""
     key = radius_key(radius_mm)
     phi0 = np.stack([arrays[f"{key}_c{c}_phi0"].astype(np.float64) for c in range(3)])
@@ -215,8 +218,8 @@ def radiance_from_arrays(arrays: dict[str, np.ndarray], radius_mm: float, eta: f
     coef = None
     if smooth:
         from core.mc import smooth_inner
-        fits = [smooth_inner(arrays[f"{key}_c{c}_inner"], arrays[f"{key}_c{c}_inner_se"], phi0[c], eta)
-                for c in range(3)]
+        fits = [smooth_inner(arrays[f"{key}_c{c}_inner"], arrays[f"{key}_c{c}_inner_se"], phi0[c], eta,
+                             across_theta=across_theta) for c in range(3)]
         inner = np.stack([f[0] for f in fits])
         coef = np.stack([f[2] for f in fits])
     return TabulatedRadiance(inner=inner, phi0=phi0, eta=eta, radius_mm=float(radius_mm), coef=coef)

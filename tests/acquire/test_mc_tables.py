@@ -91,7 +91,7 @@ def test_smoothed_table_recovers_a_known_field_and_pins_the_truth_row():
     binned, exact = field(c1, c2), field(np.cos(pc), np.cos(2 * pc))
     se = 0.05 * binned
     noisy = binned + rng.normal(size=binned.shape) * se
-    smooth, chi2, fitted = mc.smooth_inner(noisy, se, coef[:, 0] * t0, eta)
+    smooth, chi2, fitted = mc.smooth_inner(noisy, se, coef[:, 0] * t0, eta, across_theta=False)
     err = np.abs(smooth - exact) / coef[:, 0, None, None]
     raw = np.sqrt(np.mean(((noisy - binned) / coef[:, 0, None, None]) ** 2))
     rms = np.sqrt(np.mean(err ** 2))
@@ -112,6 +112,98 @@ def test_smoothed_table_recovers_a_known_field_and_pins_the_truth_row():
     vv = np.stack([np.sin(phi) * np.cos(pc[ip]), np.sin(phi) * np.sin(pc[ip]), np.cos(phi)], axis=-1)
     got = model.radiance_vectors(nn, ll, vv)[..., 0] / fresnel_transmittance(np.cos(phi), eta)
     np.testing.assert_allclose(got, np.maximum(smooth, 0), rtol=1e-9)
+
+
+def _pole_regular_field(nt=45, nu=12, npsi=8, seed=5):
+    """A known smooth L / T on the tally's bins: coefficients smooth in theta, the azimuthal ones ~ sin^m
+    (the field a real medium has), noise of the tally's shape (SE ~ 1 / sqrt(the bin's solid angle))."""
+    rng = np.random.default_rng(seed)
+    th = (np.arange(nt) + 0.5) * np.pi / nt
+    u = (np.arange(nu) + 0.5) / nu
+    pe = np.linspace(0, np.pi, npsi + 1)
+    pc = 0.5 * (pe[1:] + pe[:-1])
+    c1 = (np.sin(pe[1:]) - np.sin(pe[:-1])) / (pe[1] - pe[0])
+    level = np.exp(-1.5 * th)                                        # the truth row's decay, 1 -> 0.009
+    a, b = -0.25 + 0.1 * np.cos(th), 0.1 * np.sin(2 * th)           # m = 0: u, u^2
+    d = 0.2 * np.sin(th) * (1.0 + 0.3 * np.cos(th))                 # m = 1: sqrt(u) cos psi
+    def field(cos1):
+        return level[:, None, None] * (1.0 + a[:, None, None] * u[None, :, None] + b[:, None, None] * u[None, :, None] ** 2
+                                       + d[:, None, None] * np.sqrt(u)[None, :, None] * cos1)
+    binned, exact = field(c1[None, None, :]), field(np.cos(pc)[None, None, :])
+    se = 0.11 * binned * np.sqrt(np.mean(np.sin(th)) / np.sin(th))[:, None, None]
+    return binned + rng.normal(size=binned.shape) * se, se, exact, level
+
+
+def test_smoothing_across_theta_recovers_a_pole_regular_field_better_than_bin_by_bin():
+    """Known truth: a field smooth in theta with the azimuth vanishing at the poles, noise of the tally's
+    shape (11 % a cell on average, ~60 % in the end bins; 14 % RMS in all). Bin by bin the fit leaves 4.8 % RMS
+    (measured; 10 % in the 3 end bins each side), across theta 1.0 % (0.7 %): tolerance 2 %, and at most 0.5 x
+    bin by bin, the end bins included."""
+    eta = 1.44
+    t0 = 1 - ((eta - 1) / (eta + 1)) ** 2
+    noisy, se, exact, level = _pole_regular_field()
+    per_bin, _, _ = mc.smooth_inner(noisy, se, level * t0, eta, across_theta=False)
+    across, chi2, coef = mc.smooth_inner(noisy, se, level * t0, eta)
+    rel = lambda m, sl=slice(None): float(np.sqrt(np.mean(((m - exact) / level[:, None, None])[sl] ** 2)))
+    ends = np.r_[0:3, 42:45]
+    assert rel(across) < 0.02 and rel(across) < 0.5 * rel(per_bin)
+    assert rel(across, ends) < 0.5 * rel(per_bin, ends)
+    assert np.all(np.isfinite(chi2)) and 0.8 < np.median(chi2) < 1.2
+    # along the normal the model reads the truth row, through the coefficients the rig uses
+    model = mctable.TabulatedRadiance(inner=np.stack([across] * 3), phi0=np.stack([level * t0] * 3), eta=eta,
+                                      coef=np.stack([coef] * 3))
+    th = (np.arange(45) + 0.5) * np.pi / 45
+    n = np.broadcast_to([0.0, 0.0, 1.0], (45, 3))
+    l = np.stack([np.sin(th), 0 * th, np.cos(th)], axis=-1)
+    np.testing.assert_allclose(model.radiance_vectors(n, l, n)[:, 0], model.profile_phi0(th)[:, 0], rtol=1e-12)
+
+
+HI_PHOTONS = TABLE_DIR.parents[2] / "tests" / "data" / "mc_hi"
+
+
+@pytest.mark.parametrize("medium_name", ["skin1", "wax"])
+def test_smoothing_across_theta_is_closer_to_an_independent_run_of_ten_times_the_photons(medium_name):
+    """Truth: the same spheres traced again with 3M photons a channel and another seed
+    (tests/data/mc_hi/, made by ``tools/make_mc_tables.py --medium M --radii R --photons 3000000 --seed 777``;
+    3.5 % noise a cell). Error of the committed 300k-photon table's smooth field against its bins, net of
+    their noise (relative RMS where the truth row is >= 5 % of its maximum). Measured: bin by bin 5.3-13.4 %,
+    across theta 1.5-10.7 %, 0.28-0.80 x (mean 0.63): asserted below 0.9 x in every channel, mean below 0.75."""
+    hi_header, hi = read_tables(HI_PHOTONS / f"{medium_name}.npz")
+    header, arrays = read_tables(mctable.table_path(medium_name))
+    assert hi_header["medium"] == header["medium"] and hi_header["bins"] == header["bins"]
+    ratios = []
+    for r in hi_header["radii_mm"]:
+        key = mctable.radius_key(r)
+        for c in range(3):
+            assert hi_header["runs"][f"{key}_c{c}"]["seed"] != header["runs"][f"{key}_c{c}"]["seed"]
+            inner, se, p0 = (arrays[f"{key}_c{c}_{k}"] for k in ("inner", "inner_se", "phi0"))
+            ref, ref_se = hi[f"{key}_c{c}_inner"].astype(float), hi[f"{key}_c{c}_inner_se"].astype(float)
+            sel = (p0 >= 0.05 * p0.max())[:, None, None] & (ref_se > 0)
+            def err(model):
+                d = (model - ref)[sel]
+                return math.sqrt(max(np.mean(d ** 2) - np.mean(ref_se[sel] ** 2), 0.0) / np.mean(ref[sel] ** 2))
+            bin_err = err(mc.smooth_inner(inner, se, p0, header["eta"], across_theta=False)[0])
+            across_err = err(mc.smooth_inner(inner, se, p0, header["eta"])[0])
+            ratios.append(across_err / bin_err)
+    assert max(ratios) < 0.9 and np.mean(ratios) < 0.75, ratios
+
+
+def test_sessions_simulated_before_the_smoothing_key_keep_their_rendering(tmp_path):
+    """A Monte Carlo session whose simulation.json has no ``mc_smoothing`` renders bin by bin, as it was
+    made; a new one records "theta"; anything else is a one-line error naming the key."""
+    assert SimConfig.from_json({"physics": "mc"}).mc_smoothing == "bin"
+    assert SimConfig.from_json({"physics": "mc", "mc_smoothing": "theta"}).mc_smoothing == "theta"
+    assert SimConfig(physics="mc").mc_smoothing == "theta"
+    from acquire.sim.rig import sim_json
+    assert sim_json(SimConfig(physics="mc"))["mc_smoothing"] == "theta"
+    assert "mc_smoothing" not in sim_json(SimConfig())              # a dipole world's file stays as it was
+    from acquire.sim.mccache import TableSource
+    with pytest.raises(UserError, match=r"simulation.json: mc_smoothing: expected one of theta, bin, got 'spline'"):
+        TableSource("wax", smoothing="spline")
+    a = TableSource("wax", photons=0).radiance(25)
+    b = TableSource("wax", photons=0, smoothing="bin").radiance(25)
+    assert not np.allclose(a.coef, b.coef)
+    np.testing.assert_allclose(a.phi0, b.phi0)                        # the truth row is the table's either way
 
 
 def test_missing_tables_name_the_script(tiny_tables):
