@@ -549,6 +549,12 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
     P(theta) does not enter), bin counts as weights. The row's value rests on its weighted mean x;
     at phi = 0, x = 0: the term is |slope| |<x>|, with the slope's standard error times |<x>| added
     in quadrature. 0 where a row has fewer than 2 bins. Capped at 1.
+
+    Each row's estimate is noisy and passes near 0 wherever the pooled slope changes sign, while the
+    model's failure it estimates changes smoothly along theta: the term of a row is the RMS of the
+    estimates over the same rows its slope pooled (those with an estimate). Per row alone, Monte Carlo sessions
+    with one light saw 88.0-89.6 % of the strong LUT cells within 2 sigma; so 90.0-92.4 %, at a median
+    sigma 4-6 % larger (bench/bench_mc_accuracy.py; docs/METHOD.md, "Uncertainty").
     """
     w, v, ok, y = _correction_weights(b, falloff, phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
     n = np.where(ok, b.count, 0).astype(np.float64)
@@ -569,6 +575,7 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
         cx.append(x[r][m] - np.average(x[r][m], weights=n[r][m]))
         cw.append(n[r][m])
     out = np.zeros(t)
+    est = np.zeros(t, dtype=bool)
     for i in range(t):
         if n[i].sum() == 0:
             continue
@@ -589,8 +596,13 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
             s2 = float(np.sum(ww * res ** 2) / ww.sum())
             se = math.sqrt(s2 / sxx * ww.sum() / (ww.size - 1) / max(float(ww.mean()), 1e-300))
             d = math.hypot(d, se * xbar)
-        out[i] = min(d, 1.0)
-    return out
+        out[i], est[i] = min(d, 1.0), True
+    pooled = np.zeros(t)
+    for i in np.nonzero(n.sum(axis=1) > 0)[0]:
+        near = [r for r in range(max(0, i - pool), min(t, i + pool + 1)) if est[r]]
+        if near:
+            pooled[i] = math.sqrt(float(np.mean(out[near] ** 2)))
+    return pooled
 
 
 def view_back_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None,
@@ -665,6 +677,18 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
     kw = dict(phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
     for name, rel in (("view_trend", view_trend_rel(b, falloff, **kw)), ("view_back", view_back_rel(b, falloff, **kw))):
         out[name] = np.where(measured[:, None], rel[:, None] * np.abs(corrected), 0.0)
+    if np.any(~measured) and measured.any():
+        # a bin filled between measured bins is made of them, so it carries their view terms too: each term
+        # relative to the value, linear across the gap (the gaps at the ends keep the fill's own terms)
+        theta = b.theta_centres_deg
+        idx = np.nonzero(measured)[0]
+        inner = ~measured & (np.arange(measured.size) > idx[0]) & (np.arange(measured.size) < idx[-1])
+        mag = np.maximum(np.abs(corrected), 1e-300)
+        for name in ("view_model", "view_trend", "view_back"):
+            rel = out[name] / mag
+            for c in range(rel.shape[1]):
+                filled = np.interp(theta, theta[measured], rel[measured, c])
+                out[name][:, c] = np.where(inner, filled * np.abs(corrected[:, c]), out[name][:, c])
     if np.any(~measured) and measured.sum() >= 2:
         theta = b.theta_centres_deg
         vals = np.where(measured[:, None], corrected, 0.0)

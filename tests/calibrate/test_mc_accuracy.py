@@ -128,10 +128,13 @@ def _coverage(truth, built):
 
 def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
     """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
-    the truth's own Monte Carlo SE included: 90.9 % with the whole budget (the issue's 90 %, held at 90 %),
-    16.4 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
-    29.6 %). The median sigma / value over the strong cells is 4.4 % (0.44 % before the model terms of
-    docs/METHOD.md): held below 6 %, so the coverage is not bought by a sigma that says nothing."""
+    the truth's own Monte Carlo SE included: 96.3 % with the whole budget (the issue's 90 %, held at 90 %),
+    15.7 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
+    29.6 %). The median sigma / value over the strong cells is 4.3 % (0.44 % before the model terms of
+    docs/METHOD.md): held below 6 %, so the coverage is not bought by a sigma that says nothing. On the
+    simulator's first, bin-by-bin rendering (mc_smoothing "bin") it was 90.9 % at 4.4 %; on the smoother
+    field (closer to a 10x-photon run) 89.3 % at 3.8 %, until a filled bin carried its measured
+    neighbours' view terms and the row trend was pooled over the rows its slope rests on (96.3 %)."""
     truth, result = single
     total, pixel, median = _coverage(truth, build_products(result).built)
     assert total >= 0.90 and pixel < 0.40, (total, pixel)
@@ -141,8 +144,9 @@ def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
 @pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.08)])
 def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(tmp_path, medium, floor, median_max):
     """The same settings on the two other media with tables, one light at 90 deg (bench/bench_mc_accuracy.py):
-    forward-scattering wax (g = 0.8) 90.5 % within 2 sigma at a median sigma of 5.5 % (held: 90 %, 7 %),
-    skin1 93.4 % at 6.8 % (held: 90 %, 8 %). About 4 s each."""
+    forward-scattering wax (g = 0.8) 93.2 % within 2 sigma at a median sigma of 4.7 % (held: 90 %, 7 %),
+    skin1 93.0 % at 7.1 % (held: 90 %, 8 %); without the two changes of the test above 88.0 % and 89.6 %.
+    About 4 s each."""
     folder, truth = _mc_session(tmp_path / medium, RADII_MM, medium=medium)
     total, _, median = _coverage(truth, build_products(calibrate_session(folder)).built)
     assert total >= floor and median < median_max, (total, median)
