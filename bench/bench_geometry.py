@@ -121,7 +121,9 @@ def geometry_only(folder: Path) -> list[dict]:
 
     session = read_session(folder)
     corr = pipeline.read_corrections(session)
-    truth = {s["id"]: np.asarray(s["centre_mm"], dtype=np.float64) for s in load_truth(folder)["spheres"]}
+    doc = load_truth(folder)
+    truth = {s["id"]: np.asarray(s["centre_mm"], dtype=np.float64) for s in doc["spheres"]}
+    focal = float(doc["focal_px"])
     out = []
     for spec in session.spheres:
         groups: dict = {}
@@ -136,7 +138,12 @@ def geometry_only(folder: Path) -> list[dict]:
         out.append({"session": folder.name, "sphere": spec.id, "depth_mm": depth,
                     "lateral_mm": float(np.linalg.norm(e - depth * los)), "depth_stderr_mm": fit.depth_stderr_mm,
                     "lateral_stderr_mm": fit.lateral_stderr_mm, "before_stderr_mm": fit.centre_stderr_mm,
-                    "edge_width_px": fit.edge_width_px, "seconds": time.perf_counter() - t0})
+                    "edge_width_px": fit.edge_width_px, "seconds": time.perf_counter() - t0,
+                    # what LIMB_EDGE_PX is derived from: mm of depth per px of the outline's radius, and the
+                    # jackknife's part of the stated depth sigma (the rest is the limb's)
+                    "depth_per_px": spec.radius_mm * np.cos(fit.beta_rad) ** 3 / (focal * np.sin(fit.beta_rad) ** 2),
+                    "jackknife_depth_mm": float(np.sqrt(max(fit.depth_stderr_mm ** 2 - fit.limb_depth_stderr_mm ** 2,
+                                                            0.0)))})
     return out
 
 
@@ -181,6 +188,14 @@ def run_coverage(regenerate: bool) -> int:
     print()
     print_table(["set", "spheres", "depth <= 2 sigma", "lateral <= 2 sigma", "median depth z", "max depth z",
                  "before: 3D <= 2 sigma"], [[k] + share(v) for k, v in sets.items() if v], right=set(range(1, 7)))
+    # LIMB_EDGE_PX as it is set (calibrate.silhouette): on the sharp spheres of TRAIN, the RMS radial residual
+    # of the outline (depth error / depth_per_px) less the jackknife's depth part, in quadrature
+    train = [r for r in rows if r["session"] in TRAIN and r["edge_width_px"] == 0]
+    res = float(np.sqrt(np.mean([(r["depth_mm"] / r["depth_per_px"]) ** 2 for r in train])))
+    jk = float(np.sqrt(np.mean([(r["jackknife_depth_mm"] / r["depth_per_px"]) ** 2 for r in train])))
+    print(f"\nLIMB_EDGE_PX from {len(train)} sharp spheres of {', '.join(sorted(TRAIN))}: RMS radial residual "
+          f"{res:.4f} px, jackknife {jk:.4f} px -> {np.sqrt(max(res ** 2 - jk ** 2, 0.0)):.4f} px "
+          f"(in use: {sil.LIMB_EDGE_PX})")
     write_json("bench_geometry_coverage.json", {"info": info, "spheres": rows})
     return 0
 
