@@ -537,7 +537,7 @@ def _correction_weights(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, 
 
 
 def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None,
-                   pool: int = TREND_POOL_BINS, regressor: str = "p1") -> np.ndarray:
+                   pool: int = TREND_POOL_BINS, regressor: str = "p1", pooled: bool = True) -> np.ndarray:
     """What the data show of the separable model's failure along each theta row (T,), relative.
 
     Within a theta row every phi bin divided by V(phi) estimates the same P(theta); where the
@@ -552,7 +552,8 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
 
     Each row's estimate is noisy and passes near 0 wherever the pooled slope changes sign, while the
     model's failure it estimates changes smoothly along theta: the term of a row is the RMS of the
-    estimates over the same rows its slope pooled (those with an estimate). Per row alone, Monte Carlo sessions
+    estimates over the same rows its slope pooled (those with an estimate); ``pooled=False``: each
+    row's own estimate. Per row alone, Monte Carlo sessions
     with one light saw 88.0-89.6 % of the strong LUT cells within 2 sigma; so 90.0-92.4 %, at a median
     sigma 4-6 % larger (bench/bench_mc_accuracy.py; docs/METHOD.md, "Uncertainty").
     """
@@ -597,12 +598,14 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
             se = math.sqrt(s2 / sxx * ww.sum() / (ww.size - 1) / max(float(ww.mean()), 1e-300))
             d = math.hypot(d, se * xbar)
         out[i], est[i] = min(d, 1.0), True
-    pooled = np.zeros(t)
+    if not pooled:
+        return out
+    rms = np.zeros(t)
     for i in np.nonzero(n.sum(axis=1) > 0)[0]:
         near = [r for r in range(max(0, i - pool), min(t, i + pool + 1)) if est[r]]
         if near:
-            pooled[i] = math.sqrt(float(np.mean(out[near] ** 2)))
-    return pooled
+            rms[i] = math.sqrt(float(np.mean(out[near] ** 2)))
+    return rms
 
 
 def view_back_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer_normal_deg: float | None,

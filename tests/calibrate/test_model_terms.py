@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from calibrate.profiles import (BACK_TILT_PRIOR, bin_samples, fresnel_falloff, pole_fill_alternative,
                                 view_back_rel, view_trend_rel)
@@ -36,13 +37,27 @@ def test_view_trend_is_zero_for_a_separable_view_and_recovers_a_planted_drift():
     flat = view_trend_rel(_bins(lambda ph: np.ones_like(ph), flat=True), FRES, phi_max_deg=80.0, prefer_normal_deg=None)
     assert np.all(flat < 0.005), flat.max()
     b = _bins(lambda ph: np.exp(-0.1 * ph ** 2), flat=True)
-    got = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None)
+    got = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None, pooled=False)
+    _assert_pooled_is_the_rms_of_the_rows_around(b, got)
     n = b.count.astype(float)
     x = np.nan_to_num(b.phi_mean_rad) ** 2
     w = n * fresnel_falloff(np.nan_to_num(b.phi_mean_rad), eta=1.44) ** 2
     want = 0.1 * (w * x).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)
     rows = (n > 0).sum(axis=1) >= 5
     np.testing.assert_allclose(got[rows], want[rows], rtol=0.10)
+
+
+def _assert_pooled_is_the_rms_of_the_rows_around(b, per_row):
+    """The term calibrate uses (pooled) is, at each row with data, the RMS of the rows' own estimates over
+    the row and TREND_POOL_BINS on each side, those with an estimate (with a drift planted: > 0); 0 where none."""
+    from calibrate.profiles import TREND_POOL_BINS
+    pooled = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None)
+    est = per_row > 0
+    assert est.sum() > 20
+    for i in np.nonzero(b.count.sum(axis=1) > 0)[0]:
+        near = [r for r in range(max(0, i - TREND_POOL_BINS), min(est.size, i + TREND_POOL_BINS + 1)) if est[r]]
+        want = np.sqrt(np.mean(per_row[near] ** 2)) if near else 0.0
+        assert pooled[i] == pytest.approx(want, rel=1e-12, abs=1e-15)
 
 
 def test_view_back_is_the_prior_where_the_view_leans_towards_the_light_and_zero_where_a_sweep_saw_the_tilt():
@@ -81,10 +96,11 @@ def test_view_trend_recovers_a_planted_p1_anisotropy_along_the_rows():
         v = base * np.exp(a * np.sin(np.radians(ph)) * tl)
         b = bin_samples(np.radians(th), np.radians(ph), v[:, None], theta_bin_deg=2.0, phi_bin_deg=2.0,
                         tilt=tl, n_tilt=3)
-        got = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None)
+        got = view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None, pooled=False)
         if a == 0.0:
-            assert np.all(got < 0.005), got.max()
+            assert np.all(view_trend_rel(b, FRES, phi_max_deg=80.0, prefer_normal_deg=None) < 0.005), got.max()
             continue
+        _assert_pooled_is_the_rms_of_the_rows_around(b, got)
         n = b.count.astype(float)
         x = np.sin(np.nan_to_num(b.phi_mean_rad)) * np.nan_to_num(b.tilt_mean)
         w = n * fresnel_falloff(np.nan_to_num(b.phi_mean_rad), eta=1.44) ** 2
