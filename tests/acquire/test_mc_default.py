@@ -49,9 +49,10 @@ def test_a_new_cli_session_is_monte_carlo_wax_and_calibrates_to_its_truth(tmp_pa
     """``acquire run --rig sim`` with no physics flag: Monte Carlo wax (committed radii 40, 25, 15 mm,
     640 px, one light at 90 deg); ``calibrate`` recovers truth.json's rows (the tables' phi = 0 rows).
 
-    Measured: 2.7 / 2.6 / 4.8 % relative RMS (40 / 25 / 15 mm; one global scale, where the truth is
-    >= 5 % of the row's maximum; 2026-12-18), as bench/bench_mc_accuracy.py's 8-sphere session (worst
-    4.35 %, its 15 mm row). Asserted: every row within 6 %, 1.25 x the worst measured (the session is
+    Measured: 2.2 / 2.7 / 4.6 % relative RMS (40 / 25 / 15 mm; one global scale, where the truth is
+    >= 5 % of the row's maximum; 2026-12-18; 2.7 / 2.6 / 4.8 % on the bin-by-bin field), as
+    bench/bench_mc_accuracy.py's 8-sphere session (worst 4.47 %). Asserted: every row within 6 %, 1.3 x
+    the worst measured (the session is
     deterministic; the margin is for calibrate's changes that move a row by a few tenths), not the
     issue's 4 %, which this version does not reach with one light (README). The dipole simulator's
     sessions read 0.4-0.8 % (the dipole shares the calibration's model)."""
