@@ -632,6 +632,29 @@ def view_back_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer
     return np.minimum((w * d).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300), 1.0)
 
 
+def pole_fill_line(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, measured: np.ndarray, *,
+                   nfit: int = POLE_FIT_BINS) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fill of the gap at the lit pole (theta below the first measured bin): the line in cos(theta)
+    through the ``nfit`` measured bins nearest the pole, (values, stderr) of the gap's bins (lo, C), clamped
+    at zero; None where there is no gap or fewer than ``nfit`` bins were measured.
+
+    Near the pole the exitance follows the light let in, about linear in cos(theta) (even about the pole,
+    as a smooth function on the sphere must be: 1 - cos(theta) ~ theta^2 / 2). On Monte Carlo wax, g 0.8
+    wax and skin1 with one light (24 spheres) the mirrored spline, whose slope vanishes at theta = 0 and
+    which flattens the row where the measured bins still rise, read the gap 3-14 % low on every sphere
+    (mean 8 %), this line 0.2-10 % low (mean 4 %; docs/METHOD.md). The stderr is the bins' own, carried
+    through the line's least squares."""
+    idx = np.nonzero(measured)[0]
+    if idx.size < nfit or idx[0] == 0:
+        return None
+    lo, sel = idx[0], idx[:nfit]
+    ct = np.cos(np.radians(theta_deg))
+    a = np.stack([np.ones(sel.size), ct[sel]], axis=1)
+    x0 = np.stack([np.ones(lo), ct[:lo]], axis=1)
+    w = x0 @ np.linalg.pinv(a)                                          # (lo, nfit): the gap from the bins
+    return np.maximum(w @ values[sel], 0.0), np.sqrt((w ** 2) @ (stderr[sel] ** 2))
+
+
 def pole_fill_alternative(theta_deg: np.ndarray, corrected: np.ndarray, measured: np.ndarray, *,
                           nfit: int = POLE_FIT_BINS) -> np.ndarray:
     """|another fill - the fill| in the unmeasured gap at the lit pole (theta below the first measured bin),
@@ -663,8 +686,9 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
     ``view_trend``: the separable model's failure the row's own bins show (:func:`view_trend_rel`).
     ``view_back``: the prior on the view's anisotropy where it leans towards the light (:func:`view_back_rel`).
     ``fill``: at each unmeasured bin, the largest change when the gap is filled by another spline
-    (PCHIP, centripetal Catmull-Rom) instead of the knot-aware Catmull-Rom, or, in the gap at the
-    lit pole, by a line in cos(theta) (:func:`pole_fill_alternative`).
+    (PCHIP, centripetal Catmull-Rom) instead of the knot-aware Catmull-Rom; in the gap at the lit
+    pole, filled by the line in cos(theta) (:func:`pole_fill_line`), by any of the three splines
+    (and where no line was fitted, the line against the spline: :func:`pole_fill_alternative`).
 
     ``corrected`` (T, C) is the filled profile, ``measured`` (T,) bool. Returns name -> (T, C) >= 0.
     """
@@ -696,7 +720,7 @@ def profile_model_terms(b: BinnedSamples, corrected: np.ndarray, measured: np.nd
         theta = b.theta_centres_deg
         vals = np.where(measured[:, None], corrected, 0.0)
         zeros = np.zeros_like(vals)
-        for method in ("pchip", "centripetal"):
+        for method in ("knot-aware", "pchip", "centripetal"):       # at the lit pole the line is the fill
             alt, _ = fill_theta(theta, vals, zeros, measured, method=method)
             out["fill"] = np.maximum(out["fill"], np.where(measured[:, None], 0.0, np.abs(alt - corrected)))
         out["fill"] = np.maximum(out["fill"], pole_fill_alternative(theta, corrected, measured))

@@ -28,7 +28,7 @@ from calibrate.frames import channel_values
 from calibrate.options import CalibrationOptions
 from calibrate.polarization import PolarizationCheck, check_polarization
 from calibrate.profiles import (PAPER_C_DEG, BinnedSamples, FalloffFit, ThetaProfile, adopt_per_channel, coarsen,
-                                correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta,
+                                correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta, pole_fill_line,
                                 profile_model_terms)
 from calibrate.rawio import CENTRED_VARIANCE, RawFrame
 from calibrate.silhouette import SphereFit
@@ -520,6 +520,9 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
     lo, hi = idx[0], idx[-1]
     # interior holes are filled too; the measured range is the span of measured bins
     filled, err = fill_theta(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
+    line = pole_fill_line(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
+    if line is not None:                               # the gap at the lit pole: a line in cos(theta)
+        filled[:lo], err[:lo] = line
     modelled = measured & ~(min_phi <= opts.near_normal_deg)
     terms = profile_model_terms(b, filled, measured, falloff=falloff, alternatives=list(alternatives),
                                 phi_max_deg=opts.phi_max_deg, min_count=opts.min_count,

@@ -121,3 +121,28 @@ def test_pole_fill_alternative_vanishes_on_a_line_in_cos_theta_and_measures_a_fl
     got = pole_fill_alternative(th, flat, measured)
     np.testing.assert_allclose(got[~measured, 0], (p - flat)[~measured, 0], atol=1e-12)
     assert np.all(got[measured] == 0)
+
+
+def test_pole_fill_line_recovers_a_line_in_cos_theta_and_carries_the_bins_stderr():
+    """Known truth P = 1 + cos(theta) measured from 30 deg on: the gap at the lit pole is filled by the line in
+    cos(theta) through the 10 nearest measured bins, exactly (1e-12); with noise of 1 % on those bins, the
+    stated stderr of each filled bin matches the spread of 4000 noisy fills within 5 %. No gap, or fewer
+    than 10 measured bins: no line (the spline's fill stays)."""
+    from calibrate.profiles import POLE_FIT_BINS, pole_fill_line
+
+    th = np.arange(0.5, 180.0, 1.0)
+    p = (1.0 + np.cos(np.radians(th)))[:, None]
+    se = np.full_like(p, 0.01)
+    measured = th > 30.0
+    vals, err = pole_fill_line(th, p, se, measured)
+    lo = int(np.argmax(measured))
+    assert vals.shape == (lo, 1)
+    np.testing.assert_allclose(vals, p[:lo], atol=1e-12)
+    rng = np.random.default_rng(3)
+    fills = np.array([pole_fill_line(th, p + rng.normal(size=p.shape) * se, se, measured)[0][:, 0]
+                      for _ in range(4000)])
+    np.testing.assert_allclose(fills.std(axis=0), err[:, 0], rtol=0.05)
+    assert pole_fill_line(th, p, se, np.ones_like(measured)) is None
+    few = np.zeros_like(measured)
+    few[40:40 + POLE_FIT_BINS - 1] = True
+    assert pole_fill_line(th, p, se, few) is None
