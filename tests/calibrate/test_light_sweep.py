@@ -2,8 +2,9 @@
 
 Figures measured when this test was written (640 px, radii 50, 30, 15 mm; relative RMS per row
 wherever the truth is at least 5 % of the row's maximum, one global scale):
-sweep of 5 angles 0.1-0.4 %; single angle (light at 90 deg) 2.4-2.9 %; the paper's fixed
-Gaussian (c = 93.32 deg) on the single-angle data 7.7-7.9 %.
+sweep of 5 angles 0.1-0.3 %; single angle (light at 90 deg) 0.7-0.9 % (2.4-2.9 % while the lit pole's
+gap was filled by the mirrored spline rather than the line in cos(theta)); the paper's fixed Gaussian
+(c = 93.32 deg) on the single-angle data 7.3-9.1 % (7.7-7.9 % then).
 """
 from __future__ import annotations
 
