@@ -658,19 +658,14 @@ def pole_fill_line(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray
 def pole_fill_alternative(theta_deg: np.ndarray, corrected: np.ndarray, measured: np.ndarray, *,
                           nfit: int = POLE_FIT_BINS) -> np.ndarray:
     """|another fill - the fill| in the unmeasured gap at the lit pole (theta below the first measured bin),
-    (T, C): the line in cos(theta) through the ``nfit`` measured bins nearest the pole (a slab's and a
-    large sphere's exitance near the pole follows the light let in, about linear in cos theta) against
-    the mirrored spline's zero slope at theta = 0. Zero elsewhere and where fewer than ``nfit`` bins were measured."""
+    (T, C): the line in cos(theta) through the ``nfit`` measured bins nearest the pole
+    (:func:`pole_fill_line`) against ``corrected``'s fill there. Zero elsewhere and where fewer than
+    ``nfit`` bins were measured (calibrate fills the gap with that line, so for its profiles this is 0;
+    :func:`profile_model_terms` then takes the splines as the alternatives)."""
     out = np.zeros_like(corrected, dtype=np.float64)
-    idx = np.nonzero(measured)[0]
-    if idx.size < nfit or idx[0] == 0:
-        return out
-    lo, sel = idx[0], idx[:nfit]
-    ct = np.cos(np.radians(theta_deg))
-    a = np.stack([np.ones(sel.size), ct[sel]], axis=1)
-    coef, *_ = np.linalg.lstsq(a, corrected[sel], rcond=None)          # (2, C)
-    alt = coef[0][None, :] + ct[:lo, None] * coef[1][None, :]
-    out[:lo] = np.abs(alt - corrected[:lo])
+    line = pole_fill_line(theta_deg, corrected, np.zeros_like(corrected), measured, nfit=nfit)
+    if line is not None:
+        out[:line[0].shape[0]] = np.abs(line[0] - corrected[:line[0].shape[0]])
     return out
 
 
