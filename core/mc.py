@@ -63,6 +63,7 @@ of collisions per photon (about sigma_s / sigma_a at most; g 0.8 costs 2.5 x the
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 from dataclasses import dataclass
@@ -576,6 +577,7 @@ def simulate_slab(*, albedo: float, g: float, eta: float, optical_thickness: flo
 
 #: relative smoothing strengths across theta that :func:`smooth_inner` chooses among (by generalised cross-validation)
 THETA_SMOOTH_LAMBDAS = tuple(10.0 ** np.arange(-2.0, 2.51, 0.5))
+_SMOOTHED: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}      # smooth_inner's results by input
 
 
 def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta: float, *,
@@ -618,7 +620,14 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
     a_fit = smooth_basis(uu.ravel(), pp.ravel(), n_cos=n_cos, n_poly=n_poly, psi_bin_width=pe[1] - pe[0])
     a_eval = smooth_basis(uu.ravel(), pp.ravel(), n_cos=n_cos, n_poly=n_poly)
     if across_theta:
-        return _smooth_across_theta(inner, inner_se, phi0 / t0, a_fit, a_eval, n_cos, n_poly)
+        # the same table is smoothed again by every session (and test) that renders it: keep the last results
+        key = hashlib.sha1(b"".join(np.ascontiguousarray(x, dtype=np.float64).tobytes()
+                                    for x in (inner, inner_se, phi0, [eta, n_cos, n_poly]))).hexdigest()
+        if key not in _SMOOTHED:
+            if len(_SMOOTHED) >= 256:
+                _SMOOTHED.pop(next(iter(_SMOOTHED)))
+            _SMOOTHED[key] = _smooth_across_theta(inner, inner_se, phi0 / t0, a_fit, a_eval, n_cos, n_poly)
+        return tuple(x.copy() for x in _SMOOTHED[key])        # type: ignore[return-value]
     smooth = np.empty_like(inner, dtype=np.float64)
     chi2 = np.full(nt, np.nan)
     coefs = np.zeros((nt, a_fit.shape[1]))
