@@ -553,9 +553,9 @@ def view_trend_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefe
     Each row's estimate is noisy and passes near 0 wherever the pooled slope changes sign, while the
     model's failure it estimates changes smoothly along theta: the term of a row is the RMS of the
     estimates over the same rows its slope pooled (those with an estimate); ``pooled=False``: each
-    row's own estimate. Per row alone, Monte Carlo sessions
-    with one light saw 88.0-89.6 % of the strong LUT cells within 2 sigma; so 90.0-92.4 %, at a median
-    sigma 4-6 % larger (bench/bench_mc_accuracy.py; docs/METHOD.md, "Uncertainty").
+    row's own estimate. On Monte Carlo sessions with one light this alone took the strong LUT cells within
+    2 sigma from 88.0-89.6 % to 90.0-92.4 %, at a median sigma 4-6 % larger (bench/bench_mc_accuracy.py;
+    docs/METHOD.md, "Uncertainty", for the figures with the other terms).
     """
     w, v, ok, y = _correction_weights(b, falloff, phi_max_deg=phi_max_deg, prefer_normal_deg=prefer_normal_deg)
     n = np.where(ok, b.count, 0).astype(np.float64)
