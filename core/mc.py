@@ -578,16 +578,26 @@ def simulate_slab(*, albedo: float, g: float, eta: float, optical_thickness: flo
 #: relative smoothing strengths across theta that :func:`smooth_inner` chooses among (by generalised cross-validation)
 THETA_SMOOTH_LAMBDAS = tuple(10.0 ** np.arange(-2.0, 2.51, 0.5))
 _SMOOTHED: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}      # smooth_inner's results by input
+#: smooth_inner's weighting of the cells within a theta bin
+SMOOTH_WEIGHTS = ("pooled", "cell")
 
 
 def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta: float, *,
-                 n_cos: int = 3, n_poly: int = 4, across_theta: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 n_cos: int = 3, n_poly: int = 4, across_theta: bool = True,
+                 weights: str = "pooled") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A smooth L / T table on the bin centres, fitted to the noisy bins, pinned to the truth row at phi = 0.
 
     ``across_theta`` (default): the form below with its coefficients smooth across theta and regular
     at the poles (:func:`_smooth_across_theta`); ``False``: each theta bin fitted on its own, as below.
 
-    Per theta bin, weighted least squares (weights 1 / SE^2) of
+    ``weights`` (:data:`SMOOTH_WEIGHTS`): ``"pooled"`` (default), every cell of a theta bin weighted
+    alike, by the RMS of the bin's standard errors; ``"cell"``, each cell by its own standard error,
+    as the tables were smoothed before. A tally's standard error grows with its value, so a cell that
+    fluctuated low claims a larger weight: against an independent run of 10 x the photons the
+    cell-weighted fit read 1-2 % low in mid-theta and 4-17 % low in the 3 bins at each pole (~60 %
+    noise a cell there), the pooled one within 0-3 % (tests/acquire/test_mc_tables.py).
+
+    Per theta bin, weighted least squares (weights 1 / SE^2, the SE per ``weights``) of
 
         L / T (u, psi) = sum_{m < n_cos} cos(m psi) u^(m/2) sum_{n < n_poly} c_mn u^n,
 
@@ -611,6 +621,8 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
     chi2 : (n_theta,) reduced chi-square (NaN where a theta bin has no data)
     coef : (n_theta, n_cos * n_poly - 1) the c_mn but c_00, in :func:`smooth_basis`'s order
     """
+    if weights not in SMOOTH_WEIGHTS:
+        raise ValueError(f"weights: expected one of {', '.join(SMOOTH_WEIGHTS)}, got {weights!r}")
     nt, nu, npsi = inner.shape
     t0 = 1.0 - ((eta - 1.0) / (eta + 1.0)) ** 2
     u = (np.arange(nu) + 0.5) / nu
@@ -622,11 +634,12 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
     if across_theta:
         # the same table is smoothed again by every session (and test) that renders it: keep the last results
         key = hashlib.sha1(b"".join(np.ascontiguousarray(x, dtype=np.float64).tobytes()
-                                    for x in (inner, inner_se, phi0, [eta, n_cos, n_poly]))).hexdigest()
+                                    for x in (inner, inner_se, phi0, [eta, n_cos, n_poly]))).hexdigest() + weights
         if key not in _SMOOTHED:
             if len(_SMOOTHED) >= 256:
                 _SMOOTHED.pop(next(iter(_SMOOTHED)))
-            _SMOOTHED[key] = _smooth_across_theta(inner, inner_se, phi0 / t0, a_fit, a_eval, n_cos, n_poly)
+            _SMOOTHED[key] = _smooth_across_theta(inner, inner_se, phi0 / t0, a_fit, a_eval, n_cos, n_poly,
+                                                  weights=weights)
         return tuple(x.copy() for x in _SMOOTHED[key])        # type: ignore[return-value]
     smooth = np.empty_like(inner, dtype=np.float64)
     chi2 = np.full(nt, np.nan)
@@ -639,8 +652,7 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
         if pos.size < a_fit.shape[1] + 1:
             smooth[i] = base
             continue
-        s_eff = np.maximum(s, 0.5 * np.median(pos))         # empty cells: weight of a typical cell
-        w = 1.0 / s_eff
+        w = _cell_weights(s, pos, weights)
         coef, *_ = np.linalg.lstsq(a_fit * w[:, None], (y - base) * w, rcond=None)
         coefs[i] = coef
         smooth[i] = (base + a_eval @ coef).reshape(nu, npsi)
@@ -649,7 +661,14 @@ def smooth_inner(inner: np.ndarray, inner_se: np.ndarray, phi0: np.ndarray, eta:
     return smooth, chi2, coefs
 
 
-def _smooth_across_theta(inner, inner_se, base, a_fit, a_eval, n_cos, n_poly):
+def _cell_weights(s: np.ndarray, pos: np.ndarray, weights: str) -> np.ndarray:
+    """The least-squares weights (1 / SE) of one theta bin's cells (``s`` their SEs, ``pos`` the positive ones)."""
+    if weights == "pooled":
+        return np.full(s.shape, 1.0 / math.sqrt(float(np.mean(pos ** 2))))
+    return 1.0 / np.maximum(s, 0.5 * np.median(pos))             # empty cells: weight of a typical cell
+
+
+def _smooth_across_theta(inner, inner_se, base, a_fit, a_eval, n_cos, n_poly, *, weights: str = "pooled"):
     """:func:`smooth_inner`'s form fitted to every theta bin at once, its coefficients smooth in theta.
 
     Each bin's 300k-photon cells carry ~11 % noise (the first and last bins, of tiny solid angle,
@@ -661,7 +680,7 @@ def _smooth_across_theta(inner, inner_se, base, a_fit, a_eval, n_cos, n_poly):
     lambda' sum (e_{i+1} - 2 e_i + e_{i-1})^2 per coefficient, lambda' = lambda tr(M) / tr(P), lambda
     among THETA_SMOOTH_LAMBDAS by generalised cross-validation (the data choose how smooth). Bins
     without data are filled by the penalty from their neighbours. chi2 per bin: its weighted residual
-    over its cells less its share of the fit's effective parameters.
+    over its cells less its share of the fit's effective parameters. ``weights`` as :func:`smooth_inner`'s.
     """
     from scipy.linalg import solveh_banded
 
@@ -681,7 +700,7 @@ def _smooth_across_theta(inner, inner_se, base, a_fit, a_eval, n_cos, n_poly):
         pos = s[s > 0]
         if pos.size < k + 1 or not base[i] > 0:
             continue
-        w = 1.0 / np.maximum(s, 0.5 * np.median(pos))      # empty cells: weight of a typical cell
+        w = _cell_weights(s, pos, weights)
         aw = a_fit * scale[i][None, :] * w[:, None]
         r = (y - base[i]) * w
         blocks[i], rhs[i], rr0[i], cells[i] = aw.T @ aw, aw.T @ r, r @ r, y.size

@@ -45,10 +45,15 @@ from acquire.sim.mctable import (FORMAT, TabulatedRadiance, has_radius, load_rad
 DEFAULT_PHOTONS = 50_000
 MIN_PHOTONS = 1_000
 MAX_PHOTONS = 100_000_000
-#: how the noisy bins become a smooth field (simulation.json ``mc_smoothing``): "theta", the fit's
-#: coefficients smooth across theta and regular at the poles (core.mc.smooth_inner's default); "bin",
-#: each theta bin on its own, what a session simulated before the key existed was rendered with
-SMOOTHINGS = ("theta", "bin")
+#: how the noisy bins become a smooth field (simulation.json ``mc_smoothing``): "theta-pooled", the fit's
+#: coefficients smooth across theta and regular at the poles, the cells of a theta bin weighted alike
+#: (core.mc.smooth_inner's default); "theta", the same with each cell weighted by its own standard
+#: error, which reads low (1-2 % in mid-theta, 4-17 % at the poles), kept for the sessions that recorded
+#: it; "bin", each theta bin on its own (cell weights), what a session simulated before the key existed
+#: was rendered with
+SMOOTHINGS = ("theta-pooled", "theta", "bin")
+#: smoothing -> (across_theta, weights) of core.mc.smooth_inner
+SMOOTHING_ARGS = {"theta-pooled": (True, "pooled"), "theta": (True, "cell"), "bin": (False, "cell")}
 CACHE_FOLDER = "mc_tables"            # SESSION/mc_tables/<medium>.npz
 BINS = {"n_theta": 45, "n_u": 12, "n_psi": 8}      # those of the committed tables (tools/make_mc_tables.py)
 SEED_RULE = "sha256('<medium>/<radius mm>/<channel 0-2>'), first 8 bytes little-endian, through numpy's SeedSequence"
@@ -133,7 +138,7 @@ class TableSource:
 
     def __init__(self, medium: str, *, tables_dir: str | Path | None = None, cache_dir: str | Path | None = None,
                  photons: int = DEFAULT_PHOTONS, say: Callable[[str], None] | None = None,
-                 where: str = "simulation.json", smoothing: str = "theta"):
+                 where: str = "simulation.json", smoothing: str = "theta-pooled"):
         if medium not in MEDIA:
             raise UserError(where, f"mc_medium {medium!r} is not in acquire.sim.media",
                             hint=did_you_mean(medium, MEDIA) or f"one of {', '.join(sorted(MEDIA))}")
@@ -144,7 +149,7 @@ class TableSource:
         if smoothing not in SMOOTHINGS:
             raise UserError(where, f"mc_smoothing: expected one of {', '.join(SMOOTHINGS)}, got {smoothing!r}")
         self.spec = MEDIA[medium]
-        self.across_theta = smoothing == "theta"
+        self.across_theta, self.weights = SMOOTHING_ARGS[smoothing]
         self.tables_dir = tables_dir
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.photons = int(photons)
@@ -189,14 +194,18 @@ class TableSource:
         header, arrays = self._committed_tables()
         if has_radius(arrays, radius_mm):
             COUNTS["committed"] += 1
-            return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), across_theta=self.across_theta)
+            return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), across_theta=self.across_theta,
+                                        weights=self.weights)
         if self.photons == 0:                    # never make one: the committed tables' own error
-            return load_radiance(self.spec.name, radius_mm, self.tables_dir, across_theta=self.across_theta)
+            return load_radiance(self.spec.name, radius_mm, self.tables_dir, across_theta=self.across_theta,
+                                 weights=self.weights)
         cached = self._cache_arrays()
         if has_radius(cached, radius_mm):
             COUNTS["cached"] += 1
-            return radiance_from_arrays(cached, radius_mm, self.spec.eta, across_theta=self.across_theta)
-        return radiance_from_arrays(self._make(radius_mm), radius_mm, self.spec.eta, across_theta=self.across_theta)
+            return radiance_from_arrays(cached, radius_mm, self.spec.eta, across_theta=self.across_theta,
+                                        weights=self.weights)
+        return radiance_from_arrays(self._make(radius_mm), radius_mm, self.spec.eta, across_theta=self.across_theta,
+                                    weights=self.weights)
 
     def _make(self, radius_mm: float) -> dict[str, np.ndarray]:
         from core import mc

@@ -148,7 +148,7 @@ class TabulatedRadiance:
 
 
 def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = None, *,
-                  smooth: bool = True, across_theta: bool = True) -> TabulatedRadiance:
+                  smooth: bool = True, across_theta: bool = True, weights: str = "pooled") -> TabulatedRadiance:
     """The tabulated model of one sphere; a one-line UserError naming the script when it is missing.
 
     ``smooth`` (default): the bins' L / T replaced by :func:`core.mc.smooth_inner`'s fit,
@@ -156,7 +156,8 @@ def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = Non
     the fit about a third of that, and a camera along the normal then sees the truth row exactly).
     ``across_theta`` (default): the fit's coefficients smooth across theta and regular at the poles
     (against a 3M-photon run of the same sphere, 30-70 % less error than bin by bin); False: bin by
-    bin, as sessions simulated before ``mc_smoothing`` existed were rendered.
+    bin, as sessions simulated before ``mc_smoothing`` existed were rendered. ``weights``: of the cells
+    within a theta bin (core.mc.smooth_inner's: "pooled", or "cell" as the tables were first smoothed).
     ``smooth=False``: the raw bins.
     """
     path = table_path(medium, folder)
@@ -165,7 +166,8 @@ def load_radiance(medium: str, radius_mm: float, folder: str | Path | None = Non
         have = ", ".join(f"{r:g}" for r in sorted(header.get("radii_mm", [])))
         raise UserError(str(path), f"no Monte Carlo table for a {radius_mm:g} mm sphere (have {have} mm)",
                         hint=f"run: python {SCRIPT} --medium {medium} --radii {radius_mm:g}")
-    return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), smooth=smooth, across_theta=across_theta)
+    return radiance_from_arrays(arrays, radius_mm, float(header["eta"]), smooth=smooth, across_theta=across_theta,
+                                weights=weights)
 
 
 def run_arrays(key: str, channel: int, tab) -> dict[str, np.ndarray]:
@@ -210,7 +212,7 @@ def has_radius(arrays: dict[str, np.ndarray], radius_mm: float) -> bool:
 
 
 def radiance_from_arrays(arrays: dict[str, np.ndarray], radius_mm: float, eta: float, *,
-                         smooth: bool = True, across_theta: bool = True) -> TabulatedRadiance:
+                         smooth: bool = True, across_theta: bool = True, weights: str = "pooled") -> TabulatedRadiance:
     """The :class:`TabulatedRadiance` of one radius of a table file's arrays (see :func:`load_radiance`)."""
     key = radius_key(radius_mm)
     phi0 = np.stack([arrays[f"{key}_c{c}_phi0"].astype(np.float64) for c in range(3)])
@@ -219,7 +221,7 @@ def radiance_from_arrays(arrays: dict[str, np.ndarray], radius_mm: float, eta: f
     if smooth:
         from core.mc import smooth_inner
         fits = [smooth_inner(arrays[f"{key}_c{c}_inner"], arrays[f"{key}_c{c}_inner_se"], phi0[c], eta,
-                             across_theta=across_theta) for c in range(3)]
+                             across_theta=across_theta, weights=weights) for c in range(3)]
         inner = np.stack([f[0] for f in fits])
         coef = np.stack([f[2] for f in fits])
     return TabulatedRadiance(inner=inner, phi0=phi0, eta=eta, radius_mm=float(radius_mm), coef=coef)

@@ -56,7 +56,7 @@ SENSOR_PRESETS = {
 _LATER_SENSOR_KEYS = {"masked_px": (0, 0), "linearization": None}
 _LATER_KEYS = {"flat_radiance": 0.1}
 #: written only on Monte Carlo physics (a dipole world's file stays as it was)
-_MC_KEYS = {"mc_photons": DEFAULT_PHOTONS, "mc_smoothing": "theta"}
+_MC_KEYS = {"mc_photons": DEFAULT_PHOTONS, "mc_smoothing": "theta-pooled"}
 
 #: what ``acquire run --rig sim`` simulates in a new session (no simulation.json, no shot recorded):
 #: Monte Carlo light transport in the wax. The dataclass's own default stays the dipole, which every
@@ -126,7 +126,7 @@ class SimConfig:
     mc_medium: str = "wax"               # physics "mc": a medium of acquire.sim.media (its own eta and g)
     mc_tables_dir: str | None = None     # physics "mc": folder of <medium>.npz (default acquire/sim/mc_tables)
     mc_photons: int = DEFAULT_PHOTONS    # physics "mc": photons per channel of a radius made on demand (0: never)
-    mc_smoothing: str = "theta"          # physics "mc": acquire.sim.mccache.SMOOTHINGS ("bin" for older sessions)
+    mc_smoothing: str = "theta-pooled"   # physics "mc": acquire.sim.mccache.SMOOTHINGS ("bin" for older sessions)
     # conditions of a real rig (acquire/sim/render.py), all off by default
     defocus_px: float = 0.0              # thin-lens defocus: circle of confusion's diameter = edge width, px
     background_level: float = 0.0        # radiance behind the sphere (a grey cloth, a visible turntable)

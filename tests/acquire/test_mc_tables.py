@@ -166,8 +166,10 @@ def test_smoothing_across_theta_is_closer_to_an_independent_run_of_ten_times_the
     """Truth: the same spheres traced again with 3M photons a channel and another seed
     (tests/data/mc_hi/, made by ``tools/make_mc_tables.py --medium M --radii R --photons 3000000 --seed 777``;
     3.5 % noise a cell). Error of the committed 300k-photon table's smooth field against its bins, net of
-    their noise (relative RMS where the truth row is >= 5 % of its maximum). Measured: bin by bin 5.3-13.4 %,
-    across theta 1.5-10.7 %, 0.28-0.80 x (mean 0.63): asserted below 0.9 x in every channel, mean below 0.75."""
+    their noise (relative RMS where the truth row is >= 5 % of its maximum), both fits with pooled weights.
+    Measured: bin by bin 4.3-8.5 %, across theta 0-2.9 %, 0-0.34 x (mean 0.21; with cell weights, as the
+    tables were first smoothed, 5.3-13.4 % and 1.5-10.7 %, mean 0.65 x): asserted across theta below 4 %,
+    below 0.5 x in every channel, mean below 0.35."""
     hi_header, hi = read_tables(HI_PHOTONS / f"{medium_name}.npz")
     header, arrays = read_tables(mctable.table_path(medium_name))
     assert hi_header["medium"] == header["medium"] and hi_header["bins"] == header["bins"]
@@ -184,26 +186,56 @@ def test_smoothing_across_theta_is_closer_to_an_independent_run_of_ten_times_the
                 return math.sqrt(max(np.mean(d ** 2) - np.mean(ref_se[sel] ** 2), 0.0) / np.mean(ref[sel] ** 2))
             bin_err = err(mc.smooth_inner(inner, se, p0, header["eta"], across_theta=False)[0])
             across_err = err(mc.smooth_inner(inner, se, p0, header["eta"])[0])
+            assert across_err < 0.04, (r, c, across_err)
             ratios.append(across_err / bin_err)
-    assert max(ratios) < 0.9 and np.mean(ratios) < 0.75, ratios
+    assert max(ratios) < 0.5 and np.mean(ratios) < 0.35, ratios
+
+
+@pytest.mark.parametrize("medium_name", ["skin1", "wax"])
+def test_pooled_weights_do_not_read_low_where_a_cell_weighted_fit_does(medium_name):
+    """Truth: the 3M-photon runs of tests/data/mc_hi (above). A tally's standard error grows with its value,
+    so weighting each cell by its own SE favours the cells that fluctuated low. Bias of the smooth field
+    (sum(model - truth) / sum(truth)) in the 3 theta bins at the lit pole (~60 % noise a cell) and in bins 5-29;
+    measured with cell weights -1.9 to -16.6 % at the pole and -0.7 to -2.3 % mid-theta, with pooled weights
+    -3.0 to +2.3 % and -0.2 to +0.7 %: asserted |pole| < 4 % and |mid| < 1 % pooled, and the cell-weighted
+    mid-theta bias below -0.5 % in every case (the defect the pooling removes)."""
+    hi_header, hi = read_tables(HI_PHOTONS / f"{medium_name}.npz")
+    header, arrays = read_tables(mctable.table_path(medium_name))
+    for r in hi_header["radii_mm"]:
+        key = mctable.radius_key(r)
+        for c in range(3):
+            inner, se, p0 = (arrays[f"{key}_c{c}_{k}"] for k in ("inner", "inner_se", "phi0"))
+            ref = hi[f"{key}_c{c}_inner"].astype(float)
+            bias = {}
+            for w in ("pooled", "cell"):
+                m = mc.smooth_inner(inner, se, p0, header["eta"], weights=w)[0]
+                bias[w] = [float(np.sum((m - ref)[rows]) / np.sum(ref[rows])) for rows in (slice(0, 3), slice(5, 30))]
+            assert abs(bias["pooled"][0]) < 0.04 and abs(bias["pooled"][1]) < 0.01, (r, c, bias)
+            assert bias["cell"][1] < -0.005, (r, c, bias)
 
 
 def test_sessions_simulated_before_the_smoothing_key_keep_their_rendering(tmp_path):
     """A Monte Carlo session whose simulation.json has no ``mc_smoothing`` renders bin by bin, as it was
-    made; a new one records "theta"; anything else is a one-line error naming the key."""
+    made; one that recorded "theta" (cell weights) keeps it; a new one records "theta-pooled"; anything
+    else is a one-line error naming the key."""
     assert SimConfig.from_json({"physics": "mc"}).mc_smoothing == "bin"
     assert SimConfig.from_json({"physics": "mc", "mc_smoothing": "theta"}).mc_smoothing == "theta"
-    assert SimConfig(physics="mc").mc_smoothing == "theta"
+    assert SimConfig(physics="mc").mc_smoothing == "theta-pooled"
     from acquire.sim.rig import sim_json
-    assert sim_json(SimConfig(physics="mc"))["mc_smoothing"] == "theta"
+    assert sim_json(SimConfig(physics="mc"))["mc_smoothing"] == "theta-pooled"
     assert "mc_smoothing" not in sim_json(SimConfig())              # a dipole world's file stays as it was
     from acquire.sim.mccache import TableSource
-    with pytest.raises(UserError, match=r"simulation.json: mc_smoothing: expected one of theta, bin, got 'spline'"):
+    with pytest.raises(UserError, match=r"simulation.json: mc_smoothing: expected one of theta-pooled, theta, bin, "
+                                        r"got 'spline'"):
         TableSource("wax", smoothing="spline")
     a = TableSource("wax", photons=0).radiance(25)
     b = TableSource("wax", photons=0, smoothing="bin").radiance(25)
-    assert not np.allclose(a.coef, b.coef)
+    c = TableSource("wax", photons=0, smoothing="theta").radiance(25)
+    assert not np.allclose(a.coef, b.coef) and not np.allclose(a.coef, c.coef)
+    np.testing.assert_allclose(c.coef, mctable.load_radiance("wax", 25, weights="cell").coef)
     np.testing.assert_allclose(a.phi0, b.phi0)                        # the truth row is the table's either way
+    with pytest.raises(ValueError, match="weights: expected one of pooled, cell"):
+        mctable.load_radiance("wax", 25, weights="poisson")
 
 
 def test_missing_tables_name_the_script(tiny_tables):
