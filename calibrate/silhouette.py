@@ -688,12 +688,13 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
 #: grazing exit). The whole outline shares it: it moves the apparent size, so the distance
 #: (``depth_per_px``); the jackknife cannot see it and the alternatives span only part of it. Set on the
 #: dipole sample session and Monte Carlo wax at 640 px (one light and a 5-angle sweep, 24 spheres): the
-#: RMS of the outline's radial residual (depth error / ``depth_per_px``, 0.058 px) less the jackknife's
-#: depth part (0.033 px) in quadrature, as ``bench/bench_geometry.py --coverage`` prints it. Set again when
-#: the simulator's limb became closer to a 10x-photon run (mc_smoothing "theta"; 0.041 px on the
-#: bin-by-bin field). Checked on other media, seeds and sizes (docs/METHOD.md, "How well the sphere's
-#: centre is known")
-LIMB_EDGE_PX = 0.048
+#: RMS of the outline's radial residual (depth error / ``depth_per_px``, 0.044 px) less the jackknife's
+#: depth part (0.029 px) in quadrature, as ``bench/bench_geometry.py --coverage`` prints it. Set again each
+#: time the simulator's limb came closer to physics: 0.041 px on the bin-by-bin field, 0.048 px on the field
+#: smoothed across theta with cell weights (mc_smoothing "theta", which read 4-17 % low at the poles), 0.033
+#: px on the pooled one ("theta-pooled"). Checked on other media, seeds and sizes (docs/METHOD.md, "How well
+#: the sphere's centre is known": 96 % of 93 held-out depth errors within 2 sigma)
+LIMB_EDGE_PX = 0.033
 #: a soft edge's limb term grows as its moment window (``_edge_window_px``) over the sharp one's, to this
 #: power: the wider window takes in more of the limb's ramp, which is where the model and the medium
 #: differ. Set on the dipole sessions with 4 px of defocus, with and without a cup (6 spheres: 0.13 px
