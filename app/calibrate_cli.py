@@ -72,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--material-model", choices=("mc", "dipole"), default="mc",
                    help="the material fit's forward model: mc (default; the Monte Carlo surrogate, every scattering "
                         "order) or dipole (the diffusion dipole + single scattering, as before)")
+    p.add_argument("--pole-fill", choices=("material", "line"), default="material",
+                   help="the lit pole one light never sees near the normal: material (default; the mean of the "
+                        "fitted medium's row and the line in cos(theta), where that medium explains every row) "
+                        "or line (the line alone)")
     p.add_argument("--phi-max", type=float, default=80.0, metavar="DEG",
                    help="ignore pixels seen more obliquely than this (default 80)")
     p.add_argument("--half-float", action="store_true", help="write the EXR as HALF instead of FLOAT")
@@ -136,7 +140,7 @@ def _run(args) -> int:
                               per_channel_falloff=args.per_channel_falloff,
                               accept_metadata_mismatch=args.accept_metadata_mismatch,
                               accept_changed_files=args.accept_changed_files,
-                              accept_nonfinite_pixels=args.accept_nonfinite_pixels)
+                              accept_nonfinite_pixels=args.accept_nonfinite_pixels, pole_fill=args.pole_fill)
     if args.check_only:
         session, checks = check_session(args.session, opts)
         for w in checks.warnings:

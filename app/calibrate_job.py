@@ -35,7 +35,7 @@ def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
         p = s.profile
         rows.append(ProfileRow(kappa_per_mm=1.0 / s.spec.radius_mm, theta_deg=p.theta_deg, values=p.corrected,
                                stderr=p.stderr, measured=p.measured, theta_measured_deg=s.theta_measured_deg,
-                               modelled=p.modelled, model_stderr=p.model_stderr))
+                               modelled=p.modelled, model_stderr=p.model_stderr, material=p.material))
     for t in getattr(result, "tiles", ()):       # a flat tile: the kappa = 0 row, measured (the builder's anchor)
         p = t.profile
         rows.insert(0, ProfileRow(kappa_per_mm=0.0, theta_deg=p.theta_deg, values=p.corrected, stderr=p.stderr,
@@ -161,6 +161,9 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
     built = build_lut(rows, width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, method=method,
                       gray=result.options.channels != "rgb", view_falloff=vf, anchor_eta=anchor_eta_from(vf),
                       source={"session": result.session.name, "material": result.session.material})
+    pole = getattr(result, "pole_fill", None)
+    if pole and pole.get("note"):                 # how the lit pole one light did not see was filled
+        built.report["notes"].append(pole["note"])
     if getattr(result, "tiles", None):
         built.report["notes"].append(f"kappa = 0: measured on tile {', '.join(t.id for t in result.tiles)} "
                                      "(the flat limit is not derived from the spheres)")

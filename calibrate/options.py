@@ -4,6 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 CHANNELS = ("gray", "luminance", "rgb")
+#: calibrate.steps.POLE_FILLS (here so that the options need nothing above them)
+POLE_FILLS = ("material", "line")
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,9 @@ class CalibrationOptions:
     per_channel_falloff : with channels "rgb", correct each channel with its own fit of the view model
         where the channels differ by more than 3 standard errors (the per-channel fits are reported
         either way; see calibrate.profiles.adopt_per_channel for why this is off by default).
+    pole_fill : how the lit pole's gap (one light never sees it near the normal) is filled: "material"
+        (the fitted medium's row, where it explains every row; else the line) or "line" (the line in
+        cos(theta) always); see calibrate.steps.POLE_FILLS.
     """
     channels: str = "gray"
     view_model: str = "auto"
@@ -53,12 +58,15 @@ class CalibrationOptions:
     accept_metadata_mismatch: bool = False
     accept_changed_files: bool = False
     accept_nonfinite_pixels: bool = False
+    pole_fill: str = "material"
 
     def __post_init__(self):
         if not (isinstance(self.pixel_stride, int) and 0 <= self.pixel_stride <= 16):
             raise ValueError(f"pixel_stride: expected an integer 0..16, got {self.pixel_stride!r}")
         if not (isinstance(self.workers, int) and self.workers >= 0):
             raise ValueError(f"workers: expected an integer >= 0, got {self.workers!r}")
+        if self.pole_fill not in POLE_FILLS:
+            raise ValueError(f"pole_fill: expected one of {', '.join(POLE_FILLS)}, got {self.pole_fill!r}")
         if self.channels not in CHANNELS:
             raise ValueError(f"channels: expected one of {', '.join(CHANNELS)}, got {self.channels!r}")
         if self.view_model not in ("auto", "gaussian", "fresnel", "fresnel-tilt", "paper"):

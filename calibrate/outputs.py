@@ -103,11 +103,21 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None, m
     }
     if getattr(result, "tiles", None):
         out["tiles"] = [tile_summary(t) for t in result.tiles]
+    if getattr(result, "pole_fill", None):           # how the lit pole's gap was filled (calibrate --pole-fill)
+        out["pole_fill"] = dict(result.pole_fill)
     if lut_report:
         out["lut"] = lut_report
     if material:                        # calibrate --material: the fitted medium (calibrate.material)
         out["material"] = material
     return out
+
+
+def _state(p, i: int) -> str:
+    """profiles.csv's ``state`` of bin ``i``: measured, filled (a spline or the line), or material (the fitted
+    medium's fill of the lit pole)."""
+    if p.measured[i]:
+        return "measured"
+    return "material" if p.material is not None and p.material[i] else "filled"
 
 
 def profiles_csv(result: CalibrationResult) -> str:
@@ -125,8 +135,7 @@ def profiles_csv(result: CalibrationResult) -> str:
                 raw = p.raw[i, c]
                 w.writerow([s.spec.id, f"{s.spec.radius_mm:g}", f"{th:.2f}",
                             "" if not np.isfinite(raw) else f"{raw:.6g}", f"{p.corrected[i, c]:.6g}",
-                            f"{p.stderr[i, c]:.4g}", int(p.count[i]), "measured" if p.measured[i] else "filled",
-                            name, "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
+                            f"{p.stderr[i, c]:.4g}", int(p.count[i]), _state(p, i), name, "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
                             int(bool(p.modelled[i])), f"{model[i, c]:.4g}"])
     for t in getattr(result, "tiles", ()):        # the kappa = 0 rows: radius "inf" (flat)
         p = t.profile

@@ -29,7 +29,7 @@ from calibrate.results import CalibrationResult, SphereResult
 from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette, rough_outline
 from calibrate.steps import (MIN_STRIDED_PIXELS, PolarizationInputs, auto_stride, build_profile, centred_stderr,
                              check_clipped, check_leak, check_shot, check_sphere_polarization, check_view_model,
-                             choose_view_model, consensus_fits, quad_window, sample_sphere, silhouette_frames,
+                             choose_view_model, consensus_fits, material_pole_fills, quad_window, sample_sphere, silhouette_frames,
                              sphere_box, to_full_plane)
 from calibrate.tile import calibrate_tiles
 from calibrate.warnings import QaWarning, as_warning, merge_warnings, unique
@@ -348,11 +348,12 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
 
 
 def with_profile(sphere: SphereResult, falloff: dict, options: CalibrationOptions,
-                 alternatives: list[dict] = ()) -> SphereResult:
-    """``sphere`` with its profile under the view model ``falloff`` (``calibrate.steps.build_profile``),
-    its warnings after the sampling's."""
+                 alternatives: list[dict] = (), pole_fill=None) -> SphereResult:
+    """``sphere`` with its profile under the view model ``falloff`` (``calibrate.steps.build_profile``,
+    ``pole_fill`` its lit pole's gap from the fitted medium), its warnings after the sampling's."""
     p = build_profile(binned=sphere.binned, binned_tilt=sphere.binned_tilt, group_binned=sphere.group_binned,
-                      falloff=falloff, alternatives=alternatives, options=options, sphere=sphere.spec.id)
+                      falloff=falloff, alternatives=alternatives, options=options, sphere=sphere.spec.id,
+                      pole_fill=pole_fill)
     return replace(sphere, profile=p.profile, theta_measured_deg=p.theta_measured_deg,
                    spread_rel=p.spread_rel if sphere.group_binned else sphere.spread_rel,
                    warnings=sphere.warnings + p.warnings)
@@ -475,7 +476,19 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
                            leak_limit=options.leak_limit, lens_only=session.light_polarizer == "none",
                            where=str(session.path))
     warnings += check_view_model(choice)
-    spheres = [with_profile(s, falloff.params, options, list(choice.alternatives)) for s in spheres]
+    sampled = spheres
+    spheres = [with_profile(s, falloff.params, options, list(choice.alternatives)) for s in sampled]
+    pole = None
+    if any(s.profile.measured.any() and not s.profile.measured[0] for s in spheres):
+        pole = {"fill": "line", "spheres": [], "note": "lit pole filled by the line in cos(theta) (--pole-fill line)"}
+        if options.pole_fill == "material":
+            progress("lit pole: fitting the medium to the measured rows")
+            pf = material_pole_fills(spheres, falloff.params)
+            if pf.fills:
+                spheres = [with_profile(s, falloff.params, options, list(choice.alternatives),
+                                        pole_fill=pf.fills.get(s.spec.id)) for s in sampled]
+            pole = {"fill": "material" if pf.fills else "line", "spheres": sorted(pf.fills),
+                    "note": pf.note or "lit pole filled by the line in cos(theta)"}
     for s in spheres:
         warnings += s.warnings
     progress(f"view falloff: {choice.chosen} model{', per channel' if 'per_channel' in falloff.params else ''}, "
@@ -487,4 +500,4 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
         warnings += found
     return CalibrationResult(session=session, options=options, spheres=tuple(spheres), falloff=falloff,
                              falloff_alternatives=choice.fits, camera=cam, warnings=tuple(warnings),
-                             tiles=tuple(tiles))
+                             tiles=tuple(tiles), pole_fill=pole)

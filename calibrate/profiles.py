@@ -487,6 +487,8 @@ class ThetaProfile:
     modelled : ndarray (T,) bool
         Measured, but only far from the normal (min_phi_deg above the near-normal limit): the
         phi = 0 value there rests on the view model.
+    material : ndarray (T,) bool, optional
+        Filled from the fitted medium (the lit pole's gap with one light: calibrate.steps.material_pole_fills).
     """
     theta_deg: np.ndarray
     raw: np.ndarray
@@ -498,6 +500,7 @@ class ThetaProfile:
     modelled: np.ndarray | None = None
     #: model uncertainty terms, name -> (T, C) standard uncertainty (see :func:`profile_model_terms`)
     model_terms: dict | None = None
+    material: np.ndarray | None = None
 
     @property
     def model_stderr(self) -> np.ndarray | None:
@@ -509,8 +512,23 @@ class ThetaProfile:
 
 #: ``view_trend``: theta rows pooled on each side of a row for the within-row trend of log(y / V) in phi^2
 TREND_POOL_BINS = 2
-#: ``fill_pole``: measured bins nearest the lit pole to which the line in cos(theta) is fitted
-POLE_FIT_BINS = 10
+#: ``fill_pole``: measured bins nearest the lit pole to which the line in cos(theta) (and the fitted medium's
+#: row, calibrate.steps.material_pole_fills) is fitted: 1.5 times the gap's bins, at least POLE_FIT_MIN_BINS
+#: and at most POLE_FIT_BINS (:func:`pole_fit_bins`), so an extrapolation rests on a base as wide as the
+#: distance it reaches. The nearest bins are seen most obliquely, where the view model errs most: with one
+#: light (gaps of 18-28 bins) through 10 bins the line read the gap up to 6.4 % RMS off the truth, through 30
+#: at most 2.6 % (bench/bench_pole_fill.py); with a sweep (gaps of 0-2 bins) 30 bins read a 2-bin gap 6 % low.
+POLE_FIT_BINS = 30
+POLE_FIT_MIN_BINS = 10
+
+
+def pole_fit_bins(gap_bins: int) -> int:
+    """How many measured bins the lit pole's fill of a gap of ``gap_bins`` bins is fitted to (POLE_FIT_BINS).
+
+    >>> pole_fit_bins(2), pole_fit_bins(12), pole_fit_bins(24)
+    (10, 18, 30)
+    """
+    return int(min(max(round(1.5 * gap_bins), POLE_FIT_MIN_BINS), POLE_FIT_BINS))
 #: ``view_back``: the prior on the view's first-order anisotropy where it leans towards the light (tilt > 0,
 #: the part of the sphere lit through the medium): relative uncertainty BACK_TILT_PRIOR sin(phi) tilt. The P1
 #: radiance (fluence + 3 F.omega) is non-negative only for 3 |F| <= fluence, so the anisotropy lies in [0, 1];
@@ -633,10 +651,11 @@ def view_back_rel(b: BinnedSamples, falloff: dict, *, phi_max_deg: float, prefer
 
 
 def pole_fill_line(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray, measured: np.ndarray, *,
-                   nfit: int = POLE_FIT_BINS) -> tuple[np.ndarray, np.ndarray] | None:
+                   nfit: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """The fill of the gap at the lit pole (theta below the first measured bin): the line in cos(theta)
-    through the ``nfit`` measured bins nearest the pole, (values, stderr) of the gap's bins (lo, C), clamped
-    at zero; None where there is no gap or fewer than ``nfit`` bins were measured.
+    through the ``nfit`` measured bins nearest the pole (default :func:`pole_fit_bins` of the gap), (values,
+    stderr) of the gap's bins (lo, C), clamped at zero; None where there is no gap or fewer than ``nfit`` bins
+    were measured.
 
     Near the pole the exitance follows the light let in, about linear in cos(theta) (even about the pole,
     as a smooth function on the sphere must be: 1 - cos(theta) ~ theta^2 / 2). On Monte Carlo wax, g 0.8
@@ -645,7 +664,10 @@ def pole_fill_line(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray
     (mean 8 %), this line 0.2-10 % low (mean 4 %; docs/METHOD.md). The stderr is the bins' own, carried
     through the line's least squares."""
     idx = np.nonzero(measured)[0]
-    if idx.size < nfit or idx[0] == 0:
+    if idx.size == 0 or idx[0] == 0:
+        return None
+    nfit = pole_fit_bins(int(idx[0])) if nfit is None else nfit
+    if idx.size < nfit:
         return None
     lo, sel = idx[0], idx[:nfit]
     ct = np.cos(np.radians(theta_deg))
@@ -656,7 +678,7 @@ def pole_fill_line(theta_deg: np.ndarray, values: np.ndarray, stderr: np.ndarray
 
 
 def pole_fill_alternative(theta_deg: np.ndarray, corrected: np.ndarray, measured: np.ndarray, *,
-                          nfit: int = POLE_FIT_BINS) -> np.ndarray:
+                          nfit: int | None = None) -> np.ndarray:
     """|another fill - the fill| in the unmeasured gap at the lit pole (theta below the first measured bin),
     (T, C): the line in cos(theta) through the ``nfit`` measured bins nearest the pole
     (:func:`pole_fill_line`) against ``corrected``'s fill there. Zero elsewhere and where fewer than

@@ -395,7 +395,7 @@ def _profiles_grid_figure(result, built):
     handles = [Line2D([], [], color=col, lw=0.8, alpha=0.45, label=f"raw (mean over φ; bins ≥ {min_count} px)"),
                Line2D([], [], color=col, lw=1.2, label="corrected to φ = 0"),
                Patch(color=col, alpha=0.3, label="± 1 standard error"),
-               Line2D([], [], color=col, lw=1.0, ls=(0, (2, 1.5)), label="filled ends (spline)"),
+               Line2D([], [], color=col, lw=1.0, ls=(0, (2, 1.5)), label="filled ends (not measured)"),
                Line2D([], [], color="#b35806", ls="", marker="|", ms=5, label="bin filled inside the span"),
                Patch(color="0.9", label="not measured"),
                Line2D([], [], color="0.45", lw=0.7, ls=":", label="β and 180° − β")]
@@ -647,7 +647,8 @@ BUDGET_COLOURS = {"pixel": "#4c72b0", "view_model_and_fill": "#dd8452", "flat_li
                   "interpolation": "#55a868"}
 #: Mask classes as ``lut.build.uncertainty_budget`` names them (its ``by_mask`` keys) -> (code, words)
 BUDGET_CLASSES = {"measured": (0, "measured"), "view_model": (3, "seen only obliquely (on the view model)"),
-                  "filled": (1, "filled"), "extrapolated": (2, "extrapolated")}
+                  "filled": (1, "filled"), "material": (4, "from the fitted material"),
+                  "extrapolated": (2, "extrapolated")}
 #: lut.build.uncertainty_budget's strong cells: value >= this times the row's maximum
 STRONG_FRACTION = 0.05
 #: bench/bench_mc_accuracy.py (Monte Carlo wax, forward-scattering wax and skin1, 640 px): the share of strong

@@ -54,6 +54,9 @@ class CalibrationResult:
     warnings: tuple = ()                               # calibrate.warnings.QaWarning
     waived_checks: tuple[dict, ...] = ()               # shot checks an option accepted (integrity)
     tiles: tuple = ()                                  # calibrate.tile.TileResult: the measured kappa = 0 rows
+    # how the lit pole's gap was filled (calibrate.steps.material_pole_fills): {"fill": "material" | "line",
+    # "spheres": ids filled from the medium, "note": one sentence}; empty where no sphere had a gap
+    pole_fill: dict | None = None
 
     @property
     def channel_names(self) -> tuple[str, ...]:

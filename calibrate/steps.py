@@ -22,14 +22,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from core.errors import UserError
+from core.falloff import fresnel_eta
 from core.optics import PinholeCamera, conic_to_ellipse, intersect_sphere, sphere_conic
 from calibrate import qa
 from calibrate.frames import channel_values
-from calibrate.options import CalibrationOptions
+from calibrate.material import fit_material
+from calibrate.options import POLE_FILLS as OPTION_POLE_FILLS, CalibrationOptions
 from calibrate.polarization import PolarizationCheck, check_polarization
 from calibrate.profiles import (PAPER_C_DEG, BinnedSamples, FalloffFit, ThetaProfile, adopt_per_channel, coarsen,
                                 correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta, pole_fill_line,
-                                profile_model_terms)
+                                pole_fit_bins, profile_model_terms)
 from calibrate.rawio import CENTRED_VARIANCE, RawFrame
 from calibrate.silhouette import SphereFit
 from calibrate.warnings import QaWarning, as_warning
@@ -497,12 +499,15 @@ class SphereProfile:
 
 
 def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff: dict, options: CalibrationOptions,
-                  sphere: str, alternatives: Sequence[dict] = (), group_binned: Sequence[BinnedSamples] = ()
-                  ) -> SphereProfile:
+                  sphere: str, alternatives: Sequence[dict] = (), group_binned: Sequence[BinnedSamples] = (),
+                  pole_fill: tuple[np.ndarray, np.ndarray] | None = None) -> SphereProfile:
     """A sphere's binned samples and the view model (``falloff``: its parameters) -> its profile.
 
     ``alternatives``: the other usable view models' parameters (the profile's ``view_model`` term);
-    ``group_binned``: the samples of each turntable angle, for the spread between them.
+    ``group_binned``: the samples of each turntable angle, for the spread between them; ``pole_fill``:
+    (values, stderr) of the lit pole's gap (the bins below the first measured one, (lo, C)) from the
+    fitted medium (:func:`material_pole_fills`), in place of the line in cos(theta); its bins are
+    marked ``material``.
     """
     opts = options
     b = binned_tilt
@@ -521,14 +526,18 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
     # interior holes are filled too; the measured range is the span of measured bins
     filled, err = fill_theta(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
     line = pole_fill_line(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
-    if line is not None:                               # the gap at the lit pole: a line in cos(theta)
+    material = None
+    if pole_fill is not None and lo > 0 and np.shape(pole_fill[0])[0] == lo:
+        filled[:lo], err[:lo] = pole_fill               # the gap at the lit pole: the fitted medium's row
+        material = np.arange(theta.size) < lo
+    elif line is not None:                             # the gap at the lit pole: a line in cos(theta)
         filled[:lo], err[:lo] = line
     modelled = measured & ~(min_phi <= opts.near_normal_deg)
     terms = profile_model_terms(b, filled, measured, falloff=falloff, alternatives=list(alternatives),
                                 phi_max_deg=opts.phi_max_deg, min_count=opts.min_count,
                                 prefer_normal_deg=opts.prefer_normal_deg)
     profile = ThetaProfile(theta_deg=theta, raw=raw, corrected=filled, stderr=err, count=count, measured=measured,
-                           min_phi_deg=min_phi, modelled=modelled, model_terms=terms)
+                           min_phi_deg=min_phi, modelled=modelled, model_terms=terms, material=material)
     theta_measured = (float(b.theta_edges_deg[lo]), float(b.theta_edges_deg[hi + 1]))
     warnings: list[QaWarning] = []
     for c in range(filled.shape[1]):                   # the first channel that is thin somewhere says so
@@ -552,3 +561,96 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
             spread = float(np.sqrt(np.mean(profs[:, both].std(axis=0) ** 2)) / np.sqrt(np.mean(mean ** 2)))
     return SphereProfile(profile=profile, theta_measured_deg=theta_measured, spread_rel=spread,
                          warnings=tuple(warnings))
+
+
+#: How the lit pole's gap (theta below the first measured bin: one light at 90 deg never sees it near the
+#: normal) is filled (``calibrate --pole-fill``): "material", the fitted medium's row (calibrate.material, the
+#: Monte Carlo surrogate) scaled to the measured bins nearest the gap, where that medium explains every row;
+#: "line", the line in cos(theta) through those bins (calibrate.profiles.pole_fill_line) everywhere.
+POLE_FILLS = OPTION_POLE_FILLS
+#: the material fit's warnings that say the medium does not explain the rows: the line fills the gap then. Not
+#: its chi^2: that measures the disagreement against the rows' stated errors, and rows known to 0.5 % (the Monte
+#: Carlo truth rows themselves: skin1's chi^2 11) exceed it by the surrogate's own percent-level error
+_POLE_FILL_REFUSED = ("material_row_residual", "material_outside_model")
+
+
+@dataclass(frozen=True)
+class _Row:
+    """A profile as calibrate.material.fit_material reads it (lut.build.ProfileRow's fields it uses)."""
+    kappa_per_mm: float
+    theta_deg: np.ndarray
+    values: np.ndarray
+    stderr: np.ndarray
+    measured: np.ndarray
+    model_stderr: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class PoleFills:
+    """What :func:`material_pole_fills` found: sphere id -> (values, stderr) of its lit pole's gap from the
+    fitted medium (empty where the line fills it), the fit (None where there was none), and one sentence
+    saying which fill was used and why."""
+    fills: dict
+    fit: object | None
+    note: str
+
+
+def material_pole_fills(spheres: Sequence, falloff: dict, *, nfit: int | None = None) -> PoleFills:
+    """The lit pole's gap of every sphere that has one, from the medium fitted to all spheres' measured bins
+    and from the line through the bins nearest the pole: the two routes' mean.
+
+    ``spheres``: duck-typed (``spec.id``, ``spec.radius_mm``, ``profile`` a :class:`ThetaProfile`); ``nfit``:
+    the bins fitted (default calibrate.profiles.pole_fit_bins of each gap). The medium
+    is fitted with the Monte Carlo forward model (``calibrate.material.fit_material``, forward "mc", eta the
+    surrogate's nearest to the Fresnel view fit's where there is one) to the measured bins of every sphere; its
+    row at the sphere's radius, times the one scale per channel that matches it to the ``nfit`` measured bins
+    nearest the pole (weights 1 / (stderr^2 + model_stderr^2)), has its shape from the physics and its level
+    from the photographs; the line in cos(theta) through the same bins (calibrate.profiles.pole_fill_line) is
+    the photographs' own extrapolation. Their errors are largely independent, so the gap is their mean (stderr:
+    each one's, carried through); the profile's ``fill`` term (calibrate.profiles.profile_model_terms) then
+    holds half their difference and the splines' disagreement. On 9 Monte Carlo sessions with one light (wax,
+    g 0.8 wax, skin1; 640 and 1920 px; 42 spheres, 24 of bench/bench_mc_accuracy.py and 18 held out) the gap
+    read at worst 3.8 % RMS off the truth by the line alone (6.4 % through 10 bins, the fill before), 3.2 % by
+    the medium alone, 2.0 % by their mean (bench/bench_pole_fill.py; docs/METHOD.md). Where the fit fails or the medium does not explain the rows (a row over
+    calibrate.material.ROW_RESIDUAL_LIMIT, a medium off the surrogate's grid: the dipole
+    sample session's 15 mm row, 6.8 %) the line alone fills every gap, and the note says why.
+    """
+    def bins(p):
+        return pole_fit_bins(int(np.argmax(p.measured))) if nfit is None else nfit
+
+    gaps = [s for s in spheres if s.profile.measured.any() and not s.profile.measured[0]
+            and int(s.profile.measured.sum()) >= bins(s.profile)]
+    if not gaps:
+        return PoleFills({}, None, "")
+    rows = [_Row(1.0 / s.spec.radius_mm, s.profile.theta_deg, s.profile.corrected, s.profile.stderr,
+                 s.profile.measured, s.profile.model_stderr) for s in spheres]
+    try:
+        fit = fit_material(rows, eta=fresnel_eta(falloff), forward="mc", draws=0)
+    except ValueError as exc:
+        return PoleFills({}, None, f"lit pole filled by the line in cos(theta): the material fit failed ({exc})")
+    refused = [w for w in fit.warnings if w.code in _POLE_FILL_REFUSED]
+    if refused or not fit.inside_model:
+        why = refused[0].message if refused else "the medium lies outside the surrogate's grid"
+        return PoleFills({}, fit, f"lit pole filled by the line in cos(theta), not from the fitted medium: {why}")
+    fills = {}
+    for s in gaps:
+        p = s.profile
+        idx = np.nonzero(p.measured)[0]
+        lo, sel = int(idx[0]), idx[:bins(p)]
+        pred = np.asarray(fit.predict(s.spec.radius_mm, p.theta_deg), dtype=np.float64)         # (T, C)
+        se = np.asarray(p.stderr, dtype=np.float64)
+        if p.model_stderr is not None:
+            se = np.hypot(se, p.model_stderr)
+        w = 1.0 / np.maximum(se[sel], 1e-300) ** 2
+        den = np.sum(w * pred[sel] ** 2, axis=0)
+        if not np.all(np.isfinite(pred)) or np.any(den <= 0):
+            continue
+        k = np.sum(w * pred[sel] * p.corrected[sel], axis=0) / den
+        k_se = np.sqrt(np.sum((w * pred[sel]) ** 2 * se[sel] ** 2, axis=0)) / den
+        line, line_se = pole_fill_line(p.theta_deg, p.corrected, p.stderr, p.measured, nfit=bins(p))
+        fills[s.spec.id] = (np.maximum(0.5 * (k * pred[:lo] + line), 0.0),
+                            0.5 * np.hypot(np.abs(pred[:lo]) * k_se, line_se))
+    note = (f"lit pole of {len(fills)} sphere(s) filled by the mean of the fitted medium's row ({fit.model}; "
+            f"every row within {100 * max(r.rel_rms for r in fit.rows):.1f} % RMS of it) and the line in "
+            "cos(theta)") if fills else ""
+    return PoleFills(fills, fit, note)

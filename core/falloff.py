@@ -400,3 +400,18 @@ def describe_falloff(mapping) -> str:
     'eta=1.414; per channel R eta=1.441, G eta=1.375, B eta=1.291'
     """
     return from_mapping(mapping, "view_falloff").describe()
+
+
+def fresnel_eta(view_falloff) -> float | None:
+    """The refractive index a fitted view model carries (the Fresnel models; per channel, the shared fit's),
+    or None. ``view_falloff``: a mapping, a :class:`Falloff` or None.
+
+    >>> fresnel_eta({"model": "fresnel-tilt", "eta": 1.3, "b2": 0.1, "b4": 0.0}), fresnel_eta({"model": "none"})
+    (1.3, None)
+    """
+    if not view_falloff:
+        return None
+    f = view_falloff if isinstance(view_falloff, Falloff) else from_mapping(view_falloff, "view_falloff")
+    if isinstance(f, PerChannelFalloff):
+        f = f.shared
+    return float(f.eta) if isinstance(f, FresnelFalloff) else None

@@ -28,11 +28,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.falloff import FresnelFalloff, PerChannelFalloff, from_mapping
+from core.falloff import FresnelFalloff, fresnel_eta
 from core.splines import METHODS, canonical_method, interpolate, interpolation_weights
 from lut.io import Lut
 
 MASK_MEASURED, MASK_FILLED, MASK_EXTRAPOLATED, MASK_VIEW_MODEL = 0, 1, 2, 3
+#: cells from the fitted medium (lut_mask.png gray 192): the rows above the spheres (lut.extend) and the lit
+#: pole's fill (calibrate.steps.material_pole_fills)
+MASK_MATERIAL = 4
 #: Across curvature, the default spline: monotone PCHIP. Measured against the simulator's truth
 #: (bench/bench_lut.py, 48 truth rows) it errs least (0.15 8-bit steps; knot-aware Catmull-Rom
 #: 0.27, paper-literal 0.81) and never dips below zero in the uneven gap between the flat anchor
@@ -51,7 +54,8 @@ class ProfileRow:
     theta_deg (T,) ascending in [0, 180]; values and stderr (T, C) with C = 1 (gray) or 3
     (R, G, B); measured (T,) bool; ``theta_measured_deg`` the measured span (degrees);
     ``modelled`` (T,) bool, optional: bins seen only obliquely, whose phi = 0 value rests on the
-    view model (the LUT mask marks the cells they feed).
+    view model (the LUT mask marks the cells they feed); ``material`` (T,) bool, optional: bins filled from
+    the fitted medium (the lit pole's gap, calibrate.steps.material_pole_fills; the mask's MASK_MATERIAL).
     """
     kappa_per_mm: float
     theta_deg: np.ndarray
@@ -61,6 +65,7 @@ class ProfileRow:
     theta_measured_deg: tuple[float, float]
     modelled: np.ndarray | None = None      # (T,) measured only far from the normal: rests on the view model
     model_stderr: np.ndarray | None = None  # (T, C) model uncertainty (view model, theta fill), shared by all rows
+    material: np.ndarray | None = None      # (T,) filled from the fitted medium
 
 
 @dataclass(frozen=True)
@@ -176,7 +181,7 @@ def _to_gray(r: ProfileRow) -> ProfileRow:
     model = None if r.model_stderr is None else np.asarray(r.model_stderr).mean(axis=1, keepdims=True)
     return ProfileRow(r.kappa_per_mm, r.theta_deg, r.values.mean(axis=1, keepdims=True),
                       np.sqrt((np.asarray(r.stderr) ** 2).sum(axis=1, keepdims=True)) / 3.0,
-                      r.measured, r.theta_measured_deg, r.modelled, model)
+                      r.measured, r.theta_measured_deg, r.modelled, model, r.material)
 
 
 def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[str]]:
@@ -203,7 +208,9 @@ def _merge_duplicates(rows: list[ProfileRow]) -> tuple[list[ProfileRow], list[st
         modelled = np.all(mods, axis=0) if mods else None          # near-normal in any sphere is enough
         models = [g.model_stderr for g in group if g.model_stderr is not None]
         model = (w * np.stack(models)).sum(axis=0) / w.sum(axis=0) if len(models) == len(group) else None
-        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span, modelled, model))
+        mats = [g.material for g in group if g.material is not None]
+        material = (np.any(mats, axis=0) & ~meas) if mats else None
+        out.append(ProfileRow(group[0].kappa_per_mm, theta, mean, se, meas, span, modelled, model, material))
         notes.append(f"{len(group)} spheres share kappa {k:.4f}/mm: averaged into one row")
     return out, notes
 
@@ -386,14 +393,8 @@ def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: 
 
 
 def anchor_eta_from(view_falloff) -> float | None:
-    """The refractive index a fitted view model carries (the Fresnel models; per channel, the shared
-    fit's), for the flat anchor. ``view_falloff``: a mapping, a :class:`core.falloff.Falloff` or None."""
-    if not view_falloff:
-        return None
-    f = from_mapping(view_falloff, "view_falloff")
-    if isinstance(f, PerChannelFalloff):
-        f = f.shared
-    return float(f.eta) if isinstance(f, FresnelFalloff) else None
+    """The refractive index a fitted view model carries, for the flat anchor (:func:`core.falloff.fresnel_eta`)."""
+    return fresnel_eta(view_falloff)
 
 
 def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kappa_min_per_mm: float = 0.0,
@@ -487,6 +488,15 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     for j in range(height):
         on_model = kmod[seg[j]] | kmod[min(seg[j] + 1, len(kmod) - 1)]
         mask[j, (mask[j] == MASK_MEASURED) & on_model] = MASK_VIEW_MODEL
+    # filled cells fed by a bin the fitted medium filled (the lit pole's gap) come from the material
+    kmat = [np.zeros(width, bool)] if not f.flat_measured else []
+    for r in f.rows:
+        kmat.append(np.zeros(width, bool) if r.material is None
+                    else np.interp(theta_out, r.theta_deg, np.asarray(r.material, dtype=np.float64)) > 0.5)
+    if any(k.any() for k in kmat):
+        for j in range(height):
+            from_material = kmat[seg[j]] | kmat[min(seg[j] + 1, len(kmat) - 1)]
+            mask[j, (mask[j] == MASK_FILLED) & from_material] = MASK_MATERIAL
     extrapolated = k_rows > k_top + 1e-12
     mask[extrapolated] = MASK_EXTRAPOLATED
     scale = 1.0 / f.amplitude
@@ -521,13 +531,14 @@ def uncertainty_budget(values: np.ndarray, terms: dict[str, np.ndarray], mask: n
 
     A cell is strong where its value is at least ``strong`` times its row's maximum (the cells whose
     relative error means something). Per term and in total: the median and the 90th percentile of
-    sigma / value, overall and per mask class (measured, filled, extrapolated, on the view model).
+    sigma / value, overall and per mask class (measured, filled, extrapolated, on the view model, from the
+    fitted material).
     """
     v = values.mean(axis=2)
     rowmax = np.maximum(v.max(axis=1, keepdims=True), 1e-300)
     sel = v >= strong * rowmax
     names = {MASK_MEASURED: "measured", MASK_FILLED: "filled", MASK_EXTRAPOLATED: "extrapolated",
-             MASK_VIEW_MODEL: "view_model"}
+             MASK_VIEW_MODEL: "view_model", MASK_MATERIAL: "material"}
     total = np.sqrt(sum(t ** 2 for t in terms.values()))
 
     def stats(t, where):

@@ -157,6 +157,7 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
     radius: dict[str, float] = {}
     states: dict[str, dict[float, bool]] = {}
     modelled: dict[str, set[float]] = {}
+    material: dict[str, set[float]] = {}
     with open(path, newline="", encoding="utf-8") as fh:
         reader = csv.DictReader(fh)
         header = reader.fieldnames or []
@@ -190,8 +191,9 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
             if se < 0:
                 raise UserError(where, f"line {line}: column 'stderr': expected >= 0, got {se:g}")
             state = row["state"]
-            if state not in ("measured", "filled"):
-                raise UserError(where, f"line {line}: column 'state': expected measured or filled, got {state!r}")
+            if state not in ("measured", "filled", "material"):
+                raise UserError(where, f"line {line}: column 'state': expected measured, filled or material, "
+                                f"got {state!r}")
             ch = (row.get("channel") or "gray").strip()
             if ch not in ("gray", "R", "G", "B"):
                 raise UserError(where, f"line {line}: column 'channel': expected gray, R, G or B, got {ch!r}")
@@ -201,6 +203,8 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
                 raise UserError(where, f"line {line}: column 'model_stderr': expected >= 0, got {model:g}")
             data.setdefault((sid, ch), []).append((theta, value, se, model))
             states.setdefault(sid, {})[theta] = states.get(sid, {}).get(theta, False) or state == "measured"
+            if state == "material":
+                material.setdefault(sid, set()).add(theta)
             if (row.get("on_view_model") or "").strip() == "1":          # optional column (newer calibrations)
                 modelled.setdefault(sid, set()).add(theta)
     absent = [sid for sid in spans if sid not in radius]
@@ -237,10 +241,11 @@ def read_profiles_csv(path: Path, summary: dict, *, channels: str | None = None)
         model_stderr = np.stack([c[:, 3] for c in cols], axis=1)
         measured = np.array([states[sid][t] for t in theta_ref])
         on_model = np.array([t in modelled.get(sid, ()) for t in theta_ref])
+        from_material = np.array([t in material.get(sid, ()) for t in theta_ref]) & ~measured
         lo, hi = (float(v) for v in s["theta_measured_deg"])
         rows.append(ProfileRow(kappa_per_mm=1.0 / radius[sid], theta_deg=theta_ref, values=values, stderr=stderr,
                                measured=measured, theta_measured_deg=(lo, hi), modelled=on_model,
-                               model_stderr=model_stderr))
+                               model_stderr=model_stderr, material=from_material if from_material.any() else None))
     rows.sort(key=lambda r: r.kappa_per_mm)
     return rows, channels
 

@@ -24,11 +24,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from lut.build import MASK_EXTRAPOLATED, BuiltLut, uncertainty_budget
+from lut.build import MASK_EXTRAPOLATED, MASK_MATERIAL, BuiltLut, uncertainty_budget
 from lut.io import Lut
 
-#: lut_mask.png's state for cells that come from the fitted material (gray level 192).
-MASK_MATERIAL = 4
 #: The anchored extension's relative RMS error against Monte Carlo truth (the material fitted in mode
 #: "curvature"), as (kappa - kappa_top per mm, relative error): 1.2 x the worst channel of the worst
 #: medium (wax, wax_forward, skin1) measured at that step by bench/bench_material.py -- 6.3 % (20 -> 15

@@ -146,7 +146,9 @@ def test_medium_profile_through_the_pipeline_gives_the_simulated_mediums(chromat
     the fitted medium lies within 5 % of the simulated medium's d (measured 1.5-3.2 % low), A within 0.015
     (measured 0.009-0.011 high). Its stated standard error is the fit's noise alone and does not cover the
     fit's own mfp bias (docs/METHOD.md): the error is bounded as found, within 6 stated sigma (measured 1.1-4.6).
-    The LUT's curve fit is 2-3 times the medium's d (measured 5.5 / 2.8 / 1.6 mm)."""
+    The LUT's curve fit is 1.6-2.7 times the medium's d (measured 5.1 / 2.4 / 0.99 mm; 5.5 / 2.8 / 1.6 mm when the
+    lit pole's line was fitted to 10 bins instead of calibrate.profiles.pole_fit_bins: that curve fit leans on
+    the lit pole, the medium's d does not)."""
     from app.calibrate_job import build_products
     from core.engine_profiles import engine_profile
     from core.radiance import Medium
@@ -160,5 +162,5 @@ def test_medium_profile_through_the_pipeline_gives_the_simulated_mediums(chromat
         assert abs(d["value"] / t.d_mm[k] - 1.0) < 0.05, ch
         assert abs(d["value"] - t.d_mm[k]) < 6 * d["stderr"], ch
         assert abs(ep["medium"]["surface_albedo"][ch]["value"] - t.surface_albedo[k]) < 0.015, ch
-        assert 1.8 < ep["lut_fit"]["d_mm"][ch] / d["value"] < 3.5, ch
+        assert 1.4 < ep["lut_fit"]["d_mm"][ch] / d["value"] < 3.5, ch
     assert t.d_mm[0] > t.d_mm[1] > t.d_mm[2] and ep["medium"]["hdrp"]["scattering_color"][0] == 1.0

@@ -2,9 +2,11 @@
 
 Figures measured when this test was written (640 px, radii 50, 30, 15 mm; relative RMS per row
 wherever the truth is at least 5 % of the row's maximum, one global scale):
-sweep of 5 angles 0.1-0.3 %; single angle (light at 90 deg) 0.7-0.9 % (2.4-2.9 % while the lit pole's
-gap was filled by the mirrored spline rather than the line in cos(theta)); the paper's fixed Gaussian
-(c = 93.32 deg) on the single-angle data 7.3-9.1 % (7.7-7.9 % then).
+sweep of 5 angles 0.1-0.3 %; single angle (light at 90 deg) 0.55-0.66 % (the lit pole's gap filled by
+the line in cos(theta) through calibrate.profiles.pole_fit_bins: this dipole world's rows are not one Monte
+Carlo medium's, so the medium's row is not used; 0.7-0.9 % through 10 bins, 2.4-2.9 % by the mirrored
+spline); the paper's fixed Gaussian (c = 93.32 deg) on the single-angle data 7.9-8.9 % (7.3-9.1 %, 7.7-7.9 %
+then).
 """
 from __future__ import annotations
 

@@ -1,11 +1,13 @@
-"""calibrate against physics it does not assume: sessions rendered from the committed Monte Carlo wax
-tables (core/mc.py, checked against adding-doubling in tests/acquire/test_mc.py).
+"""calibrate against physics it does not assume: sessions rendered from the committed Monte Carlo
+tables (core/mc.py, checked against adding-doubling in tests/acquire/test_mc.py) of the wax, the g = 0.8
+wax and skin1, 640 px, the 8 radii 15-50 mm, as bench/bench_mc_accuracy.py makes them.
 
-The full figures, every medium and both rigs, are bench/bench_mc_accuracy.py's; these tests hold the
-parts this version fixed against that truth, at the figures measured (issue 13): the flat limit from
-the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma covers the error
-on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The issue's targets that are not
-reached yet (rows within 4 % / 1.5 %) are not asserted as if they were.
+These tests hold issue 13's accuracy targets where they are reached (one light: worst row <= 4 %,
+interpolated rows <= 5 %, flat-limit rows <= 3 % on every medium; a 5-angle sweep: worst row <= 1.5 %),
+the flat limit from the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma
+covers the error on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The sweep's
+interpolated and flat-limit rows that miss the 2 % (bench_mc_accuracy prints them) are not asserted as if
+they did not.
 """
 from __future__ import annotations
 
@@ -25,8 +27,8 @@ from app.calibrate_job import build_products, profile_rows
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 
 
-def _mc_session(folder, radii, light_angles=None, medium="wax"):
-    s = plan_session(folder, radii_mm=radii, darks=1, light_angles_deg=light_angles)
+def _mc_session(folder, radii, light_angles=None, medium="wax", exposures_s=(0.25,)):
+    s = plan_session(folder, radii_mm=radii, darks=1, light_angles_deg=light_angles, exposures_s=exposures_s)
     write_session(s)
     s = read_session(folder)
     rig = make_sim_rig(s, SimConfig(width_px=640, seed=2031, physics="mc", mc_medium=medium))
@@ -48,10 +50,28 @@ def _truth_lut(truth):
     return lut_function(rows)
 
 
+SWEEP_DEG = (30.0, 60.0, 90.0, 120.0, 150.0)
+_CALIBRATED: dict = {}
+
+
 @pytest.fixture(scope="module")
-def single(tmp_path_factory):
-    folder, truth = _mc_session(tmp_path_factory.mktemp("mcwax") / "single", RADII_MM)
-    return truth, calibrate_session(folder)
+def calibrated(tmp_path_factory):
+    """(medium, "single" | "sweep") -> (truth, calibration result), each session made and calibrated once
+    (skin1's sweep at 0.25 + 1 s, as bench_mc_accuracy: at 0.25 s alone its 150-deg crescents are dark)."""
+    def get(medium, setup):
+        if (medium, setup) not in _CALIBRATED:
+            folder = tmp_path_factory.mktemp(f"mc_{medium}_{setup}") / "s"
+            exposures = (0.25, 1.0) if (medium, setup) == ("skin1", "sweep") else (0.25,)
+            folder, truth = _mc_session(folder, RADII_MM, light_angles=SWEEP_DEG if setup == "sweep" else None,
+                                        medium=medium, exposures_s=exposures)
+            _CALIBRATED[(medium, setup)] = (truth, calibrate_session(folder))
+        return _CALIBRATED[(medium, setup)]
+    return get
+
+
+@pytest.fixture(scope="module")
+def single(calibrated):
+    return calibrated("wax", "single")
 
 
 def _global_scale(truth, result):
@@ -141,24 +161,104 @@ def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
     assert median < 0.06, median
 
 
-@pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.08)])
-def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(tmp_path, medium, floor, median_max):
+@pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.09)])
+def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(calibrated, medium, floor, median_max):
     """The same settings on the two other media with tables, one light at 90 deg (bench/bench_mc_accuracy.py):
-    forward-scattering wax (g = 0.8) 93.2 % within 2 sigma at a median sigma of 4.7 % (held: 90 %, 7 %),
-    skin1 93.0 % at 7.1 % (held: 90 %, 8 %); without the two changes of the test above 88.0 % and 89.6 %.
-    About 4 s each."""
-    folder, truth = _mc_session(tmp_path / medium, RADII_MM, medium=medium)
-    total, _, median = _coverage(truth, build_products(calibrate_session(folder)).built)
+    forward-scattering wax (g = 0.8) 96.5 % within 2 sigma at a median sigma of 5.2 % (held: 90 %, 7 %),
+    skin1 96.6 % at 7.7 % (held: 90 %, 9 %; the lit pole's fill from the fitted medium carries the line's
+    disagreement, 7.0 % with the line alone); before a filled bin carried its measured neighbours' view terms
+    and the row trend was pooled, 88.0 % and 89.6 %. About 4 s each."""
+    truth, result = calibrated(medium, "single")
+    total, _, median = _coverage(truth, build_products(result).built)
     assert total >= floor and median < median_max, (total, median)
 
 
-def test_a_light_sweep_shares_one_outline_per_pose(tmp_path):
+def _accuracy(truth, result) -> tuple[float, dict]:
+    """(worst measured row, {18, 27, 60, 500 mm: the LUT's row}) relative RMS where the truth is >= 5 % of the
+    row's maximum, after the one global scale of the measured rows: bench/bench_mc_accuracy.py's figures."""
+    from acquire.sim.truth import row_errors
+    from lut.build import anchor_eta_from
+
+    tt = np.asarray(truth["theta_deg"])
+    k = _global_scale(truth, result)
+    f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(dict(result.falloff.params)))
+    amp = float(np.ravel(f.amplitude)[0])
+    extra = {row["radius_mm"]: _rel_rms(f.raw(tt, [1.0 / row["radius_mm"]])[0, :, 0] * amp * k,
+                                        np.asarray(row["profile_phi0"]["gray"])) for row in truth["rows"]
+             if row["radius_mm"] in (18.0, 27.0, 60.0, 500.0)}
+    return max(row_errors(truth, result, region="significant").values()), extra
+
+
+@pytest.mark.parametrize("medium", ["wax", "wax_forward", "skin1"])
+def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium):
+    """Issue 13's targets with one light at 90 deg, the same settings for every medium: worst measured row
+    <= 4 %, interpolated rows (18, 27 mm) <= 5 %, flat-limit rows (60, 500 mm) <= 3 %. Measured (worst row;
+    18 / 27; 60 / 500 mm): wax 2.4; 3.1 / 1.4; 1.2 / 1.3 %; g = 0.8 wax 3.5; 2.8 / 1.5; 2.8 / 2.1 %; skin1 2.3;
+    2.5 / 1.6; 2.3 / 2.3 %. Before the simulator's field was smoothed with pooled weights and the lit pole
+    filled from the fitted medium and the line through pole_fit_bins, skin1's worst row was 5.4 % and the g =
+    0.8 wax's 60 mm row 4.1 %."""
+    truth, result = calibrated(medium, "single")
+    worst, extra = _accuracy(truth, result)
+    assert worst <= 0.04, worst
+    assert max(extra[18.0], extra[27.0]) <= 0.05, extra
+    assert max(extra[60.0], extra[500.0]) <= 0.03, extra
+    if medium != "wax":                      # the medium explains these rows: the pole comes from it
+        assert result.pole_fill["fill"] == "material", result.pole_fill
+
+
+@pytest.mark.parametrize("medium", ["wax", "wax_forward", "skin1"])
+def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
+    """With a 5-angle sweep (30-150 deg) the worst measured row within issue 13's 1.5 %: measured wax 1.3, g =
+    0.8 wax 1.4, skin1 0.9 % (2.1 / 2.8 / 4.1 % when the simulator's field read 4-17 % low at the poles, the
+    cell-weighted smoothing). The same sweeps' interpolated rows, 0.9-2.2 %, and flat-limit rows, 0.8-3.2 %,
+    are printed by bench/bench_mc_accuracy.py: the g = 0.8 wax's 18 mm row (2.2 %) and the 500 mm rows of both
+    waxes (2.3 / 3.2 %, of which the truth row's own noise is 0.9 / 1.3 %) miss the issue's 2 %, and are
+    not asserted here. The budget covers the error on 94-99 % of the strong cells (held at 90 %)."""
+    truth, result = calibrated(medium, "sweep")
+    worst, _ = _accuracy(truth, result)
+    assert worst <= 0.015, worst
+    total, _, _ = _coverage(truth, build_products(result).built)
+    assert total >= 0.90, total
+
+
+def test_a_light_sweep_shares_one_outline_per_pose(calibrated):
     """With 5 light angles each group used to fit its own outline and the first was reported: the 15 mm
-    sphere lit from 30 deg was 3.6 mm off. The pose's consensus on these three spheres: 0.088, 0.089,
-    0.111 mm (held at the issue's 0.3 mm), beta within 0.002 deg (held at 0.05)."""
-    folder, truth = _mc_session(tmp_path / "sweep", (40, 25, 15), light_angles=(30.0, 60.0, 90.0, 120.0, 150.0))
-    result = calibrate_session(folder)
+    sphere lit from 30 deg was 3.6 mm off. The pose's consensus on the wax sweep's 8 spheres: at most 0.15 mm
+    (held at the issue's 0.3 mm), beta within 0.003 deg (held at 0.05)."""
+    truth, result = calibrated("wax", "sweep")
     for s in result.spheres:
         t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)
         assert np.linalg.norm(np.asarray(s.fit.centre_mm) - np.asarray(t["centre_mm"])) < 0.3, s.spec.id
         assert abs(np.degrees(s.fit.beta_rad) - t["beta_deg"]) < 0.05, s.spec.id
+
+
+def test_the_lit_pole_from_the_medium_is_marked_and_survives_the_calib_folder(calibrated, tmp_path):
+    """skin1 with one light: the lit pole's gap of every sphere comes from the fitted medium (summary.json
+    ``pole_fill``); profiles.csv says ``material`` for those bins, ``lut build`` reads them back as such, and
+    the LUT's mask marks the cells they feed 4 ("from the fitted material", lut_mask.png 192), with their
+    uncertainty in the budget's ``by_mask.material``."""
+    from app.calibrate_job import write_products
+    from lut.build import MASK_EXTRAPOLATED, MASK_MATERIAL, build_lut
+    from lut.calibration import read_calibration
+
+    truth, result = calibrated("skin1", "single")
+    assert result.pole_fill["fill"] == "material"
+    assert result.pole_fill["spheres"] == sorted(s.spec.id for s in result.spheres)
+    products = build_products(result)
+    out = tmp_path / "calib"
+    write_products(result, products, out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["pole_fill"]["fill"] == "material" and summary["options"]["pole_fill"] == "material"
+    states = {line.split(",")[7] for line in (out / "profiles.csv").read_text().splitlines()[1:]}
+    assert states == {"measured", "filled", "material"}
+    cal = read_calibration(out)
+    for row, s in zip(sorted(cal.rows, key=lambda r: r.kappa_per_mm),
+                      sorted(result.spheres, key=lambda s: 1.0 / s.spec.radius_mm)):
+        np.testing.assert_array_equal(row.material, s.profile.material)
+        assert row.material[:int(np.argmax(s.profile.measured))].all() and not row.material[s.profile.measured].any()
+    mask = build_lut(cal.rows).mask
+    assert (mask == MASK_MATERIAL).any() and np.array_equal(mask == MASK_MATERIAL, products.built.mask == MASK_MATERIAL)
+    lit = (np.arange(mask.shape[1]) + 0.5) / mask.shape[1] * 180.0 < 15.0
+    spheres = ~np.any(mask == MASK_EXTRAPOLATED, axis=1)           # above the 15 mm sphere: its row, held
+    assert np.all(products.built.mask[np.ix_(spheres, lit)] == MASK_MATERIAL)
+    assert products.built.report["uncertainty"]["by_mask"]["material"]["cells"] > 0

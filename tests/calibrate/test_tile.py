@@ -80,7 +80,7 @@ def test_tile_row_matches_the_flat_truth(calibrated):
 
 
 def test_lut_takes_the_tile_as_the_measured_flat_row(calibrated):
-    from lut.build import MASK_FILLED, MASK_MEASURED, MASK_VIEW_MODEL
+    from lut.build import MASK_FILLED, MASK_MATERIAL, MASK_MEASURED, MASK_VIEW_MODEL
     from app.calibrate_job import build_products
 
     folder, res = calibrated
@@ -94,11 +94,16 @@ def test_lut_takes_the_tile_as_the_measured_flat_row(calibrated):
     shape = np.interp(theta, th, truth) / truth[0]
     assert np.max(np.abs(b.lut.values[0, :, 0] - shape)) < 0.01
     # mask: row 0 lies between the tile and the 50 mm sphere, measured where both were (the tile from
-    # theta 10, seen at phi 80-30 below theta 60: on the view model), filled below
+    # theta 10, seen at phi 80-30 below theta 60: on the view model), filled below: from the fitted material
+    # where the 50 mm sphere's lit pole was (calibrate.steps.material_pole_fills; this dipole world's rows lie
+    # within 5 % of the fitted Monte Carlo medium, so it was)
     lo = max(s.theta_measured_deg[0] for s in res.spheres if s.spec.radius_mm == 50)
     lit_measured = (theta > lo + 1.0) & (theta < 85.0)
     assert np.all(np.isin(b.mask[0, lit_measured], (MASK_MEASURED, MASK_VIEW_MODEL)))
-    assert np.all(b.mask[0, theta < 9.5] == MASK_FILLED)
+    r50 = next(s for s in res.spheres if s.spec.radius_mm == 50)
+    pole = MASK_MATERIAL if r50.spec.id in res.pole_fill["spheres"] else MASK_FILLED
+    assert res.pole_fill["fill"] == ("material" if pole == MASK_MATERIAL else "line")
+    assert np.all(b.mask[0, theta < 9.5] == pole)
     assert np.all(b.mask[0, (theta > 66.0) & (theta < 85.0)] != MASK_FILLED)
     # without the tile the spheres' trend sets kappa = 0 again
     b2 = build_products(replace(res, tiles=[])).built
