@@ -29,8 +29,8 @@ from calibrate.results import CalibrationResult, SphereResult
 from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette, rough_outline
 from calibrate.steps import (MIN_STRIDED_PIXELS, PolarizationInputs, auto_stride, build_profile, centred_stderr,
                              check_clipped, check_leak, check_shot, check_sphere_polarization, check_view_model,
-                             choose_view_model, consensus_fits, material_pole_fills, quad_window, sample_sphere, silhouette_frames,
-                             sphere_box, to_full_plane)
+                             choose_view_model, consensus_fits, material_pole_fills, quad_window, sample_sphere,
+                             silhouette_frames, sphere_box, to_full_plane)
 from calibrate.tile import calibrate_tiles
 from calibrate.warnings import QaWarning, as_warning, merge_warnings, unique
 
@@ -350,7 +350,8 @@ def _sphere_samples(session: Session, spec: SphereSpec, shots: list[Shot], corr:
 def with_profile(sphere: SphereResult, falloff: dict, options: CalibrationOptions,
                  alternatives: list[dict] = (), pole_fill=None) -> SphereResult:
     """``sphere`` with its profile under the view model ``falloff`` (``calibrate.steps.build_profile``,
-    ``pole_fill`` its lit pole's gap from the fitted medium), its warnings after the sampling's."""
+    ``pole_fill`` its lit pole's gap from ``calibrate.steps.material_pole_fills``), its warnings after the
+    sampling's."""
     p = build_profile(binned=sphere.binned, binned_tilt=sphere.binned_tilt, group_binned=sphere.group_binned,
                       falloff=falloff, alternatives=alternatives, options=options, sphere=sphere.spec.id,
                       pole_fill=pole_fill)

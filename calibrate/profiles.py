@@ -488,7 +488,8 @@ class ThetaProfile:
         Measured, but only far from the normal (min_phi_deg above the near-normal limit): the
         phi = 0 value there rests on the view model.
     material : ndarray (T,) bool, optional
-        Filled from the fitted medium (the lit pole's gap with one light: calibrate.steps.material_pole_fills).
+        Filled from the fitted medium and the line in cos(theta) (the lit pole's gap with one light:
+        calibrate.steps.material_pole_fills).
     """
     theta_deg: np.ndarray
     raw: np.ndarray

@@ -505,9 +505,9 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
 
     ``alternatives``: the other usable view models' parameters (the profile's ``view_model`` term);
     ``group_binned``: the samples of each turntable angle, for the spread between them; ``pole_fill``:
-    (values, stderr) of the lit pole's gap (the bins below the first measured one, (lo, C)) from the
-    fitted medium (:func:`material_pole_fills`), in place of the line in cos(theta); its bins are
-    marked ``material``.
+    (values, stderr) of the lit pole's gap (the bins below the first measured one, (lo, C)) from
+    :func:`material_pole_fills` (the mean of the fitted medium's row and the line), in place of the line
+    in cos(theta) alone; its bins are marked ``material``.
     """
     opts = options
     b = binned_tilt
@@ -528,7 +528,7 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
     line = pole_fill_line(theta, np.nan_to_num(corr), np.nan_to_num(se), measured)
     material = None
     if pole_fill is not None and lo > 0 and np.shape(pole_fill[0])[0] == lo:
-        filled[:lo], err[:lo] = pole_fill               # the gap at the lit pole: the fitted medium's row
+        filled[:lo], err[:lo] = pole_fill               # the gap at the lit pole: the medium's row and the line
         material = np.arange(theta.size) < lo
     elif line is not None:                             # the gap at the lit pole: a line in cos(theta)
         filled[:lo], err[:lo] = line
@@ -564,9 +564,10 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
 
 
 #: How the lit pole's gap (theta below the first measured bin: one light at 90 deg never sees it near the
-#: normal) is filled (``calibrate --pole-fill``): "material", the fitted medium's row (calibrate.material, the
-#: Monte Carlo surrogate) scaled to the measured bins nearest the gap, where that medium explains every row;
-#: "line", the line in cos(theta) through those bins (calibrate.profiles.pole_fill_line) everywhere.
+#: normal) is filled (``calibrate --pole-fill``): "material", the mean of the fitted medium's row
+#: (calibrate.material, the Monte Carlo surrogate) scaled to the measured bins nearest the gap and the line in
+#: cos(theta) through them, where that medium explains every row (:func:`material_pole_fills`); "line", the
+#: line (calibrate.profiles.pole_fill_line) alone everywhere.
 POLE_FILLS = OPTION_POLE_FILLS
 #: the material fit's warnings that say the medium does not explain the rows: the line fills the gap then. Not
 #: its chi^2: that measures the disagreement against the rows' stated errors, and rows known to 0.5 % (the Monte
@@ -611,9 +612,10 @@ def material_pole_fills(spheres: Sequence, falloff: dict, *, nfit: int | None = 
     holds half their difference and the splines' disagreement. On 9 Monte Carlo sessions with one light (wax,
     g 0.8 wax, skin1; 640 and 1920 px; 42 spheres, 24 of bench/bench_mc_accuracy.py and 18 held out) the gap
     read at worst 3.8 % RMS off the truth by the line alone (6.4 % through 10 bins, the fill before), 3.2 % by
-    the medium alone, 2.0 % by their mean (bench/bench_pole_fill.py; docs/METHOD.md). Where the fit fails or the medium does not explain the rows (a row over
-    calibrate.material.ROW_RESIDUAL_LIMIT, a medium off the surrogate's grid: the dipole
-    sample session's 15 mm row, 6.8 %) the line alone fills every gap, and the note says why.
+    the medium alone, 2.0 % by their mean (bench/bench_pole_fill.py; docs/METHOD.md). Where the fit fails or
+    the medium does not explain the rows (a row over calibrate.material.ROW_RESIDUAL_LIMIT, a medium off the
+    surrogate's grid: the dipole sample session's 15 mm row, 6.8 %) the line alone fills every gap, and the
+    note says why.
     """
     def bins(p):
         return pole_fit_bins(int(np.argmax(p.measured))) if nfit is None else nfit
