@@ -4,7 +4,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 CHANNELS = ("gray", "luminance", "rgb")
-#: calibrate.steps.POLE_FILLS (here so that the options need nothing above them)
+#: How the lit pole's gap (theta below the first measured bin: one light at 90 deg never sees it near the
+#: normal) is filled (``calibrate --pole-fill``): "material", the mean of the fitted medium's row
+#: (calibrate.material, the Monte Carlo surrogate) scaled to the measured bins nearest the gap and the line in
+#: cos(theta) through them, where that medium explains every row (calibrate.steps.material_pole_fills);
+#: "line", the line (calibrate.profiles.pole_fill_line) alone everywhere.
 POLE_FILLS = ("material", "line")
 
 
@@ -33,7 +37,7 @@ class CalibrationOptions:
         either way; see calibrate.profiles.adopt_per_channel for why this is off by default).
     pole_fill : how the lit pole's gap (one light never sees it near the normal) is filled: "material"
         (the fitted medium's row, where it explains every row; else the line) or "line" (the line in
-        cos(theta) always); see calibrate.steps.POLE_FILLS.
+        cos(theta) always); see POLE_FILLS.
     """
     channels: str = "gray"
     view_model: str = "auto"

@@ -135,7 +135,8 @@ def profiles_csv(result: CalibrationResult) -> str:
                 raw = p.raw[i, c]
                 w.writerow([s.spec.id, f"{s.spec.radius_mm:g}", f"{th:.2f}",
                             "" if not np.isfinite(raw) else f"{raw:.6g}", f"{p.corrected[i, c]:.6g}",
-                            f"{p.stderr[i, c]:.4g}", int(p.count[i]), _state(p, i), name, "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
+                            f"{p.stderr[i, c]:.4g}", int(p.count[i]), _state(p, i), name,
+                            "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
                             int(bool(p.modelled[i])), f"{model[i, c]:.4g}"])
     for t in getattr(result, "tiles", ()):        # the kappa = 0 rows: radius "inf" (flat)
         p = t.profile
@@ -143,8 +144,7 @@ def profiles_csv(result: CalibrationResult) -> str:
             for c, name in enumerate(names):
                 raw = p.raw[i, c]
                 w.writerow([t.id, "inf", f"{th:.2f}", "" if not np.isfinite(raw) else f"{raw:.6g}",
-                            f"{p.corrected[i, c]:.6g}", f"{p.stderr[i, c]:.4g}", int(p.count[i]),
-                            "measured" if p.measured[i] else "filled", name,
+                            f"{p.corrected[i, c]:.6g}", f"{p.stderr[i, c]:.4g}", int(p.count[i]), _state(p, i), name,
                             "" if not np.isfinite(p.min_phi_deg[i]) else f"{p.min_phi_deg[i]:.1f}",
                             int(bool(p.modelled[i])), f"{p.model_stderr[i, c]:.4g}"])
     return buf.getvalue()

@@ -485,9 +485,9 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
         if options.pole_fill == "material":
             progress("lit pole: fitting the medium to the measured rows")
             pf = material_pole_fills(spheres, falloff.params)
-            if pf.fills:
-                spheres = [with_profile(s, falloff.params, options, list(choice.alternatives),
-                                        pole_fill=pf.fills.get(s.spec.id)) for s in sampled]
+            spheres = [with_profile(s, falloff.params, options, list(choice.alternatives),
+                                    pole_fill=pf.fills[s.spec.id]) if s.spec.id in pf.fills else done
+                       for s, done in zip(sampled, spheres)]           # only the spheres filled from it again
             pole = {"fill": "material" if pf.fills else "line", "spheres": sorted(pf.fills),
                     "note": pf.note or "lit pole filled by the line in cos(theta)"}
     for s in spheres:

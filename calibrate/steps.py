@@ -27,7 +27,7 @@ from core.optics import PinholeCamera, conic_to_ellipse, intersect_sphere, spher
 from calibrate import qa
 from calibrate.frames import channel_values
 from calibrate.material import fit_material
-from calibrate.options import POLE_FILLS as OPTION_POLE_FILLS, CalibrationOptions
+from calibrate.options import CalibrationOptions
 from calibrate.polarization import PolarizationCheck, check_polarization
 from calibrate.profiles import (PAPER_C_DEG, BinnedSamples, FalloffFit, ThetaProfile, adopt_per_channel, coarsen,
                                 correct_profile, fill_theta, fit_view_falloff, min_phi_per_theta, pole_fill_line,
@@ -563,12 +563,6 @@ def build_profile(*, binned: BinnedSamples, binned_tilt: BinnedSamples, falloff:
                          warnings=tuple(warnings))
 
 
-#: How the lit pole's gap (theta below the first measured bin: one light at 90 deg never sees it near the
-#: normal) is filled (``calibrate --pole-fill``): "material", the mean of the fitted medium's row
-#: (calibrate.material, the Monte Carlo surrogate) scaled to the measured bins nearest the gap and the line in
-#: cos(theta) through them, where that medium explains every row (:func:`material_pole_fills`); "line", the
-#: line (calibrate.profiles.pole_fill_line) alone everywhere.
-POLE_FILLS = OPTION_POLE_FILLS
 #: the material fit's warnings that say the medium does not explain the rows: the line fills the gap then. Not
 #: its chi^2: that measures the disagreement against the rows' stated errors, and rows known to 0.5 % (the Monte
 #: Carlo truth rows themselves: skin1's chi^2 11) exceed it by the surrogate's own percent-level error
