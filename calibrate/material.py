@@ -19,7 +19,8 @@ fit gives it; else :data:`DEFAULT_ETA`): at phi = 0 the rows hardly constrain it
 
 Weights: each bin's ``stderr`` and ``model_stderr`` in quadrature; only measured bins count.
 Uncertainties: from the Jacobian at the solution, covariance (J^T J)^-1 scaled by the reduced
-chi^2 when it exceeds 1. Where the fit cannot explain the rows (a non-homogeneous material, a
+chi^2 when it exceeds 1, widened where the rows' errors are coherent along theta (the spheres'
+scatter, each row's model term as one shift: :func:`_rows_covariance`). Where the fit cannot explain the rows (a non-homogeneous material, a
 coating) it says so: a :class:`calibrate.warnings.QaWarning` per row whose relative RMS residual
 exceeds :data:`ROW_RESIDUAL_LIMIT`, and one when the reduced chi^2 exceeds :data:`CHI2_LIMIT`.
 """
@@ -379,6 +380,48 @@ def _mc_start(data, c: int, sur, radii) -> np.ndarray:
     return np.log(np.concatenate([lds, mfps, [max(scale, 1e-300)]]))
 
 
+#: the sphere-clustered (sandwich) estimate of the rows' covariance needs at least this many spheres
+CLUSTER_MIN_ROWS = 3
+
+
+def _rows_covariance(a_inv: np.ndarray, chi2: float, jac: np.ndarray, res: np.ndarray, data) -> np.ndarray:
+    """The parameters' covariance from the rows (fitted parameters, at the solution).
+
+    ``(J^T J)^-1`` scaled by the reduced chi^2 treats every bin's error as its own; a calibrated row's
+    errors are not (the view model, the fills and the surrogate's shape move a row along theta as a
+    whole), and on Monte Carlo sessions that covariance alone left the truth 2-10 sigma away
+    (docs/METHOD.md, "The material behind the LUT"). Two terms say how much more the rows allow:
+
+    - **the spheres' scatter**: the cluster-robust (sandwich) covariance with each sphere's row as one
+      cluster, ``G / (G - 1) A^-1 (sum_g J_g^T r_g r_g^T J_g) A^-1`` (from :data:`CLUSTER_MIN_ROWS`
+      spheres); each parameter takes the larger of its two variances, the correlations ``(J^T J)^-1``'s;
+    - **each row's stated model uncertainty as one shift**: the row moved by its ``model_stderr`` in every
+      bin at once, through the linearised fit ``dx = A^-1 J_g^T (model_stderr / se)``, added per row.
+    """
+    cov = a_inv * max(chi2, 1.0)
+    sizes = [int(d[4].sum()) for d in data]
+    edges = np.concatenate([[0], np.cumsum(sizes)])
+    spans = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    if len(spans) >= CLUSTER_MIN_ROWS:
+        meat = np.zeros_like(a_inv)
+        for a, b in spans:
+            u = jac[a:b].T @ res[a:b]
+            meat += np.outer(u, u)
+        g = len(spans)
+        cov_cl = g / (g - 1.0) * a_inv @ meat @ a_inv
+        d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        s = np.sqrt(np.maximum(np.diag(cov), np.diag(cov_cl)))
+        cov = cov / np.outer(d, d) * np.outer(s, s)
+    for (r, _, _, se, use, _), a, b in zip(data, edges[:-1], edges[1:]):
+        ms = getattr(r, "model_stderr", None)
+        if ms is None or b == a:
+            continue
+        ms = np.nan_to_num(np.asarray(ms, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        dx = a_inv @ (jac[a:b].T @ (ms[use] / se[use]))
+        cov = cov + np.outer(dx, dx)
+    return cov
+
+
 def _row_arrays(r):
     theta = np.asarray(r.theta_deg, dtype=np.float64)
     v = np.asarray(r.values, dtype=np.float64)
@@ -569,7 +612,7 @@ def _fit_one(rows, *, eta: float | None, g: float, single_scatter_term: bool = T
     except np.linalg.LinAlgError:
         cov_f = np.linalg.pinv(jac.T @ jac)
     cov = np.zeros((x.size, x.size))
-    cov[:n_free, :n_free] = cov_f * max(chi2, 1.0)
+    cov[:n_free, :n_free] = _rows_covariance(cov_f, chi2, jac, res, data)
     cov_fit = cov.copy()
     replicates: tuple = ()
     if forward == "mc" and draws > 0:

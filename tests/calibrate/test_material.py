@@ -95,6 +95,52 @@ def test_same_model_truth_curvature_mode():
     assert np.mean(z < 2.0) >= 0.85 and np.all(z < 4.0), z
 
 
+def test_rows_errors_coherent_along_theta_are_covered():
+    """Same-model truth whose rows carry an error coherent along theta (each row tilted by (1 + e cos theta),
+    e ~ N(0, 3 %) per sphere, stated as its model_stderr; 0.5 % white noise; 10 draws, 60 cases): with the
+    bins' errors taken as independent ((J^T J)^-1 x chi^2) the truth lies within 2 stated sigma in 70 % of the
+    cases (asserted < 80 %: the case is one that needs the terms); with the rows' covariance
+    (calibrate.material._rows_covariance: the spheres' scatter and each row's model term as one shift) in all
+    of them (asserted >= 90 %), at a median |z| of 0.47 (asserted > 0.3: not inflated past use)."""
+    import calibrate.material as cm
+
+    ssp, sa = _wax_coefficients()
+    theta = np.linspace(1.0, 179.0, 90)
+    tilt = np.cos(np.radians(theta))[:, None]
+    clean = {}
+    for r in (15, 20, 25, 30, 35, 40, 45, 50):
+        m = SphereRowModel(r, theta, eta=1.44, g=0.5)
+        clean[r] = 3.7 * np.stack([m.row(ssp[c], sa[c]) for c in range(3)], axis=1)
+
+    def rows(seed):
+        rng = np.random.default_rng(seed)
+        out = []
+        for r, v in clean.items():
+            se = 0.005 * v + 1e-4 * v.max()
+            vv = v * (1.0 + rng.normal() * 0.03 * tilt) + rng.normal(size=v.shape) * se
+            out.append(SimpleNamespace(kappa_per_mm=1.0 / r, theta_deg=theta, values=vv, stderr=se,
+                                       measured=theta <= 150.0, model_stderr=0.03 * np.abs(tilt) * v))
+        return out
+
+    def z_of(fit):
+        z = []
+        for seed in range(10):
+            f = fit(rows(seed))
+            z += list((np.array(f.sigma_s_prime_per_mm) - ssp) / np.array(f.sigma_s_prime_stderr))
+            z += list((np.array(f.sigma_a_per_mm) - sa) / np.array(f.sigma_a_stderr))
+        return np.abs(np.array(z))
+
+    z = z_of(lambda rr: fit_material(rr, eta=1.44, g=0.5))
+    assert np.mean(z < 2.0) >= 0.9 and np.median(z) > 0.3, z
+    full = cm._rows_covariance
+    try:
+        cm._rows_covariance = lambda a_inv, chi2, *_: a_inv * max(chi2, 1.0)
+        z_bins = z_of(lambda rr: fit_material(rr, eta=1.44, g=0.5))
+    finally:
+        cm._rows_covariance = full
+    assert np.mean(z_bins < 2.0) < 0.8, z_bins
+
+
 def test_a_non_homogeneous_set_is_flagged_with_its_size():
     """Small spheres of one medium, large of a much less absorbing one: the fit says it cannot explain them
     (typed warnings with the residual and the limit)."""
@@ -305,18 +351,21 @@ def test_lut_build_material_from_a_calib_folder(sample_calib_folder, tmp_path, c
 def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_calibration):
     """The dipole forward model (``--material-model dipole``) through the whole pipeline (simulated RGB DNGs of a dipole + single-scattering wax with diffusion lengths
     30, 9, 3 mm and transport mfp 2 mm; calibrate --channels rgb): the global fit gives each diffusion length within
-    3 stated sigma (measured <= 1.65) at a stated sigma below 5 % (measured 4.7 / 1.1 / 1.6 %), G and B within 3 %
+    3 stated sigma (measured <= 0.3), G and B at a stated sigma below 5 % (measured 3.8 / 4.2 %) and within 3 %
     (measured 1.7, 0.8 %), and the transport mfp within 5 % (measured -2.3..+1.4 %). R's 30 mm barely changes the
-    rows over 15-50 mm, so it is the weakest: 5.6 % low, 1.25 sigma (2.6 % high, 0.65 sigma, before the profiles'
-    view terms were carried into filled bins and pooled along theta, which reweighted the rows; the mfp was then
-    4.0-4.5 % low). Same physics as the fit's model: this checks the pipeline and the fit together, not the dipole."""
+    rows over 15-50 mm, so it is the weakest: 5.4 % low, at a stated sigma of 21 % (below 25 %): since each row's
+    stated model uncertainty is carried as one shift of the whole row (calibrate.material._rows_covariance), the
+    rows allow that much; with the bins' errors taken as independent it read 4.8 % (1.1 sigma), and on Monte Carlo
+    sessions that covariance left the truth up to 10 sigma away (docs/METHOD.md). Same physics as the fit's model:
+    this checks the pipeline and the fit together, not the dipole."""
     from app.calibrate_job import fit_rows_material, profile_rows
 
     rows = profile_rows(chromatic_calibration)
     m = fit_rows_material(rows, dict(chromatic_calibration.falloff.params), forward="dipole")
     truth = np.array([30.0, 9.0, 3.0])
     ld, ld_se = np.array(m.diffusion_length_mm), np.array(m.diffusion_length_stderr)
-    assert np.all(np.abs(ld - truth) < 3 * ld_se) and np.all(ld_se / ld < 0.05), (ld, ld_se)
+    assert np.all(np.abs(ld - truth) < 3 * ld_se) and np.all(ld_se[1:] / ld[1:] < 0.05) and ld_se[0] / ld[0] < 0.25, \
+        (ld, ld_se)
     assert np.all(np.abs(ld[1:] / truth[1:] - 1) < 0.03), (ld, ld_se)
     assert np.all(np.abs(np.array(m.transport_mfp_mm) / 2.0 - 1) < 0.05), m.transport_mfp_mm
     assert not m.warnings
