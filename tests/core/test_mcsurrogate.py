@@ -81,3 +81,38 @@ def test_a_partial_or_foreign_file_is_refused(tmp_path):
     with pytest.raises(ValueError, match="no Monte Carlo surrogate for g 0.3"):
         ms.Surrogate.load(0.3, 1.44, tmp_path)
     assert math.isfinite(ms.medium_node(0.01, 10.0, 0.5)[1])
+
+
+def test_top_up_adds_photons_as_one_run_of_their_sum(tmp_path):
+    """tools/make_mc_surrogate.py --top-up (tiny photon counts, the whole grid): two part files side by side, the
+    second resumed, then --merge. Every node is the photon-weighted mean of the base run and a run of the missing
+    photons with its own recorded seed (re-run here: equal to 1e-12), its standard error
+    sqrt(N1^2 SE1^2 + N2^2 SE2^2) / (N1 + N2); the header says the new total; no seed is used twice."""
+    from core import mc
+    from tools import make_mc_surrogate as tool
+
+    out = str(tmp_path)
+    assert tool.main(["--g", "0.8", "--eta", "1.44", "--photons", "200", "--out", out]) == 0
+    base_h, base = ms.read(ms.surrogate_path(0.8, 1.44, tmp_path))
+    with pytest.raises(SystemExit, match="fewer than 200 photons"):
+        tool.main(["--g", "0.8", "--eta", "1.44", "--photons", "200", "--top-up", "--out", out])
+    for part in ("0/2", "1/2", "1/2"):                       # the last: a resume, nothing left to run
+        assert tool.main(["--g", "0.8", "--eta", "1.44", "--photons", "600", "--top-up", "--part", part,
+                          "--out", out]) == 0
+    stem = ms.surrogate_path(0.8, 1.44, tmp_path).stem
+    parts = [str(tmp_path / f"{stem}.topup600.part{k}of2.npz") for k in (0, 1)]
+    assert tool.main(["--g", "0.8", "--eta", "1.44", "--photons", "600", "--out", out, "--merge", *parts]) == 0
+    h, a = ms.read(ms.surrogate_path(0.8, 1.44, tmp_path))
+    assert h["photons"] == 600 and a["done"].all()
+    ms.Surrogate(h, a)                                      # a complete, loadable surrogate
+    seeds = [run["seed"] for n in h["nodes"].values() for run in n["runs"]]
+    assert len(seeds) == 2 * a["done"].size == len(set(seeds))
+    i, j = 3, 5
+    run = h["nodes"][f"{i}_{j}"]["runs"][-1]
+    assert run["photons"] == 400 and h["nodes"][f"{i}_{j}"]["runs"][0]["photons"] == 200
+    albedo, radius = ms.medium_node(ms.ONE_MINUS_ALBEDO[i], ms.TAU[j], 0.8)
+    tab = mc.simulate_sphere(albedo=albedo, g=0.8, eta=1.44, optical_radius=radius, n_photons=400, seed=run["seed"],
+                             n_theta=ms.N_THETA, n_u=2, n_psi=1)
+    assert np.allclose(a["phi0"][i, j], (200 * base["phi0"][i, j] + 400 * tab.phi0) / 600, rtol=1e-12, atol=1e-15)
+    assert np.allclose(a["phi0_se"][i, j], np.sqrt((200 * base["phi0_se"][i, j]) ** 2 + (400 * tab.phi0_se) ** 2) / 600,
+                       rtol=1e-12, atol=1e-15)
