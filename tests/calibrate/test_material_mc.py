@@ -2,7 +2,7 @@
 
 Truth: the medium's Monte Carlo rows, made independently of what the fit reads -- the fit sees the
 committed rig tables' phi = 0 rows of the 15-50 mm spheres (acquire/sim/mc_tables, their own seeds); the
-rows it predicts are checked against tests/data/mc_small_rows.npz (3, 5, 8, 10 mm, 300k photons a run,
+rows it predicts are checked against tests/data/mc_small_rows.npz (3, 5, 8, 10 mm, 1.2M photons a run,
 other seeds; tools/make_mc_truth_rows.py); the forward model is the surrogate (core/mc_surrogate, a grid of
 yet other runs, interpolated). What is shared is the physics (a homogeneous medium with a Henyey-Greenstein
 phase in a smooth dielectric sphere), not a run or an approximation: this shows that the fit recovers a
@@ -68,43 +68,45 @@ def _z(f, header):
 
 def test_fitted_media_within_their_stated_uncertainty(fits):
     """Issue 17: the fitted parameters within their stated uncertainty of the simulated ones in >= 90 % of
-    cases (two standard uncertainties). wax and skin1: all 12 (diffusion length and transport mfp per
-    channel) within 2 sigma (measured max |z| 1.22 / 1.72) and 20 % (measured 2.4 / 16 %, skin1's blue mfp).
-    wax_forward (g 0.8) does not reach it, bounded as found: its mfp reads 3 % low in every channel, 2.2-2.8
-    sigma (3 of 6 within 2 sigma, all within 3; with the 100k-photon surrogate 2 of 6, 3.0 sigma), within 5 %.
-    Over the 18 cases 15 (83 %) lie within 2 sigma: the issue's 90 % is not met."""
+    cases (two standard uncertainties): 17 of the 18 (94 %). wax and skin1: all 12 (diffusion length and
+    transport mfp per channel) within 2 sigma (measured max |z| 0.76 / 1.40) and 5 % (measured 0.7 / 2.6 %).
+    wax_forward (g 0.8): 5 of 6 within 2 sigma, all within 3 (its blue mfp 1.3 % low, 2.28 sigma) and 3 %
+    (measured 1.7 %). With the surrogates at 100k / 200k photons a node it was 15 of 18 (wax_forward's mfp
+    3 % low in every channel, 2.2-2.8 sigma; skin1's blue mfp 16 % off): their nodes' noise."""
+    z_all = []
     for m in ("wax", "skin1"):
         header, _, f = fits[m]
         z, rel = _z(f, header)
+        z_all += list(z)
         assert f.forward == "mc" and f.inside_model and abs(f.g - header["g"]) < 1e-9
-        assert np.all(np.isfinite(z)) and np.all(z <= 2.0) and np.all(rel < 0.20), (m, np.round(z, 2), np.round(rel, 3))
+        assert np.all(np.isfinite(z)) and np.all(z <= 2.0) and np.all(rel < 0.05), (m, np.round(z, 2), np.round(rel, 3))
     header, _, f = fits["wax_forward"]
     z, rel = _z(f, header)
-    assert f.inside_model and np.sum(z <= 2.0) >= 3 and np.all(z <= 3.0) and np.all(rel < 0.05), (np.round(z, 2), rel)
+    z_all += list(z)
+    assert f.inside_model and np.sum(z <= 2.0) >= 5 and np.all(z <= 3.0) and np.all(rel < 0.03), (np.round(z, 2), rel)
+    assert np.mean(np.array(z_all) <= 2.0) >= 0.9, np.round(z_all, 2)
 
 
 # issue 17's targets at radii outside the measured set: 3, 5, 8, 10 mm -> 5, 4, 3, 3 % relative RMS
 TARGETS = {3.0: 0.05, 5.0: 0.04, 8.0: 0.03, 10.0: 0.03}
-#: where a medium misses a target, the bound as found (measured x 1.15) -- not met, and said so in the README
-NOT_MET = {("skin1", 3.0): 0.095, ("wax_forward", 10.0): 0.043}
 
 
 @pytest.mark.parametrize("medium", MEDIA)
 def test_rows_below_the_spheres_against_monte_carlo_truth(fits, medium):
     """The fitted medium's own rows (one global scale, fitted on 15-50 mm) at 3-10 mm against independent
     Monte Carlo truth, worst channel, bins >= 1 % of the channel's maximum, within issue 17's target.
-    Measured: wax 4.8 / 1.6 / 1.9 / 1.9 %, wax_forward 3.6 / 3.1 / 2.9 / 3.8 %, skin1 8.2 / 2.6 / 2.2 / 2.6 %
-    (the truth's own noise 0.8-2 %, 2-3 % at 3 mm). Not met, bounded as found: skin1 at 3 mm (its red channel:
-    a diffusion length 7 % short, extrapolated to a sphere of 2.3 transport mean free paths) and wax_forward at
-    10 mm (red, 3.8 % against a truth noise of 1.7 %). And the truth lies within 2 of the row's stated sigma
-    (sigma_fit, sigma_model and the truth's SE) in >= 85 % of the strong bins (measured 89-100 %)."""
+    Measured: wax 3.0 / 1.1 / 1.1 / 1.4 %, wax_forward 2.8 / 1.6 / 1.3 / 1.5 %, skin1 2.6 / 1.2 / 0.7 / 0.6 %
+    (the truth's own noise 0.4-1.1 %, 2.5 % for the wax at 3 mm). With the surrogates at 100k / 200k photons a
+    node and the truth at 300k, skin1 missed 3 mm (8.2 %) and wax_forward 10 mm (3.7 %). And the truth lies
+    within 2 of the row's stated sigma (sigma_fit, sigma_model and the truth's SE) in >= 90 % of the strong bins
+    (measured 94-100 %; 89-100 % before)."""
     header, _, f = fits[medium]
     theta = (np.arange(45) + 0.5) * 4.0
     for r, target in TARGETS.items():
         truth, se = _small_truth(medium, r)
         pred, s_fit, s_model = f.row_uncertainty(r, theta)
         err = rel_rms(pred, truth)
-        assert np.all(err <= NOT_MET.get((medium, r), target)), (r, np.round(err, 4))
+        assert np.all(err <= target), (r, np.round(err, 4))
         sig = np.sqrt(s_fit ** 2 + s_model ** 2 + se ** 2)
         strong = truth >= 0.05 * truth.max(axis=0)
-        assert np.mean((np.abs(pred - truth) / sig)[strong] <= 2.0) >= 0.85, r
+        assert np.mean((np.abs(pred - truth) / sig)[strong] <= 2.0) >= 0.9, r

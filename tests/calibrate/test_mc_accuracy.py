@@ -148,13 +148,13 @@ def _coverage(truth, built):
 
 def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
     """Strong cells (truth >= 5 % of its row's maximum) where |LUT - truth| <= 2 sqrt(sigma^2 + SE_truth^2),
-    the truth's own Monte Carlo SE included: 96.3 % with the whole budget (the issue's 90 %, held at 90 %),
-    15.7 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
-    29.6 %). The median sigma / value over the strong cells is 4.3 % (0.44 % before the model terms of
+    the truth's own Monte Carlo SE included: 94.7 % with the whole budget (the issue's 90 %, held at 90 %),
+    29.0 % with the pixel term alone (held below 40 %: the model terms do the work; the budget before them,
+    29.6 %). The median sigma / value over the strong cells is 4.2 % (0.44 % before the model terms of
     docs/METHOD.md): held below 6 %, so the coverage is not bought by a sigma that says nothing. On the
     simulator's first, bin-by-bin rendering (mc_smoothing "bin") it was 90.9 % at 4.4 %; on the smoother
     field (closer to a 10x-photon run) 89.3 % at 3.8 %, until a filled bin carried its measured
-    neighbours' view terms and the row trend was pooled over the rows its slope rests on (96.3 %)."""
+    neighbours' view terms and the row trend was pooled over the rows its slope rests on."""
     truth, result = single
     total, pixel, median = _coverage(truth, build_products(result).built)
     assert total >= 0.90 and pixel < 0.40, (total, pixel)
@@ -164,8 +164,8 @@ def test_the_budget_covers_the_error_on_monte_carlo_wax(single):
 @pytest.mark.parametrize("medium, floor, median_max", [("wax_forward", 0.90, 0.07), ("skin1", 0.90, 0.09)])
 def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(calibrated, medium, floor, median_max):
     """The same settings on the two other media with tables, one light at 90 deg (bench/bench_mc_accuracy.py):
-    forward-scattering wax (g = 0.8) 96.5 % within 2 sigma at a median sigma of 5.2 % (held: 90 %, 7 %),
-    skin1 96.6 % at 7.7 % (held: 90 %, 9 %; the lit pole's fill from the fitted medium carries the line's
+    forward-scattering wax (g = 0.8) 96.4 % within 2 sigma at a median sigma of 5.2 % (held: 90 %, 7 %),
+    skin1 96.7 % at 7.7 % (held: 90 %, 9 %; the lit pole's fill from the fitted medium carries the line's
     disagreement, 7.0 % with the line alone); before a filled bin carried its measured neighbours' view terms
     and the row trend was pooled, 88.0 % and 89.6 %. About 4 s each."""
     truth, result = calibrated(medium, "single")
@@ -193,8 +193,8 @@ def _accuracy(truth, result) -> tuple[float, dict]:
 def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium):
     """Issue 13's targets with one light at 90 deg, the same settings for every medium: worst measured row
     <= 4 %, interpolated rows (18, 27 mm) <= 5 %, flat-limit rows (60, 500 mm) <= 3 %. Measured (worst row;
-    18 / 27; 60 / 500 mm): wax 2.4; 3.1 / 1.4; 1.2 / 1.3 %; g = 0.8 wax 3.5; 2.8 / 1.5; 2.8 / 2.1 %; skin1 2.3;
-    2.5 / 1.6; 2.3 / 2.3 %. Before the simulator's field was smoothed with pooled weights and the lit pole
+    18 / 27; 60 / 500 mm): wax 2.4; 2.8 / 1.5; 1.1 / 1.3 %; g = 0.8 wax 3.4; 2.8 / 1.7; 2.5 / 2.1 %; skin1 2.4;
+    2.4 / 1.7; 2.2 / 2.3 %. Before the simulator's field was smoothed with pooled weights and the lit pole
     filled from the fitted medium and the line through pole_fit_bins, skin1's worst row was 5.4 % and the g =
     0.8 wax's 60 mm row 4.1 %."""
     truth, result = calibrated(medium, "single")
@@ -208,8 +208,8 @@ def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium
 
 @pytest.mark.parametrize("medium", ["wax", "wax_forward", "skin1"])
 def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
-    """With a 5-angle sweep (30-150 deg) the worst measured row within issue 13's 1.5 %: measured wax 1.3, g =
-    0.8 wax 1.4, skin1 0.9 % (2.1 / 2.8 / 4.1 % when the simulator's field read 4-17 % low at the poles, the
+    """With a 5-angle sweep (30-150 deg) the worst measured row within issue 13's 1.5 %: measured wax 1.2, g =
+    0.8 wax 1.3, skin1 0.9 % (2.1 / 2.8 / 4.1 % when the simulator's field read 4-17 % low at the poles, the
     cell-weighted smoothing). The same sweeps' interpolated rows, 0.9-2.2 %, and flat-limit rows, 0.8-3.2 %,
     are printed by bench/bench_mc_accuracy.py: the g = 0.8 wax's 18 mm row (2.2 %) and the 500 mm rows of both
     waxes (2.3 / 3.2 %, of which the truth row's own noise is 0.9 / 1.3 %) miss the issue's 2 %, and are

@@ -27,8 +27,10 @@ CASES = [("wax", 0.5, 1.44), ("skin1", 0.0, 1.3), ("wax_forward", 0.8, 1.44)]
 def test_surrogate_rows_match_independent_monte_carlo(medium, g, eta):
     """Every committed radius 12-60 mm and channel (24 rows): the surrogate's row against the table's, where the
     row is >= 5 % of its maximum. The tables carry their own noise (median 0.8 / 1.0 / 2.0 % RMS a row for
-    wax / skin1 / wax_forward), so the check is on the error net of it (in quadrature): median < 2 %
-    (measured 1.3 / 1.5 / 1.7 %), and every row within 6 % (measured at most 3.2 / 2.6 / 5.4 %)."""
+    wax / skin1 / wax_forward), so the check is on the error net of it (in quadrature): median < 1.2 %
+    (measured 0.8 / 0.5 / 0.2 %; 1.3 / 1.5 / 1.7 % with the surrogates at 100k / 100k / 200k photons a node,
+    now 300k / 1.2M / 600k), and every row within 5.5 % (measured at most 2.0 / 1.9 / 4.6 %, the last the
+    g 0.8 table's own noise: net 3.9 %)."""
     from acquire.sim.mctable import radius_key, read_tables, table_path
 
     if (g, eta) not in ms.available():
@@ -46,7 +48,7 @@ def test_surrogate_rows_match_independent_monte_carlo(medium, g, eta):
             noise = _rel_rms(truth + se, truth)
             errs.append(e)
             net.append(math.sqrt(max(e * e - noise * noise, 0.0)))
-    assert max(errs) < 0.06 and np.median(net) < 0.02, (max(errs), np.median(net))
+    assert max(errs) < 0.055 and np.median(net) < 0.012, (max(errs), np.median(net))
 
 
 def test_similarity_the_row_depends_on_reduced_albedo_and_optical_radius_only():
