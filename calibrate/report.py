@@ -653,11 +653,11 @@ BUDGET_CLASSES = {"measured": (0, "measured"), "view_model": (3, "seen only obli
 STRONG_FRACTION = 0.05
 #: bench/bench_mc_accuracy.py (Monte Carlo wax, forward-scattering wax and skin1, 640 px, 2026-12-25): the share
 #: of strong cells where |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2), the lowest over the media, one light
-#: at 90 deg (wax 94.2 %, wax_forward 96.5 %, skin1 96.6 %) and a 5-angle light sweep (wax 98.6 %, wax_forward
+#: at 90 deg (wax 94.7 %, wax_forward 96.4 %, skin1 96.7 %) and a 5-angle light sweep (wax 98.6 %, wax_forward
 #: 98.9 %, skin1 94.6 % at 0.25 + 1 s); the target is 90 %
-MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.942, 0.946
+MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.947, 0.946
 #: the same benchmark: the median lut_sigma / value over the strong cells, the highest over the media
-#: (one light: wax 4.3 %, wax_forward 5.2 %, skin1 7.7 %; sweep: 3.6-3.7 %)
+#: (one light: wax 4.2 %, wax_forward 5.2 %, skin1 7.7 %; sweep: 3.6-3.7 %)
 MC_MEDIAN_SIGMA_ONE_LIGHT, MC_MEDIAN_SIGMA_SWEEP = 0.077, 0.037
 #: the media those figures were measured on, in words
 MC_MEDIA_WORDS = "Monte Carlo wax, forward-scattering wax and skin"

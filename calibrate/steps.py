@@ -605,8 +605,8 @@ def material_pole_fills(spheres: Sequence, falloff: dict, *, nfit: int | None = 
     each one's, carried through); the profile's ``fill`` term (calibrate.profiles.profile_model_terms) then
     holds half their difference and the splines' disagreement. On 9 Monte Carlo sessions with one light (wax,
     g 0.8 wax, skin1; 640 and 1920 px; 42 spheres, 24 of bench/bench_mc_accuracy.py and 18 held out) the gap
-    read at worst 3.8 % RMS off the truth by the line alone (6.4 % through 10 bins, the fill before), 3.2 % by
-    the medium alone, 2.0 % by their mean (bench/bench_pole_fill.py; docs/METHOD.md). Where the fit fails or
+    read at worst 3.8 % RMS off the truth by the line alone (6.4 % through 10 bins, the fill before), 2.3 % by
+    the medium alone, 1.7 % by their mean (bench/bench_pole_fill.py; docs/METHOD.md). Where the fit fails or
     the medium does not explain the rows (a row over calibrate.material.ROW_RESIDUAL_LIMIT, a medium off the
     surrogate's grid: the dipole sample session's 15 mm row, 6.8 %) the line alone fills every gap, and the
     note says why.
