@@ -1,6 +1,6 @@
 """Truth rows L(theta, phi = 0) of small spheres for the material fit's tests (tests/data/mc_small_rows.npz).
 
-    python tools/make_mc_truth_rows.py [--media wax wax_forward skin1] [--radii 3 5 8 10] [--photons 300000]
+    python tools/make_mc_truth_rows.py [--media wax wax_forward skin1] [--radii 3 5 8 10] [--photons 1200000]
 
 Per medium of acquire/sim/media.py, radius and channel one core.mc sphere run with its own seed (not the
 committed tables' nor the surrogate's); only the next-event phi = 0 row and its standard error are kept
@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--media", nargs="+", default=["wax", "wax_forward", "skin1"])
     ap.add_argument("--radii", type=float, nargs="+", default=[3.0, 5.0, 8.0, 10.0])
-    ap.add_argument("--photons", type=int, default=300_000)
+    ap.add_argument("--photons", type=int, default=1_200_000)
     ap.add_argument("--seed", type=int, default=23)
     ap.add_argument("--out", type=Path, default=ROOT / "tests" / "data" / "mc_small_rows.npz")
     args = ap.parse_args(argv)
