@@ -102,13 +102,22 @@ def dipole_case(header, truth, rows) -> dict:
     return out
 
 
-def pipeline_rows(medium: str):
-    """Rows calibrate made of the MC session (rgb), and the one scale from them to the truth's units."""
+#: the one-light Monte Carlo sessions calibrate's rows come from: bench_mc_accuracy.py's (8 spheres, 640 px;
+#: calibrate.material.CALIBRATED_ROWS_FLOOR is set on these) and, held out, bench_geometry.py --coverage's
+#: (another seed, 6 spheres, 640 and 1920 px)
+PIPELINE_SESSIONS = {"set": "mc_acc_{m}_single", "held out 640 px": "geomcov_{m}_s7",
+                     "held out 1920 px": "geomcov_{m}_1920_s7"}
+
+
+def pipeline_rows(medium: str, session: str | None = None):
+    """Rows calibrate made of the MC session (rgb), and the calibration they came from."""
     from lut.calibration import read_calibration
-    sess = bc.out_dir() / f"mc_acc_{medium}_single"
+    name = session or f"mc_acc_{medium}_single"
+    sess = bc.out_dir() / name
     if not (sess / "session.toml").exists():
         return None, None
-    cal_dir = bc.out_dir() / f"mat_mc_cal_{medium}"
+    cal_dir = bc.out_dir() / (f"mat_mc_cal_{medium}" if session is None or name == f"mc_acc_{medium}_single"
+                              else f"mat_mc_cal_{name}")
     if not (cal_dir / "profiles.csv").exists():
         subprocess.run([sys.executable, "-m", "app.calibrate_cli", str(sess), "--channels", "rgb", "--out", str(cal_dir)],
                        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=bc.ROOT)
@@ -142,25 +151,34 @@ def main(argv=None) -> int:
         print(f"  {m:<12} dipole (curvature fit, anchored on 15 mm): "
               + "  ".join(f"{r:g}mm {100 * v:.1f}%" for r, v in dip.items()))
     if args.pipeline:
-        print("\nthrough calibrate (640 px, one light at 90 deg, --channels rgb; one global scale to the truth's units)")
+        print("\nthrough calibrate (one light at 90 deg, --channels rgb; one global scale to the truth's units); "
+              "sessions: bench_mc_accuracy's (set) and bench_geometry --coverage's (held out)")
+        tally = {}
         for m in media:
-            rows, _ = pipeline_rows(m)
-            if rows is None:
-                print(f"  {m}: no session in bench/out (run bench/bench_mc_accuracy.py first)")
-                continue
             header, truth = truth_rows(m)
-            theta = rows[0].theta_deg
-            num = den = 0.0
-            for r in rows:
-                tv = np.stack([np.interp(theta, (np.arange(45) + 0.5) * 4.0, truth[round(1 / r.kappa_per_mm)][0][:, c])
-                               for c in range(3)], axis=1)
-                num += float(np.sum(tv[r.measured] * r.values[r.measured]))
-                den += float(np.sum(r.values[r.measured] ** 2))
-            res = case(header, truth, rows, draws=8, scale=num / den)
-            out[f"{m}/pipeline"] = res
-            cells = "  ".join(f"{r:g}mm {100 * v['err']:.1f}% {100 * v['within_2']:.0f}%" for r, v in res["rows"].items())
-            print(f"  {m:<12} {res['seconds']:5.1f} s, chi2 {res['chi2']:.2f}, parameters |z| <= {res['z_max']:.1f}, "
-                  f"worst {100 * res['rel_max']:.1f} %; {cells}")
+            for label, pattern in PIPELINE_SESSIONS.items():
+                name = pattern.format(m=m)
+                rows, _ = pipeline_rows(m, name)
+                if rows is None:
+                    print(f"  {m:<12} {label}: no session {name} in bench/out (run bench/bench_mc_accuracy.py, "
+                          "bench/bench_geometry.py --coverage)")
+                    continue
+                theta = rows[0].theta_deg
+                num = den = 0.0
+                for r in rows:
+                    tv = np.stack([np.interp(theta, (np.arange(45) + 0.5) * 4.0,
+                                             truth[round(1 / r.kappa_per_mm)][0][:, c]) for c in range(3)], axis=1)
+                    num += float(np.sum(tv[r.measured] * r.values[r.measured]))
+                    den += float(np.sum(r.values[r.measured] ** 2))
+                res = case(header, truth, rows, draws=8, scale=num / den)
+                out[f"{m}/pipeline" if label == "set" else f"{m}/pipeline/{name}"] = res
+                k = "set" if label == "set" else "held out"
+                tally.setdefault(k, []).append((round(res["z_within_2"] * 6), 6))
+                cells = "  ".join(f"{r:g}mm {100 * v['err']:.1f}% {100 * v['within_2']:.0f}%" for r, v in res["rows"].items())
+                print(f"  {m:<12} {label:<16} {res['seconds']:5.1f} s, chi2 {res['chi2']:.2f}, parameters |z| <= "
+                      f"{res['z_max']:.1f} ({round(res['z_within_2'] * 6)}/6 within 2), worst {100 * res['rel_max']:.1f} %; {cells}")
+        for k, v in tally.items():
+            print(f"  parameters within 2 sigma, {k}: {sum(a for a, _ in v)} of {sum(b for _, b in v)}")
     path = bc.write_json("bench_material_mc.json", out)
     print(f"\nwrote {path}")
     return 0

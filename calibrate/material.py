@@ -20,7 +20,8 @@ fit gives it; else :data:`DEFAULT_ETA`): at phi = 0 the rows hardly constrain it
 Weights: each bin's ``stderr`` and ``model_stderr`` in quadrature; only measured bins count.
 Uncertainties: from the Jacobian at the solution, covariance (J^T J)^-1 scaled by the reduced
 chi^2 when it exceeds 1, widened where the rows' errors are coherent along theta (the spheres'
-scatter, each row's model term as one shift: :func:`_rows_covariance`). Where the fit cannot explain the rows (a non-homogeneous material, a
+scatter, each row's model term as one shift: :func:`_rows_covariance`), and for rows from a
+calibration by :data:`CALIBRATED_ROWS_FLOOR`. Where the fit cannot explain the rows (a non-homogeneous material, a
 coating) it says so: a :class:`calibrate.warnings.QaWarning` per row whose relative RMS residual
 exceeds :data:`ROW_RESIDUAL_LIMIT`, and one when the reduced chi^2 exceeds :data:`CHI2_LIMIT`.
 """
@@ -382,6 +383,14 @@ def _mc_start(data, c: int, sur, radii) -> np.ndarray:
 
 #: the sphere-clustered (sandwich) estimate of the rows' covariance needs at least this many spheres
 CLUSTER_MIN_ROWS = 3
+#: Rows from a calibration (they carry ``model_stderr``): a relative standard uncertainty added to every
+#: channel's diffusion length and transport mfp, the calibrated rows' own systematic error that no
+#: covariance of theirs sees (on Monte Carlo sessions the waxes' mfp read 2-9 % low in every channel).
+#: Set on bench/bench_mc_accuracy.py's 3 one-light sessions as the smallest whole percent that puts all 18
+#: of their parameters within 2 sigma (11 of 18 without; 4.5 % is the exact smallest); on 6 held-out sessions
+#: (bench/bench_geometry.py --coverage's: another seed, 6 spheres, 640 and 1920 px) 33 of 36 then lie within
+#: 2 sigma (24 without, 32 at 4.5 %; bench/bench_material_mc.py --pipeline).
+CALIBRATED_ROWS_FLOOR = 0.05
 
 
 def _rows_covariance(a_inv: np.ndarray, chi2: float, jac: np.ndarray, res: np.ndarray, data) -> np.ndarray:
@@ -613,6 +622,9 @@ def _fit_one(rows, *, eta: float | None, g: float, single_scatter_term: bool = T
         cov_f = np.linalg.pinv(jac.T @ jac)
     cov = np.zeros((x.size, x.size))
     cov[:n_free, :n_free] = _rows_covariance(cov_f, chi2, jac, res, data)
+    if any(getattr(d[0], "model_stderr", None) is not None for d in data):
+        idx = np.arange(2 * c)                      # log ld and log mfp: a relative floor is additive here
+        cov[idx, idx] += CALIBRATED_ROWS_FLOOR ** 2
     cov_fit = cov.copy()
     replicates: tuple = ()
     if forward == "mc" and draws > 0:

@@ -101,7 +101,8 @@ def test_rows_errors_coherent_along_theta_are_covered():
     bins' errors taken as independent ((J^T J)^-1 x chi^2) the truth lies within 2 stated sigma in 70 % of the
     cases (asserted < 80 %: the case is one that needs the terms); with the rows' covariance
     (calibrate.material._rows_covariance: the spheres' scatter and each row's model term as one shift) in all
-    of them (asserted >= 90 %), at a median |z| of 0.47 (asserted > 0.3: not inflated past use)."""
+    of them (asserted >= 90 %), at a median |z| of 0.47 (asserted > 0.3: not inflated past use). Without
+    calibrate.material.CALIBRATED_ROWS_FLOOR, which stands for a calibration's own error, not these rows'."""
     import calibrate.material as cm
 
     ssp, sa = _wax_coefficients()
@@ -130,14 +131,15 @@ def test_rows_errors_coherent_along_theta_are_covered():
             z += list((np.array(f.sigma_a_per_mm) - sa) / np.array(f.sigma_a_stderr))
         return np.abs(np.array(z))
 
-    z = z_of(lambda rr: fit_material(rr, eta=1.44, g=0.5))
-    assert np.mean(z < 2.0) >= 0.9 and np.median(z) > 0.3, z
-    full = cm._rows_covariance
+    full, floor = cm._rows_covariance, cm.CALIBRATED_ROWS_FLOOR
     try:
+        cm.CALIBRATED_ROWS_FLOOR = 0.0          # the rows' covariance alone (the floor is the calibration's)
+        z = z_of(lambda rr: fit_material(rr, eta=1.44, g=0.5))
         cm._rows_covariance = lambda a_inv, chi2, *_: a_inv * max(chi2, 1.0)
         z_bins = z_of(lambda rr: fit_material(rr, eta=1.44, g=0.5))
     finally:
-        cm._rows_covariance = full
+        cm._rows_covariance, cm.CALIBRATED_ROWS_FLOOR = full, floor
+    assert np.mean(z < 2.0) >= 0.9 and np.median(z) > 0.3, z
     assert np.mean(z_bins < 2.0) < 0.8, z_bins
 
 
@@ -351,12 +353,13 @@ def test_lut_build_material_from_a_calib_folder(sample_calib_folder, tmp_path, c
 def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_calibration):
     """The dipole forward model (``--material-model dipole``) through the whole pipeline (simulated RGB DNGs of a dipole + single-scattering wax with diffusion lengths
     30, 9, 3 mm and transport mfp 2 mm; calibrate --channels rgb): the global fit gives each diffusion length within
-    3 stated sigma (measured <= 0.3), G and B at a stated sigma below 5 % (measured 3.8 / 4.2 %) and within 3 %
-    (measured 1.7, 0.8 %), and the transport mfp within 5 % (measured -2.3..+1.4 %). R's 30 mm barely changes the
-    rows over 15-50 mm, so it is the weakest: 5.4 % low, at a stated sigma of 21 % (below 25 %): since each row's
-    stated model uncertainty is carried as one shift of the whole row (calibrate.material._rows_covariance), the
-    rows allow that much; with the bins' errors taken as independent it read 4.8 % (1.1 sigma), and on Monte Carlo
-    sessions that covariance left the truth up to 10 sigma away (docs/METHOD.md). Same physics as the fit's model:
+    3 stated sigma (measured <= 0.3), G and B at a stated sigma below 8 % (measured 6.3 / 6.5 %, of which the
+    calibrated rows' floor calibrate.material.CALIBRATED_ROWS_FLOOR is 5 %) and within 3 % (measured 1.7, 0.8 %),
+    and the transport mfp within 5 % (measured -2.3..+1.4 %). R's 30 mm barely changes the rows over 15-50 mm, so
+    it is the weakest: 5.4 % low, at a stated sigma of 21 % (below 25 %): since each row's stated model
+    uncertainty is carried as one shift of the whole row (calibrate.material._rows_covariance), the rows allow
+    that much; with the bins' errors taken as independent and no floor it read 4.8 % (1.1 sigma), and on Monte
+    Carlo sessions that covariance left the truth up to 10 sigma away (docs/METHOD.md). Same physics as the fit's model:
     this checks the pipeline and the fit together, not the dipole."""
     from app.calibrate_job import fit_rows_material, profile_rows
 
@@ -364,7 +367,7 @@ def test_rgb_calibration_of_the_dipole_simulator_gives_its_medium(chromatic_cali
     m = fit_rows_material(rows, dict(chromatic_calibration.falloff.params), forward="dipole")
     truth = np.array([30.0, 9.0, 3.0])
     ld, ld_se = np.array(m.diffusion_length_mm), np.array(m.diffusion_length_stderr)
-    assert np.all(np.abs(ld - truth) < 3 * ld_se) and np.all(ld_se[1:] / ld[1:] < 0.05) and ld_se[0] / ld[0] < 0.25, \
+    assert np.all(np.abs(ld - truth) < 3 * ld_se) and np.all(ld_se[1:] / ld[1:] < 0.08) and ld_se[0] / ld[0] < 0.25, \
         (ld, ld_se)
     assert np.all(np.abs(ld[1:] / truth[1:] - 1) < 0.03), (ld, ld_se)
     assert np.all(np.abs(np.array(m.transport_mfp_mm) / 2.0 - 1) < 0.05), m.transport_mfp_mm
