@@ -52,6 +52,13 @@ CHI2_LIMIT = 10.0
 #: transport mfp the rows do not constrain) otherwise costs seconds for no change in chi^2; the
 #: stopped parameters' covariance then says how little they are constrained.
 MAX_NFEV = 150
+#: forward "mc": a candidate (g, eta) whose reduced chi^2 is within this factor of the best's is not told apart
+#: from it by the rows. On the Monte Carlo truth rows of the 15-50 mm spheres (bench/bench_material_mc.py) the
+#: wrong g's chi^2 came within 1.12 (g 0.8 wax: the wrong g 0.5 fitted *better*) and 1.22 (the wax) of the right
+#: one's, and through calibrate within 1.05: the surrogate's own percent-level error hides the g signal of
+#: these radii, while the 3 mm row of the two g differs by 5-9 %. Such candidates are kept together
+#: (``MaterialFit.equivalent``): rows beyond the spheres are their mean, their spread part of sigma_model.
+CANDIDATES_TOLD_APART = 1.5
 #: Bins below this fraction of their row's maximum are left out (deep shadow: noise and fill).
 MIN_FRACTION = 0.01
 CHANNEL_NAMES = {1: ("gray",), 3: ("R", "G", "B")}
@@ -178,6 +185,9 @@ class MaterialFit:
     alternatives: tuple = ()                     # forward "mc": (g, eta, reduced chi^2) of every surrogate tried
     covariance_fit: np.ndarray | None = field(default=None, repr=False)   # the rows' part of ``covariance``
     replicates: tuple = field(default=(), repr=False)   # forward "mc": (surrogate, x) per bootstrap draw, linear last
+    #: forward "mc": the other candidates' fits (other g or eta) the rows do not tell apart from this one
+    #: (:data:`CANDIDATES_TOLD_APART`); rows beyond the spheres are the mean over this fit and them
+    equivalent: tuple = field(default=(), repr=False)
 
     def row_model(self, radius_mm: float, theta_deg):
         return row_model(self.forward, radius_mm, theta_deg, eta=self.eta, g=self.g,
@@ -226,6 +236,18 @@ class MaterialFit:
         return np.stack(deltas), np.stack(sigmas)
 
     def _stats(self, fn, *, step: float = 1e-4):
+        """``fn(factory, x)`` over this fit and its :attr:`equivalent` candidates: their mean, with the root mean
+        of their sigma_fit^2 and, in sigma_model, of their sigma_model^2 plus their spread about the mean (each
+        candidate as likely: the rows do not tell them apart). One candidate: :meth:`_stats_one`."""
+        if not self.equivalent:
+            return self._stats_one(fn, step=step)
+        parts = [self._stats_one(fn, step=step)] + [f._stats_one(fn, step=step) for f in self.equivalent]
+        v = np.mean([p[0] for p in parts], axis=0)
+        s_fit = np.sqrt(np.mean([p[1] ** 2 for p in parts], axis=0))
+        s_model = np.sqrt(np.mean([p[2] ** 2 + (p[0] - v) ** 2 for p in parts], axis=0))
+        return v, s_fit, s_model
+
+    def _stats_one(self, fn, *, step: float = 1e-4):
         """``fn(factory, x)`` (an array) at the solution, with its standard uncertainty from the rows
         (the Jacobian through ``covariance_fit``, or ``covariance`` for the dipole) and, forward "mc", the
         surrogate's: the spread over the bootstrap replicates (each with its own nodes, so the noise at
@@ -291,7 +313,9 @@ class MaterialFit:
         return (f"material ({self.model}, {self.mode} fit, eta {self.eta:.3g} {self.eta_source}, g {self.g:g}): "
                 f"diffusion length {chans} {per(self.diffusion_length_mm, self.diffusion_length_stderr, '.3g')} mm, "
                 f"transport mfp {per(self.transport_mfp_mm, self.transport_mfp_stderr, '.3g')} mm; reduced chi^2 "
-                f"{self.chi2_reduced:.3g}, worst row {worst.radius_mm:g} mm at {100 * worst.rel_rms:.1f} % RMS")
+                f"{self.chi2_reduced:.3g}, worst row {worst.radius_mm:g} mm at {100 * worst.rel_rms:.1f} % RMS"
+                + (f"; the rows do not tell it from {', '.join(f'g {f.g:g} eta {f.eta:.3g} (chi^2 {f.chi2_reduced:.3g})' for f in self.equivalent)}: "
+                   "rows beyond the spheres are their mean, their spread in the uncertainty" if self.equivalent else ""))
 
     def medium(self) -> Medium:
         """As :class:`core.radiance.Medium` (gray repeated in R, G, B)."""
@@ -316,9 +340,50 @@ class MaterialFit:
             "fit_seconds": self.fit_seconds, "warnings": [str(w) for w in self.warnings],
             "forward": self.forward,
             **({"inside_model": self.inside_model, "bootstrap_draws": max(len(self.replicates) - 1, 0),
-                "alternatives": [{"g": a, "eta": b, "chi2_reduced": c} for a, b, c in self.alternatives]}
+                "alternatives": [{"g": a, "eta": b, "chi2_reduced": c} for a, b, c in self.alternatives],
+                "equivalent": [{"g": f.g, "eta": f.eta, "chi2_reduced": f.chi2_reduced} for f in self.equivalent]}
                if self.forward == "mc" else {}),
         }
+
+
+def _parameter_errors(x: np.ndarray, cov: np.ndarray, c: int) -> dict:
+    """MaterialFit's sigma_s', sigma_a and every ``*_stderr`` field from x = (log ld, log mfp, log scale) and its
+    covariance: sigma_s' and sigma_a by the delta method with each channel's 2x2 covariance of (log ld, log mfp)."""
+    ld, mfp, _ = _unpack(x, c)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    ssp, sa, ssp_se, sa_se = [], [], [], []
+    for k in range(c):
+        idx = [k, c + k]
+        sub = cov[np.ix_(idx, idx)]
+        s0, a0 = coefficients(float(ld[k]), float(mfp[k]))
+        # d/dlog ld, d/dlog mfp of sigma_a = mfp / (3 ld^2) and sigma_s' = 1/mfp - sigma_a
+        da = np.array([-2.0 * a0, a0])
+        ds = np.array([2.0 * a0, -1.0 / mfp[k] - a0])
+        ssp.append(s0)
+        sa.append(a0)
+        ssp_se.append(float(np.sqrt(max(ds @ sub @ ds, 0.0))))
+        sa_se.append(float(np.sqrt(max(da @ sub @ da, 0.0))))
+    return {"sigma_s_prime_per_mm": ssp, "sigma_a_per_mm": sa, "sigma_s_prime_stderr": tuple(ssp_se),
+            "sigma_a_stderr": tuple(sa_se),
+            "diffusion_length_stderr": tuple(float(ld[k] * sd[k]) for k in range(c)),
+            "transport_mfp_stderr": tuple(float(mfp[k] * sd[c + k]) for k in range(c)),
+            "scale_rel_stderr": float(sd[2 * c])}
+
+
+def _with_equivalents(best: MaterialFit, members: list) -> MaterialFit:
+    """``best`` with the candidates the rows do not tell apart from it: its parameters stay (what one medium
+    with its g and eta says; the lit pole's fill reads them), their covariance adds the candidates' mean
+    outer product of differences from them (every candidate as likely, best counted with zero), so the
+    stated uncertainty covers the others' parameters too."""
+    if not members:
+        return best
+    c = len(best.channels)
+    x = best.x()
+    extra = sum(np.outer(f.x() - x, f.x() - x) for f in members) / (len(members) + 1.0)
+    cov = best.covariance + extra
+    errors = _parameter_errors(x, cov, c)
+    return replace(best, covariance=cov, equivalent=tuple(members),
+                   **{k: v for k, v in errors.items() if k.endswith("stderr")})
 
 
 def _unpack(x: np.ndarray, c: int):
@@ -480,10 +545,15 @@ def fit_material(rows, *, eta: float | None = None, g: float | None = None, sing
             for gg, e in pairs]
     best = min(fits, key=lambda f: (not f.inside_model, f.chi2_reduced))
     alts = tuple((f.g, f.eta, f.chi2_reduced) for f in fits)
+    members = [f for f in fits if f is not best and f.inside_model == best.inside_model
+               and f.chi2_reduced <= CANDIDATES_TOLD_APART * best.chi2_reduced]
     if draws > 0:
-        best = _fit_one(rows, eta=best.eta, g=best.g, mode=mode, eta_source=eta_source, forward="mc",
-                        surrogate_folder=surrogate_folder, eta_given=eta, x_start=best.x(), draws=draws)
-    return replace(best, alternatives=alts, fit_seconds=sum(f.fit_seconds for f in fits) + best.fit_seconds)
+        members = [_fit_one(rows, eta=f.eta, g=f.g, mode=mode, eta_source=eta_source, forward="mc",
+                            surrogate_folder=surrogate_folder, eta_given=eta, x_start=f.x(), draws=draws)
+                   for f in [best] + members]
+        best, members = members[0], members[1:]
+    seconds = sum(f.fit_seconds for f in fits) + (sum(f.fit_seconds for f in [best] + members) if draws > 0 else 0.0)
+    return replace(_with_equivalents(best, members), alternatives=alts, fit_seconds=seconds)
 
 
 def _fit_one(rows, *, eta: float | None, g: float, single_scatter_term: bool = True, start_ld_mm: float = 8.0,
@@ -645,20 +715,7 @@ def _fit_one(rows, *, eta: float | None, g: float, single_scatter_term: bool = T
         cov = cov + np.outer(dl, dl)
         replicates = tuple(reps)
     ld, mfp, scale = _unpack(x, c)
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    ssp, sa, ssp_se, sa_se = [], [], [], []
-    for k in range(c):
-        # sigma_s' and sigma_a from (log ld, log mfp): the delta method with their 2x2 covariance
-        idx = [k, c + k]
-        sub = cov[np.ix_(idx, idx)]
-        s0, a0 = coefficients(float(ld[k]), float(mfp[k]))
-        # d/dlog ld, d/dlog mfp of sigma_a = mfp / (3 ld^2) and sigma_s' = 1/mfp - sigma_a
-        da = np.array([-2.0 * a0, a0])
-        ds = np.array([2.0 * a0, -1.0 / mfp[k] - a0])
-        ssp.append(s0)
-        sa.append(a0)
-        ssp_se.append(float(np.sqrt(max(ds @ sub @ ds, 0.0))))
-        sa_se.append(float(np.sqrt(max(da @ sub @ da, 0.0))))
+    errors = _parameter_errors(x, cov, c)
     rows_out, warns = [], []
     for p, (r, model, v, se, use, _) in zip(predictions(x), data):
         rel = float(np.sqrt(np.sum(((p - v) ** 2)[use]) / max(np.sum((v ** 2)[use]), 1e-300)))
@@ -702,12 +759,11 @@ def _fit_one(rows, *, eta: float | None, g: float, single_scatter_term: bool = T
         model_name = "dipole + single scattering" if single_scatter_term else "dipole"
         src = eta_source or ("given" if eta_given is not None else f"default {DEFAULT_ETA:g}")
     return MaterialFit(
-        channels=names, sigma_s_prime_per_mm=tuple(ssp), sigma_a_per_mm=tuple(sa),
-        sigma_s_prime_stderr=tuple(ssp_se), sigma_a_stderr=tuple(sa_se),
-        diffusion_length_mm=tuple(float(v) for v in ld), diffusion_length_stderr=tuple(float(ld[k] * sd[k]) for k in range(c)),
-        transport_mfp_mm=tuple(float(v) for v in mfp),
-        transport_mfp_stderr=tuple(float(mfp[k] * sd[c + k]) for k in range(c)),
-        scale=scale, scale_rel_stderr=float(sd[2 * c]), eta=eta, g=float(g), single_scatter=single_scatter_term,
+        channels=names, sigma_s_prime_per_mm=tuple(float(v) for v in errors["sigma_s_prime_per_mm"]),
+        sigma_a_per_mm=tuple(float(v) for v in errors["sigma_a_per_mm"]),
+        diffusion_length_mm=tuple(float(v) for v in ld), transport_mfp_mm=tuple(float(v) for v in mfp),
+        **{k: v for k, v in errors.items() if k.endswith("stderr")},
+        scale=scale, eta=eta, g=float(g), single_scatter=single_scatter_term,
         chi2_reduced=chi2, bins=n, rows=tuple(rows_out), covariance=cov, covariance_fit=cov_fit, replicates=replicates,
         fit_seconds=time.perf_counter() - t0, warnings=tuple(warns),
         model=model_name, eta_source=src, forward=forward, surrogate_folder=surrogate_folder, inside_model=inside,

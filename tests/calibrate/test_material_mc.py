@@ -110,3 +110,30 @@ def test_rows_below_the_spheres_against_monte_carlo_truth(fits, medium):
         sig = np.sqrt(s_fit ** 2 + s_model ** 2 + se ** 2)
         strong = truth >= 0.05 * truth.max(axis=0)
         assert np.mean((np.abs(pred - truth) / sig)[strong] <= 2.0) >= 0.9, r
+
+
+@pytest.mark.parametrize("medium", ["wax", "wax_forward"])
+def test_a_g_the_rows_cannot_tell_apart_is_carried_not_guessed(medium):
+    """g not given (eta given): the 15-50 mm rows do not tell g 0.5 from g 0.8 apart. On the g = 0.8 wax's truth
+    rows the lower reduced chi^2 is the wrong g's (1.30 against 1.45) and taken alone it predicts the 3 mm row
+    8.2 % off; on the wax the wrong g would be 8.1 % off. Both candidates are kept
+    (calibrate.material.CANDIDATES_TOLD_APART): the rows beyond the spheres are their mean, within issue 17's
+    targets (measured wax 4.6 / 2.0 / 1.5 / 1.6 %, g 0.8 wax 4.4 / 1.8 / 1.2 / 1.4 % at 3 / 5 / 8 / 10 mm), their
+    sigma covers the truth in >= 90 % of the strong bins (measured 98-100 %), and the parameters' stated
+    uncertainty holds the other candidate's too: all 6 within 2 sigma of the simulated ones."""
+    header, rows = _table_rows(medium, FIT_RADII)
+    f = fit_material(rows, forward="mc", eta=header["eta"])
+    assert {f.g} | {e.g for e in f.equivalent} == {0.5, 0.8}, f.alternatives
+    summary = f.to_summary()
+    assert [e["g"] for e in summary["equivalent"]] == [e.g for e in f.equivalent] and "do not tell" in f.describe()
+    z, _ = _z(f, header)
+    assert np.all(z <= 2.0), np.round(z, 2)
+    theta = (np.arange(45) + 0.5) * 4.0
+    for r, target in TARGETS.items():
+        truth, se = _small_truth(medium, r)
+        pred, s_fit, s_model = f.row_uncertainty(r, theta)
+        err = rel_rms(pred, truth)
+        assert np.all(err <= target), (r, np.round(err, 4))
+        sig = np.sqrt(s_fit ** 2 + s_model ** 2 + se ** 2)
+        strong = truth >= 0.05 * truth.max(axis=0)
+        assert np.mean((np.abs(pred - truth) / sig)[strong] <= 2.0) >= 0.9, r
