@@ -6,13 +6,16 @@ Truth: independent Monte Carlo runs. The fit reads the committed rig tables' phi
 spheres (acquire/sim/mc_tables); its rows at 3, 5, 8, 10 mm are checked against tests/data/mc_small_rows.npz
 (tools/make_mc_truth_rows.py, other seeds) and at 12 mm against the tables' own 12 mm row; its parameters
 against the medium's (acquire/sim/media.py). Per medium and number of bootstrap draws of the surrogate's
-node noise (the setting that trades time for an honest uncertainty): fit seconds, the parameters' largest
-|z| and worst relative error, the worst channel's relative RMS at each radius (bins >= 1 % of the channel's
-maximum) beside the truth's own noise, and how often the truth lies within 2 stated sigma (the row's
-sigma_fit and sigma_model with the truth's SE, bins >= 5 % of the maximum). Beside it the dipole forward
-model on the same rows (the LUT's old way, anchored on the 15 mm row). ``--pipeline``: the same for the
-rows calibrate made of the Monte Carlo sessions of bench/bench_mc_accuracy.py (640 px, one light), when
-they are in bench/out/ (calibrated with --channels rgb into bench/out/mat_mc_cal_*).
+node noise (the setting that trades time for an honest uncertainty), told the truth's g and eta: fit seconds,
+the parameters' largest |z| and worst relative error, the worst channel's relative RMS at each radius (bins
+>= 1 % of the channel's maximum) beside the truth's own noise, and how often the truth lies within 2 stated
+sigma (the row's sigma_fit and sigma_model with the truth's SE, bins >= 5 % of the maximum). Then the same
+with g chosen by the rows (eta given; the candidates they do not tell apart kept together,
+calibrate.material.CANDIDATES_TOLD_APART), and the dipole forward model on the same rows (the LUT's old
+way, anchored on the 15 mm row). ``--pipeline``: the same for the rows calibrate made of the Monte Carlo
+sessions of bench/bench_mc_accuracy.py (640 px, one light and a 5-angle sweep) and bench/bench_geometry.py
+--coverage (held out: another seed, 640 and 1920 px, one light), when they are in bench/out/ (calibrated with
+--channels rgb into bench/out/mat_mc_cal_*), with g and eta as calibrate --material chooses them.
 """
 from __future__ import annotations
 
@@ -63,12 +66,20 @@ def as_rows(truth, radii):
                             measured=np.ones(45, bool), model_stderr=None) for r in radii]
 
 
-def case(header, truth, rows, *, draws: int, scale: float = 1.0) -> dict:
+def case(header, truth, rows, *, draws: int, scale: float = 1.0, given: str = "g, eta", view_falloff=None) -> dict:
+    """One fit and its figures. ``given``: what the fit is told of the medium, "g, eta" (the truth's: the
+    fit's accuracy when both are known), "eta" (g chosen by the rows, the candidates they do not tell apart
+    kept together) or "calibrate" (what calibrate --material does: eta from the calibration's Fresnel view
+    fit ``view_falloff``, app.calibrate_job.fit_rows_material)."""
+    from app.calibrate_job import fit_rows_material
     from calibrate.material import fit_material
     s, a = np.array(header["sigma_s_prime_per_mm"]), np.array(header["sigma_a_per_mm"])
     ld_t, mfp_t = 1.0 / np.sqrt(3.0 * a * (s + a)), 1.0 / (s + a)
     t0 = time.perf_counter()
-    f = fit_material(rows, forward="mc", g=header["g"], eta=header["eta"], draws=draws)
+    if given == "calibrate":
+        f = fit_rows_material(rows, view_falloff)
+    else:
+        f = fit_material(rows, forward="mc", g=header["g"] if given == "g, eta" else None, eta=header["eta"], draws=draws)
     sec = time.perf_counter() - t0
     z = np.concatenate([(np.array(f.diffusion_length_mm) - ld_t) / np.array(f.diffusion_length_stderr),
                         (np.array(f.transport_mfp_mm) - mfp_t) / np.array(f.transport_mfp_stderr)])
@@ -86,7 +97,8 @@ def case(header, truth, rows, *, draws: int, scale: float = 1.0) -> dict:
         per[r] = {"err": float(rel_rms(p, tv_i).max()), "noise": float(rel_rms(tv_i + tse_i, tv_i).max()),
                   "within_2": float(np.mean((np.abs(p - tv_i) / sig)[strong] <= 2.0))}
     return {"seconds": sec, "z_max": float(np.abs(z).max()), "z_within_2": float(np.mean(np.abs(z) <= 2)),
-            "rel_max": float(np.abs(rel).max()), "chi2": f.chi2_reduced, "rows": per,
+            "rel_max": float(np.abs(rel).max()), "chi2": f.chi2_reduced, "rows": per, "g": f.g, "eta": f.eta,
+            "equivalent": [(e.g, e.eta) for e in f.equivalent],
             "ld": list(f.diffusion_length_mm), "mfp": list(f.transport_mfp_mm)}
 
 
@@ -106,7 +118,7 @@ def dipole_case(header, truth, rows) -> dict:
 #: calibrate.material.CALIBRATED_ROWS_FLOOR is set on these) and, held out, bench_geometry.py --coverage's
 #: (another seed, 6 spheres, 640 and 1920 px)
 PIPELINE_SESSIONS = {"set": "mc_acc_{m}_single", "held out 640 px": "geomcov_{m}_s7",
-                     "held out 1920 px": "geomcov_{m}_1920_s7"}
+                     "held out 1920 px": "geomcov_{m}_1920_s7", "sweep": "mc_acc_{m}_sweep"}
 
 
 def pipeline_rows(medium: str, session: str | None = None):
@@ -148,17 +160,24 @@ def main(argv=None) -> int:
                               for r, v in res["rows"].items())
             print(f"  {m:<12} draws {d:>2}: {res['seconds']:5.1f} s, chi2 {res['chi2']:.2f}, parameters |z| <= "
                   f"{res['z_max']:.2f} ({100 * res['z_within_2']:.0f} % within 2), worst {100 * res['rel_max']:.1f} %; {cells}")
+        res = case(header, truth, rows, draws=8, given="eta")
+        out[f"{m}/g_from_rows"] = res
+        cells = "  ".join(f"{r:g}mm {100 * v['err']:.1f}% {100 * v['within_2']:.0f}%" for r, v in res["rows"].items())
+        eq = "".join(f" + g {g:g}" for g, _ in res["equivalent"])
+        print(f"  {m:<12} g from the rows (g {res['g']:g}{eq}): {res['seconds']:5.1f} s, parameters "
+              f"{round(res['z_within_2'] * 6)}/6 within 2, worst {100 * res['rel_max']:.1f} %; {cells}")
         print(f"  {m:<12} dipole (curvature fit, anchored on 15 mm): "
               + "  ".join(f"{r:g}mm {100 * v:.1f}%" for r, v in dip.items()))
     if args.pipeline:
-        print("\nthrough calibrate (one light at 90 deg, --channels rgb; one global scale to the truth's units); "
-              "sessions: bench_mc_accuracy's (set) and bench_geometry --coverage's (held out)")
+        print("\nthrough calibrate (--channels rgb; g and eta as calibrate --material chooses them: eta the surrogate's "
+              "nearest the Fresnel view fit's, g from the rows; one global scale to the truth's units); sessions: "
+              "bench_mc_accuracy's one light (set) and sweep, bench_geometry --coverage's one light (held out)")
         tally = {}
         for m in media:
             header, truth = truth_rows(m)
             for label, pattern in PIPELINE_SESSIONS.items():
                 name = pattern.format(m=m)
-                rows, _ = pipeline_rows(m, name)
+                rows, cal = pipeline_rows(m, name)
                 if rows is None:
                     print(f"  {m:<12} {label}: no session {name} in bench/out (run bench/bench_mc_accuracy.py, "
                           "bench/bench_geometry.py --coverage)")
@@ -170,13 +189,15 @@ def main(argv=None) -> int:
                                              truth[round(1 / r.kappa_per_mm)][0][:, c]) for c in range(3)], axis=1)
                     num += float(np.sum(tv[r.measured] * r.values[r.measured]))
                     den += float(np.sum(r.values[r.measured] ** 2))
-                res = case(header, truth, rows, draws=8, scale=num / den)
+                res = case(header, truth, rows, draws=8, scale=num / den, given="calibrate", view_falloff=cal.view_falloff)
                 out[f"{m}/pipeline" if label == "set" else f"{m}/pipeline/{name}"] = res
-                k = "set" if label == "set" else "held out"
+                k = label if label in ("set", "sweep") else "held out"
                 tally.setdefault(k, []).append((round(res["z_within_2"] * 6), 6))
                 cells = "  ".join(f"{r:g}mm {100 * v['err']:.1f}% {100 * v['within_2']:.0f}%" for r, v in res["rows"].items())
-                print(f"  {m:<12} {label:<16} {res['seconds']:5.1f} s, chi2 {res['chi2']:.2f}, parameters |z| <= "
-                      f"{res['z_max']:.1f} ({round(res['z_within_2'] * 6)}/6 within 2), worst {100 * res['rel_max']:.1f} %; {cells}")
+                eq = "".join(f"+{g:g}" for g, _ in res["equivalent"])
+                print(f"  {m:<12} {label:<16} g {res['g']:g}{eq:<4} eta {res['eta']:.2f} {res['seconds']:5.1f} s, chi2 "
+                      f"{res['chi2']:.2f}, parameters |z| <= {res['z_max']:.1f} ({round(res['z_within_2'] * 6)}/6 within 2), "
+                      f"worst {100 * res['rel_max']:.1f} %; {cells}")
         for k, v in tally.items():
             print(f"  parameters within 2 sigma, {k}: {sum(a for a, _ in v)} of {sum(b for _, b in v)}")
     path = bc.write_json("bench_material_mc.json", out)

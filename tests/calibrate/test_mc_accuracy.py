@@ -52,6 +52,7 @@ def _truth_lut(truth):
 
 SWEEP_DEG = (30.0, 60.0, 90.0, 120.0, 150.0)
 _CALIBRATED: dict = {}
+_FOLDERS: dict = {}
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +66,7 @@ def calibrated(tmp_path_factory):
             folder, truth = _mc_session(folder, RADII_MM, light_angles=SWEEP_DEG if setup == "sweep" else None,
                                         medium=medium, exposures_s=exposures)
             _CALIBRATED[(medium, setup)] = (truth, calibrate_session(folder))
+            _FOLDERS[(medium, setup)] = folder
         return _CALIBRATED[(medium, setup)]
     return get
 
@@ -262,3 +264,46 @@ def test_the_lit_pole_from_the_medium_is_marked_and_survives_the_calib_folder(ca
     spheres = ~np.any(mask == MASK_EXTRAPOLATED, axis=1)           # above the 15 mm sphere: its row, held
     assert np.all(products.built.mask[np.ix_(spheres, lit)] == MASK_MATERIAL)
     assert products.built.report["uncertainty"]["by_mask"]["material"]["cells"] > 0
+
+
+def test_the_material_through_calibrate_with_a_sweep_meets_issue_17(calibrated):
+    """Issue 17 through the whole pipeline: the g = 0.8 wax's sweep session calibrated with --channels rgb, the
+    medium fitted as calibrate --material does (app.calibrate_job.fit_rows_material: eta the surrogate's nearest
+    the Fresnel view fit's, g from the rows), one global scale to the truth's units from the 15-50 mm rows (the rig tables'). Its
+    rows at 3, 5, 8, 10 mm against independent Monte Carlo truth (tests/data/mc_small_rows.npz) within issue
+    17's 5 / 4 / 3 / 3 %: measured 3.9 / 1.9 / 1.5 / 1.9 % (bench/bench_material_mc.py --pipeline; wax 4.9 / 2.1
+    / 1.5 / 1.6, skin1 3.1 / 2.5 / 2.1 / 2.1 %). The rows do not tell g 0.5 from 0.8 here (reduced chi^2 0.98
+    and 0.99), and the lower one is the wrong g: taken alone its 3 mm row read 7.1 % off; both candidates are
+    kept (calibrate.material.CANDIDATES_TOLD_APART), their mean is the row and their spread is in its sigma,
+    which covers the truth in >= 90 % of the strong bins (measured 100 %). With one light the same fit reads
+    4.5-8.7 % at 3 mm and 2.5-4.6 % at 8-10 mm (the one-light rows' lit-side shape; its sigma covers 88-100 %)."""
+    from acquire.sim.mctable import truth_rows
+    from app.calibrate_job import fit_rows_material, profile_rows
+    from calibrate.options import CalibrationOptions
+    from core.mcsurrogate import read
+    from pathlib import Path
+
+    truth, _ = calibrated("wax_forward", "sweep")
+    result = calibrate_session(_FOLDERS[("wax_forward", "sweep")], options=CalibrationOptions(channels="rgb"))
+    rows = [r for r in profile_rows(result) if r.kappa_per_mm > 0]
+    fit = fit_rows_material(rows, dict(result.falloff.params))
+    assert {fit.g} | {f.g for f in fit.equivalent} == {0.5, 0.8}, (fit.g, fit.alternatives)
+    _, table = truth_rows("wax_forward", [1.0 / r.kappa_per_mm for r in rows])   # per unit irradiance
+    num = den = 0.0
+    for r, t in zip(rows, table):
+        tv = np.stack([np.interp(r.theta_deg, t.theta_deg, t.values[:, c]) for c in range(3)], axis=1)
+        num += float(np.sum(tv[r.measured] * r.values[r.measured]))
+        den += float(np.sum(r.values[r.measured] ** 2))
+    _, small = read(Path(__file__).resolve().parents[1] / "data" / "mc_small_rows.npz", format="cdrf-mc-rows/1")
+    theta = (np.arange(45) + 0.5) * 4.0
+    for radius, target in {3.0: 0.05, 5.0: 0.04, 8.0: 0.03, 10.0: 0.03}.items():
+        tv = np.stack([small[f"wax_forward_r{radius:g}_c{c}_phi0"] for c in range(3)], axis=1)
+        tse = np.stack([small[f"wax_forward_r{radius:g}_c{c}_phi0_se"] for c in range(3)], axis=1)
+        pred, s_fit, s_model = (a * num / den for a in fit.row_uncertainty(radius, theta))
+        sel = tv >= 0.01 * tv.max(axis=0)
+        err = max(float(np.sqrt(np.mean((pred[:, c] - tv[:, c])[sel[:, c]] ** 2) / np.mean(tv[sel[:, c], c] ** 2)))
+                  for c in range(3))
+        assert err <= target, (radius, err)
+        strong = tv >= 0.05 * tv.max(axis=0)
+        sig = np.sqrt(s_fit ** 2 + s_model ** 2 + tse ** 2)
+        assert np.mean((np.abs(pred - tv) / sig)[strong] <= 2.0) >= 0.9, radius
