@@ -656,6 +656,10 @@ STRONG_FRACTION = 0.05
 #: at 90 deg (wax 94.7 %, wax_forward 96.4 %, skin1 96.7 %) and a 5-angle light sweep (wax 98.6 %, wax_forward
 #: 98.9 %, skin1 94.6 % at 0.25 + 1 s); the target is 90 %
 MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.947, 0.946
+#: bench/bench_material_mc.py --pipeline (the same sessions, --channels rgb, calibrate --material): the fitted
+#: medium's 3 mm row, worst relative RMS over the media, one light (wax 7.2, wax_forward 5.4, skin1 4.4 %) and
+#: with a 5-angle sweep (4.7, 3.8, 3.1 %); issue 17's target 5 %
+MATERIAL_3MM_ONE_LIGHT, MATERIAL_3MM_SWEEP = 0.072, 0.047
 #: the same benchmark: the median lut_sigma / value over the strong cells, the highest over the media
 #: (one light: wax 4.2 %, wax_forward 5.2 %, skin1 7.7 %; sweep: 3.6-3.7 %)
 MC_MEDIAN_SIGMA_ONE_LIGHT, MC_MEDIAN_SIGMA_SWEEP = 0.077, 0.037
@@ -803,6 +807,7 @@ def _trust_said(result, built, budget) -> dict:
             "view_model_fraction": vm["cells"] / n_strong if vm and n_strong else 0.0,
             "view_model_cells": vm["cells"] if vm else 0,
             "mc_within_2sigma_one_light": MC_WITHIN_2SIGMA_ONE_LIGHT, "mc_within_2sigma_sweep": MC_WITHIN_2SIGMA_SWEEP,
+            "material_3mm_one_light": MATERIAL_3MM_ONE_LIGHT, "material_3mm_sweep": MATERIAL_3MM_SWEEP,
             "mc_median_sigma_one_light": MC_MEDIAN_SIGMA_ONE_LIGHT, "mc_median_sigma_sweep": MC_MEDIAN_SIGMA_SWEEP,
             "mc_media": MC_MEDIA_WORDS,
             "flat_measured": str(flat.get("method", "?")) == "measured"}
@@ -822,7 +827,8 @@ def _trust_advice(result, built, budget) -> list[dict]:
     advice = []
     if _one_light(result) and vm:
         advice.append({"kind": "sweep", "command": SWEEP_COMMAND, "view_model_fraction": vm["cells"] / n_strong
-                       if n_strong else 0.0, "most": bool(cvs) and max(cvs, key=cvs.get) == "view_model"})
+                       if n_strong else 0.0, "most": bool(cvs) and max(cvs, key=cvs.get) == "view_model",
+                       "material_rows": int((built.report or {}).get("material_rows", 0))})
     method = str(flat.get("method", "?"))
     if method != "measured":
         srel = np.atleast_1d(np.asarray(flat.get("sigma_rel", [math.nan]), dtype=np.float64))

@@ -417,3 +417,22 @@ def test_fit_refuses_rows_it_cannot_use():
     fit = fit_material(dark)
     assert [w.code for w in fit.warnings if w.code == "material_row_unused"] == ["material_row_unused"]
     assert "20 mm" in str(next(w for w in fit.warnings if w.code == "material_row_unused"))
+
+
+def test_the_report_says_a_sweep_tightens_the_rows_above_the_spheres(material_products):
+    """One light and the LUT above the spheres from the fitted medium: the report's advice "a light-angle sweep"
+    adds that those rows follow the calibrated rows' error, with the Monte Carlo figures it rests on
+    (calibrate.report.MATERIAL_3MM_ONE_LIGHT / _SWEEP, bench/bench_material_mc.py --pipeline); without
+    --material it does not."""
+    from calibrate.report import MATERIAL_3MM_ONE_LIGHT, MATERIAL_3MM_SWEEP, render_section, trust_data
+
+    result, plain, _, mc = material_products
+    with_mat = trust_data(result, mc.built)
+    sweep = next(a for a in with_mat["advice"] if a["kind"] == "sweep")
+    assert sweep["material_rows"] == int(np.sum(mc.built.lut.kappa_centres_per_mm() > max(mc.built.lut.measured_kappa_per_mm)))
+    html = render_section("trust", trust=with_mat, figs={"trust": ""})
+    assert "rows above the most curved sphere come from the medium fitted" in html
+    assert f"{100 * MATERIAL_3MM_ONE_LIGHT:.0f}" in html and f"{100 * MATERIAL_3MM_SWEEP:.0f}" in html
+    without = trust_data(result, plain.built)
+    assert next(a for a in without["advice"] if a["kind"] == "sweep")["material_rows"] == 0
+    assert "rows above the most curved sphere" not in render_section("trust", trust=without, figs={"trust": ""})
