@@ -149,7 +149,9 @@ def extend_products(built: BuiltLut, mat, rows: list[ProfileRow] | None = None) 
                        for c in range(values.shape[1])], axis=1)
         return mat.extension(kappa, k_top, theta, tv, blend_dkappa_per_mm=blend)
 
-    return extend_with_material(built, model_delta, description=f"the fitted material ({mat.model})")
+    also = "".join(f" and g {e.g:g}, eta {e.eta:.3g}" for e in getattr(mat, "equivalent", ()))
+    what = f"{mat.model}{also}: their mean, the rows do not tell them apart" if also else mat.model
+    return extend_with_material(built, model_delta, description=f"the fitted material ({what})")
 
 
 def build_products(result: CalibrationResult, *, width: int = 181, height: int = 64,
