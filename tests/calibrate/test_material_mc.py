@@ -91,16 +91,9 @@ def test_fitted_media_within_their_stated_uncertainty(fits):
 TARGETS = {3.0: 0.05, 5.0: 0.04, 8.0: 0.03, 10.0: 0.03}
 
 
-@pytest.mark.parametrize("medium", MEDIA)
-def test_rows_below_the_spheres_against_monte_carlo_truth(fits, medium):
-    """The fitted medium's own rows (one global scale, fitted on 15-50 mm) at 3-10 mm against independent
-    Monte Carlo truth, worst channel, bins >= 1 % of the channel's maximum, within issue 17's target.
-    Measured: wax 3.0 / 1.1 / 1.1 / 1.4 %, wax_forward 2.8 / 1.6 / 1.3 / 1.5 %, skin1 2.6 / 1.2 / 0.7 / 0.6 %
-    (the truth's own noise 0.4-1.1 %, 2.5 % for the wax at 3 mm). With the surrogates at 100k / 200k photons a
-    node and the truth at 300k, skin1 missed 3 mm (8.2 %) and wax_forward 10 mm (3.7 %). And the truth lies
-    within 2 of the row's stated sigma (sigma_fit, sigma_model and the truth's SE) in >= 90 % of the strong bins
-    (measured 94-100 %; 89-100 % before)."""
-    header, _, f = fits[medium]
+def _assert_small_rows(f, medium: str) -> None:
+    """The fit's rows at 3-10 mm within TARGETS (worst channel) and within 2 of their stated sigma (sigma_fit,
+    sigma_model and the truth's SE) in >= 90 % of the strong bins (truth >= 5 % of the channel's maximum)."""
     theta = (np.arange(45) + 0.5) * 4.0
     for r, target in TARGETS.items():
         truth, se = _small_truth(medium, r)
@@ -110,6 +103,19 @@ def test_rows_below_the_spheres_against_monte_carlo_truth(fits, medium):
         sig = np.sqrt(s_fit ** 2 + s_model ** 2 + se ** 2)
         strong = truth >= 0.05 * truth.max(axis=0)
         assert np.mean((np.abs(pred - truth) / sig)[strong] <= 2.0) >= 0.9, r
+
+
+@pytest.mark.parametrize("medium", MEDIA)
+def test_rows_below_the_spheres_against_monte_carlo_truth(fits, medium):
+    """The fitted medium's own rows (one global scale, fitted on 15-50 mm) at 3-10 mm against independent
+    Monte Carlo truth, worst channel, bins >= 1 % of the channel's maximum, within issue 17's target.
+    Measured: wax 3.0 / 1.1 / 1.1 / 1.4 %, wax_forward 2.8 / 1.6 / 1.3 / 1.5 %, skin1 2.6 / 1.2 / 0.7 / 0.6 %
+    (the truth's own noise 0.4-1.1 %, 2.5 % for the wax at 3 mm). With the surrogates at 100k / 200k photons a
+    node and the truth at 300k, skin1 missed 3 mm (8.2 %) and wax_forward 10 mm (3.7 %). And the truth lies
+    within 2 of the row's stated sigma (sigma_fit, sigma_model and the truth's SE) in >= 90 % of the strong bins
+    (measured 94-100 %; 89-100 % before)."""
+    _, _, f = fits[medium]
+    _assert_small_rows(f, medium)
 
 
 @pytest.mark.parametrize("medium", ["wax", "wax_forward"])
@@ -128,12 +134,4 @@ def test_a_g_the_rows_cannot_tell_apart_is_carried_not_guessed(medium):
     assert [e["g"] for e in summary["equivalent"]] == [e.g for e in f.equivalent] and "do not tell" in f.describe()
     z, _ = _z(f, header)
     assert np.all(z <= 2.0), np.round(z, 2)
-    theta = (np.arange(45) + 0.5) * 4.0
-    for r, target in TARGETS.items():
-        truth, se = _small_truth(medium, r)
-        pred, s_fit, s_model = f.row_uncertainty(r, theta)
-        err = rel_rms(pred, truth)
-        assert np.all(err <= target), (r, np.round(err, 4))
-        sig = np.sqrt(s_fit ** 2 + s_model ** 2 + se ** 2)
-        strong = truth >= 0.05 * truth.max(axis=0)
-        assert np.mean((np.abs(pred - truth) / sig)[strong] <= 2.0) >= 0.9, r
+    _assert_small_rows(f, medium)
