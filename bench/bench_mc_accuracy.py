@@ -13,7 +13,8 @@ defaults and ``build_products``. Printed per medium and setup, with the run time
   row's measured theta range (``region="measured"``);
 - interpolated rows (18, 27 mm) and flat-limit rows (60, 500 mm): the calibrated continuous LUT
   (``lut.build.lut_function`` on the calibrated rows, the same anchor) at kappa = 1 / r against
-  truth.json's MC rows, with the global scale of the measured rows;
+  the MC truth, with the global scale of the measured rows: at 18 and 27 mm independent runs of 1.2M
+  photons (``PRECISE_ROWS``), at 60 and 500 mm truth.json's rows (the rig tables');
 - coverage (``cover %``): the fraction of strong LUT cells (truth >= 5 % of its row maximum; 181 x 64,
   kappa 0-0.07 / mm) where |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2), after one least-squares
   scale: the truth carries its own Monte Carlo standard error (the tables' SE, propagated by the same
@@ -53,6 +54,36 @@ SETUPS = {"single": (90.0,), "sweep": (30.0, 60.0, 90.0, 120.0, 150.0)}
 #: one), so their sweeps keep one.
 EXPOSURES_S = {"single": (0.25,), "sweep": (0.25,)}
 BRACKETS_S = {("skin1", "sweep"): (0.25, 1.0)}
+
+
+#: independent Monte Carlo runs of the interpolated rows' truth (18, 27 mm; 1.2M photons a channel, other seeds:
+#: tools/make_mc_truth_rows.py --radii 18 27 --seed 29 --out tests/data/mc_interp_rows.npz). The rig tables' own rows
+#: there hold 200-300k photons, whose 0.5-1.2 % RMS noise had been read as the calibration's error (the g = 0.8
+#: wax's 18 mm sweep row: 2.17 % against the table's row, 1.44 % against these; the two truths 1.04 % apart).
+PRECISE_ROWS = bc.ROOT / "tests" / "data" / "mc_interp_rows.npz"
+
+
+def truth_row(truth: dict, radius_mm: float) -> tuple[np.ndarray, str]:
+    """The gray truth row L(theta, phi = 0) of ``radius_mm`` on truth.json's theta grid and in its units, and where
+    it came from: :data:`PRECISE_ROWS` where that file holds the medium and radius (the channels' mean, scaled by
+    the constant that takes the rig table's row to truth.json's), else truth.json's own row (the rig table's)."""
+    from acquire.sim.mctable import truth_rows
+    from core.mcsurrogate import read
+
+    row = next(x for x in list(truth["rows"]) + list(truth["spheres"]) if abs(x["radius_mm"] - radius_mm) < 1e-9)
+    own = np.asarray(row["profile_phi0"]["gray"], dtype=np.float64)
+    medium = truth.get("medium")
+    if not medium or not PRECISE_ROWS.exists():
+        return own, "rig table"
+    _, arrays = read(PRECISE_ROWS, format="cdrf-mc-rows/1")
+    keys = [f"{medium}_r{radius_mm:g}_c{c}_phi0" for c in range(3)]
+    if not all(k in arrays for k in keys):
+        return own, "rig table"
+    tt = np.asarray(truth["theta_deg"], dtype=np.float64)
+    _, (table,) = truth_rows(medium, [radius_mm])
+    tab = np.interp(tt, table.theta_deg, table.values.mean(axis=1))
+    scale = float(np.sum(own * tab) / np.sum(tab * tab))
+    return scale * np.interp(tt, table.theta_deg, np.mean([arrays[k] for k in keys], axis=0)), "1.2M-photon runs"
 
 
 def exposures_for(medium: str, setup: str) -> tuple:
@@ -167,7 +198,7 @@ def evaluate(folder: Path) -> dict:
     for row in truth.get("rows", []):
         r = row["radius_mm"]
         got = f.raw(tt, [1.0 / r])[0, :, 0] * amp * k
-        extra[r] = _rel_rms(got, np.asarray(row["profile_phi0"]["gray"]))
+        extra[r] = _rel_rms(got, truth_row(truth, r)[0])
     # coverage of lut_sigma on the truth LUT, the truth's own Monte Carlo SE included
     cov = coverage(truth, products.built)
     # geometry

@@ -1,6 +1,11 @@
-"""Truth rows L(theta, phi = 0) of small spheres for the material fit's tests (tests/data/mc_small_rows.npz).
+"""Truth rows L(theta, phi = 0) of spheres the rig tables do not photograph, made independently of them.
 
     python tools/make_mc_truth_rows.py [--media wax wax_forward skin1] [--radii 3 5 8 10] [--photons 1200000]
+
+Two files are made with it: tests/data/mc_small_rows.npz (the defaults: the material fit's rows below the
+spheres) and tests/data/mc_interp_rows.npz (``--radii 18 27 --seed 29 --out tests/data/mc_interp_rows.npz``:
+the interpolated rows of the accuracy figures, bench/bench_mc_accuracy.py; the rig tables' own rows there hold
+200-300k photons, 0.5-1.2 % RMS noise).
 
 Per medium of acquire/sim/media.py, radius and channel one core.mc sphere run with its own seed (not the
 committed tables' nor the surrogate's); only the next-event phi = 0 row and its standard error are kept

@@ -3,11 +3,11 @@ tables (core/mc.py, checked against adding-doubling in tests/acquire/test_mc.py)
 wax and skin1, 640 px, the 8 radii 15-50 mm, as bench/bench_mc_accuracy.py makes them.
 
 These tests hold issue 13's accuracy targets where they are reached (one light: worst row <= 4 %,
-interpolated rows <= 5 %, flat-limit rows <= 3 % on every medium; a 5-angle sweep: worst row <= 1.5 %),
+interpolated rows <= 5 %, flat-limit rows <= 3 % on every medium; a 5-angle sweep: worst row <= 1.5 % and
+interpolated rows <= 2 %),
 the flat limit from the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma
 covers the error on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The sweep's
-interpolated and flat-limit rows that miss the 2 % (bench_mc_accuracy prints them) are not asserted as if
-they did not.
+flat-limit rows that miss the 2 % (bench_mc_accuracy prints them) are not asserted as if they did not.
 """
 from __future__ import annotations
 
@@ -177,8 +177,13 @@ def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(calibrated, 
 
 def _accuracy(truth, result) -> tuple[float, dict]:
     """(worst measured row, {18, 27, 60, 500 mm: the LUT's row}) relative RMS where the truth is >= 5 % of the
-    row's maximum, after the one global scale of the measured rows: bench/bench_mc_accuracy.py's figures."""
+    row's maximum, after the one global scale of the measured rows: bench/bench_mc_accuracy.py's figures (the
+    18 and 27 mm truth from its independent 1.2M-photon runs, tests/data/mc_interp_rows.npz)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
     from acquire.sim.truth import row_errors
+    from bench_mc_accuracy import truth_row
     from lut.build import anchor_eta_from
 
     tt = np.asarray(truth["theta_deg"])
@@ -186,7 +191,7 @@ def _accuracy(truth, result) -> tuple[float, dict]:
     f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(dict(result.falloff.params)))
     amp = float(np.ravel(f.amplitude)[0])
     extra = {row["radius_mm"]: _rel_rms(f.raw(tt, [1.0 / row["radius_mm"]])[0, :, 0] * amp * k,
-                                        np.asarray(row["profile_phi0"]["gray"])) for row in truth["rows"]
+                                        truth_row(truth, row["radius_mm"])[0]) for row in truth["rows"]
              if row["radius_mm"] in (18.0, 27.0, 60.0, 500.0)}
     return max(row_errors(truth, result, region="significant").values()), extra
 
@@ -195,8 +200,8 @@ def _accuracy(truth, result) -> tuple[float, dict]:
 def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium):
     """Issue 13's targets with one light at 90 deg, the same settings for every medium: worst measured row
     <= 4 %, interpolated rows (18, 27 mm) <= 5 %, flat-limit rows (60, 500 mm) <= 3 %. Measured (worst row;
-    18 / 27; 60 / 500 mm): wax 2.4; 2.8 / 1.5; 1.1 / 1.3 %; g = 0.8 wax 3.4; 2.8 / 1.7; 2.5 / 2.1 %; skin1 2.4;
-    2.4 / 1.7; 2.2 / 2.3 %. Before the simulator's field was smoothed with pooled weights and the lit pole
+    18 / 27; 60 / 500 mm): wax 2.4; 2.5 / 1.1; 1.1 / 1.3 %; g = 0.8 wax 3.4; 2.8 / 1.5; 2.5 / 2.1 %; skin1 2.4;
+    2.2 / 1.5; 2.2 / 2.3 %. Before the simulator's field was smoothed with pooled weights and the lit pole
     filled from the fitted medium and the line through pole_fit_bins, skin1's worst row was 5.4 % and the g =
     0.8 wax's 60 mm row 4.1 %."""
     truth, result = calibrated(medium, "single")
@@ -212,13 +217,16 @@ def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium
 def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
     """With a 5-angle sweep (30-150 deg) the worst measured row within issue 13's 1.5 %: measured wax 1.2, g =
     0.8 wax 1.3, skin1 0.9 % (2.1 / 2.8 / 4.1 % when the simulator's field read 4-17 % low at the poles, the
-    cell-weighted smoothing). The same sweeps' interpolated rows, 0.9-2.2 %, and flat-limit rows, 0.8-3.2 %,
-    are printed by bench/bench_mc_accuracy.py: the g = 0.8 wax's 18 mm row (2.2 %) and the 500 mm rows of both
-    waxes (2.3 / 3.2 %, of which the truth row's own noise is 0.9 / 1.3 %) miss the issue's 2 %, and are
-    not asserted here. The budget covers the error on 94-99 % of the strong cells (held at 90 %)."""
+    cell-weighted smoothing), and the interpolated rows (18, 27 mm) within its 2 %: measured wax 0.9 / 0.7, g = 0.8
+    wax 1.4 / 1.0, skin1 0.8 / 0.7 % against independent 1.2M-photon truth (tests/data/mc_interp_rows.npz; the
+    g = 0.8 wax's 18 mm row read 2.2 % against the rig table's own row, whose noise is 1.2 %). The flat-limit
+    rows, 0.8-3.2 %, are printed by bench/bench_mc_accuracy.py: the 500 mm rows of both waxes (2.3 / 3.2 %, of
+    which the truth row's own noise is 0.9 / 1.3 %) miss the issue's 2 %, and are not asserted here. The budget
+    covers the error on 94-99 % of the strong cells (held at 90 %)."""
     truth, result = calibrated(medium, "sweep")
-    worst, _ = _accuracy(truth, result)
+    worst, extra = _accuracy(truth, result)
     assert worst <= 0.015, worst
+    assert max(extra[18.0], extra[27.0]) <= 0.02, extra
     total, _, _ = _coverage(truth, build_products(result).built)
     assert total >= 0.90, total
 
