@@ -13,8 +13,8 @@ defaults and ``build_products``. Printed per medium and setup, with the run time
   row's measured theta range (``region="measured"``);
 - interpolated rows (18, 27 mm) and flat-limit rows (60, 500 mm): the calibrated continuous LUT
   (``lut.build.lut_function`` on the calibrated rows, the same anchor) at kappa = 1 / r against
-  the MC truth, with the global scale of the measured rows: at 18 and 27 mm independent runs of 1.2M
-  photons (``PRECISE_ROWS``), at 60 and 500 mm truth.json's rows (the rig tables');
+  the MC truth (independent runs of 1.2M photons, ``PRECISE_ROWS``, not the rig tables' rows in truth.json),
+  with the global scale of the measured rows;
 - coverage (``cover %``): the fraction of strong LUT cells (truth >= 5 % of its row maximum; 181 x 64,
   kappa 0-0.07 / mm) where |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2), after one least-squares
   scale: the truth carries its own Monte Carlo standard error (the tables' SE, propagated by the same
@@ -56,11 +56,12 @@ EXPOSURES_S = {"single": (0.25,), "sweep": (0.25,)}
 BRACKETS_S = {("skin1", "sweep"): (0.25, 1.0)}
 
 
-#: independent Monte Carlo runs of the interpolated rows' truth (18, 27 mm; 1.2M photons a channel, other seeds:
-#: tools/make_mc_truth_rows.py --radii 18 27 --seed 29 --out tests/data/mc_interp_rows.npz). The rig tables' own rows
-#: there hold 200-300k photons, whose 0.5-1.2 % RMS noise had been read as the calibration's error (the g = 0.8
-#: wax's 18 mm sweep row: 2.17 % against the table's row, 1.44 % against these; the two truths 1.04 % apart).
-PRECISE_ROWS = bc.ROOT / "tests" / "data" / "mc_interp_rows.npz"
+#: independent Monte Carlo runs of the rows no sphere photographs (18, 27, 60, 500 mm; 1.2M photons a channel, other
+#: seeds: tools/make_mc_truth_rows.py --radii 18 27 60 500 --seed 29 --out tests/data/mc_extra_rows.npz). The rig
+#: tables' own rows there hold 200-300k photons, whose 0.5-1.3 % RMS noise had been read as the calibration's error
+#: (the g = 0.8 wax's 18 mm sweep row: 2.17 % against the table's row, 1.44 % against these; its 500 mm row 3.20 %
+#: and 2.40 %; the wax's 500 mm row 2.30 % and 2.46 %).
+PRECISE_ROWS = bc.ROOT / "tests" / "data" / "mc_extra_rows.npz"
 
 
 def truth_row(truth: dict, radius_mm: float) -> tuple[np.ndarray, str]:

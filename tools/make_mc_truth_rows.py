@@ -3,9 +3,10 @@
     python tools/make_mc_truth_rows.py [--media wax wax_forward skin1] [--radii 3 5 8 10] [--photons 1200000]
 
 Two files are made with it: tests/data/mc_small_rows.npz (the defaults: the material fit's rows below the
-spheres) and tests/data/mc_interp_rows.npz (``--radii 18 27 --seed 29 --out tests/data/mc_interp_rows.npz``:
-the interpolated rows of the accuracy figures, bench/bench_mc_accuracy.py; the rig tables' own rows there hold
-200-300k photons, 0.5-1.2 % RMS noise).
+spheres) and tests/data/mc_extra_rows.npz (``--radii 18 27 60 500 --seed 29 --out tests/data/mc_extra_rows.npz``,
+made in two runs, 18 27 and 500 60, whose runs' seeds are the same as one's: the interpolated and flat-limit rows of
+the accuracy figures, bench/bench_mc_accuracy.py; the rig tables' own rows there hold 200-300k photons, 0.5-1.3 %
+RMS noise).
 
 Per medium of acquire/sim/media.py, radius and channel one core.mc sphere run with its own seed (not the
 committed tables' nor the surrogate's); only the next-event phi = 0 row and its standard error are kept

@@ -178,7 +178,7 @@ def test_the_budget_covers_the_error_on_the_other_monte_carlo_media(calibrated, 
 def _accuracy(truth, result) -> tuple[float, dict]:
     """(worst measured row, {18, 27, 60, 500 mm: the LUT's row}) relative RMS where the truth is >= 5 % of the
     row's maximum, after the one global scale of the measured rows: bench/bench_mc_accuracy.py's figures (the
-    18 and 27 mm truth from its independent 1.2M-photon runs, tests/data/mc_interp_rows.npz)."""
+    truth of the rows no sphere photographs from its independent 1.2M-photon runs, tests/data/mc_extra_rows.npz)."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
@@ -200,8 +200,9 @@ def _accuracy(truth, result) -> tuple[float, dict]:
 def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium):
     """Issue 13's targets with one light at 90 deg, the same settings for every medium: worst measured row
     <= 4 %, interpolated rows (18, 27 mm) <= 5 %, flat-limit rows (60, 500 mm) <= 3 %. Measured (worst row;
-    18 / 27; 60 / 500 mm): wax 2.4; 2.5 / 1.1; 1.1 / 1.3 %; g = 0.8 wax 3.4; 2.8 / 1.5; 2.5 / 2.1 %; skin1 2.4;
-    2.2 / 1.5; 2.2 / 2.3 %. Before the simulator's field was smoothed with pooled weights and the lit pole
+    18 / 27; 60 / 500 mm, against independent 1.2M-photon truth): wax 2.4; 2.5 / 1.1; 1.0 / 1.5 %; g = 0.8 wax 3.4;
+    2.8 / 1.5; 1.9 / 1.2 %; skin1 2.4; 2.2 / 1.5; 2.2 / 2.3 % (against the rig tables' own rows the g = 0.8 wax's
+    60 mm row read 2.5 %). Before the simulator's field was smoothed with pooled weights and the lit pole
     filled from the fitted medium and the line through pole_fit_bins, skin1's worst row was 5.4 % and the g =
     0.8 wax's 60 mm row 4.1 %."""
     truth, result = calibrated(medium, "single")
@@ -218,11 +219,11 @@ def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
     """With a 5-angle sweep (30-150 deg) the worst measured row within issue 13's 1.5 %: measured wax 1.2, g =
     0.8 wax 1.3, skin1 0.9 % (2.1 / 2.8 / 4.1 % when the simulator's field read 4-17 % low at the poles, the
     cell-weighted smoothing), and the interpolated rows (18, 27 mm) within its 2 %: measured wax 0.9 / 0.7, g = 0.8
-    wax 1.4 / 1.0, skin1 0.8 / 0.7 % against independent 1.2M-photon truth (tests/data/mc_interp_rows.npz; the
+    wax 1.4 / 1.0, skin1 0.8 / 0.7 % against independent 1.2M-photon truth (tests/data/mc_extra_rows.npz; the
     g = 0.8 wax's 18 mm row read 2.2 % against the rig table's own row, whose noise is 1.2 %). The flat-limit
-    rows, 0.8-3.2 %, are printed by bench/bench_mc_accuracy.py: the 500 mm rows of both waxes (2.3 / 3.2 %, of
-    which the truth row's own noise is 0.9 / 1.3 %) miss the issue's 2 %, and are not asserted here. The budget
-    covers the error on 94-99 % of the strong cells (held at 90 %)."""
+    rows, 0.6-2.5 %, are printed by bench/bench_mc_accuracy.py: the 500 mm rows of both waxes (2.46 / 2.40 %
+    against the same independent truth; 2.3 / 3.2 % against the tables' rows) miss the issue's 2 %, and are not
+    asserted here. The budget covers the error on 94-99 % of the strong cells (held at 90 %)."""
     truth, result = calibrated(medium, "sweep")
     worst, extra = _accuracy(truth, result)
     assert worst <= 0.015, worst
