@@ -44,6 +44,13 @@ def profile_rows(result: CalibrationResult) -> list[ProfileRow]:
     return rows
 
 
+def flat_shape_of(result: CalibrationResult):
+    """The flat limit's theta shape calibrate found (``result.flat_shape``, from the fitted medium with a light
+    sweep) as lut.build takes it, (theta_deg, shape), or None (the slab's Ft cos(theta))."""
+    fs = getattr(result, "flat_shape", None)
+    return (fs["theta_deg"], fs["shape"]) if fs else None
+
+
 def fit_rows_material(rows: list[ProfileRow], view_falloff: dict | None, *, mode: str = "global",
                       forward: str = "mc"):
     """The medium fitted to the rows (calibrate.material), eta from the Fresnel view fit where there is one
@@ -162,7 +169,11 @@ def build_products(result: CalibrationResult, *, width: int = 181, height: int =
     vf = {k: v for k, v in result.falloff.params.items()}
     built = build_lut(rows, width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, method=method,
                       gray=result.options.channels != "rgb", view_falloff=vf, anchor_eta=anchor_eta_from(vf),
-                      source={"session": result.session.name, "material": result.session.material})
+                      source={"session": result.session.name, "material": result.session.material},
+                      flat_shape=flat_shape_of(result))
+    fs = getattr(result, "flat_shape", None)
+    if fs and fs.get("note"):
+        built.report["notes"].append(fs["note"])
     pole = getattr(result, "pole_fill", None)
     if pole and pole.get("note"):                 # how the lit pole one light did not see was filled
         built.report["notes"].append(pole["note"])

@@ -171,7 +171,7 @@ def evaluate(folder: Path) -> dict:
     from acquire.sim.truth import row_errors
     from calibrate.pipeline import calibrate_session
     from lut.build import anchor_eta_from, lut_function
-    from app.calibrate_job import build_products, profile_rows
+    from app.calibrate_job import build_products, flat_shape_of, profile_rows
 
     truth = json.loads((folder / "truth.json").read_text())
     t0 = time.perf_counter()
@@ -193,7 +193,7 @@ def evaluate(folder: Path) -> dict:
         den += float(np.dot(e, e))
     k = num / den
     vf = dict(result.falloff.params)
-    f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(vf))
+    f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(vf), flat_shape=flat_shape_of(result))
     amp = float(np.ravel(f.amplitude)[0])
     extra = {}
     for row in truth.get("rows", []):

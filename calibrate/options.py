@@ -37,7 +37,9 @@ class CalibrationOptions:
         either way; see calibrate.profiles.adopt_per_channel for why this is off by default).
     pole_fill : how the lit pole's gap (one light never sees it near the normal) is filled: "material"
         (the fitted medium's row, where it explains every row; else the line) or "line" (the line in
-        cos(theta) always); see POLE_FILLS.
+        cos(theta) always); see POLE_FILLS. With "material" and every sphere's pole photographed (a light
+        sweep) the flat limit's theta shape also comes from that medium (calibrate.steps.material_flat_shape);
+        "line" keeps the slab's Ft(theta) cos(theta) there too.
     """
     channels: str = "gray"
     view_model: str = "auto"

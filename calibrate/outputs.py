@@ -105,6 +105,8 @@ def summary_dict(result: CalibrationResult, *, lut_report: dict | None = None, m
         out["tiles"] = [tile_summary(t) for t in result.tiles]
     if getattr(result, "pole_fill", None):           # how the lit pole's gap was filled (calibrate --pole-fill)
         out["pole_fill"] = dict(result.pole_fill)
+    if getattr(result, "flat_shape", None):          # the flat limit's shape from the fitted medium
+        out["flat_shape"] = dict(result.flat_shape)
     if lut_report:
         out["lut"] = lut_report
     if material:                        # calibrate --material: the fitted medium (calibrate.material)

@@ -29,8 +29,8 @@ from calibrate.results import CalibrationResult, SphereResult
 from calibrate.silhouette import SilhouetteError, fit_sphere_silhouette, rough_outline
 from calibrate.steps import (MIN_STRIDED_PIXELS, PolarizationInputs, auto_stride, build_profile, centred_stderr,
                              check_clipped, check_leak, check_shot, check_sphere_polarization, check_view_model,
-                             choose_view_model, consensus_fits, material_pole_fills, quad_window, sample_sphere,
-                             silhouette_frames, sphere_box, to_full_plane)
+                             choose_view_model, consensus_fits, material_flat_shape, material_pole_fills, quad_window,
+                             sample_sphere, silhouette_frames, sphere_box, to_full_plane)
 from calibrate.tile import calibrate_tiles
 from calibrate.warnings import QaWarning, as_warning, merge_warnings, unique
 
@@ -490,6 +490,9 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
                        for s, done in zip(sampled, spheres)]           # only the spheres filled from it again
             pole = {"fill": "material" if pf.fills else "line", "spheres": sorted(pf.fills),
                     "note": pf.note or "lit pole filled by the line in cos(theta)"}
+    flat_shape = None
+    if options.pole_fill == "material" and not session.tiles:     # a tile measures kappa = 0 itself
+        flat_shape = material_flat_shape(spheres, falloff.params)
     for s in spheres:
         warnings += s.warnings
     progress(f"view falloff: {choice.chosen} model{', per channel' if 'per_channel' in falloff.params else ''}, "
@@ -501,4 +504,4 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
         warnings += found
     return CalibrationResult(session=session, options=options, spheres=tuple(spheres), falloff=falloff,
                              falloff_alternatives=choice.fits, camera=cam, warnings=tuple(warnings),
-                             tiles=tuple(tiles), pole_fill=pole)
+                             tiles=tuple(tiles), pole_fill=pole, flat_shape=flat_shape)

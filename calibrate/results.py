@@ -57,6 +57,9 @@ class CalibrationResult:
     # how the lit pole's gap was filled (calibrate.steps.material_pole_fills): {"fill": "material" | "line",
     # "spheres": ids filled from the medium, "note": one sentence}; empty where no sphere had a gap
     pole_fill: dict | None = None
+    # the flat limit's theta shape from the fitted medium (calibrate.steps.material_flat_shape): {"source":
+    # "material", "radius_mm", "theta_deg", "shape", "note"}; None where the slab's Ft cos(theta) is kept
+    flat_shape: dict | None = None
 
     @property
     def channel_names(self) -> tuple[str, ...]:

@@ -23,6 +23,7 @@ import numpy as np
 
 from core.errors import UserError
 from core.falloff import fresnel_eta
+from core.mcsurrogate import TAU
 from core.optics import PinholeCamera, conic_to_ellipse, intersect_sphere, sphere_conic
 from calibrate import qa
 from calibrate.frames import channel_values
@@ -650,3 +651,51 @@ def material_pole_fills(spheres: Sequence, falloff: dict, *, nfit: int | None = 
             f"every row within {100 * max(r.rel_rms for r in fit.rows):.1f} % RMS of it) and the line in "
             "cos(theta)") if fills else ""
     return PoleFills(fills, fit, note)
+
+
+def material_flat_shape(spheres: Sequence, falloff: dict) -> dict | None:
+    """The flat limit's theta shape (kappa = 0) from the medium fitted to every sphere's rows, where every sphere's
+    lit pole was photographed (a light sweep: no gap wider than :data:`FLAT_SHAPE_MAX_GAP_DEG`); None otherwise,
+    or where the fit fails or the medium does not explain the rows (as :func:`material_pole_fills` refuses it).
+
+    A slab's row is not Ft(theta) cos(theta) exactly: light enters obliquely nearer the surface and more of it comes
+    back, so on Monte Carlo media the truth is broader (+5-9 % at 70-80 deg), and with a sweep that shape was most
+    of the 500 mm rows' 2.4-2.5 % error. The fitted medium's row at the largest radius its surrogate holds for every
+    channel (200 transport mean free paths, at most 500 mm: flat to within its curvature there) is that shape from
+    physics, its level from the photographs. With one light the medium's lit pole is an extrapolation of the rows'
+    own (their lit side reads 1-4 % steep through the view model) and took skin1's 500 mm row from 2.3 to 3.3 %,
+    so there Ft cos(theta) stays. Returns summary.json's ``flat_shape``: ``source`` "material", ``radius_mm``,
+    ``theta_deg`` (0, then the surrogate's bin centres), ``shape`` (the channels' mean, 1 at theta 0, even there)
+    and ``note``."""
+    def gap_deg(p):
+        return float(p.theta_deg[int(np.argmax(p.measured))]) if p.measured.any() else math.inf
+
+    if not spheres or any(gap_deg(s.profile) > FLAT_SHAPE_MAX_GAP_DEG for s in spheres):
+        return None
+    rows = [_Row(1.0 / s.spec.radius_mm, s.profile.theta_deg, s.profile.corrected, s.profile.stderr,
+                 s.profile.measured, s.profile.model_stderr) for s in spheres]
+    try:
+        fit = fit_material(rows, eta=fresnel_eta(falloff), forward="mc", draws=0)
+    except ValueError:
+        return None
+    if not fit.inside_model or any(w.code in _POLE_FILL_REFUSED for w in fit.warnings):
+        return None
+    radius = float(min(FLAT_SHAPE_RADIUS_MM, 0.999 * TAU[-1] * min(fit.transport_mfp_mm)))
+    theta = (np.arange(45) + 0.5) * 4.0
+    pred = np.asarray(fit.predict(radius, theta), dtype=np.float64)                       # (T, C)
+    if not (np.all(np.isfinite(pred)) and np.all(pred[0] > 0)):
+        return None
+    shape = np.mean(np.maximum(pred, 0.0) / pred[0], axis=1)
+    return {"source": "material", "radius_mm": radius, "theta_deg": [0.0] + theta.tolist(),
+            "shape": [1.0] + shape.tolist(),
+            "note": (f"kappa = 0: the flat limit's theta shape from the fitted medium ({fit.model}) at r = "
+                     f"{radius:.0f} mm (every sphere's lit pole photographed); its difference from Ft cos(theta) is "
+                     "in lut_sigma's flat_limit term")}
+
+
+#: the flat limit's shape is the fitted medium's row at this radius at most (calibrate.steps.material_flat_shape)
+FLAT_SHAPE_RADIUS_MM = 500.0
+#: ... where every sphere's first measured theta bin lies within this of the lit pole. A light sweep leaves
+#: 0.5-2.5 deg there on the 15-25 mm spheres at 640 px (the pole's bins hold few pixels: their solid angle
+#: goes as sin(theta)); one light at 90 deg never sees theta below 18-28 deg near the normal.
+FLAT_SHAPE_MAX_GAP_DEG = 5.0

@@ -241,10 +241,13 @@ class LutFunction:
     """
 
     def __init__(self, rows: list[ProfileRow], *, method: str, gray: bool, anchor_eta: float | None = None,
-                 flat_limit: str = DEFAULT_FLAT_LIMIT):
+                 flat_limit: str = DEFAULT_FLAT_LIMIT, flat_shape=None):
         c = _check_rows(rows)
         if anchor_eta is not None and not 1.0 < anchor_eta < 4.0:
             raise ValueError(f"anchor_eta: expected a refractive index in (1, 4), got {anchor_eta}")
+        #: the flat limit's theta shape from elsewhere, (theta_deg, shape) with shape 1 at theta 0 (calibrate's
+        #: fitted medium, calibrate.steps.material_flat_shape), or None: :meth:`fresnel_cos_shape`
+        self.flat_shape = None if flat_shape is None else check_flat_shape(*flat_shape)
         if flat_limit not in FLAT_LIMITS:
             raise ValueError(f"flat_limit: expected one of {', '.join(FLAT_LIMITS)}, got {flat_limit!r}")
         self.anchor_eta = anchor_eta
@@ -297,7 +300,15 @@ class LutFunction:
         self.knots = self.kappas if self.flat_measured else np.concatenate([[0.0], self.kappas])
 
     def anchor_shape(self, theta_deg) -> np.ndarray:
-        """The flat limit's shape, 1 at theta = 0: max(cos, 0), times the entry Fresnel transmittance
+        """The flat limit's shape, 1 at theta = 0: the given :attr:`flat_shape` (linear between its points,
+        its end values beyond them), else :meth:`fresnel_cos_shape`."""
+        if self.flat_shape is None:
+            return self.fresnel_cos_shape(theta_deg)
+        t, v = self.flat_shape
+        return np.interp(np.abs(np.asarray(theta_deg, dtype=np.float64)), t, v)
+
+    def fresnel_cos_shape(self, theta_deg) -> np.ndarray:
+        """The flat limit's shape of a slab, 1 at theta = 0: max(cos, 0), times the entry Fresnel transmittance
         T(theta) / T(0) when ``anchor_eta`` is given (a flat slab's exitance is proportional to the
         light it lets in, E cos(theta) T(theta); docs/METHOD.md's max(cos, 0) leaves T out)."""
         c = np.cos(np.radians(np.asarray(theta_deg, dtype=np.float64)))
@@ -345,6 +356,9 @@ class LutFunction:
         if not self.flat_measured:
             rows_term = np.concatenate([np.zeros_like(rows_term[:1]), rows_term])
             flat = self.anchor_shape(theta_deg)[None, :, None] * self.flat_sigma[None, None, :]
+            if self.flat_shape is not None:       # the shape's own term: its disagreement with the slab's
+                alt = np.abs(self.anchor_shape(theta_deg) - self.fresnel_cos_shape(theta_deg))
+                flat = np.hypot(flat, alt[None, :, None] * self.amplitude[None, None, :])
         flat_term = np.zeros_like(rows_term)
         flat_term[0] = flat[0]
         return {"view_model_and_fill": rows_term, "flat_limit": flat_term}
@@ -375,8 +389,23 @@ class LutFunction:
         return self(theta, kappa)
 
 
+def check_flat_shape(theta_deg, shape) -> tuple[np.ndarray, np.ndarray]:
+    """(theta_deg, shape) as arrays, checked: at least 2 points, theta strictly increasing within [0, 180],
+    shape finite, >= 0 and 1 at the first point (which must be theta 0). ValueError naming what is wrong."""
+    t = np.asarray(theta_deg, dtype=np.float64).ravel()
+    v = np.asarray(shape, dtype=np.float64).ravel()
+    if t.size < 2 or t.size != v.size:
+        raise ValueError(f"flat_shape: expected at least 2 (theta, value) pairs of equal length, got {t.size} and {v.size}")
+    if not (np.all(np.isfinite(t)) and t[0] == 0.0 and t[-1] <= 180.0 and np.all(np.diff(t) > 0)):
+        raise ValueError("flat_shape: expected theta_deg strictly increasing from 0 to at most 180")
+    if not (np.all(np.isfinite(v)) and np.all(v >= 0.0) and abs(v[0] - 1.0) < 1e-6):
+        raise ValueError("flat_shape: expected finite values >= 0, 1 at theta 0")
+    return t, v
+
+
 def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: bool = True,
-                 anchor_eta: float | None = None, flat_limit: str = DEFAULT_FLAT_LIMIT) -> LutFunction:
+                 anchor_eta: float | None = None, flat_limit: str = DEFAULT_FLAT_LIMIT,
+                 flat_shape=None) -> LutFunction:
     """The continuous table that :func:`build_lut` samples (see :class:`LutFunction`).
 
     Examples
@@ -389,7 +418,8 @@ def lut_function(rows: list[ProfileRow], *, method: str = DEFAULT_METHOD, gray: 
     >>> f.grid(4, 2).shape
     (2, 4, 3)
     """
-    return LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit)
+    return LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit,
+                       flat_shape=flat_shape)
 
 
 def anchor_eta_from(view_falloff) -> float | None:
@@ -400,7 +430,7 @@ def anchor_eta_from(view_falloff) -> float | None:
 def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kappa_min_per_mm: float = 0.0,
               kappa_max_per_mm: float = 0.07, method: str = DEFAULT_METHOD, gray: bool = True,
               view_falloff: dict | None = None, source: dict | None = None,
-              anchor_eta: float | None = None, flat_limit: str = DEFAULT_FLAT_LIMIT) -> BuiltLut:
+              anchor_eta: float | None = None, flat_limit: str = DEFAULT_FLAT_LIMIT, flat_shape=None) -> BuiltLut:
     """Interpolate measured rows into a (height, width) LUT over [kappa_min, kappa_max] x [0, 180] deg.
 
     Parameters
@@ -427,7 +457,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
     ValueError
         Unknown method (the message lists them), bad sizes or rows.
     """
-    f = LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit)
+    f = LutFunction(rows, method=method, gray=gray, anchor_eta=anchor_eta, flat_limit=flat_limit, flat_shape=flat_shape)
     if int(width) != width or int(height) != height or width < 2 or height < 1:
         raise ValueError(f"width, height: expected integers, width >= 2 and height >= 1, got {width}x{height}")
     if not kappa_max_per_mm > kappa_min_per_mm >= 0:
@@ -517,6 +547,7 @@ def build_lut(rows: list[ProfileRow], *, width: int = 181, height: int = 64, kap
               "clamped_negative_theta_samples": theta_cells,
               "extrapolated_rows": int(extrapolated.sum()), "anchor_amplitude": f.amplitude.tolist(),
               "flat_limit": {"method": f.flat_limit, "checked_against": f.flat_check,
+                             "shape": "fresnel-cos" if f.flat_shape is None or f.flat_measured else "given",
                              "sigma_rel": (f.flat_sigma / f.amplitude).tolist(),
                              "alternatives_rel": {n: (a / f.amplitude).tolist() for n, a in f.flat_alternatives.items()}},
               "uncertainty": uncertainty_budget(out, terms, mask),

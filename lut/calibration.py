@@ -19,7 +19,7 @@ import numpy as np
 
 from core.errors import UserError
 from core.falloff import from_mapping
-from lut.build import ProfileRow
+from lut.build import ProfileRow, check_flat_shape
 
 CALIB_FORMAT = "cdrf-calibration/1"
 CSV_COLUMNS = ("sphere_id", "radius_mm", "theta_deg", "radiance_corrected", "stderr", "state")
@@ -47,6 +47,7 @@ class Calibration:
     view_falloff: dict
     source: dict
     warnings: list
+    flat_shape: tuple | None = None      # (theta_deg, shape): summary.json flat_shape, the flat limit's shape
 
 
 def _number(where: str, key: str, value, *, positive: bool = False) -> float:
@@ -272,4 +273,18 @@ def read_calibration(calib_dir, *, channels: str | None = None) -> Calibration:
         vf = {k: v for k, v in vf.items() if k != "per_channel"}
         warnings.append(f"{folder / 'summary.json'}: view falloff fitted per channel; the gray LUT takes the "
                         "channel-averaged one")
-    return Calibration(rows=rows, channels=chans, view_falloff=vf, source=source, warnings=warnings)
+    return Calibration(rows=rows, channels=chans, view_falloff=vf, source=source, warnings=warnings,
+                       flat_shape=read_flat_shape(summary.get("flat_shape"), str(folder / "summary.json")))
+
+
+def read_flat_shape(doc, where: str) -> tuple | None:
+    """summary.json's ``flat_shape`` (the flat limit's theta shape from the fitted medium) as (theta_deg, shape),
+    None where absent; a UserError naming the file and the key where it is not what calibrate writes."""
+    if doc is None:
+        return None
+    if not isinstance(doc, dict) or not isinstance(doc.get("theta_deg"), list) or not isinstance(doc.get("shape"), list):
+        raise UserError(where, "key 'flat_shape': expected {\"theta_deg\": [...], \"shape\": [...]}")
+    try:
+        return check_flat_shape(doc["theta_deg"], doc["shape"])
+    except (TypeError, ValueError) as exc:
+        raise UserError(where, f"key 'flat_shape': {str(exc).removeprefix('flat_shape: ')}") from None

@@ -48,7 +48,8 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
     gray = cal.channels == "gray"
     choice = None
     if max_error is not None:
-        f = lut_function(cal.rows, method=method, gray=gray, anchor_eta=anchor_eta_from(cal.view_falloff))
+        f = lut_function(cal.rows, method=method, gray=gray, anchor_eta=anchor_eta_from(cal.view_falloff),
+                         flat_shape=cal.flat_shape)
         try:
             choice = choose_size(lambda w, h: f.grid(w, h, kappa_max_per_mm=kappa_max_per_mm), max_error=max_error,
                                  full_size=FULL_SIZE, quantize="float16" if half else None)
@@ -58,7 +59,7 @@ def rebuild_from_calibration(calib_dir, out_dir, *, size: tuple[int, int] | None
         size = (choice.width, choice.height)
     width, height = size or default_size(kappa_max_per_mm)
     kw = dict(width=width, height=height, kappa_max_per_mm=kappa_max_per_mm, gray=gray,
-              anchor_eta=anchor_eta_from(cal.view_falloff))
+              anchor_eta=anchor_eta_from(cal.view_falloff), flat_shape=cal.flat_shape)
     built = build_lut(cal.rows, method=method, view_falloff=cal.view_falloff, source=cal.source, **kw)
     extra: dict = {}
     if extend is not None:

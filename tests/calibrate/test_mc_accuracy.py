@@ -2,12 +2,12 @@
 tables (core/mc.py, checked against adding-doubling in tests/acquire/test_mc.py) of the wax, the g = 0.8
 wax and skin1, 640 px, the 8 radii 15-50 mm, as bench/bench_mc_accuracy.py makes them.
 
-These tests hold issue 13's accuracy targets where they are reached (one light: worst row <= 4 %,
-interpolated rows <= 5 %, flat-limit rows <= 3 % on every medium; a 5-angle sweep: worst row <= 1.5 % and
-interpolated rows <= 2 %),
-the flat limit from the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma
-covers the error on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The sweep's
-flat-limit rows that miss the 2 % (bench_mc_accuracy prints them) are not asserted as if they did not.
+These tests hold issue 13's accuracy targets (one light: worst row <= 4 %, interpolated rows <= 5 %, flat-limit
+rows <= 3 % on every medium; a 5-angle sweep: worst row <= 1.5 %, interpolated and flat-limit rows <= 2 %), the
+flat limit from the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma covers the
+error on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The one target not reached, the
+sphere centre within 0.3 mm with one light (0.30-0.40 mm), is printed by bench_mc_accuracy and not asserted as
+if it were.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from acquire.session import read_session, write_session
 from acquire.sim.rig import SimConfig, make_sim_rig
 from calibrate.pipeline import calibrate_session
 from lut.build import ProfileRow, lut_function
-from app.calibrate_job import build_products, profile_rows
+from app.calibrate_job import build_products, flat_shape_of, profile_rows
 
 RADII_MM = (50, 45, 40, 35, 30, 25, 20, 15)
 
@@ -188,7 +188,8 @@ def _accuracy(truth, result) -> tuple[float, dict]:
 
     tt = np.asarray(truth["theta_deg"])
     k = _global_scale(truth, result)
-    f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(dict(result.falloff.params)))
+    f = lut_function(profile_rows(result), anchor_eta=anchor_eta_from(dict(result.falloff.params)),
+                     flat_shape=flat_shape_of(result))
     amp = float(np.ravel(f.amplitude)[0])
     extra = {row["radius_mm"]: _rel_rms(f.raw(tt, [1.0 / row["radius_mm"]])[0, :, 0] * amp * k,
                                         truth_row(truth, row["radius_mm"])[0]) for row in truth["rows"]
@@ -207,6 +208,7 @@ def test_one_light_meets_the_accuracy_targets_on_every_medium(calibrated, medium
     0.8 wax's 60 mm row 4.1 %."""
     truth, result = calibrated(medium, "single")
     worst, extra = _accuracy(truth, result)
+    assert result.flat_shape is None             # the medium's lit pole is an extrapolation: Ft cos(theta) stays
     assert worst <= 0.04, worst
     assert max(extra[18.0], extra[27.0]) <= 0.05, extra
     assert max(extra[60.0], extra[500.0]) <= 0.03, extra
@@ -220,14 +222,17 @@ def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
     0.8 wax 1.3, skin1 0.9 % (2.1 / 2.8 / 4.1 % when the simulator's field read 4-17 % low at the poles, the
     cell-weighted smoothing), and the interpolated rows (18, 27 mm) within its 2 %: measured wax 0.9 / 0.7, g = 0.8
     wax 1.4 / 1.0, skin1 0.8 / 0.7 % against independent 1.2M-photon truth (tests/data/mc_extra_rows.npz; the
-    g = 0.8 wax's 18 mm row read 2.2 % against the rig table's own row, whose noise is 1.2 %). The flat-limit
-    rows, 0.6-2.5 %, are printed by bench/bench_mc_accuracy.py: the 500 mm rows of both waxes (2.46 / 2.40 %
-    against the same independent truth; 2.3 / 3.2 % against the tables' rows) miss the issue's 2 %, and are not
-    asserted here. The budget covers the error on 94-99 % of the strong cells (held at 90 %)."""
+    g = 0.8 wax's 18 mm row read 2.2 % against the rig table's own row, whose noise is 1.2 %), and the flat-limit
+    rows (60, 500 mm) within its 2 %: measured wax 0.7 / 1.2, g = 0.8 wax 1.6 / 1.2, skin1 0.9 / 1.0 %, the flat
+    limit's theta shape from the fitted medium (calibrate.steps.material_flat_shape: every sphere's lit pole was
+    photographed); with the slab's Ft cos(theta) the waxes' 500 mm rows read 2.46 / 2.40 %. The budget covers the
+    error on 98-100 % of the strong cells (held at 90 %; 94-99 % with Ft cos(theta), whose shape error it left out)."""
     truth, result = calibrated(medium, "sweep")
     worst, extra = _accuracy(truth, result)
     assert worst <= 0.015, worst
     assert max(extra[18.0], extra[27.0]) <= 0.02, extra
+    assert result.flat_shape is not None and result.flat_shape["source"] == "material"
+    assert max(extra[60.0], extra[500.0]) <= 0.02, extra
     total, _, _ = _coverage(truth, build_products(result).built)
     assert total >= 0.90, total
 
@@ -316,3 +321,37 @@ def test_the_material_through_calibrate_with_a_sweep_meets_issue_17(calibrated):
         strong = tv >= 0.05 * tv.max(axis=0)
         sig = np.sqrt(s_fit ** 2 + s_model ** 2 + tse ** 2)
         assert np.mean((np.abs(pred - tv) / sig)[strong] <= 2.0) >= 0.9, radius
+
+
+def test_the_flat_shape_survives_the_calib_folder(calibrated, tmp_path):
+    """The wax sweep's flat limit shape from the fitted medium is in summary.json (``flat_shape``), ``lut build``
+    on the calib folder rebuilds the same LUT from it (values to float32, the flat-limit term alike), and a
+    summary.json whose flat_shape is not a shape is refused in one line naming the file and the key."""
+    from app.calibrate_job import write_products
+    from core.errors import UserError
+    from lut.calibration import read_calibration
+    from lut.rebuild import rebuild_from_calibration
+
+    _, result = calibrated("wax", "sweep")
+    products = build_products(result)
+    out = tmp_path / "calib"
+    write_products(result, products, out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["flat_shape"]["source"] == "material" and summary["lut"]["flat_limit"]["shape"] == "given"
+    size = products.built.lut.values.shape[1::-1]
+    again = rebuild_from_calibration(out, tmp_path / "lut", size=size).built
+    # the calib folder stores the rows to the digits profiles.csv keeps: the same LUT to 1e-5 of its scale (1
+    # at kappa = 0, theta = 0), where dropping flat_shape moves the cells near kappa = 0 by over 1e-2
+    assert float(np.max(np.abs(again.lut.values - products.built.lut.values))) < 1e-5
+    assert float(np.max(np.abs(again.sigma_terms["flat_limit"] - products.built.sigma_terms["flat_limit"]))) < 1e-5
+    plain = dict(summary)
+    del plain["flat_shape"]
+    (out / "summary.json").write_text(json.dumps(plain))
+    without = rebuild_from_calibration(out, tmp_path / "lut0", size=size).built
+    assert float(np.max(np.abs(without.lut.values[0] - products.built.lut.values[0]))) > 1e-2
+    summary["flat_shape"]["shape"][0] = 0.5
+    (out / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(UserError) as exc:
+        read_calibration(out)
+    assert "summary.json" in str(exc.value.where) and "flat_shape" in exc.value.message() \
+        and "\n" not in exc.value.message()
