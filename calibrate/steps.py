@@ -686,6 +686,20 @@ def material_flat_shape(spheres: Sequence, falloff: dict) -> dict | None:
     if not (np.all(np.isfinite(pred)) and np.all(pred[0] > 0)):
         return None
     shape = np.mean(np.maximum(pred, 0.0) / pred[0], axis=1)
+    # the bins nearest the pole hold the least solid angle, so the surrogate's noise is largest there (+-1.5 %
+    # at 6-10 deg on the wax sweep): below POLE_SMOOTH_DEG the row is the quadratic in cos(theta) fitted to the
+    # bins up to twice that (weights sin theta, the bins' solid angle), and the row is scaled to it at theta 0
+    near = theta <= 2.0 * FLAT_SHAPE_POLE_SMOOTH_DEG
+    ct = np.cos(np.radians(theta))
+    w = np.sqrt(np.sin(np.radians(theta[near])))
+    coef, *_ = np.linalg.lstsq(np.stack([np.ones(near.sum()), ct[near], ct[near] ** 2], axis=1) * w[:, None],
+                               shape[near] * w, rcond=None)
+    smooth = coef[0] + coef[1] * ct + coef[2] * ct ** 2
+    shape = np.where(theta < FLAT_SHAPE_POLE_SMOOTH_DEG, smooth, shape)
+    top = float(coef.sum())                                        # the quadratic at theta = 0
+    if not top > 0:
+        return None
+    shape = np.maximum(shape / top, 0.0)
     return {"source": "material", "radius_mm": radius, "theta_deg": [0.0] + theta.tolist(),
             "shape": [1.0] + shape.tolist(),
             "note": (f"kappa = 0: the flat limit's theta shape from the fitted medium ({fit.model}) at r = "
@@ -699,3 +713,5 @@ FLAT_SHAPE_RADIUS_MM = 500.0
 #: 0.5-2.5 deg there on the 15-25 mm spheres at 640 px (the pole's bins hold few pixels: their solid angle
 #: goes as sin(theta)); one light at 90 deg never sees theta below 18-28 deg near the normal.
 FLAT_SHAPE_MAX_GAP_DEG = 5.0
+#: ... whose bins below this are the quadratic in cos(theta) through the bins up to twice this (the pole's noise)
+FLAT_SHAPE_POLE_SMOOTH_DEG = 20.0

@@ -223,7 +223,7 @@ def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
     cell-weighted smoothing), and the interpolated rows (18, 27 mm) within its 2 %: measured wax 0.9 / 0.7, g = 0.8
     wax 1.4 / 1.0, skin1 0.8 / 0.7 % against independent 1.2M-photon truth (tests/data/mc_extra_rows.npz; the
     g = 0.8 wax's 18 mm row read 2.2 % against the rig table's own row, whose noise is 1.2 %), and the flat-limit
-    rows (60, 500 mm) within its 2 %: measured wax 0.7 / 1.2, g = 0.8 wax 1.6 / 1.2, skin1 0.9 / 1.0 %, the flat
+    rows (60, 500 mm) within its 2 %: measured wax 0.7 / 1.1, g = 0.8 wax 1.6 / 1.1, skin1 0.9 / 0.6 %, the flat
     limit's theta shape from the fitted medium (calibrate.steps.material_flat_shape: every sphere's lit pole was
     photographed); with the slab's Ft cos(theta) the waxes' 500 mm rows read 2.46 / 2.40 %. The budget covers the
     error on 98-100 % of the strong cells (held at 90 %; 94-99 % with Ft cos(theta), whose shape error it left out)."""
