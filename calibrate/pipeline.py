@@ -479,12 +479,13 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
     warnings += check_view_model(choice)
     sampled = spheres
     spheres = [with_profile(s, falloff.params, options, list(choice.alternatives)) for s in sampled]
-    pole = None
+    pole, pole_fit = None, None
     if any(s.profile.measured.any() and not s.profile.measured[0] for s in spheres):
         pole = {"fill": "line", "spheres": [], "note": "lit pole filled by the line in cos(theta) (--pole-fill line)"}
         if options.pole_fill == "material":
             progress("lit pole: fitting the medium to the measured rows")
             pf = material_pole_fills(spheres, falloff.params)
+            pole_fit = pf.fit
             spheres = [with_profile(s, falloff.params, options, list(choice.alternatives),
                                     pole_fill=pf.fills[s.spec.id]) if s.spec.id in pf.fills else done
                        for s, done in zip(sampled, spheres)]           # only the spheres filled from it again
@@ -492,7 +493,7 @@ def _calibrate(session: Session, options: CalibrationOptions, progress, warnings
                     "note": pf.note or "lit pole filled by the line in cos(theta)"}
     flat_shape = None
     if options.pole_fill == "material" and not session.tiles:     # a tile measures kappa = 0 itself
-        flat_shape = material_flat_shape(spheres, falloff.params)
+        flat_shape = material_flat_shape(spheres, falloff.params, fit=pole_fit)     # the pole fill's medium, if any
     for s in spheres:
         warnings += s.warnings
     progress(f"view falloff: {choice.chosen} model{', per channel' if 'per_channel' in falloff.params else ''}, "

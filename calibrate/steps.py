@@ -653,7 +653,7 @@ def material_pole_fills(spheres: Sequence, falloff: dict, *, nfit: int | None = 
     return PoleFills(fills, fit, note)
 
 
-def material_flat_shape(spheres: Sequence, falloff: dict) -> dict | None:
+def material_flat_shape(spheres: Sequence, falloff: dict, *, fit=None) -> dict | None:
     """The flat limit's theta shape (kappa = 0) from the medium fitted to every sphere's rows, where every sphere's
     lit pole was photographed (a light sweep: no gap wider than :data:`FLAT_SHAPE_MAX_GAP_DEG`); None otherwise,
     or where the fit fails or the medium does not explain the rows (as :func:`material_pole_fills` refuses it).
@@ -666,18 +666,21 @@ def material_flat_shape(spheres: Sequence, falloff: dict) -> dict | None:
     own (their lit side reads 1-4 % steep through the view model) and took skin1's 500 mm row from 2.3 to 3.3 %,
     so there Ft cos(theta) stays. Returns summary.json's ``flat_shape``: ``source`` "material", ``radius_mm``,
     ``theta_deg`` (0, then the surrogate's bin centres), ``shape`` (the channels' mean, 1 at theta 0, even there)
-    and ``note``."""
+    and ``note``. ``fit``: the medium :func:`material_pole_fills` already fitted to the same measured bins (its
+    ``PoleFills.fit``), used instead of fitting again."""
+
     def gap_deg(p):
         return float(p.theta_deg[int(np.argmax(p.measured))]) if p.measured.any() else math.inf
 
     if not spheres or any(gap_deg(s.profile) > FLAT_SHAPE_MAX_GAP_DEG for s in spheres):
         return None
-    rows = [_Row(1.0 / s.spec.radius_mm, s.profile.theta_deg, s.profile.corrected, s.profile.stderr,
-                 s.profile.measured, s.profile.model_stderr) for s in spheres]
-    try:
-        fit = fit_material(rows, eta=fresnel_eta(falloff), forward="mc", draws=0)
-    except ValueError:
-        return None
+    if fit is None:
+        rows = [_Row(1.0 / s.spec.radius_mm, s.profile.theta_deg, s.profile.corrected, s.profile.stderr,
+                     s.profile.measured, s.profile.model_stderr) for s in spheres]
+        try:
+            fit = fit_material(rows, eta=fresnel_eta(falloff), forward="mc", draws=0)
+        except ValueError:
+            return None
     if not fit.inside_model or any(w.code in _POLE_FILL_REFUSED for w in fit.warnings):
         return None
     radius = float(min(FLAT_SHAPE_RADIUS_MM, 0.999 * TAU[-1] * min(fit.transport_mfp_mm)))
