@@ -310,12 +310,13 @@ class MaterialFit:
                              for v, e in zip(vals, errs))
         worst = max(self.rows, key=lambda r: r.rel_rms)
         chans = "/".join(self.channels)
+        others = ", ".join(f"g {f.g:g} eta {f.eta:.3g} (chi^2 {f.chi2_reduced:.3g})" for f in self.equivalent)
+        also = (f"; the rows do not tell it from {others}: rows beyond the spheres are their mean, their spread in "
+                "the uncertainty") if others else ""
         return (f"material ({self.model}, {self.mode} fit, eta {self.eta:.3g} {self.eta_source}, g {self.g:g}): "
                 f"diffusion length {chans} {per(self.diffusion_length_mm, self.diffusion_length_stderr, '.3g')} mm, "
                 f"transport mfp {per(self.transport_mfp_mm, self.transport_mfp_stderr, '.3g')} mm; reduced chi^2 "
-                f"{self.chi2_reduced:.3g}, worst row {worst.radius_mm:g} mm at {100 * worst.rel_rms:.1f} % RMS"
-                + (f"; the rows do not tell it from {', '.join(f'g {f.g:g} eta {f.eta:.3g} (chi^2 {f.chi2_reduced:.3g})' for f in self.equivalent)}: "
-                   "rows beyond the spheres are their mean, their spread in the uncertainty" if self.equivalent else ""))
+                f"{self.chi2_reduced:.3g}, worst row {worst.radius_mm:g} mm at {100 * worst.rel_rms:.1f} % RMS{also}")
 
     def medium(self) -> Medium:
         """As :class:`core.radiance.Medium` (gray repeated in R, G, B)."""

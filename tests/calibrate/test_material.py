@@ -432,7 +432,8 @@ def test_the_report_says_a_sweep_tightens_the_rows_above_the_spheres(material_pr
     assert sweep["material_rows"] == int(np.sum(mc.built.lut.kappa_centres_per_mm() > max(mc.built.lut.measured_kappa_per_mm)))
     html = render_section("trust", trust=with_mat, figs={"trust": ""})
     assert "rows above the most curved sphere come from the medium fitted" in html
-    assert f"{100 * MATERIAL_3MM_ONE_LIGHT:.0f}" in html and f"{100 * MATERIAL_3MM_SWEEP:.0f}" in html
+    assert (f"a 3 mm row read up to {100 * MATERIAL_3MM_ONE_LIGHT:.0f} % off from one light and "
+            f"{100 * MATERIAL_3MM_SWEEP:.0f} % from a sweep") in html
     without = trust_data(result, plain.built)
     assert next(a for a in without["advice"] if a["kind"] == "sweep")["material_rows"] == 0
     assert "rows above the most curved sphere" not in render_section("trust", trust=without, figs={"trust": ""})
