@@ -103,7 +103,7 @@ COVERAGE = [
     ("mcskin1_bg_s9", {"background_level": 0.01, "physics": "mc", "mc_medium": "skin1"}, (40, 25, 15), 640, 9),
 ]
 #: the sessions LIMB_EDGE_PX was set on, and those SOFT_EDGE_POWER was set on (calibrate.silhouette)
-TRAIN = {"sample_session", "mc_acc_wax_single", "mc_acc_wax_sweep"}
+TRAIN = {"sample_session"} | {f"mc_acc_{m}_{s}" for m in ("wax", "wax_forward", "skin1") for s in ("single", "sweep")}
 TRAIN_SOFT = {"geomcov_defocus4_s7", "geomcov_defocus4cup_s7"}
 
 
@@ -180,7 +180,7 @@ def run_coverage(regenerate: bool) -> int:
         return [len(sel), f"{np.mean(zd <= 2):.2f}", f"{np.mean(zl <= 2):.2f}", f"{np.median(zd):.2f}",
                 f"{zd.max():.2f}", f"{np.mean(zb <= 2):.2f}"]
 
-    sets = {"set LIMB_EDGE_PX (sample, MC wax)": [r for r in rows if r["session"] in TRAIN],
+    sets = {"set LIMB_EDGE_PX (sample, MC wax, wax_forward, skin1)": [r for r in rows if r["session"] in TRAIN],
             "set SOFT_EDGE_POWER (dipole defocus 4 px)": [r for r in rows if r["session"] in TRAIN_SOFT],
             "checked: sharp edges": [r for r in rows if r["session"] not in TRAIN | TRAIN_SOFT and r["edge_width_px"] == 0],
             "checked: soft edges": [r for r in rows if r["session"] not in TRAIN | TRAIN_SOFT and r["edge_width_px"] > 0],

@@ -291,7 +291,11 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window
     prof = prof.astype(np.float64)                     # the profiles are small: do their arithmetic in float64
     if defocus_px > 0:
         prof = _defocus_profiles(prof, rho, defocus_px, step)
-    grad = -np.gradient(prof, step, axis=1)            # positive where brightness falls outwards
+    # each profile's polarity: a sphere brighter than what is behind it (a black background: every
+    # profile) or darker (its dark side before a grey one, a step of the other sign but as sharp)
+    n_end = max(rho.size // 5, 1)
+    sign = np.where(prof[:, :n_end].mean(axis=1) >= prof[:, -n_end:].mean(axis=1), 1.0, -1.0)
+    grad = -np.gradient(prof, step, axis=1) * sign[:, None]     # positive where the step falls outwards
     win_px = _edge_window_px(soft_px)
     win = int(round(win_px / step))
     soft = soft_px > SOFT_SIGMA_PX
@@ -320,7 +324,7 @@ def _radial_edges(img, centre, radius, bg, noise, *, min_step_sigma, half_window
         return prof[rows, i] * (1 - w) + prof[rows, i + 1] * w
     inside = at(-(win_px + 0.5))
     outside = at(win_px + 1.0)
-    height = inside - outside
+    height = (inside - outside) * sign
     ok = (height > min_step_sigma * noise) & (np.abs(outside - bg) < 0.2 * np.maximum(height, 1e-300) + 6 * noise)
     ok &= (k > win) & (k < rho.size - 1 - win)
     if keep is not None:
@@ -441,14 +445,14 @@ def _model_diameter(img, xs, ys, rho, soft_px: float, step: float = 0.05) -> flo
 def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, eta: float, light_dir,
                centre_px, radius_px, keep, soft_px: float = 0.0, half_window: float = 6.0,
                background_ratio: float = 0.0, lit_power: float = 1.0, glow: float = 0.03,
-               diameter_px: list | None = None, profile=None):
+               diameter_px: list | None = None, profile=None, edge_pts=None):
     """The edge estimator's own bias on a noiseless model of this sphere's limb.
 
     A dielectric sphere darkens towards its limb (Fresnel transmittance falls to 0 at grazing exit),
     and its brightness varies across the edge with theta, so the steepest-step moment sits a
     fraction of a pixel off the true outline. Rendering the fitted sphere with that limb law, a
-    smooth lit profile (max(cos theta, 0) + 0.03: lit side and glow), the session's light and an
-    area-sampled edge, and running the same estimator on it at the same angles, measures the
+    lit profile (``profile``: the sphere's own, ``image_profile``; without one the smooth
+    max(cos theta, 0) + 0.03, lit side and glow), the session's light and an area-sampled edge, and running the same estimator on it at the same angles, measures the
     shift, which is then removed (a forward-model correction). A soft edge (``soft_px``, its line
     spread) is modelled as a defocus disc of diameter 4 (soft_px - SHARP_SIGMA_PX) (the focused
     edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``). A background
@@ -456,7 +460,11 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     put behind the model too (a grey level 1.5 % of the peak moved the centres 0.5-1.1 mm at 640 px:
     the dim limb then sits below the background, and the step's moment moves outwards).
     ``lit_power``, ``glow``: the lit profile max(cos theta, 0)^lit_power + glow (the default 1, 0.03;
-    ``LIMB_ALTERNATIVES`` are the others the geometry's uncertainty is judged on). ``diameter_px``: an
+    ``LIMB_ALTERNATIVES`` are the others the geometry's uncertainty is judged on). ``edge_pts``: the
+    image's edge points (one per kept profile) and which of them ``background_ratio`` was read at (bool,
+    the sphere's bright side): the model's level
+    is read at the same points (a band median instead read 9 % lower on a 25 mm sphere at 640 px, and
+    the modelled background with it). ``diameter_px``: an
     empty list receives the defocus diameter matched on this model; a list holding one is used as it.
     Returns (delta_direction (3,), delta_beta_rad).
     """
@@ -472,6 +480,7 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     used = np.nonzero(keep)[0]
     sub = used[np.unique(np.linspace(0, len(used) - 1, min(len(used), LIMB_PROFILES)).round().astype(int))]
     diameter = 0.0
+    hw0 = half_window
     soft = soft_px > SOFT_SIGMA_PX
     if soft:
         diameter = 4.0 * max(soft_px - SHARP_SIGMA_PX, 0.0)
@@ -491,8 +500,13 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
         ang = np.arccos(np.clip(camera.rays(fx, fy) @ axis, -1.0, 1.0))
         beta0 = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
         cov = np.clip(0.5 + (beta0 - ang) * camera.focal_px, 0.0, 1.0)
-        rim = (cov >= 1.0) & (ang > beta0 - (half_window - 1.0) / camera.focal_px)   # just inside the edge
-        level = float(np.median(img.flat[flat][rim])) if rim.any() else 0.0
+        if edge_pts is not None:    # where the image's level was read: just inside the sub profiles' bright edges
+            at = np.searchsorted(used, sub)
+            p_at, b_at = edge_pts[0][at], edge_pts[1][at]
+            level = float(np.median(_inner_levels(img, centre_px, p_at[b_at] if b_at.any() else p_at, hw0)))
+        else:
+            rim = (cov >= 1.0) & (ang > beta0 - (half_window - 1.0) / camera.focal_px)   # just inside the edge
+            level = float(np.median(img.flat[flat][rim])) if rim.any() else 0.0
         img.flat[flat] += np.float32(background_ratio * level) * (1.0 - cov).astype(np.float32)
     if soft:
         if diameter_px:             # the blur matched on the default model: the alternatives reuse it
@@ -614,6 +628,11 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         pts = pts[~hidden]
         keep[np.nonzero(keep)[0][hidden]] = False
         c_dir, beta, res = _fit_cone(cam, pts)
+    dim = _dim_against_background(img, prev_centre, pts, bg, bg_se, base_hw)
+    if dim.any() and (~dim).sum() >= 12:    # a limb that fades into a grey background: no edge to measure there
+        pts = pts[~dim]
+        keep[np.nonzero(keep)[0][dim]] = False
+        c_dir, beta, res = _fit_cone(cam, pts)
     centre_se, jk_depth, jk_lat = _jackknife_split(cam, pts, radius_mm, c_dir * radius_mm / np.sin(beta))
     # a hidden arc: its rim found, or a run of the lit outline without a usable edge (a dark cup whose rim
     # meets the outline at a slant shows no rim inside it)
@@ -622,26 +641,30 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     limb_se = 0.0
     limb_split = (0.0, 0.0)
     if limb_eta is not None:
-        ratio = _background_ratio(img, prev_centre, pts, bg, bg_se, base_hw)
+        ratio, bright = _background_ratio(img, prev_centre, pts, bg, bg_se, base_hw)
         blur: list = []
 
-        def corrected(**shape):
-            d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, limb_eta,
+        def corrected(eta=None, **shape):
+            d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, eta or limb_eta,
                                        np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
                                        soft_px=soft_px, half_window=base_hw, background_ratio=ratio,
-                                       diameter_px=blur, **shape)
+                                       diameter_px=blur, edge_pts=(pts, bright), **shape)
             cd = (c_dir - d_dir) / np.linalg.norm(c_dir - d_dir)
             return cd, beta - d_beta
 
-        prof = image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm, light_direction, bg, limb_eta,
-                             invalid, soft_px if soft_px > SOFT_SIGMA_PX else 0.0) if LIMB_PROFILE == "image" else None
+        soft_for_profile = soft_px if soft_px > SOFT_SIGMA_PX else 0.0
+        prof = image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm, light_direction, limb_eta,
+                             invalid, soft_for_profile) if LIMB_PROFILE == "image" else None
         best = corrected(profile=prof)
         alts = []
         if limb_uncertainty and prof is None:
             alts = [corrected(lit_power=p, glow=g) for p, g in LIMB_ALTERNATIVES]
-        elif limb_uncertainty:          # the image's profile, steeper or flatter, with more glow
+        elif limb_uncertainty:          # the image's profile steeper or flatter, the limb's exit law at other eta
             top = max(float(prof[1].max()), 1e-300)
-            alts = [corrected(profile=(prof[0], top * (prof[1] / top) ** p + g * top)) for p, g in PROFILE_ALTERNATIVES]
+            for p, e in PROFILE_ALTERNATIVES:    # another exit law: the image's profile read through it too
+                pe = prof if e is None else image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm,
+                                                          light_direction, e, invalid, soft_for_profile) or prof
+                alts.append(corrected(eta=e, profile=(pe[0], top * (pe[1] / top) ** p)))
         c_dir, beta = best
         if alts:
             cs = np.array([c * radius_mm / np.sin(b) for c, b in alts + [(c_dir, beta)]])
@@ -684,17 +707,19 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
 
 #: the limb's own uncertainty on a sharp edge (px of the plane the outline is fitted on, one standard
 #: uncertainty): how far the corrected outline's radius may still sit from the true one because the light
-#: leaving the limb is not the limb model's (its lit profile, its glow, light the medium carries to the
-#: grazing exit). The whole outline shares it: it moves the apparent size, so the distance
-#: (``depth_per_px``); the jackknife cannot see it and the alternatives span only part of it. Set on the
-#: dipole sample session and Monte Carlo wax at 640 px (one light and a 5-angle sweep, 24 spheres): the
-#: RMS of the outline's radial residual (depth error / ``depth_per_px``, 0.044 px) less the jackknife's
-#: depth part (0.029 px) in quadrature, as ``bench/bench_geometry.py --coverage`` prints it. Set again each
-#: time the simulator's limb came closer to physics: 0.041 px on the bin-by-bin field, 0.048 px on the field
-#: smoothed across theta with cell weights (mc_smoothing "theta", which read 4-17 % low at the poles), 0.033
-#: px on the pooled one ("theta-pooled"). Checked on other media, seeds and sizes (docs/METHOD.md, "How well
-#: the sphere's centre is known": 96 % of 93 held-out depth errors within 2 sigma)
-LIMB_EDGE_PX = 0.033
+#: leaving the limb is not the limb model's (how the image's profile and the exit law carry on to the
+#: grazing limb, light the medium carries there). The whole outline shares it: it moves the apparent size,
+#: so the distance (``depth_per_px``); the jackknife cannot see it and the alternatives span only part of
+#: it. Set on the dipole sample session and the Monte Carlo accuracy sessions of wax, wax_forward and skin1
+#: at 640 px (one light and a 5-angle sweep, 56 spheres: the limb law's error differs by medium, skin1's
+#: the largest): the RMS of the outline's radial residual (depth error / ``depth_per_px``, 0.037 px) less
+#: the jackknife's depth part (0.031 px) in quadrature, as ``bench/bench_geometry.py --coverage`` prints
+#: it. Set again each time the limb model or the simulator's limb changed: with the fixed lit profile
+#: 0.041 px on the bin-by-bin field, 0.048 px on the cell-weighted one, 0.033 px on the pooled one (then
+#: set on the sample and MC wax alone, whose radial residual was 0.044 px; the image's profile takes it to
+#: 0.031 px there). Checked on other seeds, sizes and rig conditions (docs/METHOD.md, "How well the
+#: sphere's centre is known": 97 % of 61 held-out depth errors within 2 sigma)
+LIMB_EDGE_PX = 0.021
 #: a soft edge's limb term grows as its moment window (``_edge_window_px``) over the sharp one's, to this
 #: power: the wider window takes in more of the limb's ramp, which is where the model and the medium
 #: differ. Set on the dipole sessions with 4 px of defocus, with and without a cup (6 spheres: 0.13 px
@@ -747,28 +772,42 @@ def _half_range_split(cs: np.ndarray, c_dir: np.ndarray) -> tuple[float, float]:
 #: cos or cos^2 and a glow behind the terminator of 3 % to 30 % of the peak (a dark back, glow 0, is
 #: left out: its unlit edge has no step to model)
 LIMB_ALTERNATIVES = ((1.0, 0.1), (1.0, 0.3), (0.5, 0.03), (2.0, 0.03))
-#: the limb model's lit profile: "fixed" (the one above, the default) or "image" (the sphere's own,
-#: ``image_profile``; not the default yet: on 18 spheres at 640 px it took the centres' RMS error from
-#: 0.51 to 0.30 mm and fixed 4 px of defocus with a cup (15 mm sphere 1.20 -> 0.04 mm), but the skin1
-#: 15 mm sphere went 0.41 -> 0.92 mm and its alternatives' spread warned on a clean light sweep)
-LIMB_PROFILE = "fixed"
-#: alternatives to the image's profile M, (p, g): max M (M / max M)^p + g max M
-PROFILE_ALTERNATIVES = ((0.7, 0.0), (1.4, 0.0), (1.0, 0.03), (1.0, 0.1))
+#: the limb model's lit profile: "image" (the default: the sphere's own, ``image_profile``, with the
+#: limb's Fresnel law at ``limb_eta``) or "fixed" (max(cos theta, 0) + 0.03, and ``LIMB_ALTERNATIVES``).
+#: Why the image's: with the true Monte Carlo field put in the limb model (the best any limb law can
+#: do), the centres it gives are within 0.04 mm RMS of that field's on wax and wax_forward and 0.09 mm
+#: on skin1 with one light (the fixed profile 0.12-0.15 mm), and 0.05-0.17 mm with a sweep (fixed
+#: 0.16-0.43), over 5 placements of each medium's 8 spheres at 640 px (docs/METHOD.md)
+LIMB_PROFILE = "image"
+#: alternatives to the image's profile M, (p, eta): max M (M / max M)^p, the limb's exit Fresnel law at
+#: eta. What the image leaves open is how the lit profile and the exit law carry on beyond the views it
+#: reads (75 deg) to the grazing limb: steeper or flatter, and the Fresnel law of eta 1.3 (the measured
+#: media of acquire/sim/media.py: skin, milk, marble) to 1.6 (a denser solid) about the default 1.44 (wax),
+#: which moved the centres about as much as the true field did (on MC skin1 at 640 px, eta 1.3 against
+#: 1.44: up to 0.1 mm). A glow added to M is not one: the
+#: image measures the dark side, and a glow it does not show can make the model's dark side brighter
+#: than a grey background where the image's is darker
+PROFILE_ALTERNATIVES = ((0.7, None), (1.4, None), (1.0, 1.3), (1.0, 1.6))
 
 #: the image's own profile: theta bins (deg), the steepest view (deg) and the depth inside the outline (px) read
 PROFILE_BIN_DEG = 3.0
 PROFILE_MAX_PHI_DEG = 75.0
 PROFILE_INNER_PX = 3.0
+#: the image's profile is carried beyond its bins as the lit side's cos theta, held flat within this of the pole
+PROFILE_FLAT_POLE_DEG = 30.0
 
 
-def image_profile(img, camera: PinholeCamera, centre_mm, radius_mm: float, light_dir, bg: float, eta: float,
+def image_profile(img, camera: PinholeCamera, centre_mm, radius_mm: float, light_dir, eta: float,
                   invalid=None, soft_px: float = 0.0):
     """The sphere's exitance profile M(theta) as its own image shows it: every pixel at least
     PROFILE_INNER_PX (plus a soft edge's half width) inside the outline and seen within
-    PROFILE_MAX_PHI_DEG of its normal, over the background and divided by the exit Fresnel law
-    T(phi) / T(0), the median per PROFILE_BIN_DEG of theta; flat beyond the bins measured, None with
-    fewer than 10 bins. (theta rad, M) for ``_limb_bias``: the limb model's lit profile then is the
-    medium's, not an assumed one."""
+    PROFILE_MAX_PHI_DEG of its normal, divided by the exit Fresnel law T(phi) / T(0), the median per
+    PROFILE_BIN_DEG of theta; beyond the bins measured, the lit side's shape (cos theta + 0.03, flat
+    within PROFILE_FLAT_POLE_DEG of the pole) joined to the end bins; None with fewer than 10 bins. (theta rad,
+    M) for ``_limb_bias``: the limb model's lit profile then is the medium's, not an assumed one.
+    The frame's border level is not taken off: it is a background behind the sphere, which the
+    sphere hides (``_limb_bias`` puts it behind the model); taken off, a grey cloth at 1 % of the
+    peak zeroed skin1's dark side and moved its centres 1.5-2 mm."""
     c = np.asarray(centre_mm, dtype=np.float64)
     cpx = camera.project(c)
     rpx = camera.focal_px * np.tan(np.arcsin(radius_mm / np.linalg.norm(c)))
@@ -787,7 +826,7 @@ def image_profile(img, camera: PinholeCamera, centre_mm, radius_mm: float, light
     rays = camera.rays(xs.astype(np.float64), ys.astype(np.float64))
     _, n = intersect_sphere(rays, c, radius_mm)
     ok = np.all(np.isfinite(n), axis=1)
-    n, rays, vals = n[ok], rays[ok], img[ys[ok], xs[ok]].astype(np.float64) - bg
+    n, rays, vals = n[ok], rays[ok], img[ys[ok], xs[ok]].astype(np.float64)
     mu = np.clip(-np.sum(n * rays, axis=1), 0.0, 1.0)
     keep = mu >= np.cos(np.radians(PROFILE_MAX_PHI_DEG))
     l = np.asarray(light_dir, dtype=np.float64)
@@ -804,7 +843,23 @@ def image_profile(img, camera: PinholeCamera, centre_mm, radius_mm: float, light
     if len(cen) < 10:
         return None
     t = np.radians(np.linspace(0.0, 180.0, 181))
-    prof = np.interp(t, np.radians(cen), np.maximum(med, 0.0))
+    c, m = np.radians(cen), np.maximum(med, 0.0)
+    prof = np.interp(t, c, m)
+    # beyond the bins measured, the lit side's shape joined to the end bins (not flat):
+    # min(max(cos theta, 0), cos PROFILE_FLAT_POLE_DEG) + 0.03, the fixed limb law's cos theta + glow, flat
+    # near the pole. With the light near the camera the outline is the terminator (theta 85-95 deg),
+    # which the image shows only beyond 75 deg of view: held flat from 80 deg, that limb read 5-7 times
+    # too bright and the centres came out 0.8-1.6 mm off (7 sigma) on the dipole at 640 px. With the
+    # light behind (150 deg) the outline's lit side (theta 60-75 deg) lies before the first bin (held
+    # flat: 0.26 mm off; carried on: 0.04-0.07 mm). Near the pole, where a side light leaves the first
+    # 18-28 deg to grazing views, flat: rising there (as cos theta, or along the end bins' own trend)
+    # took the centres of MC skin1 with one light from 0.42 to 0.45 mm and of 4 px of defocus from 0.30
+    # to 0.44 mm (the exit at grazing over the lit pole is dimmer than a separable M(theta) T(phi) says)
+    def shape(x):
+        return np.minimum(np.maximum(np.cos(x), 0.0), np.cos(np.radians(PROFILE_FLAT_POLE_DEG))) + 0.03
+    lo, hi = t < c[0], t > c[-1]
+    prof[lo] = m[0] * shape(t[lo]) / shape(c[0])
+    prof[hi] = m[-1] * shape(t[hi]) / shape(c[-1])
     return t, prof
 
 
@@ -890,19 +945,51 @@ def _jackknife_centres(camera: PinholeCamera, pts: np.ndarray, radius_mm: float,
     return np.array(cs)
 
 
-def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: float) -> float:
-    """The background's level over the sphere's just inside its edge (the median over the edge
-    points, at the same depth inside as the limb model reads), or 0 where the background is within
-    5 standard errors of black (a clean session: the limb model unchanged)."""
+def _inner_levels(img, centre, pts, half_window: float) -> np.ndarray:
+    """The image just inside each edge point, (half_window - 1) / 2 px towards ``centre`` (bilinear):
+    the depth the limb model's level is read at."""
     from scipy.ndimage import map_coordinates
 
-    if abs(bg) <= 5.0 * bg_se or len(pts) == 0:
-        return 0.0
     d = pts - np.asarray(centre)
     d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
     inner = pts - (half_window - 1.0) * 0.5 * d
-    level = float(np.median(map_coordinates(img, [inner[:, 1], inner[:, 0]], order=1, mode="nearest"))) - bg
-    return bg / level if level > 0 else 0.0
+    return map_coordinates(img, [inner[:, 1], inner[:, 0]], order=1, mode="nearest").astype(np.float64)
+
+
+def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: float) -> tuple[float, np.ndarray]:
+    """The background's level over the sphere's just inside its edge (the median over the edge
+    points where the sphere is the brighter, at the same depth inside as the limb model reads), or 0
+    where the background is within 5 standard errors of black (a clean session: the limb model
+    unchanged); and those points (bool per point). The sphere's level is taken as it is, not less the
+    background: the sphere hides what is behind it, and the limb model is rendered that way (its level
+    read at the same points, the background put behind it only)."""
+    if abs(bg) <= 5.0 * bg_se or len(pts) == 0:
+        return 0.0, np.ones(len(pts), dtype=bool)
+    inner = _inner_levels(img, centre, pts, half_window)
+    bright = inner >= BACKGROUND_CONTRAST_MIN * bg
+    if not bright.any():
+        bright = np.ones(len(pts), dtype=bool)
+    level = float(np.median(inner[bright]))
+    return (bg / level if level > 0 else 0.0), bright
+
+
+#: where the background behind the sphere is not black, an edge point counts only where the sphere
+#: just inside it is at least this many times brighter or darker than that background: where the dim
+#: limb comes near the background's level the profile holds two steps of opposite sign, and where its
+#: moment lands swings with a percent of either level (on a noiseless render of the limb model itself
+#: with a background at 1.5 % of the peak, a 4 % change of the modelled background moved a 15 mm
+#: sphere's centre 0.6 mm at 640 px). A dark side clearly darker than the background is an edge of
+#: the other sign (``_radial_edges``) and is kept.
+BACKGROUND_CONTRAST_MIN = 4.0
+
+
+def _dim_against_background(img, centre, pts, bg: float, bg_se: float, half_window: float) -> np.ndarray:
+    """Edge points (bool per point) whose sphere side is within a factor ``BACKGROUND_CONTRAST_MIN`` of
+    a background that is not black; none where it is black (within 5 standard errors)."""
+    if abs(bg) <= 5.0 * bg_se or len(pts) == 0:
+        return np.zeros(len(pts), dtype=bool)
+    inner = _inner_levels(img, centre, pts, half_window)
+    return (inner < BACKGROUND_CONTRAST_MIN * bg) & (inner > bg / BACKGROUND_CONTRAST_MIN)
 
 
 def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, lit: np.ndarray | None = None, *,

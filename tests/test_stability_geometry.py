@@ -286,7 +286,8 @@ def test_light_nearly_along_the_view_axis(tmp_path):
 
     Must give: theta_measured from about 0 up to at most a + 90 - beta (about 86 deg for r50),
     consistent with the visible geometry; beta within 0.03 deg; profile rows within 2 %
-    (measured 0.8 / 1.0 %); finite everywhere.
+    (measured 0.93 / 1.05 %; 0.8 / 1.0 % with the limb model's fixed lit profile; with the image's held
+    flat beyond its bins, 1.8 / 2.2 %, the centres 0.8 / 1.6 mm off); finite everywhere.
     """
     folder = make_sim_session(tmp_path / "s", radii=(50, 30), width_px=640, darks=0,
                               light_direction=light_direction_from_angle(5.0))
@@ -306,7 +307,9 @@ def test_light_behind_the_sphere(tmp_path):
     """Light 150 deg from the camera: only theta above about 70 deg faces the camera.
 
     Must give: theta_measured inside [a - (90 - beta), 180] and consistent with the geometry,
-    reaching 180 deg; profile rows within 3 % over it (measured 1.2 / 1.9 %); the LUT marks
+    reaching 180 deg; profile rows within 3 % over it (measured 2.0 / 2.1 %, the centres 0.04 / 0.07 mm off;
+    with the limb model's fixed lit profile 1.3 / 1.9 % with the centres 0.84 / 0.72 mm off: the rows with
+    the true geometry read 2.1 / 2.1 %); the LUT marks
     the unseen lit side as filled, not measured.
     """
     from lut.build import MASK_MEASURED

@@ -132,9 +132,11 @@ def test_hot_pixels_left_out(tmp_path, clean_640):
 
 def test_grey_background_within_tolerance_and_named(tmp_path, clean_640):
     """A grey cloth behind the spheres at 1.5 % of their peak: the limb model gets the same background
-    (before, it assumed black and the centres came out 0.48, 1.09 mm off; now 0.066, 0.19 mm), the
-    rows hold (0.86, 0.74 %), and the warning names the background (it cannot be told from stray
-    light, which would add to the sphere's own signal) and says what to do."""
+    (before, it assumed black and the centres came out 0.48, 1.09 mm off; then 0.20, 0.24 mm; now, with the
+    sphere's own limb profile, the background's ratio read at the same points in image and model and the
+    edge points near the background's level dropped, 0.07, 0.09 mm), the rows hold (0.83, 0.71 %), and the
+    warning names the background (it cannot be told from stray light, which would add to the sphere's own
+    signal) and says what to do."""
     folder, res = _calibrated(tmp_path, background_level=0.002)
     c, c0 = _centre_errors_mm(folder, res), _centre_errors_mm(*clean_640)
     assert all(c[k] < 0.3 for k in c), (c, c0)

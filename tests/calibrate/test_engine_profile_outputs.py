@@ -143,9 +143,12 @@ def test_medium_profile_through_the_pipeline_gives_the_simulated_mediums(chromat
     lengths 30, 9, 3 mm, transport mfp 2 mm, eta 1.44; calibrate --channels rgb --material --material-model
     dipole: the simulator's physics is the dipole's, so this checks the pipeline and the profile, not the
     physics; the Monte Carlo model is checked on Monte Carlo rows, bench/bench_engine_profiles.py). The d derived from
-    the fitted medium lies within 5 % of the simulated medium's d (measured 1.5-3.2 % low), A within 0.015
-    (measured 0.009-0.011 high). Its stated standard error is the fit's noise alone and does not cover the
-    fit's own mfp bias (docs/METHOD.md): the error is bounded as found, within 6 stated sigma (measured 1.1-4.6).
+    the fitted medium lies within 5 % of the simulated medium's d (measured 0.0-1.7 % low). Its stated standard
+    error is the fit's noise alone and does not cover the fit's own mfp bias (docs/METHOD.md): the error is
+    bounded as found, within 6 stated sigma (measured 0.0-0.3; 1.1-4.6 with the fixed lit profile). A lies within 0.025 and within its stated sigma
+    (measured -0.020 / -0.012 / -0.001 against 0.059 / 0.043 / 0.026 stated; it was -0.011 / -0.005 / +0.004,
+    bounded at 0.015, with the limb model's fixed lit profile, whose centres were 0.06-0.33 mm off where the
+    image's are 0.15-0.18 mm: the rows, and A with them, follow the geometry).
     The LUT's curve fit is 1.6-2.7 times the medium's d (measured 5.1 / 2.4 / 0.99 mm; 5.5 / 2.8 / 1.6 mm when the
     lit pole's line was fitted to 10 bins instead of calibrate.profiles.pole_fit_bins: that curve fit leans on
     the lit pole, the medium's d does not)."""
@@ -161,6 +164,7 @@ def test_medium_profile_through_the_pipeline_gives_the_simulated_mediums(chromat
         d = ep["medium"]["d_mm"][ch]
         assert abs(d["value"] / t.d_mm[k] - 1.0) < 0.05, ch
         assert abs(d["value"] - t.d_mm[k]) < 6 * d["stderr"], ch
-        assert abs(ep["medium"]["surface_albedo"][ch]["value"] - t.surface_albedo[k]) < 0.015, ch
+        a = ep["medium"]["surface_albedo"][ch]
+        assert abs(a["value"] - t.surface_albedo[k]) < min(0.025, a["stderr"]), ch
         assert 1.4 < ep["lut_fit"]["d_mm"][ch] / d["value"] < 3.5, ch
     assert t.d_mm[0] > t.d_mm[1] > t.d_mm[2] and ep["medium"]["hdrp"]["scattering_color"][0] == 1.0

@@ -21,17 +21,19 @@ def test_silhouette_centre_3d_centre_and_beta(hires):
     by_id = {s["id"]: s for s in truth["spheres"]}
     for s in result.spheres:
         t = by_id[s.spec.id]
-        # ellipse centre (full-resolution px): measured worst 0.05 px at 1280 px wide
+        # ellipse centre (full-resolution px): measured worst 0.023 px at 1280 px wide (0.043 px with the
+        # limb model's fixed lit profile)
         assert np.hypot(*np.subtract(s.fit.ellipse_centre_px, t["ellipse"]["centre_px"])) < 0.1
-        # 3D centre: measured worst 0.2 mm (mostly along the view axis)
+        # 3D centre: measured worst 0.067 mm (mostly along the view axis; 0.11 mm with the fixed profile)
         assert np.linalg.norm(s.fit.centre_mm - np.array(t["centre_mm"])) < 0.5
-        # beta = asin(r / d): measured worst 0.003 deg
+        # beta = asin(r / d): measured worst 0.0006 deg
         assert abs(math.degrees(s.fit.beta_rad) - t["beta_deg"]) < 0.05
         assert s.fit.rms_px < 0.3
 
 
 def test_sample_session_geometry(sample_calibration):
-    """The 640 px sample, half the resolution of the hires session: worst measured 0.096 px and 0.36 mm.
+    """The 640 px sample, half the resolution of the hires session: worst measured 0.085 px and 0.23 mm
+    (0.094 px and 0.36 mm with the limb model's fixed lit profile).
 
     The limits here guard against regressions at that resolution; the issue's 0.1 px is asserted
     on the 1280 px session above, where the fitted edge has twice the pixels.

@@ -5,21 +5,21 @@ size, and a radial bias of the limb of a few hundredths of a pixel moves a 15 mm
 tenths of a mm. ``SphereFit.depth_stderr_mm`` / ``lateral_stderr_mm`` (written to summary.json as
 ``centre_depth_stderr_mm`` / ``centre_lateral_stderr_mm``) add to the jackknife and the limb model's
 alternatives the limb's own edge term, ``calibrate.silhouette.LIMB_EDGE_PX``, which was set on the
-dipole sample session and Monte Carlo wax (seeds 2026, 2031). Here it is checked on what it was not
-set on: Monte Carlo wax_forward (g 0.8) and skin1 at 640 px, seed 11, one light at 90 deg, six spheres
-each; the truth is each session's truth.json (the simulator's placed centres).
+dipole sample session and the Monte Carlo accuracy sessions of wax, wax_forward and skin1 (seed 2031). Here
+it is checked on what it was not set on: Monte Carlo wax_forward (g 0.8) and skin1 at 640 px, another
+placement and noise draw (seed 11), one light at 90 deg, six spheres each; the truth is each session's
+truth.json (the simulator's placed centres).
 
 Tolerance (measured once, seed 11; the figures are this test's own): at least 8 of the 12 spheres'
-depth errors within 2 stated sigma (measured 8; with the jackknife and the alternatives alone, the
-uncertainty before the edge term, 7), every one within 3 sigma (measured at most 2.50; before, 4.13),
-and at least 10 of the 12 lateral errors within 2 stated sigma (both components together; measured 11).
-A normal error would put 95 % within 2 sigma: the limb's bias is shared by one medium's spheres, so the
-misses come together (wax_forward's six spheres at 0.9-2.5 sigma, all too far: its limb reads +0.10 px
-on average, the wax's +0.07 that the edge term was set on); on the 79 sharp-edged check spheres of
-bench/bench_geometry.py --coverage, 95 % (docs/METHOD.md). On the simulator's first, bin-by-bin field
-(its limb 10-27 % off a 10x-photon run; LIMB_EDGE_PX 0.041 set on it) this test measured 9 of 12. The
-stated sigma must not buy its coverage by size: the median |depth error| / sigma is at least 0.5
-(measured 0.80; a sigma three times too large would give about 0.3).
+depth errors within 2 stated sigma (measured 12; with the jackknife and the alternatives alone, the
+uncertainty before the edge term, 11), every one within 3 sigma (measured at most 1.97; before, 2.56),
+and at least 10 of the 12 lateral errors within 2 stated sigma (both components together; measured 12).
+The limb's bias is shared by one medium's spheres, so misses come together (wax_forward's six spheres
+at 0.8-2.0 sigma, all too far: its limb reads +0.02 px on average). With the limb model's fixed lit
+profile and the edge term set on the sample and MC wax alone (0.033 px) this test measured 8 of 12
+(before the edge term 7, at most 2.50 sigma; before, 4.13), and on the simulator's first, bin-by-bin
+field 9 of 12. The stated sigma must not buy its coverage by size: the median |depth error| / sigma is
+at least 0.5 (measured 0.71; a sigma three times too large would give about 0.3).
 """
 from __future__ import annotations
 

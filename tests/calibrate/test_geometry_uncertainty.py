@@ -26,11 +26,12 @@ def _errors(folder, res):
 
 def test_defocus_and_cup_at_640px_calibrate_within_tolerance_or_say_so(tmp_path):
     """Issue 15's silent failure: 4 px of defocus and a dark cup hiding 15 % of each outline at 640 px
-    left the 25 mm sphere 0.66-0.9 mm off without a word. Measured (seed 4): r40 0.081 mm (stated
-    uncertainty 0.15 mm, silent), r25 0.90 mm (0.32 mm, warned), r15 1.20 mm (0.43 mm, warned). Each
+    left the 25 mm sphere 0.66-0.9 mm off without a word. Measured (seed 4): r40 0.070 mm (stated
+    uncertainty 0.16 mm, silent), r25 0.33 mm (0.33 mm, warned), r15 0.064 mm (0.35 mm, warned); with the
+    limb model's fixed lit profile 0.081 (0.15), 0.90 (0.32) and 1.20 mm (0.43), 2.8 sigma. Each
     sphere is within 0.3 mm or warned about, the warning names the sphere, its value is its stated
     uncertainty (above the 0.3 mm limit) and it says to refocus; a warned sphere's error is within 3
-    of its stated uncertainties (measured 2.8)."""
+    of its stated uncertainties (measured at most 1.0)."""
     folder = clean_session(tmp_path / "s", 640, "wax", (40, 25, 15), seed=4, defocus_px=4.0, support_cover=0.15)
     res = calibrate_session(folder)
     err = _errors(folder, res)
@@ -86,10 +87,10 @@ def test_mc_wax_forward_at_640px_within_tolerance_or_stated_as_not_placed(tmp_pa
     """Monte Carlo physics (forward-scattering wax, g 0.8), one light at 90 deg, 640 px, 40 and 25 mm: each
     centre within the issue's 0.3 mm, or stated too uncertain for it (two standard uncertainties of the
     distance above 0.3 mm: the report's beta section names it, "Not placed to 0.3 mm"), and within 2 stated
-    sigma either way; no geometry warning (a clean session). Measured (seed 4): r40 0.280 mm (stated 0.176),
-    r25 0.355 mm (0.242): the 25 mm sphere misses 0.3 mm, and is named. On the simulator's first,
-    bin-by-bin field, whose limb was 10-27 % off a 10x-photon run, they were 0.178 / 0.154 mm, and this test
-    held both to 0.3 mm; issue 13's 0.3 mm at 640 px is not reached on the smaller spheres (bench_geometry)."""
+    sigma either way; no geometry warning (a clean session). Measured (seed 4): r40 0.016 mm (stated 0.085),
+    r25 0.088 mm (0.118), both within 0.3 mm. With the limb model's fixed lit profile they were 0.280 mm
+    (0.176) and 0.355 mm (0.242), the 25 mm sphere named as not placed; on the simulator's first, bin-by-bin
+    field 0.178 / 0.154 mm."""
     folder = tmp_path / "s"
     from acquire.engine import run_capture
     from acquire.plan import plan_session
@@ -129,7 +130,71 @@ def test_image_profile_recovers_the_exitance_it_was_rendered_with():
     model = SphereRadiance(t, m[:, None] * np.ones(3), 1.44, "fresnel")
     centre, light = np.array([0.0, 0.0, 320.0]), np.array([-1.0, 0.0, 0.0])
     img = render_sphere(cam, centre_mm=centre, radius_mm=25.0, light_dir=light, model=model)[..., 1]
-    th, prof = image_profile(img, cam, centre, 25.0, light, 0.0, 1.44)
+    th, prof = image_profile(img, cam, centre, 25.0, light, 1.44)
     scale = fresnel_transmittance(1.0, 1.44) / np.pi
     sel = th >= np.radians(30)
     assert np.max(np.abs(prof[sel] / scale - np.interp(th[sel], t, m))) < 0.01
+
+
+def _limb_model_render(radius_mm, light, background=0.0, noise=1e-4, seed=1):
+    """A noiseless-but-for-``noise`` render of the limb model's own law (max(cos theta, 0) + 0.03 through
+    the exit Fresnel law at 1.44) at 640 px, a grey ``background`` (a fraction of the peak) behind it."""
+    from core.radiance import SphereRadiance
+    from core.render import render_sphere
+
+    cam = PinholeCamera.from_sensor(width_px=640, height_px=456, sensor_width_mm=23.4, focal_length_mm=34.0)
+    t = np.linspace(0.0, np.pi, 181)
+    model = SphereRadiance(t, (np.maximum(np.cos(t), 0.0) + 0.03)[:, None] * np.ones(3), 1.44, "fresnel")
+    centre = np.array([3.0, -2.0, 320.0])
+    img = render_sphere(cam, centre_mm=centre, radius_mm=radius_mm, light_dir=light, model=model)[..., 1]
+    ys, xs = np.mgrid[0:cam.height_px, 0:cam.width_px].astype(np.float64)
+    ang = np.arccos(np.clip(cam.rays(xs, ys) @ (centre / np.linalg.norm(centre)), -1.0, 1.0))
+    cov = np.clip(0.5 + (np.arcsin(radius_mm / np.linalg.norm(centre)) - ang) * cam.focal_px, 0.0, 1.0)
+    peak = float(img.max())
+    img = img + background * peak * (1.0 - cov) + np.random.default_rng(seed).normal(0.0, noise * peak, img.shape)
+    return cam, centre, img.astype(np.float32)
+
+
+@pytest.mark.parametrize("radius, tol", [(25.0, 0.1), (15.0, 0.2)])
+def test_a_grey_background_is_modelled_where_the_image_reads_it(radius, tol, monkeypatch):
+    """The limb model's own law rendered with a background at 1.5 % of the peak behind it, light at 90 deg,
+    640 px: the corrected centre within 0.1 mm (25 mm sphere) and 0.2 mm (15 mm), with the fixed lit
+    profile and with the image's (measured 0.046 / 0.047 and 0.110 / 0.150 mm). Before, with the sphere's
+    level less the background and the model's level a band's median, the fixed law itself was 0.6-0.8 mm
+    off its own render: the modelled background was 4-9 % off, and where the dim limb comes near the
+    background the step's moment swings with it."""
+    light = np.array([-1.0, 0.0, 0.0])
+    cam, centre, img = _limb_model_render(radius, light, background=0.015)
+    for profile in ("fixed", "image"):
+        monkeypatch.setattr(silhouette, "LIMB_PROFILE", profile)
+        fit = silhouette.fit_sphere_silhouette(img, cam, radius, light_direction=light, limb_uncertainty=False)
+        assert np.linalg.norm(fit.centre_mm - centre) < tol, (profile, fit.centre_mm - centre)
+
+
+def test_a_dark_side_darker_than_the_background_is_an_edge_of_the_other_sign():
+    """Skin-like: the dark side (glow 0.03 of the peak, less at the grazing limb) in front of a background at
+    15 % of the peak is darker than it. Its outline is a step of the other sign and is kept (before, a step
+    had to fall outwards, and none of these was): of the edge points, more than 30 % lie on the unlit side
+    (measured 61 %), and the centre is within 0.1 mm (measured 0.014 mm)."""
+    light = np.array([-1.0, 0.0, 0.0])
+    cam, centre, img = _limb_model_render(25.0, light, background=0.15)
+    fit = silhouette.fit_sphere_silhouette(img, cam, 25.0, light_direction=light)
+    away = fit.edge_points_px[:, 0] > fit.ellipse_centre_px[0] + 5.0      # the light comes from -x
+    assert away.mean() > 0.3, away.mean()
+    assert np.linalg.norm(fit.centre_mm - centre) < 0.1, fit.centre_mm - centre
+
+
+def test_image_profile_carries_the_lit_side_beyond_its_bins():
+    """The light 5 deg from the camera: the outline is the terminator (theta 85-95 deg), which the image
+    shows only beyond 75 deg of view. Beyond its last bin the profile follows the lit side's
+    cos theta + 0.03 from that bin, not held flat: at 90 deg it is below half its value at 70 deg (the
+    rendered law: 0.03 / (cos 70 + 0.03) = 0.08; measured 0.084). Held flat, the dipole's centres came
+    out 0.8-1.6 mm off (test_stability_geometry)."""
+    from calibrate.silhouette import image_profile
+
+    light = np.array([-np.sin(np.radians(5.0)), 0.0, -np.cos(np.radians(5.0))])
+    cam, centre, img = _limb_model_render(25.0, light, noise=0.0)
+    th, prof = image_profile(img, cam, centre, 25.0, light, 1.44)
+    at = {d: float(np.interp(np.radians(d), th, prof)) for d in (70.0, 90.0, 120.0)}
+    assert at[90.0] < 0.5 * at[70.0], at
+    assert at[120.0] <= at[90.0] and np.all(prof >= 0.0) and np.all(np.isfinite(prof)), at

@@ -6,8 +6,9 @@ These tests hold issue 13's accuracy targets (one light: worst row <= 4 %, inter
 rows <= 3 % on every medium; a 5-angle sweep: worst row <= 1.5 %, interpolated and flat-limit rows <= 2 %), the
 flat limit from the rows' trend, the consensus outline of a light sweep, and a budget whose 2 sigma covers the
 error on 90 % of the strong cells (the truth's own Monte Carlo SE counted). The one target not reached, the
-sphere centre within 0.3 mm with one light (0.30-0.40 mm), is printed by bench_mc_accuracy and not asserted as
-if it were.
+sphere centre within 0.3 mm on skin1 (its 25 mm sphere 0.42 mm with one light, 0.57 mm with a sweep; the waxes
+0.21-0.29 mm), is printed by bench_mc_accuracy and not asserted as if it were; the light sweep's consensus is
+held to 0.3 mm on the wax.
 """
 from __future__ import annotations
 
@@ -239,8 +240,9 @@ def test_a_sweep_meets_the_row_target_on_every_medium(calibrated, medium):
 
 def test_a_light_sweep_shares_one_outline_per_pose(calibrated):
     """With 5 light angles each group used to fit its own outline and the first was reported: the 15 mm
-    sphere lit from 30 deg was 3.6 mm off. The pose's consensus on the wax sweep's 8 spheres: at most 0.15 mm
-    (held at the issue's 0.3 mm), beta within 0.003 deg (held at 0.05)."""
+    sphere lit from 30 deg was 3.6 mm off. The pose's consensus on the wax sweep's 8 spheres: at most 0.28 mm
+    (0.15 mm with the limb model's fixed lit profile; held at the issue's 0.3 mm), beta within 0.004 deg (held
+    at 0.05)."""
     truth, result = calibrated("wax", "sweep")
     for s in result.spheres:
         t = next(x for x in truth["spheres"] if x["id"] == s.spec.id)

@@ -6,8 +6,11 @@ as the real files in ../shared/realdata are. Truth: acquire/sim/truth.json; the 
 the plain (RGGB, 14-bit, one black level) session's, as tests/calibrate/test_conditions.py does.
 
 Tolerances, measured (rows: percentage points of relative RMS against the truth):
-- masked borders and a table on the plain layout keep the noise draw: within 0.02 point (measured
-  0.000 and 0.009);
+- masked borders and a table on the plain layout keep the noise draw: the masked one's photosites are the
+  plain one's and its rows within 0.02 point (measured 0.000); the table's photosites are within one
+  code step above the plain one's and its rows within 0.05 point (measured 0.040; 0.009 when the limb model's
+  lit profile was fixed: the image's own profile reads the sphere's interior, so the table's coarser codes
+  move the centres by 0.003-0.011 mm, and the rows with them);
 - another CFA tile draws other noise (each photosite sees another colour): at 640 px the rows of one
   seed move by up to 0.4 point with the noise alone (seeds 4-7 of the clean session: 0.59-0.96 %), so
   within 0.5 point (measured BGGR -0.45 / -0.34, GRBG -0.42 / -0.25, GBRG -0.22 / -0.23, the Canon
@@ -50,12 +53,30 @@ def plain(tmp_path_factory):
     return _session(tmp_path_factory.mktemp("plain"), "s")
 
 
+def _linear_dn(path):
+    mos = open_raw(path)
+    h, w = mos.mosaic.shape
+    return mos.mosaic.astype(np.float64) - np.tile(mos.black_dn, (h // 2, w // 2))
+
+
 def test_masked_border_and_table_keep_the_rows(tmp_path, plain):
-    _, _, e0, _ = plain
-    for name, kw in (("masked", dict(masked_px=[8, 16])), ("table", dict(linearization="square-law-12bit"))):
+    from acquire.sim.render import square_law_12bit
+
+    plain_folder, _, e0, _ = plain
+    for name, kw, tol in (("masked", dict(masked_px=[8, 16]), 0.0002), ("table", dict(linearization="square-law-12bit"), 0.0005)):
         folder, res, e, dc = _session(tmp_path, name, sensor=_sensor(**kw))
-        assert all(abs(e[k] - e0[k]) < 0.0002 for k in e), (name, e, e0)
+        assert all(abs(e[k] - e0[k]) < tol for k in e), (name, e, e0)
         assert dc < 0.3 and res.warnings == (), (name, dc, res.warnings)
+        # the decode itself: the same noise draw, the table's photosites within half its code step of the plain's
+        for shot in (folder / "raw").glob("*.dng"):
+            got, want = _linear_dn(shot), _linear_dn(plain_folder / "raw" / shot.name)
+            if name == "masked":
+                assert np.array_equal(got, want), shot.name
+            else:       # a value is stored as the first code at or above it (acquire/sim/dng.py)
+                table = square_law_12bit().astype(np.float64)
+                i = np.clip(np.searchsorted(table, want + 512.0), 1, table.size - 1)
+                diff = got - want
+                assert np.all((diff >= -0.5) & (diff <= table[i] - table[i - 1] + 0.5)), (shot.name, diff.min(), diff.max())
     import rawpy
     with rawpy.imread(str(next((tmp_path / "masked" / "raw").glob("r40*.dng")))) as raw:
         assert (raw.sizes.top_margin, raw.sizes.left_margin) == (8, 16)
