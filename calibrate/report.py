@@ -653,17 +653,17 @@ BUDGET_CLASSES = {"measured": (0, "measured"), "view_model": (3, "seen only obli
 STRONG_FRACTION = 0.05
 #: bench/bench_mc_accuracy.py (Monte Carlo wax, forward-scattering wax and skin1, 640 px, 2026-12-25): the share
 #: of strong cells where |LUT - truth| <= 2 sqrt(lut_sigma^2 + SE_truth^2), the lowest over the media, one light
-#: at 90 deg (wax 94.7 %, wax_forward 96.4 %, skin1 96.7 %) and a 5-angle light sweep (wax 99.1 %, wax_forward
-#: 99.6 %, skin1 97.8 % at 0.25 + 1 s; the flat limit's shape from the fitted medium); the target is 90 %
-MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.947, 0.978
+#: at 90 deg (wax 94.3 %, wax_forward 96.5 %, skin1 96.6 %) and a 5-angle light sweep (wax 98.9 %, wax_forward
+#: 99.7 %, skin1 98.0 % at 0.25 + 1 s; the flat limit's shape from the fitted medium); the target is 90 %
+MC_WITHIN_2SIGMA_ONE_LIGHT, MC_WITHIN_2SIGMA_SWEEP = 0.943, 0.980
 #: bench/bench_material_mc.py --pipeline (the same sessions and bench_geometry --coverage's held-out ones, --channels
 #: rgb, calibrate --material): the fitted medium's 3 mm row, worst relative RMS over the media, one light (wax 7.2,
 #: wax_forward 5.4, skin1 4.4 %; held out, 640 / 1920 px: 8.6 / 6.5, 6.4 / 7.4, 8.7 / 6.5 %) and with a 5-angle
 #: sweep (4.7, 3.8, 3.1 %); issue 17's target 5 %
 MATERIAL_3MM_ONE_LIGHT, MATERIAL_3MM_SWEEP = 0.087, 0.047
 #: the same benchmark: the median lut_sigma / value over the strong cells, the highest over the media
-#: (one light: wax 4.2 %, wax_forward 5.2 %, skin1 7.7 %; sweep: 3.7-4.0 %)
-MC_MEDIAN_SIGMA_ONE_LIGHT, MC_MEDIAN_SIGMA_SWEEP = 0.077, 0.040
+#: (one light: wax 4.3 %, wax_forward 4.9 %, skin1 7.7 %; sweep: 3.7-4.1 %)
+MC_MEDIAN_SIGMA_ONE_LIGHT, MC_MEDIAN_SIGMA_SWEEP = 0.077, 0.041
 #: the media those figures were measured on, in words
 MC_MEDIA_WORDS = "Monte Carlo wax, forward-scattering wax and skin"
 SWEEP_COMMAND, TILE_COMMAND = "acquire plan --light-angles 30 60 90 120 150", "acquire plan --tile 30"
