@@ -452,17 +452,17 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     and its brightness varies across the edge with theta, so the steepest-step moment sits a
     fraction of a pixel off the true outline. Rendering the fitted sphere with that limb law, a
     lit profile (``profile``: the sphere's own, ``image_profile``; without one the smooth
-    max(cos theta, 0) + 0.03, lit side and glow), the session's light and an area-sampled edge, and running the same estimator on it at the same angles, measures the
-    shift, which is then removed (a forward-model correction). A soft edge (``soft_px``, its line
+    max(cos theta, 0) + 0.03, lit side and glow), the session's light and an area-sampled edge,
+    and running the same estimator on it at the same angles, measures the shift, which is then removed (a forward-model correction). A soft edge (``soft_px``, its line
     spread) is modelled as a defocus disc of diameter 4 (soft_px - SHARP_SIGMA_PX) (the focused
     edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``). A background
     that is not black (``background_ratio``: its level over the sphere's just inside the edge) is
     put behind the model too (a grey level 1.5 % of the peak moved the centres 0.5-1.1 mm at 640 px:
     the dim limb then sits below the background, and the step's moment moves outwards).
-    ``lit_power``, ``glow``: the lit profile max(cos theta, 0)^lit_power + glow (the default 1, 0.03;
+    ``lit_power``, ``glow``: without ``profile``, the lit profile max(cos theta, 0)^lit_power + glow (the default 1, 0.03;
     ``LIMB_ALTERNATIVES`` are the others the geometry's uncertainty is judged on). ``edge_pts``: the
     image's edge points (one per kept profile) and which of them ``background_ratio`` was read at (bool,
-    the sphere's bright side): the model's level
+    the sphere's bright side), needed with a ``background_ratio``: the model's level
     is read at the same points (a band median instead read 9 % lower on a 25 mm sphere at 640 px, and
     the modelled background with it). ``diameter_px``: an
     empty list receives the defocus diameter matched on this model; a list holding one is used as it.
@@ -500,13 +500,10 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
         ang = np.arccos(np.clip(camera.rays(fx, fy) @ axis, -1.0, 1.0))
         beta0 = float(np.arcsin(radius_mm / np.linalg.norm(centre_mm)))
         cov = np.clip(0.5 + (beta0 - ang) * camera.focal_px, 0.0, 1.0)
-        if edge_pts is not None:    # where the image's level was read: just inside the sub profiles' bright edges
-            at = np.searchsorted(used, sub)
-            p_at, b_at = edge_pts[0][at], edge_pts[1][at]
-            level = float(np.median(_inner_levels(img, centre_px, p_at[b_at] if b_at.any() else p_at, hw0)))
-        else:
-            rim = (cov >= 1.0) & (ang > beta0 - (half_window - 1.0) / camera.focal_px)   # just inside the edge
-            level = float(np.median(img.flat[flat][rim])) if rim.any() else 0.0
+        # where the image's level was read: just inside the sub profiles' edges where the sphere is the brighter
+        at = np.searchsorted(used, sub)
+        p_at, b_at = edge_pts[0][at], edge_pts[1][at]
+        level = float(np.median(_inner_levels(img, centre_px, p_at[b_at] if b_at.any() else p_at, hw0)))
         img.flat[flat] += np.float32(background_ratio * level) * (1.0 - cov).astype(np.float32)
     if soft:
         if diameter_px:             # the blur matched on the default model: the alternatives reuse it
@@ -543,8 +540,9 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         Refractive index of the limb model used to remove the edge estimator's bias (see
         ``_limb_bias``); None fits the raw edge points.
     limb_uncertainty : bool
-        Also correct with each of ``LIMB_ALTERNATIVES`` (4 more limb models): their half-range is the
-        limb model's part of ``centre_stderr_mm``. False: the jackknife part alone (faster).
+        Also correct with each of ``PROFILE_ALTERNATIVES`` (4 more limb models; ``LIMB_ALTERNATIVES``
+        where the image gives no profile): their half-range is the limb model's part of
+        ``centre_stderr_mm``. False: the jackknife part alone (faster).
     edge_margin_px : float
         A silhouette closer than this to the frame edge is rejected.
     origin_px : (x0, y0)
@@ -628,6 +626,7 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         pts = pts[~hidden]
         keep[np.nonzero(keep)[0][hidden]] = False
         c_dir, beta, res = _fit_cone(cam, pts)
+    found = keep.copy()             # the outline's edges before those too near a grey background's level go
     dim = _dim_against_background(img, prev_centre, pts, bg, bg_se, base_hw)
     if dim.any() and (~dim).sum() >= 12:    # a limb that fades into a grey background: no edge to measure there
         pts = pts[~dim]
@@ -636,7 +635,8 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     centre_se, jk_depth, jk_lat = _jackknife_split(cam, pts, radius_mm, c_dir * radius_mm / np.sin(beta))
     # a hidden arc: its rim found, or a run of the lit outline without a usable edge (a dark cup whose rim
     # meets the outline at a slant shows no rim inside it)
-    occluded = bool(hidden.any()) or _lit_gap_fraction(cam, prev_centre, prev_radius, keep, c_dir * radius_mm /
+    # (the points dropped against a grey background are not a gap: they had an edge)
+    occluded = bool(hidden.any()) or _lit_gap_fraction(cam, prev_centre, prev_radius, found, c_dir * radius_mm /
                                                        np.sin(beta), light_direction) > LIT_GAP_FRACTION
     limb_se = 0.0
     limb_split = (0.0, 0.0)

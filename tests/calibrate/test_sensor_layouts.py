@@ -53,10 +53,11 @@ def plain(tmp_path_factory):
     return _session(tmp_path_factory.mktemp("plain"), "s")
 
 
-def _linear_dn(path):
+def _decoded_dn(path):
+    """(the decoded photosites, their black levels), per photosite."""
     mos = open_raw(path)
     h, w = mos.mosaic.shape
-    return mos.mosaic.astype(np.float64) - np.tile(mos.black_dn, (h // 2, w // 2))
+    return mos.mosaic.astype(np.float64), np.tile(mos.black_dn, (h // 2, w // 2)).astype(np.float64)
 
 
 def test_masked_border_and_table_keep_the_rows(tmp_path, plain):
@@ -67,15 +68,15 @@ def test_masked_border_and_table_keep_the_rows(tmp_path, plain):
         folder, res, e, dc = _session(tmp_path, name, sensor=_sensor(**kw))
         assert all(abs(e[k] - e0[k]) < tol for k in e), (name, e, e0)
         assert dc < 0.3 and res.warnings == (), (name, dc, res.warnings)
-        # the decode itself: the same noise draw, the table's photosites within half its code step of the plain's
+        # the decode itself: the same noise draw; the table's photosites at most one code step above the plain's
         for shot in (folder / "raw").glob("*.dng"):
-            got, want = _linear_dn(shot), _linear_dn(plain_folder / "raw" / shot.name)
+            (got, black), (want, black0) = _decoded_dn(shot), _decoded_dn(plain_folder / "raw" / shot.name)
             if name == "masked":
-                assert np.array_equal(got, want), shot.name
+                assert np.array_equal(got - black, want - black0), shot.name
             else:       # a value is stored as the first code at or above it (acquire/sim/dng.py)
                 table = square_law_12bit().astype(np.float64)
-                i = np.clip(np.searchsorted(table, want + 512.0), 1, table.size - 1)
-                diff = got - want
+                i = np.clip(np.searchsorted(table, want), 1, table.size - 1)
+                diff = (got - black) - (want - black0)
                 assert np.all((diff >= -0.5) & (diff <= table[i] - table[i - 1] + 0.5)), (shot.name, diff.min(), diff.max())
     import rawpy
     with rawpy.imread(str(next((tmp_path / "masked" / "raw").glob("r40*.dng")))) as raw:
