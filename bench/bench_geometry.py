@@ -24,8 +24,8 @@ calibrate gave (code), and the calibration's wall time (of the whole session, al
 ``COVERAGE`` -- the bundled sample (dipole), Monte Carlo wax, wax_forward and skin1 with one light and a
 5-angle sweep (bench/bench_mc_accuracy.py's sessions, 8 radii), other seeds, 1920 px and 24 MP, and rig conditions
 (defocus 2.5-8 px, a cup, a grey background) -- printing each sphere's depth and lateral z (error /
-stated sigma) and, per session and for the sets that set the constants (``TRAIN``: the sample and MC wax
-for ``LIMB_EDGE_PX``; ``TRAIN_SOFT``, the dipole defocus sessions, for ``SOFT_EDGE_POWER``) and those that
+stated sigma) and, per session and for the sets that set the constants (``TRAIN``: the sample and the MC
+accuracy sessions of wax, wax_forward and skin1 for ``LIMB_EDGE_PX``; ``TRAIN_SOFT``, the dipole defocus sessions, for ``SOFT_EDGE_POWER``) and those that
 did not, the share within 2 sigma: depth (a normal error: 95 %) and lateral (both components: 98 %),
 and the same for the stated uncertainty before the edge term (``SphereFit.centre_stderr_mm``).
 """
