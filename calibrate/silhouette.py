@@ -453,13 +453,14 @@ def _limb_bias(camera: PinholeCamera, centre_mm: np.ndarray, radius_mm: float, e
     fraction of a pixel off the true outline. Rendering the fitted sphere with that limb law, a
     lit profile (``profile``: the sphere's own, ``image_profile``; without one the smooth
     max(cos theta, 0) + 0.03, lit side and glow), the session's light and an area-sampled edge,
-    and running the same estimator on it at the same angles, measures the shift, which is then removed (a forward-model correction). A soft edge (``soft_px``, its line
-    spread) is modelled as a defocus disc of diameter 4 (soft_px - SHARP_SIGMA_PX) (the focused
-    edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``). A background
+    and running the same estimator on it at the same angles, measures the shift, which is then removed
+    (a forward-model correction). A soft edge (``soft_px``, its line spread) is modelled as a defocus
+    disc of diameter 4 (soft_px - SHARP_SIGMA_PX) (the focused edge's own reach taken out) blurring the model's profiles (``_defocus_profiles``). A background
     that is not black (``background_ratio``: its level over the sphere's just inside the edge) is
     put behind the model too (a grey level 1.5 % of the peak moved the centres 0.5-1.1 mm at 640 px:
     the dim limb then sits below the background, and the step's moment moves outwards).
-    ``lit_power``, ``glow``: without ``profile``, the lit profile max(cos theta, 0)^lit_power + glow (the default 1, 0.03;
+    ``lit_power``, ``glow``: without ``profile``, the lit profile max(cos theta, 0)^lit_power + glow
+    (the default 1, 0.03;
     ``LIMB_ALTERNATIVES`` are the others the geometry's uncertainty is judged on). ``edge_pts``: the
     image's edge points (one per kept profile) and which of them ``background_ratio`` was read at (bool,
     the sphere's bright side), needed with a ``background_ratio``: the model's level
@@ -627,11 +628,13 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         keep[np.nonzero(keep)[0][hidden]] = False
         c_dir, beta, res = _fit_cone(cam, pts)
     found = keep.copy()             # the outline's edges before those too near a grey background's level go
-    dim = _dim_against_background(img, prev_centre, pts, bg, bg_se, base_hw)
-    if dim.any() and (~dim).sum() >= 12:    # a limb that fades into a grey background: no edge to measure there
-        pts = pts[~dim]
-        keep[np.nonzero(keep)[0][dim]] = False
-        c_dir, beta, res = _fit_cone(cam, pts)
+    levels = _background_levels(img, prev_centre, pts, bg, bg_se, base_hw)
+    if levels is not None:          # a limb that fades into a grey background: no edge to measure there
+        dim = (levels < BACKGROUND_CONTRAST_MIN * bg) & (levels > bg / BACKGROUND_CONTRAST_MIN)
+        if dim.any() and (~dim).sum() >= 12:
+            pts, levels = pts[~dim], levels[~dim]
+            keep[np.nonzero(keep)[0][dim]] = False
+            c_dir, beta, res = _fit_cone(cam, pts)
     centre_se, jk_depth, jk_lat = _jackknife_split(cam, pts, radius_mm, c_dir * radius_mm / np.sin(beta))
     # a hidden arc: its rim found, or a run of the lit outline without a usable edge (a dark cup whose rim
     # meets the outline at a slant shows no rim inside it)
@@ -641,11 +644,12 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
     limb_se = 0.0
     limb_split = (0.0, 0.0)
     if limb_eta is not None:
-        ratio, bright = _background_ratio(img, prev_centre, pts, bg, bg_se, base_hw)
+        ratio, bright = _background_ratio(levels, bg, len(pts))
+        fitted_mm = c_dir * radius_mm / np.sin(beta)     # the outline's centre before the limb's correction
         blur: list = []
 
         def corrected(eta=None, **shape):
-            d_dir, d_beta = _limb_bias(cam, c_dir * radius_mm / np.sin(beta), radius_mm, eta or limb_eta,
+            d_dir, d_beta = _limb_bias(cam, fitted_mm, radius_mm, eta or limb_eta,
                                        np.asarray(light_direction, dtype=np.float64), prev_centre, prev_radius, keep,
                                        soft_px=soft_px, half_window=base_hw, background_ratio=ratio,
                                        diameter_px=blur, edge_pts=(pts, bright), **shape)
@@ -653,8 +657,8 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
             return cd, beta - d_beta
 
         soft_for_profile = soft_px if soft_px > SOFT_SIGMA_PX else 0.0
-        prof = image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm, light_direction, limb_eta,
-                             invalid, soft_for_profile) if LIMB_PROFILE == "image" else None
+        prof = image_profile(img, cam, fitted_mm, radius_mm, light_direction, limb_eta, invalid,
+                             soft_for_profile) if LIMB_PROFILE == "image" else None
         best = corrected(profile=prof)
         alts = []
         if limb_uncertainty and prof is None:
@@ -662,8 +666,8 @@ def fit_sphere_silhouette(image: np.ndarray, camera: PinholeCamera, radius_mm: f
         elif limb_uncertainty:          # the image's profile steeper or flatter, the limb's exit law at other eta
             top = max(float(prof[1].max()), 1e-300)
             for p, e in PROFILE_ALTERNATIVES:    # another exit law: the image's profile read through it too
-                pe = prof if e is None else image_profile(img, cam, c_dir * radius_mm / np.sin(beta), radius_mm,
-                                                          light_direction, e, invalid, soft_for_profile) or prof
+                pe = prof if e is None else image_profile(img, cam, fitted_mm, radius_mm, light_direction, e,
+                                                          invalid, soft_for_profile) or prof
                 alts.append(corrected(eta=e, profile=(pe[0], top * (pe[1] / top) ** p)))
         c_dir, beta = best
         if alts:
@@ -956,20 +960,27 @@ def _inner_levels(img, centre, pts, half_window: float) -> np.ndarray:
     return map_coordinates(img, [inner[:, 1], inner[:, 0]], order=1, mode="nearest").astype(np.float64)
 
 
-def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: float) -> tuple[float, np.ndarray]:
-    """The background's level over the sphere's just inside its edge (the median over the edge
-    points where the sphere is the brighter, at the same depth inside as the limb model reads), or 0
-    where the background is within 5 standard errors of black (a clean session: the limb model
-    unchanged); and those points (bool per point). The sphere's level is taken as it is, not less the
-    background: the sphere hides what is behind it, and the limb model is rendered that way (its level
-    read at the same points, the background put behind it only)."""
+def _background_levels(img, centre, pts, bg: float, bg_se: float, half_window: float) -> np.ndarray | None:
+    """The sphere's level just inside each edge point (``_inner_levels``: the depth the limb model reads)
+    where the background behind it is not black, None where it is (within 5 standard errors: a clean
+    session, whose limb model is unchanged)."""
     if abs(bg) <= 5.0 * bg_se or len(pts) == 0:
-        return 0.0, np.ones(len(pts), dtype=bool)
-    inner = _inner_levels(img, centre, pts, half_window)
-    bright = inner >= BACKGROUND_CONTRAST_MIN * bg
+        return None
+    return _inner_levels(img, centre, pts, half_window)
+
+
+def _background_ratio(levels: np.ndarray | None, bg: float, n_pts: int) -> tuple[float, np.ndarray]:
+    """The background's level over the sphere's just inside its edge (the median of ``levels``,
+    ``_background_levels``, over the points where the sphere is the brighter), 0 where the background is
+    black (``levels`` None); and those points (bool per point). The sphere's level is taken as it is, not
+    less the background: the sphere hides what is behind it, and the limb model is rendered that way (its
+    level read at the same points, the background put behind it only)."""
+    if levels is None:
+        return 0.0, np.ones(n_pts, dtype=bool)
+    bright = levels >= BACKGROUND_CONTRAST_MIN * bg
     if not bright.any():
-        bright = np.ones(len(pts), dtype=bool)
-    level = float(np.median(inner[bright]))
+        bright = np.ones(n_pts, dtype=bool)
+    level = float(np.median(levels[bright]))
     return (bg / level if level > 0 else 0.0), bright
 
 
@@ -981,15 +992,6 @@ def _background_ratio(img, centre, pts, bg: float, bg_se: float, half_window: fl
 #: sphere's centre 0.6 mm at 640 px). A dark side clearly darker than the background is an edge of
 #: the other sign (``_radial_edges``) and is kept.
 BACKGROUND_CONTRAST_MIN = 4.0
-
-
-def _dim_against_background(img, centre, pts, bg: float, bg_se: float, half_window: float) -> np.ndarray:
-    """Edge points (bool per point) whose sphere side is within a factor ``BACKGROUND_CONTRAST_MIN`` of
-    a background that is not black; none where it is black (within 5 standard errors)."""
-    if abs(bg) <= 5.0 * bg_se or len(pts) == 0:
-        return np.zeros(len(pts), dtype=bool)
-    inner = _inner_levels(img, centre, pts, half_window)
-    return (inner < BACKGROUND_CONTRAST_MIN * bg) & (inner > bg / BACKGROUND_CONTRAST_MIN)
 
 
 def _hidden_arc_ends(angles: np.ndarray, res: np.ndarray, n_angles: int, lit: np.ndarray | None = None, *,

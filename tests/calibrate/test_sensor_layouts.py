@@ -64,7 +64,8 @@ def test_masked_border_and_table_keep_the_rows(tmp_path, plain):
     from acquire.sim.render import square_law_12bit
 
     plain_folder, _, e0, _ = plain
-    for name, kw, tol in (("masked", dict(masked_px=[8, 16]), 0.0002), ("table", dict(linearization="square-law-12bit"), 0.0005)):
+    for name, kw, tol in (("masked", dict(masked_px=[8, 16]), 0.0002),
+                          ("table", dict(linearization="square-law-12bit"), 0.0005)):
         folder, res, e, dc = _session(tmp_path, name, sensor=_sensor(**kw))
         assert all(abs(e[k] - e0[k]) < tol for k in e), (name, e, e0)
         assert dc < 0.3 and res.warnings == (), (name, dc, res.warnings)
@@ -77,7 +78,8 @@ def test_masked_border_and_table_keep_the_rows(tmp_path, plain):
                 table = square_law_12bit().astype(np.float64)
                 i = np.clip(np.searchsorted(table, want), 1, table.size - 1)
                 diff = (got - black) - (want - black0)
-                assert np.all((diff >= -0.5) & (diff <= table[i] - table[i - 1] + 0.5)), (shot.name, diff.min(), diff.max())
+                ok = (diff >= -0.5) & (diff <= table[i] - table[i - 1] + 0.5)
+                assert np.all(ok), (shot.name, diff.min(), diff.max())
     import rawpy
     with rawpy.imread(str(next((tmp_path / "masked" / "raw").glob("r40*.dng")))) as raw:
         assert (raw.sizes.top_margin, raw.sizes.left_margin) == (8, 16)
